@@ -1,0 +1,423 @@
+"""Rendering one stereo pair of the simulated rig.
+
+The laser sheet contains the turntable axis and the midpoint of the two
+camera centres (the projector sits between the cameras, so its own specular
+reflection returns to the projector and into neither camera). Frame k sees
+the drum turned by theta_k and, optionally, shaken by a small translation.
+
+Images are formed as: ambient steel (a soft-edged drum region with a static
+brushed texture), camera-fixed highlights (the reflections of room lights,
+which stay put while a body of revolution turns), the laser line integrated
+over each pixel's area (4 sub-rows per row, the Gaussian integrated exactly
+across columns), then shot and read noise and quantisation.
+
+Ground truth per image row: the laser centre (px, stored-image columns) where
+the whole row is covered by the line, the special cases that touch the row,
+and for the left camera the true 3D point in the turntable frame.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.special import ndtr
+
+from schemas.calibration import Camera, StereoCalibration, Turntable
+from stages.camera import project
+from stages.geometry import rot_z, turntable_frame, world_to_camera
+from stages.render.drum import DrumSpec
+
+# Special-case flags per row (thesis chapter 4), a bit each.
+CASE_BESIDE = 1      # (1) a highlight beside the line
+CASE_MERGED = 2      # (2) a highlight merged with the line in this camera
+CASE_HOLE = 4        # (3) a hole: no line
+CASE_JUMP = 8        # (4) a height jump
+CASE_BROAD = 16      # (5) a broad brighter highlight beside a sharp peak
+CASE_DOUBLE = 32     # (6) a diffused line with two close peaks
+CASE_PSEUDO = 64     # a faint secondary (pseudo) stripe
+CASE_DIM = 128       # low contrast: the line nearly merges with the background
+CASE_NAMES = {CASE_BESIDE: "beside", CASE_MERGED: "merged", CASE_HOLE: "hole",
+              CASE_JUMP: "jump", CASE_BROAD: "broad", CASE_DOUBLE: "double",
+              CASE_PSEUDO: "pseudo", CASE_DIM: "dim"}
+
+_SUBROWS = np.array([-0.375, -0.125, 0.125, 0.375])
+#: The thesis camera's focal length in px; highlight sizes scale from it.
+THESIS_FOCAL_PX = 16.0 / 3.45e-3
+
+
+@dataclass(frozen=True)
+class RigSpec:
+    """A simulated rig. Lengths in mm, angles in degrees, sizes in px."""
+
+    name: str
+    image_size: tuple[int, int]          # full sensor (width, height)
+    focal_px: float
+    dist: tuple[float, ...] = (-0.08, 0.1, 0.0, 0.0, 0.0)
+    baseline_mm: float = 130.0
+    axis_distance_mm: float = 697.5      # camera midpoint to turntable axis
+    table_below_mm: float = 135.0        # table-top below the cameras
+    right_rotation_deg: tuple[float, float, float] = (0.15, -0.4, 0.1)
+    principal_offset_px: tuple[float, float] = (3.0, -2.0)
+    window_width_px: int = 480           # 0: store the full sensor width
+    pulses_per_rev: int = 2500
+    frames: int = 2500
+    bit_depth: int = 8
+    blur_px: float = 0.5                 # optics blur, 1 sigma
+    laser_fwhm_mm: float = 0.3
+
+
+@dataclass(frozen=True)
+class Highlight:
+    """A camera-fixed highlight: a Gaussian stripe along the columns.
+
+    ``offset_px`` is from the nominal laser column and ``sigma_px`` its
+    width, both at the thesis camera's scale; ``rows`` the band of rows as
+    fractions of the image height; ``peak`` in grey levels (8-bit scale).
+    """
+
+    camera: str
+    case: int
+    offset_px: float
+    sigma_px: float
+    peak: float
+    rows: tuple[float, float]
+
+
+@dataclass(frozen=True)
+class LineEffect:
+    """A change of the laser line itself over a band of rows in one camera:
+    ``double`` splits it into two peaks ``param`` px apart (thesis scale),
+    ``pseudo`` adds a faint copy ``param`` px away, ``dim`` scales it."""
+
+    camera: str
+    kind: str
+    rows: tuple[float, float]
+    param: float
+    gain: float = 1.0
+
+
+def thesis_highlights() -> tuple[tuple[Highlight, ...], tuple[LineEffect, ...]]:
+    """The default ambient layout: every special case of the thesis, each in
+    its own band of rows, so that each can be measured."""
+    highlights = (
+        Highlight("left", CASE_BESIDE, 32.0, 3.0, 255.0, (0.20, 0.26)),
+        Highlight("right", CASE_BESIDE, -40.0, 4.0, 240.0, (0.27, 0.31)),
+        Highlight("right", CASE_MERGED, 0.0, 6.0, 235.0, (0.36, 0.40)),
+        Highlight("left", CASE_BROAD, 14.0, 14.0, 215.0, (0.55, 0.61)),
+    )
+    effects = (
+        LineEffect("right", "pseudo", (0.45, 0.51), -45.0, 0.3),
+        LineEffect("left", "double", (0.69, 0.74), 3.0, 1.0),
+        LineEffect("right", "dim", (0.80, 0.83), 0.0, 0.3),
+    )
+    return highlights, effects
+
+
+@dataclass(frozen=True)
+class Ambient:
+    """Ambient light, noise and vibration for a scan."""
+
+    highlights: tuple[Highlight, ...] = ()
+    effects: tuple[LineEffect, ...] = ()
+    steel_grey: float = 32.0
+    texture_grey: float = 6.0
+    background_grey: float = 6.0
+    laser_peak: float = 150.0
+    laser_variation: float = 0.15
+    read_noise: float = 1.2
+    shot_gain: float = 0.04
+    vibration_mm: tuple[float, float, float] = (0.0, 0.0, 0.0)  # 1 sigma per axis
+
+    @classmethod
+    def thesis(cls, **kw) -> "Ambient":
+        h, e = thesis_highlights()
+        return cls(highlights=h, effects=e, **kw)
+
+    @classmethod
+    def clean(cls, **kw) -> "Ambient":
+        return cls(**kw)
+
+
+def rig_calibration(rig: RigSpec) -> StereoCalibration:
+    """The rig's true calibration (``stereolaser.calibration/1``)."""
+    w, h = rig.image_size
+    k = np.array([[rig.focal_px, 0, (w - 1) / 2 + rig.principal_offset_px[0]],
+                  [0, rig.focal_px, (h - 1) / 2 + rig.principal_offset_px[1]],
+                  [0, 0, 1.0]])
+    kr = k.copy()
+    kr[0, 2] -= 2 * rig.principal_offset_px[0]
+    rx, ry, rz = np.radians(rig.right_rotation_deg)
+    rot = _rotation_xyz(rx, ry, rz)
+    centre_right = np.array([rig.baseline_mm, 0.0, 0.0])
+    return StereoCalibration(
+        image_size=(w, h),
+        left=Camera(k, np.asarray(rig.dist, float)),
+        right=Camera(kr, np.asarray(rig.dist, float)),
+        R=rot, T=-rot @ centre_right,
+        turntable=Turntable(
+            origin=np.array([rig.baseline_mm / 2, rig.table_below_mm, rig.axis_distance_mm]),
+            axis=np.array([0.0, -1.0, 0.0])),
+        reprojection_error_px=0.0,
+    )
+
+
+def _rotation_xyz(rx: float, ry: float, rz: float) -> np.ndarray:
+    cx, sx, cy, sy, cz, sz = np.cos(rx), np.sin(rx), np.cos(ry), np.sin(ry), np.cos(rz), np.sin(rz)
+    mx = np.array([[1, 0, 0], [0, cx, -sx], [0, sx, cx]])
+    my = np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]])
+    mz = np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1]])
+    return mz @ my @ mx
+
+
+@dataclass
+class Renderer:
+    """Everything about a scan that does not change from frame to frame.
+
+    Build it once per scan with :func:`make_renderer`; ``render(k)`` is then
+    a pure function of the frame index (its noise is seeded by ``seed, k``).
+    """
+
+    rig: RigSpec
+    drum: DrumSpec
+    ambient: Ambient
+    calib: StereoCalibration
+    seed: int
+    windows: dict[str, tuple[int, int]]
+    shape: tuple[int, int]                     # stored image (rows, cols)
+    vibration: np.ndarray                      # (frames, 3) mm, turntable frame
+    _static: dict[str, np.ndarray] = field(default_factory=dict)
+    _texture: dict[str, np.ndarray] = field(default_factory=dict)
+
+    # -- geometry -------------------------------------------------------------
+    def _cam(self, camera: str):
+        r_cw, t_cw = turntable_frame(self.calib)
+        cam = self.calib.left if camera == "left" else self.calib.right
+        if camera == "right":
+            r_cw, t_cw = self.calib.R @ r_cw, self.calib.R @ t_cw + self.calib.T
+        return cam, r_cw, t_cw
+
+    def project_world(self, camera: str, points: np.ndarray) -> np.ndarray:
+        """Turntable-frame points (mm) -> stored-image pixels (px)."""
+        cam, r_cw, t_cw = self._cam(camera)
+        uv = project(world_to_camera(points, r_cw, t_cw), cam.K, cam.dist)
+        return uv - np.asarray(self.windows[camera], float)
+
+    def laser_curve(self, k: int, step_mm: float) -> tuple[np.ndarray, np.ndarray]:
+        """Points (n, 3) in the turntable frame where the laser sheet meets the
+        drum at frame k, sampled every ``step_mm`` of height, and whether each
+        is on the surface (False in holes and off the drum)."""
+        theta = 2 * np.pi * k / self.rig.pulses_per_rev
+        top = self.drum.height_mm + abs(self.drum.placement.shift_mm[2]) + 2.0
+        z = np.arange(-1.0, top, step_mm)
+        rho = np.full_like(z, self.drum.radius_mm)
+        back = rot_z(-theta)
+        vib = self.vibration[k]
+        for _ in range(8):
+            p = np.stack([rho, np.zeros_like(z), z], axis=-1)
+            q = self.drum.placement.to_design((p - vib) @ back.T)
+            r = self.drum.radius(np.arctan2(q[:, 1], q[:, 0]), q[:, 2], holes=False)
+            rho = rho + (r - np.hypot(q[:, 0], q[:, 1]))
+        on = np.isfinite(self.drum.radius(np.arctan2(q[:, 1], q[:, 0]), q[:, 2]))
+        return np.stack([rho, np.zeros_like(z), z], axis=-1), on
+
+    # -- images ---------------------------------------------------------------
+    def _ambient(self, camera: str, k: int) -> np.ndarray:
+        rows, cols = self.shape
+        theta = 2 * np.pi * k / self.rig.pulses_per_rev
+        # The drum's top rim and its foot, seen near the laser sheet.
+        phi = np.linspace(-0.6, 0.6, 241)
+        edges = []
+        for zz, rr in ((self.drum.height_mm, self.drum.radius_mm + self.drum.flange_step_mm),
+                       (0.0, self.drum.radius_mm)):
+            ring = np.stack([rr * np.cos(phi), rr * np.sin(phi), np.full_like(phi, zz)], -1)
+            ring = self.drum.placement.to_part(ring) @ rot_z(theta).T + self.vibration[k]
+            uv = self.project_world(camera, ring)
+            order = np.argsort(uv[:, 0])
+            edges.append(np.interp(np.arange(cols), uv[order, 0], uv[order, 1]))
+        v = np.arange(rows)[:, None]
+        cover = np.clip(v - edges[0][None, :] + 0.5, 0, 1) * np.clip(edges[1][None, :] - v + 0.5, 0, 1)
+        a = self.ambient
+        steel = a.steel_grey + a.texture_grey * self._texture[camera]
+        return a.background_grey + cover * (steel - a.background_grey) + self._static[camera]
+
+    def _laser_sigma(self, depth_mm: np.ndarray) -> np.ndarray:
+        sigma_mm = self.rig.laser_fwhm_mm / 2.3548
+        return np.hypot(sigma_mm * self.rig.focal_px / depth_mm, self.rig.blur_px)
+
+    def render(self, k: int) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+        """Render frame ``k``.
+
+        Returns
+        -------
+        images:
+            ``{"left": (rows, cols), "right": ...}`` uint8 or uint16.
+        truth:
+            ``centre_<cam>`` (rows,) px, NaN where the row is not wholly lit;
+            ``cases_<cam>`` (rows,) uint8 flags; ``points_left`` (rows, 3) mm
+            in the turntable frame, NaN where there is no true centre.
+        """
+        rows, cols = self.shape
+        rng = np.random.default_rng([self.seed, 7, k])
+        mm_per_row = (self.rig.axis_distance_mm - self.drum.radius_mm) / self.rig.focal_px
+        curve, on = self.laser_curve(k, step_mm=0.2 * mm_per_row)
+        images, truth = {}, {}
+        amp_rng = np.random.default_rng([self.seed, 11])
+        knots = amp_rng.uniform(-1, 1, 33)
+        for camera in ("left", "right"):
+            uv = self.project_world(camera, curve)
+            _, r_cw, t_cw = self._cam(camera)
+            depth = world_to_camera(curve, r_cw, t_cw)[:, 2]
+            valid = on & np.isfinite(uv[:, 0])
+            # Samples sorted by image row; holes stay as gaps between samples.
+            vs_all = uv[:, 1]
+            order = np.argsort(vs_all)
+            vs_s, us_s, ok_s, dep_s = vs_all[order], uv[order, 0], valid[order], depth[order]
+            fill_u = np.where(ok_s, us_s, 0.0)
+            sub_v = np.arange(rows)[:, None] + _SUBROWS[None, :]
+            sub_u = np.interp(sub_v, vs_s, fill_u)
+            sub_ok = np.interp(sub_v, vs_s, ok_s.astype(float), left=0, right=0) > 0.999
+            sub_depth = np.interp(sub_v, vs_s, np.where(ok_s, dep_s, np.nanmedian(dep_s)))
+            sigma = self._laser_sigma(sub_depth)
+            frac = np.arange(rows) / rows
+            gain = 1 + self.ambient.laser_variation * np.interp(
+                frac, np.linspace(0, 1, knots.size), knots)
+            amp = self.ambient.laser_peak * gain
+            cases = np.zeros(rows, np.uint8)
+            scale = self.rig.focal_px / THESIS_FOCAL_PX
+            double = np.zeros(rows)
+            pseudo = np.zeros(rows)
+            pseudo_gain = np.zeros(rows)
+            for eff in self.ambient.effects:
+                if eff.camera != camera:
+                    continue
+                band = (frac >= eff.rows[0]) & (frac < eff.rows[1])
+                if eff.kind == "double":
+                    double[band] = eff.param * scale
+                    cases[band] |= CASE_DOUBLE
+                elif eff.kind == "pseudo":
+                    pseudo[band] = eff.param * scale
+                    pseudo_gain[band] = eff.gain
+                    cases[band] |= CASE_PSEUDO
+                elif eff.kind == "dim":
+                    amp = np.where(band, amp * eff.gain, amp)
+                    cases[band] |= CASE_DIM
+            for hl in self.ambient.highlights:
+                if hl.camera == camera:
+                    band = (frac >= hl.rows[0]) & (frac < hl.rows[1])
+                    cases[band] |= hl.case
+            img = self._ambient(camera, k)
+            centre = np.where(sub_ok.all(axis=1), sub_u.mean(axis=1), np.nan)
+            half = int(np.ceil(6 * sigma.max() + np.abs(double).max() + 2))
+            lit = sub_ok.any(axis=1)
+            base = np.full(rows, -1e6)
+            base[lit] = np.rint((sub_u * sub_ok).sum(axis=1)[lit] / sub_ok.sum(axis=1)[lit])
+            cols_idx = base[:, None] + np.arange(-half, half + 1)[None, :]      # (rows, n)
+            prof = np.zeros(cols_idx.shape)
+            split = np.flatnonzero(double > 0)
+            ghost = np.flatnonzero(pseudo_gain > 0)
+            for j in range(_SUBROWS.size):
+                c = sub_u[:, j:j + 1]
+                s = sigma[:, j:j + 1]
+                g = _pixel_gauss(cols_idx, c, s)
+                if split.size:
+                    d = double[split, None] / 2
+                    g[split] = 0.5 * (_pixel_gauss(cols_idx[split], c[split] - d, s[split])
+                                      + _pixel_gauss(cols_idx[split], c[split] + d, s[split]))
+                if ghost.size:
+                    g[ghost] += pseudo_gain[ghost, None] * _pixel_gauss(
+                        cols_idx[ghost], c[ghost] + pseudo[ghost, None], s[ghost])
+                prof += np.where(sub_ok[:, j:j + 1], g, 0.0)
+            prof /= _SUBROWS.size
+            prof *= amp[:, None]
+            inside = (cols_idx >= 0) & (cols_idx < cols)
+            rr = np.broadcast_to(np.arange(rows)[:, None], cols_idx.shape)
+            np.add.at(img, (rr[inside], cols_idx[inside].astype(int)), prof[inside])
+            # Rows whose centre jumps by more than a laser width across the row.
+            jump = np.zeros(rows, bool)
+            du = np.abs(np.diff(np.where(sub_ok, sub_u, np.nan), axis=1))
+            jump |= np.nanmax(np.where(np.isfinite(du), du, 0), axis=1) > 1.0
+            dcen = np.abs(np.diff(centre))
+            big = np.zeros(rows, bool)
+            big[1:] |= dcen > 3.0
+            big[:-1] |= dcen > 3.0
+            cases[jump | big] |= CASE_JUMP
+            partial = sub_ok.any(axis=1) & ~sub_ok.all(axis=1)
+            hole_rows = _hole_rows(sub_ok)
+            cases[hole_rows | partial] |= CASE_HOLE
+            images[camera] = self._expose(img, rng)
+            truth[f"centre_{camera}"] = centre.astype(np.float32)
+            truth[f"cases_{camera}"] = cases
+            if camera == "left":
+                pts = np.stack([np.interp(np.arange(rows), vs_s, np.where(ok_s, curve[order, i], 0.0))
+                                for i in range(3)], axis=-1)
+                truth["points_left"] = np.where(np.isfinite(centre)[:, None], pts,
+                                                np.nan).astype(np.float32)
+        return images, truth
+
+    def _expose(self, img: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        a = self.ambient
+        img = img.astype(np.float32)
+        noise = rng.standard_normal(img.shape, dtype=np.float32)
+        noise *= np.sqrt(np.float32(a.read_noise ** 2) + np.float32(a.shot_gain) * np.maximum(img, 0))
+        out = img + noise
+        if self.rig.bit_depth == 16:
+            return np.clip(np.rint(out * 256.0), 0, 65535).astype(np.uint16)
+        return np.clip(np.rint(out), 0, 255).astype(np.uint8)
+
+
+def _pixel_gauss(cols: np.ndarray, centre: np.ndarray, sigma: np.ndarray) -> np.ndarray:
+    """A unit-peak Gaussian line integrated over each pixel's width."""
+    return (ndtr((cols + 0.5 - centre) / sigma) - ndtr((cols - 0.5 - centre) / sigma)) \
+        * (sigma * np.sqrt(2 * np.pi))
+
+
+def _hole_rows(sub_ok: np.ndarray) -> np.ndarray:
+    """Rows with no line that lie between lit rows (a hole, not off the drum)."""
+    lit = sub_ok.any(axis=1)
+    if not lit.any():
+        return np.zeros_like(lit)
+    first, last = np.argmax(lit), len(lit) - 1 - np.argmax(lit[::-1])
+    out = ~lit
+    out[:first] = False
+    out[last + 1:] = False
+    return out
+
+
+def make_renderer(rig: RigSpec, drum: DrumSpec, ambient: Ambient, seed: int) -> Renderer:
+    """Prepare a scan's renderer: calibration, sensor windows around the
+    nominal laser line, static texture and highlights, vibration."""
+    calib = rig_calibration(rig)
+    w, h = rig.image_size
+    rows = h
+    cols = rig.window_width_px or w
+    rng = np.random.default_rng([seed, 3])
+    vib = rng.standard_normal((rig.frames, 3)) * np.asarray(ambient.vibration_mm)
+    ren = Renderer(rig, drum, ambient, calib, seed, {"left": (0, 0), "right": (0, 0)},
+                   (rows, cols), vib)
+    nominal = np.array([[drum.radius_mm, 0.0, drum.height_mm / 2]])
+    windows, line_col = {}, {}
+    for camera in ("left", "right"):
+        u = ren.project_world(camera, nominal)[0, 0]
+        x0 = int(np.clip(round(u - cols / 2), 0, w - cols))
+        windows[camera] = (x0, 0)
+        line_col[camera] = u - x0
+    ren.windows = windows
+    scale = rig.focal_px / THESIS_FOCAL_PX
+    for camera in ("left", "right"):
+        tex = np.random.default_rng([seed, 5, camera == "left"]).standard_normal(cols)
+        kernel = np.exp(-0.5 * (np.arange(-15, 16) / 5.0) ** 2)
+        tex = np.convolve(tex, kernel / kernel.sum() * 3, mode="same")
+        ren._texture[camera] = np.broadcast_to(tex[None, :], (rows, cols))
+        static = np.zeros((rows, cols))
+        frac = np.arange(rows) / rows
+        c = np.arange(cols)
+        for hl in ambient.highlights:
+            if hl.camera != camera:
+                continue
+            band = ((frac >= hl.rows[0]) & (frac < hl.rows[1])).astype(float)
+            band = np.convolve(band, np.ones(5) / 5, mode="same")
+            centre = line_col[camera] + hl.offset_px * scale
+            prof = hl.peak * np.exp(-0.5 * ((c - centre) / max(hl.sigma_px * scale, 0.7)) ** 2)
+            static += band[:, None] * prof[None, :]
+        ren._static[camera] = static
+    return ren
