@@ -1,0 +1,22 @@
+"""``stereolaser ingest``: image folders -> Zarr scan archive.
+
+Route: folders -> readers -> frames read, checksummed and written in parallel
+-> each scan renamed into the archive when whole (``storage.archive.ingest``).
+"""
+from __future__ import annotations
+
+import os
+
+from storage.archive import IngestSummary, ingest
+from storage.scans import DEFAULT_THREADS, Progress
+
+
+def run_ingest(scan_dirs: list[str | os.PathLike], archive: str | os.PathLike,
+               workers: int = 2, progress: Progress | None = None,
+               threads: int = DEFAULT_THREADS) -> IngestSummary:
+    """Ingest ``scan_dirs`` into ``archive``; see ``storage.archive.ingest``.
+
+    Returns the summary (``written``, ``skipped``, ``failed``, ``messages``);
+    raises ``storage.errors.ScanError`` only when ``archive`` cannot be used.
+    """
+    return ingest(scan_dirs, archive, workers=workers, progress=progress, threads=threads)

@@ -1,0 +1,1 @@
+"""Laser-line detectors: one centre per image row, with quality flags."""

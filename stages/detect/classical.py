@@ -1,0 +1,307 @@
+"""The thesis's laser detector for ambient light (chapter 4), per image row.
+
+Per row: Gaussian smoothing, local maxima, the one nearest the brightest pixel
+to start, then row-to-row tracking in a +-``window_px`` window with the six
+special cases:
+
+1. a highlight beside the line: tracking keeps the line, the window never
+   reaches the highlight;
+2. a highlight merged with the line: only a broad or saturated peak where the
+   line should be -> the row is HELD (not trusted) and left to the
+   cross-camera repair;
+3. holes: no peak above ``min_peak_grey`` -> HOLE;
+4. a height jump outside the window: nothing in the window -> the search is
+   widened to +-``widen_px`` and the nearest laser-like peak taken (WIDENED);
+5. a sharp laser peak beside a broad brighter highlight: only laser-like
+   (narrow) peaks are candidates, the nearest to the previous row wins;
+6. a diffused line with two close peaks: peaks closer than
+   ``double_merge_px`` are fitted as one (their average); farther, nearest.
+
+"Laser-like" means a smoothed FWHM within ``width_tolerance`` of the line's
+running width, learnt from the longest steady run of rows. The centre is a
+least-squares Gaussian fit on the raw pixels (``stages.detect.subpixel``).
+Grey levels are in 8-bit units whatever the bit depth.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import cv2
+import numpy as np
+from numba import njit
+
+from stages.detect import flags as F
+from stages.detect.subpixel import centroid, fit_gaussian, plateau_centre
+
+
+@dataclass(frozen=True)
+class ClassicalParams:
+    """Parameters of the classical detector (px, grey levels in 8-bit units)."""
+
+    smooth_sigma_px: float = 1.2
+    window_px: int = 10
+    widen_px: int = 40
+    min_peak_grey: float = 12.0
+    low_contrast_grey: float = 30.0
+    double_merge_px: float = 5.0
+    width_tolerance: float = 1.6
+    diffuse_ratio: float = 1.25
+    saturation_grey: float = 250.0
+    fit_half_px: int = 4
+    fit_iterations: int = 8
+    background_px: int = 10
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class LineDetection:
+    """One camera's line: per image row (px, stored-image columns)."""
+
+    centre: np.ndarray   # float64 (rows,), NaN where none
+    peak: np.ndarray     # fitted amplitude (grey above background)
+    width: np.ndarray    # fitted Gaussian sigma (px)
+    flags: np.ndarray    # uint16 (rows,), stages.detect.flags
+
+
+def to_grey8(image: np.ndarray) -> np.ndarray:
+    """An image as float32 in 8-bit grey units (a 16-bit frame is scaled)."""
+    scale = 255.0 / 65535.0 if image.dtype == np.uint16 else 1.0
+    return image.astype(np.float32) * np.float32(scale)
+
+
+def smooth_rows(grey: np.ndarray, sigma_px: float) -> np.ndarray:
+    """Gaussian smoothing along each row only (px)."""
+    k = 2 * int(np.ceil(3 * sigma_px)) + 1
+    return cv2.GaussianBlur(grey, (k, 1), sigmaX=sigma_px, sigmaY=0,
+                            borderType=cv2.BORDER_REPLICATE)
+
+
+@njit(cache=True)
+def _local_bg(s, i, inner, outer):
+    n = s.shape[0]
+    m = 1e30
+    for j in range(i - outer, i - inner + 1):
+        if 0 <= j < n and s[j] < m:
+            m = s[j]
+    for j in range(i + inner, i + outer + 1):
+        if 0 <= j < n and s[j] < m:
+            m = s[j]
+    if m == 1e30:
+        m = s[i]
+    return m
+
+
+@njit(cache=True)
+def _half_width(s, i, step, outer):
+    """Distance (px) from the peak at i to its half height on one side,
+    against that side's own minimum (a peak on a highlight's flank keeps its
+    true width on the far side)."""
+    n = s.shape[0]
+    lo = s[i]
+    for k in range(1, outer + 1):
+        j = i + step * k
+        if j < 0 or j >= n:
+            break
+        if s[j] < lo:
+            lo = s[j]
+    half = lo + 0.5 * (s[i] - lo)
+    j = i
+    while 0 < j < n - 1 and s[j] > half and abs(j - i) < outer:
+        j += step
+    if s[j] > half:
+        return float(outer)
+    prev = j - step
+    return abs(j - i) - (half - s[j]) / (s[prev] - s[j] + 1e-9)
+
+
+@njit(cache=True)
+def _fwhm(s, i, outer):
+    """Width of a smoothed peak: twice its narrower half-width (px)."""
+    return 2.0 * min(_half_width(s, i, -1, outer), _half_width(s, i, 1, outer))
+
+
+@njit(cache=True)
+def _peaks(s, lo, hi, min_peak, bg_inner, bg_outer, out_pos, out_con, out_wid):
+    """Local maxima of s in [lo, hi] with contrast >= min_peak."""
+    n = s.shape[0]
+    if lo < 1:
+        lo = 1
+    if hi > n - 2:
+        hi = n - 2
+    count = 0
+    for i in range(lo, hi + 1):
+        if s[i] >= s[i - 1] and s[i] > s[i + 1]:
+            bg = _local_bg(s, i, bg_inner, bg_outer)
+            con = s[i] - bg
+            if con >= min_peak and count < out_pos.shape[0]:
+                out_pos[count] = i
+                out_con[count] = con
+                out_wid[count] = _fwhm(s, i, bg_outer)
+                count += 1
+    return count
+
+
+@njit(cache=True)
+def _best_in_row(s, min_peak, bg_inner, bg_outer, pos, con, wid):
+    """Acquisition: the local maximum nearest the brightest pixel."""
+    n = s.shape[0]
+    cnt = _peaks(s, 1, n - 2, min_peak, bg_inner, bg_outer, pos, con, wid)
+    if cnt == 0:
+        return -1, 0.0
+    bright = 0
+    for i in range(n):
+        if s[i] > s[bright]:
+            bright = i
+    best = 0
+    for k in range(1, cnt):
+        if abs(pos[k] - bright) < abs(pos[best] - bright):
+            best = k
+    return pos[best], wid[best]
+
+
+@njit(cache=True)
+def _track(raw, s, window, widen, min_peak, low_con, merge, tol, diffuse, sat, half, iters, bgw,
+           centre, peak, width, flg):
+    rows, cols = raw.shape
+    pos = np.zeros(64, np.int64)
+    con = np.zeros(64)
+    wid = np.zeros(64)
+    bg_inner = half
+    bg_outer = half + bgw
+    # 1. Acquisition per row, then the longest steady run seeds the track.
+    first = np.full(rows, -1, np.int64)
+    fw = np.zeros(rows)
+    for r in range(rows):
+        first[r], fw[r] = _best_in_row(s[r], min_peak, bg_inner, bg_outer, pos, con, wid)
+    best_len, best_end, run = 0, -1, 0
+    for r in range(rows):
+        if first[r] >= 0 and r > 0 and first[r - 1] >= 0 and abs(first[r] - first[r - 1]) <= 2:
+            run += 1
+        elif first[r] >= 0:
+            run = 1
+        else:
+            run = 0
+        if run > best_len:
+            best_len, best_end = run, r
+    if best_len < 3:
+        for r in range(rows):
+            flg[r] = 1  # HOLE
+            centre[r] = np.nan
+        return
+    seed = best_end - best_len // 2
+    # The line's own width from the steady run (median of smoothed FWHM).
+    ws = np.sort(fw[best_end - best_len + 1: best_end + 1])
+    line_w = ws[ws.shape[0] // 2]
+    for direction in (1, -1):
+        prev = float(first[seed])
+        r = seed if direction == 1 else seed - 1
+        while 0 <= r < rows:
+            row_s = s[r]
+            row_r = raw[r]
+            f = 0
+            lo = int(prev) - window
+            hi = int(prev) + window + 1
+            cnt = _peaks(row_s, lo, hi, min_peak, bg_inner, bg_outer, pos, con, wid)
+            # Laser-like candidates: narrow enough for the line.
+            best = -1
+            broad = False
+            for k in range(cnt):
+                if wid[k] <= tol * line_w and wid[k] >= line_w / tol:
+                    if best < 0 or abs(pos[k] - prev) < abs(pos[best] - prev):
+                        best = k
+                elif abs(pos[k] - prev) <= window:
+                    broad = True
+            if best < 0 and not broad:
+                # Case 4 or 3: widen the search; a hole stays empty.
+                cnt = _peaks(row_s, int(prev) - widen, int(prev) + widen + 1, min_peak,
+                             bg_inner, bg_outer, pos, con, wid)
+                for k in range(cnt):
+                    if wid[k] <= tol * line_w and wid[k] >= line_w / tol:
+                        if best < 0 or abs(pos[k] - prev) < abs(pos[best] - prev):
+                            best = k
+                if best >= 0:
+                    f |= 4  # WIDENED
+            if best < 0:
+                centre[r] = np.nan
+                flg[r] = 32 if broad else 1  # HELD (merged highlight) or HOLE
+                r += direction
+                continue
+            c0 = float(pos[best])
+            fit_half = half
+            if wid[best] > diffuse * line_w:
+                # Case 6 with the two peaks merged by smoothing: a flat top.
+                f |= 64  # DOUBLE
+                fit_half = half + 1
+            # Case 6: a second narrow peak close by -> fit both as one line.
+            for k in range(cnt):
+                if k != best and abs(pos[k] - pos[best]) <= merge and \
+                        wid[k] <= tol * line_w * 1.5:
+                    c0 = 0.5 * (pos[k] + pos[best])
+                    fit_half = half + int(abs(pos[k] - pos[best]) // 2 + 1)
+                    f |= 64  # DOUBLE
+                    break
+            s0 = max(line_w / 2.3548, 0.5)
+            top = 0.0
+            for i in range(max(int(c0) - 1, 0), min(int(c0) + 2, cols)):
+                top = max(top, row_r[i])
+            if top >= sat:
+                c = plateau_centre(row_r, c0, fit_half, sat)
+                a = top
+                sg = line_w / 2.3548
+                f |= 256  # SATURATED
+            elif f & 64:
+                c = np.nan  # a double peak: its centroid is the average
+            else:
+                c, a, sg, b = fit_gaussian(row_r, c0, fit_half, s0, sat, iters)
+            if not np.isfinite(c):
+                bg = _local_bg(row_s, int(c0), bg_inner, bg_outer)
+                c = centroid(row_r, c0, fit_half, bg)
+                a = row_s[int(c0)] - bg
+                sg = line_w / 2.3548
+            if not np.isfinite(c):
+                centre[r] = np.nan
+                flg[r] = 1
+                r += direction
+                continue
+            if con[best] < low_con:
+                f |= 8  # LOW_CONTRAST
+            centre[r] = c
+            peak[r] = a
+            width[r] = sg
+            flg[r] = f
+            prev = c
+            r += direction
+
+
+def detect_line(image: np.ndarray, params: ClassicalParams = ClassicalParams()) -> LineDetection:
+    """Detect the laser centre in every row of one camera's image.
+
+    Parameters
+    ----------
+    image:
+        (rows, cols) uint8 or uint16 frame, as stored (raw, not rectified).
+    params:
+        Detector parameters.
+
+    Returns
+    -------
+    LineDetection
+        Centres in px (stored-image columns), NaN where there is no line.
+    """
+    if image.ndim != 2:
+        raise ValueError(f"expected a single-channel image, got shape {image.shape}")
+    grey = to_grey8(image)
+    smooth = smooth_rows(grey, params.smooth_sigma_px)
+    rows = image.shape[0]
+    centre = np.full(rows, np.nan)
+    peak = np.zeros(rows)
+    width = np.zeros(rows)
+    flg = np.zeros(rows, np.uint16)
+    _track(grey, smooth, params.window_px, params.widen_px, params.min_peak_grey,
+           params.low_contrast_grey, params.double_merge_px, params.width_tolerance,
+           params.diffuse_ratio,
+           params.saturation_grey, params.fit_half_px, params.fit_iterations,
+           params.background_px, centre, peak, width, flg)
+    return LineDetection(centre, peak, width, flg)

@@ -1,0 +1,175 @@
+"""Subpixel centre of a laser profile: a least-squares Gaussian on raw pixels.
+
+A Gauss-Newton fit of ``b + g (x - c0) + A exp(-(x - c)^2 / (2 s^2))`` on the
+unsmoothed
+pixels near a peak (the slope ``g`` absorbs a background gradient, which
+would otherwise pull the centre) reaches the noise limit of the centre (the Cramer-Rao bound
+for white noise is ``sigma_n / A * sqrt(2 s / sqrt(pi))`` px), where a wide
+centroid is several times noisier and a 3-point log-parabola is biased by the
+pixel phase. Saturated pixels carry no shape and are left out of the fit.
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True)
+def _solve(m, v):
+    # Gaussian elimination with partial pivoting on a small system.
+    a = m.copy()
+    b = v.copy()
+    n = v.shape[0]
+    for i in range(n):
+        p = i
+        for r in range(i + 1, n):
+            if abs(a[r, i]) > abs(a[p, i]):
+                p = r
+        if abs(a[p, i]) < 1e-12:
+            return b * np.nan
+        if p != i:
+            for c in range(n):
+                t = a[i, c]
+                a[i, c] = a[p, c]
+                a[p, c] = t
+            t = b[i]
+            b[i] = b[p]
+            b[p] = t
+        for r in range(i + 1, n):
+            f = a[r, i] / a[i, i]
+            for c in range(i, n):
+                a[r, c] -= f * a[i, c]
+            b[r] -= f * b[i]
+    x = np.zeros(n)
+    for i in range(n - 1, -1, -1):
+        s = b[i]
+        for c in range(i + 1, n):
+            s -= a[i, c] * x[c]
+        x[i] = s / a[i, i]
+    return x
+
+
+@njit(cache=True)
+def fit_gaussian(row, c0, half, s0, saturation, iterations):
+    """Fit a Gaussian to ``row`` around ``c0`` (px).
+
+    Returns ``(centre, amplitude, sigma, background)``; the centre is NaN when
+    the fit fails (then callers fall back to :func:`centroid`).
+    """
+    n = row.shape[0]
+    lo = int(np.floor(c0)) - half
+    hi = int(np.floor(c0)) + half + 1
+    if lo < 0:
+        lo = 0
+    if hi > n - 1:
+        hi = n - 1
+    if hi - lo < 4:
+        return np.nan, 0.0, 0.0, 0.0
+    b = min(row[lo], row[hi])
+    a = -1.0
+    for i in range(lo, hi + 1):
+        if row[i] - b > a:
+            a = row[i] - b
+    c = c0
+    s = s0
+    g = 0.0
+    p = np.zeros(5)
+    jtj = np.zeros((5, 5))
+    jtr = np.zeros(5)
+    for _ in range(iterations):
+        jtj[:, :] = 0.0
+        jtr[:] = 0.0
+        used = 0
+        for i in range(lo, hi + 1):
+            y = row[i]
+            if y >= saturation:
+                continue
+            dx = i - c
+            e = np.exp(-0.5 * dx * dx / (s * s))
+            f = b + g * (i - c0) + a * e
+            p[0] = e
+            p[1] = a * e * dx / (s * s)
+            p[2] = a * e * dx * dx / (s * s * s)
+            p[3] = 1.0
+            p[4] = i - c0
+            r = y - f
+            for u in range(5):
+                jtr[u] += p[u] * r
+                for w in range(5):
+                    jtj[u, w] += p[u] * p[w]
+            used += 1
+        if used < 6:
+            return np.nan, 0.0, 0.0, 0.0
+        for u in range(5):
+            jtj[u, u] *= 1.0 + 1e-6
+        step = _solve(jtj, jtr)
+        if not np.isfinite(step[0]):
+            return np.nan, 0.0, 0.0, 0.0
+        a += step[0]
+        c += step[1]
+        s += step[2]
+        b += step[3]
+        g += step[4]
+        if s < 0.3 or s > half or a <= 0 or abs(c - c0) > half:
+            return np.nan, 0.0, 0.0, 0.0
+        if abs(step[1]) < 1e-4:
+            break
+    return c, a, s, b
+
+
+@njit(cache=True)
+def centroid(row, c0, half, background):
+    """Background-subtracted grey centroid in a window of ``2 half + 1`` px
+    that is re-centred on its own estimate, with fractional end weights so
+    that the window stays symmetric about it (no pull toward the start)."""
+    n = row.shape[0]
+    c = c0
+    for _ in range(4):
+        lo_edge = c - half - 0.5
+        hi_edge = c + half + 0.5
+        lo = max(int(np.floor(lo_edge + 0.5)), 0)
+        hi = min(int(np.floor(hi_edge + 0.5)), n - 1)
+        sw = 0.0
+        sx = 0.0
+        for i in range(lo, hi + 1):
+            w = row[i] - background
+            if w <= 0:
+                continue
+            # Weight by the part of pixel [i-0.5, i+0.5] inside the window.
+            cover = min(i + 0.5, hi_edge) - max(i - 0.5, lo_edge)
+            if cover <= 0:
+                continue
+            if cover > 1.0:
+                cover = 1.0
+            sw += w * cover
+            sx += w * cover * i
+        if sw <= 0:
+            return np.nan
+        new = sx / sw
+        if abs(new - c) < 1e-4:
+            return new
+        c = new
+    return c
+
+
+@njit(cache=True)
+def plateau_centre(row, c0, half, saturation):
+    """Centre of a clipped peak: the midpoint of its saturated run, each end
+    refined to where the profile crosses the saturation level (px)."""
+    n = row.shape[0]
+    i = int(np.rint(c0))
+    if i < 0 or i >= n or row[i] < saturation:
+        return np.nan
+    lo = i
+    while lo > 0 and row[lo - 1] >= saturation and i - lo < half * 4:
+        lo -= 1
+    hi = i
+    while hi < n - 1 and row[hi + 1] >= saturation and hi - i < half * 4:
+        hi += 1
+    left = float(lo)
+    if lo > 0:
+        left = lo - 1 + (saturation - row[lo - 1]) / (row[lo] - row[lo - 1] + 1e-9)
+    right = float(hi)
+    if hi < n - 1:
+        right = hi + 1 - (saturation - row[hi + 1]) / (row[hi] - row[hi + 1] + 1e-9)
+    return 0.5 * (left + right)

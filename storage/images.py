@@ -1,0 +1,198 @@
+"""Single-channel frame images on disk: PNG (8/16-bit) and TIFF.
+
+Pixels are decoded by OpenCV (TIFF headers are read with tifffile, which needs
+no codec for that). A PNG's chunk structure (every CRC, ``IEND`` present) is verified before it is
+decoded, because a decoder may silently return a truncated file's pixels.
+"""
+from __future__ import annotations
+
+import os
+import struct
+import tempfile
+import zlib
+
+import cv2
+import numpy as np
+import tifffile
+
+from storage.errors import ImageError
+
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+TIFF_SIGNATURES = (b"II*\x00", b"MM\x00*", b"II+\x00", b"MM\x00+")
+#: Sample types a frame may hold.
+FRAME_DTYPES = (np.dtype(np.uint8), np.dtype(np.uint16))
+#: Samples per pixel of each PNG colour type (a palette decodes to colour).
+_PNG_CHANNELS = {0: 1, 2: 3, 3: 3, 4: 2, 6: 4}
+_IHDR_END = 33  # signature (8) + length (4) + type (4) + IHDR data (13) + CRC (4)
+
+
+def _kind(head: bytes, path: str) -> str:
+    if not head:
+        raise ImageError(path, "empty file (0 bytes)")
+    if head.startswith(PNG_SIGNATURE):
+        return "png"
+    if head[:4] in TIFF_SIGNATURES:
+        return "tiff"
+    raise ImageError(path, f"not a PNG or TIFF file (starts with {head[:8]!r})")
+
+
+def _png_ihdr(data: bytes, path: str) -> tuple[int, int, int, int]:
+    """(width, height, bit depth, channels) from a PNG's IHDR chunk."""
+    if len(data) < _IHDR_END or data[12:16] != b"IHDR":
+        raise ImageError(path, "truncated or corrupt PNG (no IHDR chunk)")
+    if zlib.crc32(data[12:29]) != struct.unpack(">I", data[29:33])[0]:
+        raise ImageError(path, "corrupt PNG: CRC mismatch in IHDR chunk")
+    width, height, depth, colour = struct.unpack(">IIBB", data[16:26])
+    if colour not in _PNG_CHANNELS:
+        raise ImageError(path, f"corrupt PNG: unknown colour type {colour}")
+    return width, height, depth, _PNG_CHANNELS[colour]
+
+
+def _verify_png(data: bytes, path: str) -> None:
+    """Walk every chunk, checking its CRC, up to ``IEND``."""
+    view = memoryview(data)
+    pos = len(PNG_SIGNATURE)
+    while True:
+        if pos + 8 > len(data):
+            raise ImageError(path, "truncated PNG (no IEND chunk)")
+        length, ctype = struct.unpack(">I4s", view[pos:pos + 8])
+        end = pos + 12 + length
+        name = ctype.decode("latin-1")
+        if end > len(data):
+            raise ImageError(path, f"truncated PNG ({name} chunk at byte {pos} cut short, "
+                                   "no IEND chunk)")
+        if zlib.crc32(view[pos + 4:end - 4]) != struct.unpack(">I", view[end - 4:end])[0]:
+            raise ImageError(path, f"corrupt PNG: CRC mismatch in {name} chunk at byte {pos}")
+        if ctype == b"IEND":
+            return
+        pos = end
+
+
+def _check_header(width: int, height: int, depth: int, channels: int, path: str) -> None:
+    if width == 0 or height == 0:
+        raise ImageError(path, f"empty image ({width}x{height} px)")
+    if channels != 1:
+        raise ImageError(path, f"colour image ({channels} channels); expected single-channel "
+                               "grayscale")
+    if depth not in (8, 16):
+        raise ImageError(path, f"bit depth {depth}; expected 8 or 16")
+
+
+def _check_array(image: np.ndarray, path: str) -> np.ndarray:
+    if image.ndim == 3 and image.shape[2] == 1:
+        image = image[:, :, 0]
+    if image.ndim != 2:
+        raise ImageError(path, f"expected one single-channel image, got shape {image.shape}"
+                               + (" (colour image)" if image.ndim == 3 else ""))
+    if image.size == 0:
+        raise ImageError(path, f"empty image (shape {image.shape})")
+    if image.dtype not in FRAME_DTYPES:
+        raise ImageError(path, f"sample type {image.dtype}; expected 8- or 16-bit unsigned")
+    return image
+
+
+def image_header(path: str | os.PathLike) -> tuple[int, int, int, int]:
+    """Read only an image's header.
+
+    Parameters
+    ----------
+    path:
+        A PNG or TIFF file.
+
+    Returns
+    -------
+    (width, height, bit_depth, channels)
+        Width and height in px, bits per sample, samples per pixel.
+
+    Raises
+    ------
+    ImageError
+        The file is missing, empty, or not a readable PNG/TIFF header.
+    """
+    path = os.fspath(path)
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(_IHDR_END)
+    except OSError as exc:
+        raise ImageError(path, f"cannot read: {exc.strerror or exc}") from exc
+    if _kind(head, path) == "png":
+        return _png_ihdr(head, path)
+    try:
+        with tifffile.TiffFile(path) as tif:
+            page = tif.pages[0]
+            return (int(page.imagewidth), int(page.imagelength), int(page.bitspersample),
+                    int(page.samplesperpixel))
+    except Exception as exc:  # tifffile raises many types for a bad file
+        raise ImageError(path, f"unreadable TIFF header: {exc}") from exc
+
+
+def read_image(path: str | os.PathLike) -> np.ndarray:
+    """Read a single-channel 8- or 16-bit PNG or TIFF.
+
+    Parameters
+    ----------
+    path:
+        The image file; its format is told by its first bytes, not its name.
+
+    Returns
+    -------
+    numpy.ndarray
+        2D ``uint8`` or ``uint16`` array (rows, cols), in px.
+
+    Raises
+    ------
+    ImageError
+        Missing, unreadable, truncated or corrupt, colour, empty, or of another
+        sample type.
+    """
+    path = os.fspath(path)
+    try:
+        with open(path, "rb") as fh:
+            data = fh.read()
+    except OSError as exc:
+        raise ImageError(path, f"cannot read: {exc.strerror or exc}") from exc
+    kind = _kind(data[:8], path)
+    if kind == "tiff":
+        width, height, depth, channels = image_header(path)
+        _check_header(width, height, depth, channels, path)
+    else:
+        width, height, depth, channels = _png_ihdr(data, path)
+        _check_header(width, height, depth, channels, path)
+        _verify_png(data, path)
+    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    if image is None:
+        raise ImageError(path, f"corrupt or truncated {kind.upper()}: pixel data cannot be decoded")
+    image = _check_array(image, path)
+    if image.shape != (height, width):
+        raise ImageError(path, f"decoded {image.shape[1]}x{image.shape[0]} px, header says "
+                               f"{width}x{height}")
+    return image
+
+
+def write_image(path: str | os.PathLike, array: np.ndarray) -> None:
+    """Write a frame atomically (a temporary file beside it, then a rename).
+
+    Parameters
+    ----------
+    path:
+        Destination; ``.tif``/``.tiff`` writes a (LZW) TIFF, anything else a PNG.
+    array:
+        2D ``uint8`` or ``uint16`` array (rows, cols).
+    """
+    path = os.fspath(path)
+    image = _check_array(np.asarray(array), path)
+    suffix = ".tif" if path.lower().endswith((".tif", ".tiff")) else ".png"
+    ok, encoded = cv2.imencode(suffix, image)
+    if not ok:
+        raise ImageError(path, f"{suffix} encoding failed")
+    folder, name = os.path.split(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{name}.", suffix=".tmp", dir=folder or ".")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(encoded.tobytes())
+        os.chmod(tmp, 0o644)  # mkstemp makes it private; a frame is not
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
