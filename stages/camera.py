@@ -24,3 +24,35 @@ def project(points_cam: np.ndarray, K: np.ndarray, dist: np.ndarray) -> np.ndarr
     u = K[0, 0] * xd + K[0, 1] * yd + K[0, 2]
     v = K[1, 1] * yd + K[1, 2]
     return np.stack([u, v], axis=-1)
+
+
+def _distort_normalised(x: np.ndarray, y: np.ndarray, d: np.ndarray):
+    k1, k2, p1, p2, k3, k4, k5, k6 = d
+    r2 = x * x + y * y
+    radial = (1 + r2 * (k1 + r2 * (k2 + r2 * k3))) / (1 + r2 * (k4 + r2 * (k5 + r2 * k6)))
+    return (x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x),
+            y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y)
+
+
+def undistort_normalised(uv: np.ndarray, K: np.ndarray, dist: np.ndarray,
+                         iterations: int = 8) -> np.ndarray:
+    """Invert the distortion: distorted pixels (n, 2) -> ideal normalised
+    coordinates (n, 2), by Newton steps on the forward model (a numerical
+    Jacobian), accurate to far below 1e-6 px for lens-like distortion."""
+    d = np.zeros(8)
+    d[: len(dist)] = dist
+    yd = (uv[:, 1] - K[1, 2]) / K[1, 1]
+    xd = (uv[:, 0] - K[0, 2] - K[0, 1] * yd) / K[0, 0]
+    x, y = xd.copy(), yd.copy()
+    h = 1e-7
+    for _ in range(iterations):
+        fx, fy = _distort_normalised(x, y, d)
+        ex, ey = fx - xd, fy - yd
+        ax, ay = _distort_normalised(x + h, y, d)
+        bx, by = _distort_normalised(x, y + h, d)
+        j11, j21 = (ax - fx) / h, (ay - fy) / h
+        j12, j22 = (bx - fx) / h, (by - fy) / h
+        det = j11 * j22 - j12 * j21
+        x = x - (j22 * ex - j12 * ey) / det
+        y = y - (-j21 * ex + j11 * ey) / det
+    return np.stack([x, y], axis=-1)

@@ -1,0 +1,126 @@
+"""A part's frames as a Dask graph: one task per frame.
+
+Each task reads its own frame from the scan (no pixels in the graph), runs
+``stages.profile.frame_profile`` and writes its own chunk of the part's
+profile store. After the frames, the vibration correction (a part-level
+stage on the per-frame references) moves each frame's points back, in blocks
+of frames that again own their chunks; then the store is committed.
+"""
+from __future__ import annotations
+
+import hashlib
+import importlib.metadata
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import dask
+import numpy as np
+
+from schemas.scan import ScanManifest
+from stages.detect.registry import DetectorSpec, canonical_json
+from stages.geometry import turntable_frame
+from stages.profile import ProfileParams, frame_profile
+from stages.rectify import Rectification, stereo_rectification
+from stages.vibration import estimate_shifts
+from storage.profiles import ProfileWriter
+from storage.scans import frame_checksum
+
+from flows.schedulers import compute, scheduler_context
+
+#: Frames per wave: bounds the graph and moves the progress bar.
+WAVE = 256
+CORRECTION_BLOCK = 64
+
+
+def code_version() -> str:
+    try:
+        return importlib.metadata.version("stereolaser")
+    except importlib.metadata.PackageNotFoundError:
+        return "0+unknown"
+
+
+@dataclass(frozen=True)
+class FrameSetup:
+    """What every frame task of a part shares (small; no pixels)."""
+
+    rect: Rectification
+    world: tuple[np.ndarray, np.ndarray]
+    detector: DetectorSpec
+    params: ProfileParams
+
+
+def frame_setup(manifest: ScanManifest, detector: DetectorSpec,
+                params: ProfileParams = ProfileParams()) -> FrameSetup:
+    rect = stereo_rectification(manifest.calibration, manifest.window)
+    return FrameSetup(rect, turntable_frame(manifest.calibration), detector, params)
+
+
+def _frame_task(reader, writer: ProfileWriter, setup: FrameSetup, k: int) -> int:
+    left = reader.read("left", k)
+    right = reader.read("right", k)
+    prof = frame_profile(left, right, setup.rect, setup.world, setup.detector.build(),
+                         setup.params)
+    writer.write_frame(k, {
+        "xyz": prof.xyz, "flags": prof.flags, "u_left": prof.u_left, "u_right": prof.u_right,
+        "plane": prof.plane, "reference": prof.reference,
+        "checksum": np.array([frame_checksum(left), frame_checksum(right)], np.uint32),
+    })
+    return 1
+
+
+def _correct_block(writer: ProfileWriter, start: int, shifts: np.ndarray) -> int:
+    sel = slice(start, start + shifts.shape[0])
+    xyz = writer.read("xyz", sel)
+    writer.write("xyz", sel, (xyz - shifts[:, None, :]).astype(np.float32))
+    return shifts.shape[0]
+
+
+def process_part(reader, results: str | Path, detector: DetectorSpec,
+                 scheduler: str = "threads", params: ProfileParams = ProfileParams(),
+                 progress: Callable[[int], None] | None = None) -> Path:
+    """Profiles of one scan into ``RESULTS/profiles/<detector>/<lot>/<part>.zarr``.
+
+    Raises whatever a frame raised (a ``FrameError`` names the file); the
+    staged store is removed and nothing is left under the final name.
+    """
+    manifest = reader.manifest
+    setup = frame_setup(manifest, detector, params)
+    frames = reader.frames
+    writer = ProfileWriter(results, detector.key, manifest.lot_id, manifest.part_id,
+                           manifest.frames, setup.rect.rows)
+    writer.open({
+        "part_id": manifest.part_id, "lot_id": manifest.lot_id, "product": manifest.product,
+        "detector": detector.key,
+        "detector_params": detector.params.to_dict(),
+        "profile_params": params.to_dict(),
+        "code_version": code_version(),
+        "source": reader.source,
+        "manifest_sha256": hashlib.sha256(
+            canonical_json(manifest.to_dict()).encode()).hexdigest(),
+        "angles_rad": [manifest.angle_rad(k) for k in range(manifest.frames)],
+    })
+    try:
+        with scheduler_context(scheduler) as kw:
+            r, w, s = dask.delayed(reader), dask.delayed(writer), dask.delayed(setup)
+            for start in range(0, len(frames), WAVE):
+                wave = [dask.delayed(_frame_task)(r, w, s, k)
+                        for k in frames[start:start + WAVE]]
+                done = compute(wave, **kw)
+                if progress:
+                    progress(int(sum(done)))
+            refs = writer.read("reference")
+            full_turn = manifest.frames == manifest.encoder.pulses_per_rev
+            shifts = estimate_shifts(refs, circular=full_turn)
+            blocks = [dask.delayed(_correct_block)(w, b, shifts[b:b + CORRECTION_BLOCK])
+                      for b in range(0, manifest.frames, CORRECTION_BLOCK)]
+            compute(blocks, **kw)
+        writer.add_array("vibration_mm", shifts.astype(np.float64))
+        checks = writer.read("checksum")
+        return writer.commit({
+            "inputs_sha256": hashlib.sha256(checks.tobytes()).hexdigest(),
+            "valid_fraction": float(np.isfinite(writer.read("xyz")[..., 0]).any(axis=1).mean()),
+        })
+    except BaseException:
+        writer.abort()
+        raise

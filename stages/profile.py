@@ -1,0 +1,134 @@
+"""One stereo frame -> one 3D profile: the per-frame route of the product.
+
+detect (each camera, stored rows) -> rectify the centres -> resample at
+rectified rows -> stereo triangulation -> laser plane from the frame's own
+good points -> cross-camera repair: rows that one camera does not see well
+(a merged highlight, a clipped peak, a disagreement with the plane) are
+triangulated from the other camera's ray and the plane -> turntable frame.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Callable
+
+import numpy as np
+
+from stages.detect import flags as F
+from stages.detect.classical import LineDetection
+from stages.laserplane import fit_plane, plane_residual
+from stages.rectify import Rectification, rectified_rows, rectify_points
+from stages.triangulate import ray_plane_points, stereo_points, to_world
+
+Detector = Callable[[np.ndarray], LineDetection]
+
+#: Flags that make one camera's row untrustworthy for stereo.
+UNTRUSTED = F.HELD | F.SATURATED
+
+
+@dataclass(frozen=True)
+class ProfileParams:
+    """Parameters of the per-frame profile (mm, px)."""
+
+    plane_tolerance_mm: float = 0.15
+    local_window_rows: int = 7
+    min_plane_points: int = 50
+    reference_band_mm: float = 4.0
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class FrameProfile:
+    """A frame's profile, one entry per rectified row."""
+
+    xyz: np.ndarray          # (rows, 3) float32, turntable frame (mm), NaN none
+    flags: np.ndarray        # (rows,) uint16
+    u_left: np.ndarray       # (rows,) float32 rectified column (px)
+    u_right: np.ndarray      # (rows,) float32
+    plane: np.ndarray        # (4,) float64: n (rectified left frame), d (mm); NaN if none
+    reference: np.ndarray    # (2,) float64: radial x (mm) and height z (mm) of the top edge
+
+
+def _local_deviation(u: np.ndarray, half: int) -> np.ndarray:
+    """|u - running median| over +-half rows (px), NaN-aware."""
+    n = u.size
+    pad = np.pad(u, half, constant_values=np.nan)
+    win = np.lib.stride_tricks.sliding_window_view(pad, 2 * half + 1)
+    with np.errstate(all="ignore"):
+        import warnings
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            med = np.nanmedian(win, axis=1)
+    return np.abs(u - med[:n])
+
+
+def frame_profile(left: np.ndarray, right: np.ndarray, rect: Rectification,
+                  world: tuple[np.ndarray, np.ndarray], detector: Detector,
+                  params: ProfileParams = ProfileParams()) -> FrameProfile:
+    """Triangulate one stereo frame.
+
+    Parameters
+    ----------
+    left, right:
+        Stored images (rows, cols), uint8 or uint16.
+    rect:
+        The rig's rectification with the scan's windows.
+    world:
+        ``(R_cw, t_cw)`` of the turntable frame in the left camera frame.
+    detector:
+        A function image -> :class:`LineDetection`.
+    """
+    n = rect.rows
+    cols_rect, flags_rect = {}, {}
+    for camera, image in (("left", left), ("right", right)):
+        det = detector(image)
+        raw_rows = np.arange(det.centre.size, dtype=np.float64)
+        u, v = rectify_points(rect, camera, det.centre, raw_rows)
+        cols_rect[camera], flags_rect[camera] = rectified_rows(u, v, det.flags, n)
+    ul, ur = cols_rect["left"], cols_rect["right"]
+    fl, fr = flags_rect["left"], flags_rect["right"]
+    stereo = stereo_points(rect, ul, ur)
+    both = np.isfinite(stereo[:, 0]) & ((fl | fr) & UNTRUSTED == 0)
+    plane = fit_plane(stereo[both], min_points=params.min_plane_points)
+    xyz = np.where(both[:, None], stereo, np.nan)
+    out_flags = (fl | fr).astype(np.uint16) & ~np.uint16(F.HELD | F.SATURATED)
+    if plane is not None:
+        resid = np.abs(plane_residual(stereo, plane))
+        off = both & (resid > params.plane_tolerance_mm)
+        dev_l = _local_deviation(ul, params.local_window_rows)
+        dev_r = _local_deviation(ur, params.local_window_rows)
+        left_ok = np.isfinite(ul) & (fl & UNTRUSTED == 0) & ~(off & (dev_l >= dev_r))
+        right_ok = np.isfinite(ur) & (fr & UNTRUSTED == 0) & ~(off & (dev_r > dev_l))
+        good = left_ok & right_ok & both
+        xyz = np.where(good[:, None], stereo, np.nan)
+        from_left = ray_plane_points(rect, "left", ul, plane)
+        from_right = ray_plane_points(rect, "right", ur, plane)
+        only_l = left_ok & ~good
+        only_r = right_ok & ~good & ~only_l
+        xyz[only_l] = from_left[only_l]
+        xyz[only_r] = from_right[only_r]
+        out_flags[only_l | only_r] |= F.REPAIRED
+        out_flags[off] |= F.OUTLIER
+        lit = np.isfinite(ul) | np.isfinite(ur) | ((fl | fr) & UNTRUSTED > 0)
+        blind = lit & ~(good | only_l | only_r)
+        out_flags[blind] |= F.BLINDED
+        plane_arr = np.array([*plane[0], plane[1]])
+    else:
+        plane_arr = np.full(4, np.nan)
+    pts = to_world(rect, xyz, *world).astype(np.float32)
+    return FrameProfile(pts, out_flags, ul.astype(np.float32), ur.astype(np.float32), plane_arr,
+                        _reference(pts, params.reference_band_mm))
+
+
+def _reference(xyz: np.ndarray, band_mm: float) -> np.ndarray:
+    """The part's top outer edge: its height (mm) and the median radial x
+    (mm) of the points within ``band_mm`` below it -- the reference that
+    vibration cancellation compares with its steady state."""
+    z = xyz[:, 2]
+    ok = np.isfinite(z)
+    if not ok.any():
+        return np.full(2, np.nan)
+    top = float(np.max(z[ok]))
+    near = ok & (z > top - band_mm)
+    return np.array([float(np.median(xyz[near, 0])), top])

@@ -1,0 +1,102 @@
+"""Profile stores: ``RESULTS/profiles/<detector>/<lot_id>/<part_id>.zarr``.
+
+A part's store is built under a staging name beside its final one; every
+frame task writes only its own chunks (one frame along axis 0), and the store
+is renamed into place, with ``complete: true`` in its attributes, only when
+every frame and the vibration correction are written. A reader that finds a
+store without ``complete`` treats it as absent.
+"""
+from __future__ import annotations
+
+import os
+import shutil
+import uuid
+from pathlib import Path
+
+import numpy as np
+import zarr
+from zarr.codecs import BloscCodec
+
+PROFILES_FORMAT = "stereolaser.profiles/1"
+
+#: name -> (trailing shape builder, dtype, fill)
+_ARRAYS = {
+    "xyz": (lambda rows: (rows, 3), "float32", np.nan),
+    "flags": (lambda rows: (rows,), "uint16", 0),
+    "u_left": (lambda rows: (rows,), "float32", np.nan),
+    "u_right": (lambda rows: (rows,), "float32", np.nan),
+    "plane": (lambda rows: (4,), "float64", np.nan),
+    "reference": (lambda rows: (2,), "float64", np.nan),
+    "checksum": (lambda rows: (2,), "uint32", 0),
+}
+
+
+def profile_path(results: str | os.PathLike, detector: str, lot_id: str, part_id: str) -> Path:
+    return Path(results) / "profiles" / detector / lot_id / f"{part_id}.zarr"
+
+
+def _compressor() -> BloscCodec:
+    return BloscCodec(cname="zstd", clevel=3, shuffle="shuffle")
+
+
+class ProfileWriter:
+    """Stage one part's profile store; frame tasks call :meth:`write_frame`."""
+
+    def __init__(self, results: str | os.PathLike, detector: str, lot_id: str, part_id: str,
+                 frames: int, rows: int):
+        self.final = profile_path(results, detector, lot_id, part_id)
+        self.staging = self.final.parent / f".staging-{part_id}-{uuid.uuid4().hex[:8]}.zarr"
+        self.frames, self.rows = frames, rows
+
+    def open(self, attrs: dict) -> "ProfileWriter":
+        self.final.parent.mkdir(parents=True, exist_ok=True)
+        root = zarr.open_group(str(self.staging), mode="w")
+        for name, (shape, dtype, fill) in _ARRAYS.items():
+            tail = shape(self.rows)
+            root.create_array(name, shape=(self.frames,) + tail, chunks=(1,) + tail,
+                              dtype=dtype, fill_value=fill, compressors=[_compressor()])
+        root.attrs.update({"format": PROFILES_FORMAT, "complete": False, **attrs})
+        return self
+
+    def _root(self, mode: str = "r+") -> zarr.Group:
+        return zarr.open_group(str(self.staging), mode=mode)
+
+    def write_frame(self, k: int, values: dict[str, np.ndarray]) -> None:
+        root = self._root()
+        for name, value in values.items():
+            root[name][k] = value
+
+    def read(self, name: str, sel=slice(None)) -> np.ndarray:
+        return self._root("r")[name][sel]
+
+    def write(self, name: str, sel, value: np.ndarray) -> None:
+        self._root()[name][sel] = value
+
+    def add_array(self, name: str, value: np.ndarray) -> None:
+        self._root().create_array(name, data=value, chunks=value.shape,
+                                  compressors=[_compressor()])
+
+    def commit(self, attrs: dict) -> Path:
+        root = self._root()
+        root.attrs.update({**attrs, "complete": True})
+        if self.final.exists():
+            # Replacing an older result: move it aside first so the new one
+            # appears whole under the final name, then drop the old one.
+            old = self.final.parent / f".old-{self.final.name}-{uuid.uuid4().hex[:8]}"
+            os.replace(self.final, old)
+            os.replace(self.staging, self.final)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(self.staging, self.final)
+        return self.final
+
+    def abort(self) -> None:
+        shutil.rmtree(self.staging, ignore_errors=True)
+
+
+def open_profiles(path: str | os.PathLike) -> zarr.Group:
+    """Open a complete profile store, refusing a staged or partial one."""
+    root = zarr.open_group(str(path), mode="r")
+    if root.attrs.get("format") != PROFILES_FORMAT or not root.attrs.get("complete"):
+        raise FileNotFoundError(f"{path}: not a complete {PROFILES_FORMAT} store")
+    return root
