@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 from typing import List, Optional
 
+import numpy as np
 import typer
 
 app = typer.Typer(add_completion=False, no_args_is_help=True,
@@ -50,6 +51,175 @@ def simulate(
                          vibration_mm=vibration_mm, bit_depth=bit_depth)
     for path in paths:
         typer.echo(str(path))
+
+
+def _open_all(paths: List[Path]):
+    from storage.errors import ScanError
+    from storage.scans import open_scans
+
+    readers = []
+    for path in paths:
+        try:
+            readers.extend(open_scans(path))
+        except (ScanError, FileNotFoundError, NotADirectoryError) as exc:
+            _fail_usage(str(exc))
+    return readers
+
+
+@app.command()
+def validate(scans: List[Path] = typer.Argument(..., help="scan folders, archives, or folders of scans")) -> None:
+    """Check scans without processing them: every frame's header and pixels."""
+    from flows.validate import validate as run_validate
+
+    reports = run_validate([str(p) for p in scans])
+    bad = 0
+    for rep in reports:
+        if rep.ok:
+            typer.echo(f"ok       {rep.source} ({rep.frames} frames)")
+        else:
+            bad += 1
+            typer.echo(f"INVALID  {rep.source}: {len(rep.problems)} problem(s)")
+            for problem in rep.problems:
+                typer.echo(f"  {problem}")
+    typer.echo(f"{len(reports) - bad} valid, {bad} invalid")
+    raise typer.Exit(EXIT_FAILED if bad else EXIT_OK)
+
+
+@app.command()
+def ingest(scan_dirs: List[Path] = typer.Argument(..., help="scan folders to convert"),
+           archive: Path = typer.Option(..., "--archive", help="Zarr scan archive (created if absent)"),
+           workers: int = typer.Option(2, min=1, help="scans converted at once")) -> None:
+    """Convert image folders into a Zarr scan archive (atomic per scan, resumable)."""
+    from flows.ingest import run_ingest
+
+    dirs = []
+    for path in scan_dirs:
+        if not path.is_dir():
+            _fail_usage(f"{path}: not a folder")
+        dirs.append(str(path))
+    summary = run_ingest(dirs, str(archive), workers=workers)
+    for outcome in summary.outcomes:
+        typer.echo(f"{outcome.status:8s} {outcome.source}")
+        for problem in outcome.problems:
+            typer.echo(f"  {problem}")
+    typer.echo(f"written {summary.written}, skipped {summary.skipped}, failed {summary.failed}"
+               f" -> {summary.archive}")
+    raise typer.Exit(EXIT_FAILED if summary.failed else EXIT_OK)
+
+
+@app.command()
+def run(scans: List[Path] = typer.Argument(..., help="scan folders, archives, or folders of scans"),
+        results: Path = typer.Option(..., "--results", help="results folder"),
+        detector: str = typer.Option("classical", help="detector name or key (see `detectors`)"),
+        scheduler: str = typer.Option("threads", help="synchronous|threads|processes|tcp://HOST:PORT"),
+        progress: bool = typer.Option(True, help="progress bar on stderr")) -> None:
+    """Process scans: one Dask task per frame into Zarr profiles per part."""
+    from flows.frames import process_part
+    from flows.schedulers import check_scheduler
+    from stages.detect.registry import get_detector
+
+    try:
+        spec = get_detector(detector)
+        check_scheduler(scheduler)
+    except (KeyError, ValueError) as exc:
+        _fail_usage(str(exc.args[0]))
+    readers = _open_all(scans)
+    failed = 0
+    for reader in readers:
+        bar = None
+        try:
+            manifest = reader.manifest
+            if progress:
+                from tqdm import tqdm
+                bar = tqdm(total=len(reader.frames), desc=manifest.part_id, unit="frame",
+                           file=sys.stderr, leave=False)
+            path = process_part(reader, results, spec, scheduler=scheduler,
+                                progress=bar.update if bar else None)
+            typer.echo(f"ok     {manifest.lot_id}/{manifest.part_id} -> {path}")
+        except Exception as exc:  # one bad part never stops the lot
+            failed += 1
+            typer.echo(f"error  {reader.source}: {exc}")
+        finally:
+            if bar is not None:
+                bar.close()
+    typer.echo(f"{len(readers) - failed} processed, {failed} failed")
+    raise typer.Exit(EXIT_FAILED if failed else EXIT_OK)
+
+
+@app.command()
+def detectors() -> None:
+    """One line per detector: its key (what --detector takes), then a description."""
+    from stages.detect.registry import detectors as all_detectors
+
+    for spec in all_detectors():
+        typer.echo(f"{spec.key}  {spec.description}")
+
+
+@app.command()
+def detect(image: Path = typer.Argument(..., help="an image with a laser line"),
+           channel: str = typer.Option("gray", help="r|g|b|gray"),
+           detector: str = typer.Option("classical", help="detector name or key"),
+           out: Optional[Path] = typer.Option(None, help="CSV file (default: stdout)")) -> None:
+    """Run a detector on one image and write per-row centres as CSV."""
+    from stages.detect.flags import describe
+    from stages.detect.registry import get_detector
+    from storage.errors import ImageError
+    from storage.images import read_channel
+
+    try:
+        spec = get_detector(detector)
+        img = read_channel(image, channel)
+    except (KeyError, ValueError, ImageError) as exc:
+        _fail_usage(str(exc))
+    det = spec.build()(img)
+    lines = ["row,centre_px,peak,sigma_px,flags,flag_names"]
+    for r in range(det.centre.size):
+        c = "" if not np.isfinite(det.centre[r]) else f"{det.centre[r]:.4f}"
+        lines.append(f"{r},{c},{det.peak[r]:.2f},{det.width[r]:.3f},{int(det.flags[r])},"
+                     f"{'|'.join(describe(int(det.flags[r])))}")
+    text = "\n".join(lines) + "\n"
+    if out is None:
+        typer.echo(text, nl=False)
+    else:
+        from storage.tables_csv import write_text_atomic
+        write_text_atomic(out, text)
+        found = int(np.isfinite(det.centre).sum())
+        typer.echo(f"{found} of {det.centre.size} rows -> {out}", err=True)
+
+
+@app.command()
+def demo(out: Path = typer.Option(Path("demo-output"), help="folder for scans and results"),
+         parts: int = typer.Option(3, min=1), seed: int = typer.Option(0)) -> None:
+    """Simulate a small lot, validate it, archive it and process it."""
+    from flows.frames import process_part
+    from flows.ingest import run_ingest
+    from flows.simulate import simulate_lot
+    from flows.validate import validate as run_validate
+    from stages.detect.registry import get_detector
+    from storage.scans import open_scans
+
+    scans_dir, archive, results = out / "scans", out / "archive.zarr", out / "results"
+    if scans_dir.exists() and any(scans_dir.iterdir()):
+        typer.echo(f"using the scans already in {scans_dir}")
+    else:
+        typer.echo(f"simulating {parts} parts and a golden part into {scans_dir} ...")
+        simulate_lot(scans_dir, parts=parts, lot_id="L-DEMO", seed=seed, preset_name="demo")
+    reports = run_validate([str(scans_dir)])
+    bad = [r for r in reports if not r.ok]
+    typer.echo(f"validated {len(reports)} scans, {len(bad)} invalid")
+    summary = run_ingest([str(r.source) for r in reports if r.ok], str(archive))
+    typer.echo(f"archive {archive}: written {summary.written}, skipped {summary.skipped}")
+    spec = get_detector("classical")
+    failed = 0
+    for reader in open_scans(archive):
+        try:
+            path = process_part(reader, results, spec)
+            typer.echo(f"profiles {path}")
+        except Exception as exc:
+            failed += 1
+            typer.echo(f"error {reader.source}: {exc}")
+    typer.echo(f"results in {results}")
+    raise typer.Exit(EXIT_FAILED if failed or bad else EXIT_OK)
 
 
 def main() -> None:

@@ -196,3 +196,22 @@ def write_image(path: str | os.PathLike, array: np.ndarray) -> None:
         if os.path.exists(tmp):
             os.remove(tmp)
         raise
+
+
+def read_channel(path: str | os.PathLike, channel: str = "gray") -> np.ndarray:
+    """One channel of any image OpenCV reads (for tuning on photographs):
+    ``r``, ``g``, ``b`` or ``gray`` (luma of a colour image)."""
+    path = os.fspath(path)
+    image = cv2.imread(path, cv2.IMREAD_UNCHANGED)
+    if image is None:
+        raise ImageError(path, "not an image OpenCV can read")
+    if image.ndim == 2:
+        return image
+    if image.shape[2] == 4:
+        image = image[:, :, :3]
+    if channel == "gray":
+        return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    index = {"b": 0, "g": 1, "r": 2}.get(channel)
+    if index is None:
+        raise ValueError(f"channel must be r, g, b or gray, not {channel!r}")
+    return np.ascontiguousarray(image[:, :, index])

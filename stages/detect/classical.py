@@ -194,6 +194,10 @@ def _track(raw, s, window, widen, min_peak, low_con, merge, tol, diffuse, sat, h
     # The line's own width from the steady run (median of smoothed FWHM).
     ws = np.sort(fw[best_end - best_len + 1: best_end + 1])
     line_w = ws[ws.shape[0] // 2]
+    # A wide line (a photograph, a defocused rig) needs a wider fit window.
+    half = max(half, int(np.ceil(0.85 * line_w)))
+    bg_inner = half
+    bg_outer = half + bgw
     for direction in (1, -1):
         prev = float(first[seed])
         r = seed if direction == 1 else seed - 1
