@@ -32,7 +32,16 @@ def _require(obj: dict, key: str, source: str, path: str) -> Any:
     return obj[key]
 
 
+def _numbers_only(value: Any) -> bool:
+    """JSON numbers (not booleans, not strings) in nested lists."""
+    if isinstance(value, (list, tuple)):
+        return all(_numbers_only(v) for v in value)
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
 def _matrix(value: Any, shape: tuple[int, ...], source: str, path: str) -> np.ndarray:
+    if not _numbers_only(value):
+        raise SchemaError(source, path, f"expected numbers of shape {list(shape)}")
     try:
         arr = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
@@ -65,6 +74,11 @@ def _intrinsics(value: Any, source: str, path: str) -> np.ndarray:
 
 
 def _distortion(value: Any, source: str, path: str) -> np.ndarray:
+    if isinstance(value, (list, tuple)) and len(value) == 1 and isinstance(value[0], (list, tuple)):
+        value = value[0]  # OpenCV writes distortion as one row: [[k1, k2, ...]]
+    if not isinstance(value, (list, tuple)) or not _numbers_only(value) or \
+            any(isinstance(v, (list, tuple)) for v in value):
+        raise SchemaError(source, path, "expected a flat list of numbers")
     try:
         arr = np.asarray(value, dtype=np.float64).ravel()
     except (TypeError, ValueError):
@@ -76,9 +90,16 @@ def _distortion(value: Any, source: str, path: str) -> np.ndarray:
     return arr
 
 
+def is_integer(value: Any) -> bool:
+    """A JSON integer: an int, or a float with no fraction (JSON Schema's rule)."""
+    if isinstance(value, bool):
+        return False
+    return isinstance(value, int) or (isinstance(value, float) and value.is_integer())
+
+
 def _image_size(value: Any, source: str, path: str) -> tuple[int, int]:
     if (not isinstance(value, (list, tuple)) or len(value) != 2
-            or not all(isinstance(v, int) and not isinstance(v, bool) for v in value)):
+            or not all(is_integer(v) for v in value)):
         raise SchemaError(source, path, "expected [width, height] as two integers")
     if value[0] <= 0 or value[1] <= 0:
         raise SchemaError(source, path, "width and height must be positive")

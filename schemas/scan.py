@@ -11,13 +11,13 @@ import re
 from dataclasses import dataclass, field
 from typing import Any
 
-from schemas.calibration import StereoCalibration
+from schemas.calibration import StereoCalibration, is_integer
 from schemas.errors import SchemaError
 
 SCAN_FORMAT = "stereolaser.scan/1"
 CAMERAS = ("left", "right")
 #: Identifiers become folder names and hive partition values.
-_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$")
+_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,127}")
 
 
 @dataclass(frozen=True)
@@ -80,16 +80,16 @@ def _string(obj: dict, key: str, source: str, identifier: bool = False) -> str:
     value = obj[key]
     if not isinstance(value, str) or not value:
         raise SchemaError(source, key, "expected a non-empty string")
-    if identifier and not _ID.match(value):
+    if identifier and not _ID.fullmatch(value):
         raise SchemaError(source, key, f"{value!r} may hold only letters, digits, '.', '_' "
                                        "and '-' (it names folders and partitions)")
     return value
 
 
 def _count(value: Any, source: str, path: str, minimum: int = 1) -> int:
-    if not isinstance(value, int) or isinstance(value, bool) or value < minimum:
+    if not is_integer(value) or value < minimum:
         raise SchemaError(source, path, f"expected an integer >= {minimum}, got {value!r}")
-    return value
+    return int(value)
 
 
 def parse_manifest(obj: Any, source: str = "<scan.json>",
@@ -142,12 +142,13 @@ def parse_manifest(obj: Any, source: str = "<scan.json>",
     for cam in CAMERAS:
         corner = window_obj.get(cam, [0, 0])
         if (not isinstance(corner, (list, tuple)) or len(corner) != 2
-                or not all(isinstance(v, int) and not isinstance(v, bool) and v >= 0
-                           for v in corner)):
+                or not all(is_integer(v) and v >= 0 for v in corner)):
             raise SchemaError(source, f"window.{cam}", "expected [x, y] as two integers >= 0")
         window[cam] = (int(corner[0]), int(corner[1]))
 
     calib_file = obj.get("calibration_file")
+    if calib_file is not None and (not isinstance(calib_file, str) or not calib_file):
+        raise SchemaError(source, "calibration_file", "expected a non-empty string (a path)")
     if "calibration" in obj:
         calib = StereoCalibration.from_dict(obj["calibration"], f"{source}: calibration")
     elif calibration is not None:

@@ -1,0 +1,98 @@
+"""Frame-flow accuracy against the simulator's truth, and speed.
+
+    .venv/bin/python benchmarks/frames.py [--frames 40] [--speed-frames 200]
+
+Accuracy (thesis preset, with the default ambient highlights): RMS radial
+error of profile points, share of points with |error| >= 0.1 mm, coverage
+(profile points / truth rows of the visible line); with vibration; and the
+thesis's step test. Speed: frames/s of the whole frame flow from a Zarr
+archive, and of only reading and decompressing the same frames.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import zarr
+
+from flows.frames import process_part
+from flows.ingest import run_ingest
+from flows.simulate import simulate_part
+from stages.detect.registry import get_detector
+from stages.evaluate import radial_errors
+from stages.render.lot import PartPlan
+from stages.render.presets import default_ambient, default_drum, preset
+from storage.scan_writer import read_truth
+from storage.scans import open_scans
+
+
+def accuracy(tmp: Path, name: str, frames: int, ambient, drum=None, seed=7) -> dict:
+    rig = preset("thesis", frames=frames)
+    drum = drum or default_drum()
+    scan = simulate_part(tmp / f"scans-{name}", PartPlan(name, drum, ambient, seed), rig, "L-B")
+    reader = open_scans(scan)[0]
+    store = process_part(reader, tmp / f"res-{name}", get_detector("classical"))
+    root = zarr.open_group(str(store), mode="r")
+    xyz = root["xyz"][:]
+    truth, rows = read_truth(scan)
+    theta = 2 * np.pi * np.arange(frames) / rig.pulses_per_rev
+    # Profiles are vibration-corrected: compare against the part unshaken.
+    e = radial_errors(xyz, theta, np.zeros((frames, 3)), drum)
+    ok = np.isfinite(e)
+    visible = np.isfinite(rows["points_left"][:][..., 0]).sum()
+    return {"rms": float(np.sqrt(np.mean(e[ok] ** 2))), "gross": float(np.mean(np.abs(e[ok]) >= 0.1)),
+            "coverage": float(np.isfinite(xyz[..., 0]).sum() / visible), "xyz": xyz, "e": e}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--frames", type=int, default=40)
+    ap.add_argument("--speed-frames", type=int, default=200)
+    args = ap.parse_args()
+    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores")
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        res = accuracy(tmp, "A-HL", args.frames, default_ambient())
+        print(f"thesis preset + highlights, {args.frames} frames: RMS {res['rms'] * 1000:.2f} um, "
+              f"gross(>=0.1 mm) {res['gross'] * 100:.3f} %, coverage {res['coverage'] * 100:.2f} %")
+        vib = accuracy(tmp, "A-VIB", max(args.frames, 60),
+                       replace(default_ambient(), vibration_mm=(0.1, 0.1, 0.1)))
+        base = accuracy(tmp, "A-NOVIB", max(args.frames, 60), default_ambient())
+        print(f"vibration 0.1 mm 1-sigma (about +-2 px): RMS {vib['rms'] * 1000:.2f} um vs "
+              f"{base['rms'] * 1000:.2f} um without (ratio {vib['rms'] / base['rms']:.2f})")
+        # Step test: the same drum 0.038 mm larger in radius (a sheet under a block).
+        plain = accuracy(tmp, "S0", 10, default_ambient(), default_drum(), seed=3)
+        step = accuracy(tmp, "S1", 10, default_ambient(),
+                        default_drum(radius_mm=default_drum().radius_mm + 0.038), seed=4)
+        r0 = np.nanmedian(np.hypot(plain["xyz"][..., 0], plain["xyz"][..., 1]))
+        r1 = np.nanmedian(np.hypot(step["xyz"][..., 0], step["xyz"][..., 1]))
+        print(f"step test: 0.038 mm step measured as {r1 - r0:.4f} mm")
+
+        # Speed from an archive.
+        rig = preset("thesis", frames=args.speed_frames)
+        scan = simulate_part(tmp / "scans-speed", PartPlan("SPEED", default_drum(),
+                                                           default_ambient(), 11), rig, "L-B")
+        run_ingest([str(scan)], str(tmp / "arch.zarr"))
+        reader = open_scans(tmp / "arch.zarr")[0]
+        t0 = time.perf_counter()
+        import dask
+        tasks = [dask.delayed(lambda k: (reader.read("left", k), reader.read("right", k)) and 1)(k)
+                 for k in reader.frames]
+        dask.compute(*tasks, scheduler="threads")
+        t_read = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        process_part(reader, tmp / "res-speed", get_detector("classical"))
+        t_run = time.perf_counter() - t0
+        n = args.speed_frames
+        print(f"speed ({n} frames, 2 x 3008x480): read+decompress {n / t_read:.1f} frames/s, "
+              f"whole frame flow {n / t_run:.1f} frames/s")
+
+
+if __name__ == "__main__":
+    main()
