@@ -3,8 +3,9 @@
 detect (each camera, stored rows) -> rectify the centres -> resample at
 rectified rows -> stereo triangulation -> laser plane from the frame's own
 good points -> cross-camera repair: rows that one camera does not see well
-(a merged highlight, a clipped peak, a disagreement with the plane) are
-triangulated from the other camera's ray and the plane -> turntable frame.
+(a merged highlight, a clipped peak) are triangulated from the other camera's
+ray and the plane; rows off the plane with no flag to blame either camera
+are dropped as outliers -> turntable frame.
 """
 from __future__ import annotations
 
@@ -30,7 +31,6 @@ class ProfileParams:
     """Parameters of the per-frame profile (mm, px)."""
 
     plane_tolerance_mm: float = 0.15
-    local_window_rows: int = 7
     min_plane_points: int = 50
     reference_band_mm: float = 4.0
 
@@ -48,19 +48,6 @@ class FrameProfile:
     u_right: np.ndarray      # (rows,) float32
     plane: np.ndarray        # (4,) float64: n (rectified left frame), d (mm); NaN if none
     reference: np.ndarray    # (2,) float64: radial x (mm) and height z (mm) of the top edge
-
-
-def _local_deviation(u: np.ndarray, half: int) -> np.ndarray:
-    """|u - running median| over +-half rows (px), NaN-aware."""
-    n = u.size
-    pad = np.pad(u, half, constant_values=np.nan)
-    win = np.lib.stride_tricks.sliding_window_view(pad, 2 * half + 1)
-    with np.errstate(all="ignore"):
-        import warnings
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            med = np.nanmedian(win, axis=1)
-    return np.abs(u - med[:n])
 
 
 def frame_profile(left: np.ndarray, right: np.ndarray, rect: Rectification,
@@ -96,16 +83,16 @@ def frame_profile(left: np.ndarray, right: np.ndarray, rect: Rectification,
     if plane is not None:
         resid = np.abs(plane_residual(stereo, plane))
         off = both & (resid > params.plane_tolerance_mm)
-        dev_l = _local_deviation(ul, params.local_window_rows)
-        dev_r = _local_deviation(ur, params.local_window_rows)
-        left_ok = np.isfinite(ul) & (fl & UNTRUSTED == 0) & ~(off & (dev_l >= dev_r))
-        right_ok = np.isfinite(ur) & (fr & UNTRUSTED == 0) & ~(off & (dev_r > dev_l))
+        # A row off the plane with no flag to say which camera is wrong is
+        # dropped (OUTLIER), not guessed; a flagged camera is replaced.
+        left_ok = np.isfinite(ul) & (fl & UNTRUSTED == 0) & ~off
+        right_ok = np.isfinite(ur) & (fr & UNTRUSTED == 0) & ~off
         good = left_ok & right_ok & both
         xyz = np.where(good[:, None], stereo, np.nan)
         from_left = ray_plane_points(rect, "left", ul, plane)
         from_right = ray_plane_points(rect, "right", ur, plane)
-        only_l = left_ok & ~good
-        only_r = right_ok & ~good & ~only_l
+        only_l = left_ok & ~good & ~right_ok
+        only_r = right_ok & ~good & ~left_ok
         xyz[only_l] = from_left[only_l]
         xyz[only_r] = from_right[only_r]
         out_flags[only_l | only_r] |= F.REPAIRED

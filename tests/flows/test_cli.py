@@ -1,0 +1,84 @@
+"""The command line through typer's CliRunner."""
+from __future__ import annotations
+
+import json
+
+from typer.testing import CliRunner
+
+from flows.cli import app
+
+runner = CliRunner()
+
+
+def test_simulate_validate_run(tmp_path):
+    scans = tmp_path / "scans"
+    res = runner.invoke(app, ["simulate", str(scans), "--parts", "1", "--frames", "3"])
+    assert res.exit_code == 0, res.output
+    assert (scans / "G-000000" / "scan.json").exists()
+    res = runner.invoke(app, ["validate", str(scans)])
+    assert res.exit_code == 0, res.output
+    assert "2 valid, 0 invalid" in res.output
+    res = runner.invoke(app, ["run", str(scans), "--results", str(tmp_path / "r"),
+                              "--scheduler", "synchronous", "--no-progress"])
+    assert res.exit_code == 0, res.output
+    assert "2 processed, 0 failed" in res.output
+
+
+def test_validate_rejects_broken_scan(tmp_path):
+    scans = tmp_path / "scans"
+    runner.invoke(app, ["simulate", str(scans), "--parts", "0", "--frames", "3"])
+    (scans / "G-000000" / "left" / "000001.png").unlink()
+    res = runner.invoke(app, ["validate", str(scans)])
+    assert res.exit_code == 1
+    assert "000001.png" in res.output
+
+
+def test_run_error_part_exit_1_others_done(tmp_path):
+    scans = tmp_path / "scans"
+    runner.invoke(app, ["simulate", str(scans), "--parts", "1", "--frames", "3"])
+    (scans / "D-000000" / "left" / "000002.png").write_bytes(b"garbage")
+    res = runner.invoke(app, ["run", str(scans), "--results", str(tmp_path / "r"),
+                              "--scheduler", "synchronous", "--no-progress"])
+    assert res.exit_code == 1
+    assert "000002.png" in res.output and "1 processed, 1 failed" in res.output
+
+
+def test_usage_errors_exit_2(tmp_path):
+    assert runner.invoke(app, ["run", str(tmp_path / "nothing"), "--results",
+                               str(tmp_path)]).exit_code == 2
+    assert runner.invoke(app, ["run", str(tmp_path), "--results", str(tmp_path),
+                               "--detector", "nope"]).exit_code == 2
+    assert runner.invoke(app, ["simulate", str(tmp_path), "--preset", "nope"]).exit_code == 2
+
+
+def test_detectors_lists_keys():
+    res = runner.invoke(app, ["detectors"])
+    assert res.exit_code == 0
+    keys = [line.split()[0] for line in res.output.splitlines()]
+    assert any(k.startswith("classical-1-") for k in keys)
+    assert any(k.startswith("centroid-1-") for k in keys)
+
+
+def test_detect_writes_csv_on_real_photo(tmp_path):
+    out = tmp_path / "c.csv"
+    photo = "../shared/data/horus-laser/laser.png"
+    import os
+    if not os.path.exists(photo):
+        photo = "/work/shared/data/horus-laser/laser.png"
+    res = runner.invoke(app, ["detect", photo, "--channel", "r", "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    lines = out.read_text().splitlines()
+    assert lines[0].startswith("row,centre_px")
+    assert len(lines) == 1281
+    found = sum(1 for line in lines[1:] if line.split(",")[1])
+    assert found > 800
+
+
+def test_ingest_then_validate_archive(tmp_path):
+    scans = tmp_path / "scans"
+    runner.invoke(app, ["simulate", str(scans), "--parts", "0", "--frames", "3"])
+    arch = tmp_path / "a.zarr"
+    res = runner.invoke(app, ["ingest", str(scans / "G-000000"), "--archive", str(arch)])
+    assert res.exit_code == 0, res.output
+    res = runner.invoke(app, ["validate", str(arch)])
+    assert res.exit_code == 0, res.output

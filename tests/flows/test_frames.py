@@ -1,0 +1,80 @@
+"""The frame flow end to end on a small simulated scan, on every scheduler."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import zarr
+
+from flows.frames import process_part
+from flows.simulate import simulate_lot
+from stages.detect.registry import get_detector
+from stages.evaluate import radial_errors
+from stages.render.drum import DrumSpec
+from storage.profiles import open_profiles
+from storage.scan_writer import read_truth
+from storage.scans import open_scans
+
+FRAMES = 6
+
+
+@pytest.fixture(scope="module")
+def scan(tmp_path_factory):
+    out = tmp_path_factory.mktemp("scans")
+    return simulate_lot(out, parts=0, golden=True, frames=FRAMES, seed=5)[0]
+
+
+def _run(scan, results, scheduler):
+    reader = open_scans(scan)[0]
+    return process_part(reader, results, get_detector("classical"), scheduler=scheduler)
+
+
+def test_profiles_match_truth_and_contract(scan, tmp_path):
+    store = _run(scan, tmp_path, "synchronous")
+    assert store == tmp_path / "profiles" / get_detector("classical").key / "L-SIM" / f"{scan.name}.zarr"
+    root = open_profiles(store)
+    xyz = root["xyz"][:]
+    assert xyz.dtype == np.float32 and xyz.shape == (FRAMES, 752, 3)
+    assert root["xyz"].chunks[0] == 1  # one chunk per frame: one writer per chunk
+    truth, _ = read_truth(scan)
+    drum = DrumSpec.from_dict(truth["drum"])
+    theta = 2 * np.pi * np.arange(FRAMES) / truth["rig"]["pulses_per_rev"]
+    err = radial_errors(xyz, theta, np.zeros((FRAMES, 3)), drum)
+    ok = np.isfinite(err)
+    assert ok.sum() > 0.7 * FRAMES * 600
+    assert np.sqrt(np.mean(err[ok] ** 2)) < 0.06
+    attrs = root.attrs
+    assert attrs["detector"] == get_detector("classical").key
+    assert attrs["detector_params"]["window_px"] == 10
+    assert len(attrs["inputs_sha256"]) == 64
+    assert not list(store.parent.glob(".staging-*"))
+
+
+@pytest.mark.parametrize("scheduler", ["threads", "processes"])
+def test_schedulers_give_identical_profiles(scan, tmp_path, scheduler):
+    a = zarr.open_group(str(_run(scan, tmp_path / "a", "synchronous")), mode="r")
+    b = zarr.open_group(str(_run(scan, tmp_path / "b", scheduler)), mode="r")
+    for name in ("xyz", "flags", "u_left", "u_right", "vibration_mm"):
+        np.testing.assert_array_equal(a[name][:], b[name][:])
+
+
+def test_distributed_local_cluster(scan, tmp_path):
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster:
+        a = zarr.open_group(str(_run(scan, tmp_path / "a", "synchronous")), mode="r")
+        b = zarr.open_group(str(_run(scan, tmp_path / "b", cluster.scheduler_address)), mode="r")
+        np.testing.assert_array_equal(a["xyz"][:], b["xyz"][:])
+
+
+def test_bad_frame_leaves_no_store(scan, tmp_path):
+    import shutil
+
+    broken = tmp_path / "broken"
+    shutil.copytree(scan, broken)
+    (broken / "right" / "000003.png").write_bytes(b"not a png")
+    reader = open_scans(broken)[0]
+    with pytest.raises(Exception) as info:
+        process_part(reader, tmp_path / "res", get_detector("classical"), scheduler="synchronous")
+    assert "000003.png" in str(info.value)
+    lot = tmp_path / "res" / "profiles" / get_detector("classical").key / "L-SIM"
+    assert not any(lot.iterdir())
