@@ -303,11 +303,11 @@ class Renderer:
                     cases[band] |= CASE_DIM
             for hl in self.ambient.highlights:
                 if hl.camera == camera:
-                    band = (frac >= hl.rows[0]) & (frac < hl.rows[1])
-                    cases[band] |= hl.case
+                    cases[_highlight_band(frac, hl.rows) > 0] |= hl.case
             img = self._ambient(camera, k)
             centre = np.where(sub_ok.all(axis=1), sub_u.mean(axis=1), np.nan)
-            half = int(np.ceil(6 * sigma.max() + np.abs(double).max() + 2))
+            half = int(np.ceil(6 * sigma.max() + max(np.abs(double).max(), np.abs(pseudo).max())
+                               + 2))
             lit = sub_ok.any(axis=1)
             base = np.full(rows, -1e6)
             base[lit] = np.rint((sub_u * sub_ok).sum(axis=1)[lit] / sub_ok.sum(axis=1)[lit])
@@ -336,6 +336,11 @@ class Renderer:
             jump = np.zeros(rows, bool)
             du = np.abs(np.diff(np.where(sub_ok, sub_u, np.nan), axis=1))
             jump |= np.nanmax(np.where(np.isfinite(du), du, 0), axis=1) > 1.0
+            # Rows reached only by interpolating across a gap between surface
+            # samples (the flange's step face): the line jumps there.
+            gap = (np.diff(vs_s) > 1.0) & ok_s[:-1] & ok_s[1:]
+            gi = np.clip(np.searchsorted(vs_s, sub_v) - 1, 0, vs_s.size - 2)
+            jump |= (gap[gi] & sub_ok).any(axis=1)
             dcen = np.abs(np.diff(centre))
             big = np.zeros(rows, bool)
             big[1:] |= dcen > 3.0
@@ -343,7 +348,11 @@ class Renderer:
             cases[jump | big] |= CASE_JUMP
             partial = sub_ok.any(axis=1) & ~sub_ok.all(axis=1)
             hole_rows = _hole_rows(sub_ok)
-            cases[hole_rows | partial] |= CASE_HOLE
+            full = sub_ok.all(axis=1)
+            inner = np.zeros(rows, bool)
+            if full.any():
+                inner[np.argmax(full): rows - np.argmax(full[::-1])] = True
+            cases[hole_rows | (partial & inner)] |= CASE_HOLE
             images[camera] = self._expose(img, rng)
             truth[f"centre_{camera}"] = centre.astype(np.float32)
             truth[f"cases_{camera}"] = cases
@@ -369,6 +378,12 @@ def _pixel_gauss(cols: np.ndarray, centre: np.ndarray, sigma: np.ndarray) -> np.
     """A unit-peak Gaussian line integrated over each pixel's width."""
     return (ndtr((cols + 0.5 - centre) / sigma) - ndtr((cols - 0.5 - centre) / sigma)) \
         * (sigma * np.sqrt(2 * np.pi))
+
+
+def _highlight_band(frac: np.ndarray, rows: tuple[float, float]) -> np.ndarray:
+    """A highlight's weight per image row: its band of rows with soft edges."""
+    band = ((frac >= rows[0]) & (frac < rows[1])).astype(float)
+    return np.convolve(band, np.ones(5) / 5, mode="same")
 
 
 def _hole_rows(sub_ok: np.ndarray) -> np.ndarray:
@@ -414,8 +429,7 @@ def make_renderer(rig: RigSpec, drum: DrumSpec, ambient: Ambient, seed: int) -> 
         for hl in ambient.highlights:
             if hl.camera != camera:
                 continue
-            band = ((frac >= hl.rows[0]) & (frac < hl.rows[1])).astype(float)
-            band = np.convolve(band, np.ones(5) / 5, mode="same")
+            band = _highlight_band(frac, hl.rows)
             centre = line_col[camera] + hl.offset_px * scale
             prof = hl.peak * np.exp(-0.5 * ((c - centre) / max(hl.sigma_px * scale, 0.7)) ** 2)
             static += band[:, None] * prof[None, :]

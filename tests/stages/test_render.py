@@ -220,9 +220,6 @@ def test_truth_points_lie_on_the_drum_body(setup):
         assert np.abs(res).max() < 0.005
 
 
-@pytest.mark.xfail(strict=True, reason="stages/render/rig.py: the rows across the flange step "
-                   "interpolate between the samples below and above it; they are not on r(phi, "
-                   "z) and are not flagged CASE_JUMP")
 def test_unflagged_truth_is_exact_on_the_default_drum(clean_frames):
     ren, frames = clean_frames
     for k, (_, truth) in enumerate(frames):
@@ -292,8 +289,6 @@ def test_holes_are_rows_with_nan_truth_flagged_hole(clean_frames):
     assert seen >= 3                   # frame 0 crosses three holes, frame 2 two
 
 
-@pytest.mark.xfail(strict=True, reason="stages/render/rig.py flags the part-lit row at the "
-                   "drum's foot CASE_HOLE in every frame, though no hole is there")
 def test_no_hole_flags_without_a_hole(clean_frames):
     ren, frames = clean_frames
     for k, (_, truth) in enumerate(frames):
@@ -322,9 +317,6 @@ def test_flange_step_makes_a_jump_in_the_thesis_preset(thesis_frame):
                                  rel=0.15)
 
 
-@pytest.mark.xfail(strict=True, reason="stages/render/rig.py flags CASE_JUMP only where the "
-                   "centre moves > 1 px within a row or > 3 px between rows; the flange's ~12 px "
-                   "are spread over ~20 interpolated rows and none is flagged")
 def test_flange_jump_is_flagged(thesis_frame):
     ren, (_, truth) = thesis_frame
     top, body = flange_rows(ren, truth)
@@ -409,9 +401,6 @@ def test_each_highlight_shows_in_its_rows(i):
     assert np.array_equal(images[other], plain[other])
 
 
-@pytest.mark.xfail(strict=True, reason="stages/render/rig.py make_renderer smooths each "
-                   "highlight's band over 5 rows, so 2 rows each side get 20-40 % of its peak "
-                   "but render() does not flag them")
 @pytest.mark.parametrize("i", range(4))
 def test_rows_a_highlight_lights_are_flagged(i):
     ambient = replace(default_ambient(), **QUIET, laser_peak=0.0)
@@ -461,9 +450,6 @@ def test_double_effect_broadens_the_line(ambient_layers):
     assert np.sqrt(w_in ** 2 - w_out ** 2) == pytest.approx(split / 2, rel=0.25)
 
 
-@pytest.mark.xfail(strict=True, reason="stages/render/rig.py render(): the profile window "
-                   "(half = 6 sigma + split + 2 px) leaves out the pseudo stripe, which is "
-                   "45 px (thesis scale) from the line, so it is never drawn")
 def test_pseudo_effect_draws_a_faint_stripe(ambient_layers):
     ambient, (images, truth), _, dark = ambient_layers
     eff, grey, centre, inside, outside = line_rows(ambient, "pseudo", images, truth, dark)
