@@ -1,0 +1,368 @@
+"""The classical detector (thesis chapter 4) on constructed images.
+
+Every image is built here from numbers: a background of ``BG`` grey, a laser
+line of Gaussian sigma ``SIGMA`` px and peak ``PEAK`` grey integrated over
+each pixel's width, whose centre drifts slowly from row to row (so that every
+subpixel phase occurs), the special case of one test added on top, light
+noise from a fixed seed, then 8-bit quantisation. Parameters are the
+defaults of :class:`ClassicalParams` throughout.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.special import ndtr
+
+from stages.detect import flags as F
+from stages.detect.classical import ClassicalParams, LineDetection, detect_line
+from stages.detect.subpixel import centroid, fit_gaussian, plateau_centre
+
+ROWS, COLS = 60, 80
+BG = 20.0
+PEAK = 150.0
+SIGMA = 1.4
+NOISE = 1.0            # grey, 1 sigma
+C0, DRIFT = 35.3, 0.07  # px, px per row
+PARAMS = ClassicalParams()
+UNTRUSTED = F.HELD | F.SATURATED
+
+
+# -- construction -------------------------------------------------------------------------------
+def pixel_gauss(centre: float, sigma: float, cols: int = COLS) -> np.ndarray:
+    """A unit-peak Gaussian integrated over each pixel [i - 0.5, i + 0.5]."""
+    x = np.arange(cols)
+    return (ndtr((x + 0.5 - centre) / sigma) - ndtr((x - 0.5 - centre) / sigma)) \
+        * sigma * np.sqrt(2 * np.pi)
+
+
+def line_centres(rows: int = ROWS) -> np.ndarray:
+    return C0 + DRIFT * np.arange(rows)
+
+
+def line_image(centres: np.ndarray, peak: float = PEAK, sigma: float = SIGMA,
+               present: np.ndarray | None = None) -> np.ndarray:
+    """Noise-free float image of the line (grey), no line where not ``present``."""
+    img = np.full((centres.size, COLS), BG)
+    for r, c in enumerate(centres):
+        if present is None or present[r]:
+            img[r] += peak * pixel_gauss(c, sigma)
+    return img
+
+
+def expose(img: np.ndarray, seed: int = 0) -> np.ndarray:
+    """Light noise with a fixed seed, then 8-bit quantisation (clipped)."""
+    noisy = img + np.random.default_rng(seed).normal(0.0, NOISE, img.shape)
+    return np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
+
+
+def band(lo: int, hi: int) -> np.ndarray:
+    m = np.zeros(ROWS, bool)
+    m[lo:hi] = True
+    return m
+
+
+def assert_on_line(det: LineDetection, truth: np.ndarray, rows: np.ndarray, tol: float = 0.05):
+    err = det.centre[rows] - truth[rows]
+    bad = np.flatnonzero(rows)[~(np.abs(err) < tol)]
+    assert bad.size == 0, (f"rows {bad.tolist()} off the line by more than {tol} px: "
+                           f"centre {det.centre[bad].round(3).tolist()} vs "
+                           f"{truth[bad].round(3).tolist()}, flags {det.flags[bad].tolist()}")
+
+
+def assert_flags(det: LineDetection, rows: np.ndarray, value: int):
+    got = det.flags[rows]
+    bad = np.flatnonzero(rows)[got != value]
+    assert bad.size == 0, f"rows {bad.tolist()} have flags {det.flags[bad].tolist()}, expected {value}"
+
+
+# -- the special cases ----------------------------------------------------------------------------
+def case_plain():
+    c = line_centres()
+    return expose(line_image(c)), c
+
+
+def case_beside(rows=(25, 45), offset=25.0, peak=230.0, sigma=1.0, hole=None):
+    """(1) A narrow highlight brighter than the line, ``offset`` px beside it
+    over a band of rows, at a fixed column (camera-fixed)."""
+    c = line_centres()
+    present = None
+    if hole is not None:
+        present = ~band(*hole)
+    img = line_image(c, present=present)
+    col = c[rows[0]] + offset
+    img[rows[0]:rows[1]] += peak * pixel_gauss(col, sigma)[None, :]
+    return expose(img), c
+
+
+def case_merged(rows=(25, 35), sigma=6.0, peak=255.0):
+    """(2) A broad saturating highlight centred on the line over 10 rows."""
+    c = line_centres()
+    img = line_image(c)
+    x = np.arange(COLS)
+    col = c[(rows[0] + rows[1]) // 2]
+    img[rows[0]:rows[1]] += peak * np.exp(-0.5 * ((x - col) / sigma) ** 2)[None, :]
+    return expose(img), c
+
+
+def case_hole(rows=(25, 33)):
+    """(3) No line over 8 rows (dark: background only)."""
+    c = line_centres()
+    return expose(line_image(c, present=~band(*rows))), c
+
+
+def case_jump(at=35, step=20.0):
+    """(4) A height jump of ``step`` px (outside the +-10 px window) at row ``at``."""
+    c = line_centres()
+    c[at:] += step
+    return expose(line_image(c)), c
+
+
+def case_broad(rows=(22, 37), offset=12.0, sigma=12.0, peak=220.0, line_peak=80.0):
+    """(5) A sharp laser peak beside a broad highlight that is brighter than
+    it (both its amplitude and its brightest pixel), ``offset`` px away."""
+    c = line_centres()
+    img = line_image(c, peak=line_peak)
+    x = np.arange(COLS)
+    col = c[(rows[0] + rows[1]) // 2] + offset
+    img[rows[0]:rows[1]] += peak * np.exp(-0.5 * ((x - col) / sigma) ** 2)[None, :]
+    return expose(img), c
+
+
+def case_double(rows=(20, 40), split=3.0, sigma=SIGMA, peak=100.0):
+    """(6) A diffused line: two peaks ``split`` px apart (each of ``peak``)
+    over a band of rows, centred on the line."""
+    c = line_centres()
+    img = line_image(c)
+    for r in range(*rows):
+        img[r] = BG + peak * (pixel_gauss(c[r] - split / 2, sigma) + pixel_gauss(c[r] + split / 2, sigma))
+    return expose(img), c
+
+
+# -- tests ---------------------------------------------------------------------------------------
+def test_plain_line():
+    img, c = case_plain()
+    det = detect_line(img, PARAMS)
+    assert det.centre.shape == (ROWS,) and det.flags.dtype == np.uint16
+    assert_flags(det, band(0, ROWS), 0)
+    assert_on_line(det, c, band(0, ROWS), 0.05)
+    # The fit's sigma is the line's (a pixel-integrated sigma of 1.4 px is
+    # sqrt(1.4^2 + 1/12) = 1.43 px) and its amplitude about the peak.
+    np.testing.assert_allclose(np.median(det.width), np.hypot(SIGMA, np.sqrt(1 / 12)), atol=0.05)
+    assert abs(np.median(det.peak) - PEAK) < 0.05 * PEAK
+
+
+def test_highlight_beside_the_line_is_ignored():
+    img, c = case_beside()
+    hl = band(25, 45)
+    # The construction: in the band the brightest pixel is the highlight's.
+    assert np.all(np.abs(np.argmax(img[hl], axis=1) - (c[25] + 25)) < 1)
+    det = detect_line(img, PARAMS)
+    assert_flags(det, band(0, ROWS), 0)
+    assert_on_line(det, c, band(0, ROWS), 0.05)
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "detector bug: a hole in the line beside a laser-like highlight (case 1 + case 3): the "
+    "empty window is widened to +-widen_px, the highlight 25 px away is taken as a height "
+    "jump (WIDENED on the first hole row only) and tracked with flags 0 through the hole "
+    "and the rows after it, until the highlight ends; the hole is never reported"))
+def test_hole_beside_a_highlight_stays_a_hole():
+    img, c = case_beside(rows=(22, 40), hole=(28, 34))
+    det = detect_line(img, PARAMS)
+    hole = band(28, 34)
+    assert_flags(det, hole, F.HOLE)
+    assert np.all(np.isnan(det.centre[hole]))
+    assert_on_line(det, c, ~hole, 0.05)
+
+
+def test_merged_saturated_highlight_is_held():
+    img, c = case_merged()
+    merged = band(25, 35)
+    assert np.all(img[merged].max(axis=1) == 255)   # the construction: clipped
+    det = detect_line(img, PARAMS)
+    # Not reported as a good centre: untrusted (HELD or SATURATED) or none.
+    trusted = ((det.flags[merged] & UNTRUSTED) == 0) & np.isfinite(det.centre[merged])
+    assert not trusted.any(), (f"rows {np.flatnonzero(merged)[trusted].tolist()} reported as good: "
+                               f"centre {det.centre[merged][trusted]}, flags {det.flags[merged][trusted]}")
+    # Re-acquired after it (and unaffected before).
+    assert_flags(det, ~merged, 0)
+    assert_on_line(det, c, ~merged, 0.05)
+
+
+def test_hole_is_flagged_and_tracking_resumes():
+    img, c = case_hole()
+    hole = band(25, 33)
+    det = detect_line(img, PARAMS)
+    assert_flags(det, hole, F.HOLE)
+    assert np.all(np.isnan(det.centre[hole]))
+    assert_flags(det, ~hole, 0)
+    assert_on_line(det, c, ~hole, 0.05)
+
+
+def test_height_jump_widens_the_search_once():
+    img, c = case_jump()
+    assert 20.0 > PARAMS.window_px
+    det = detect_line(img, PARAMS)
+    assert det.flags[35] & F.WIDENED, f"row 35 flags {det.flags[35]}"
+    assert_flags(det, band(0, 35), 0)
+    assert_flags(det, band(36, ROWS), 0)
+    assert_on_line(det, c, band(0, ROWS), 0.05)
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "detector bug: on the steep flank of a broad highlight (sigma 12 px, 12 px away, peak 220 "
+    "over a line of peak 80) the smoothed line's FWHM is measured as 2 x its narrower "
+    "half-width, against the shallow dip between line and highlight: 1.7-2.3 px where the "
+    "line's is 3.75 px, below line_w / width_tolerance = 2.34 px, so the laser peak is not "
+    "laser-like and the row is HELD with a NaN centre (rows 22-27 and 36 of 22-36)"))
+def test_sharp_peak_beside_broad_brighter_highlight_is_chosen():
+    img, c = case_broad()
+    hl = band(22, 37)
+    # The construction: in the band the brightest pixel is the highlight's, not the line's.
+    assert np.all(np.abs(np.argmax(img[hl], axis=1) - c[hl]) > 8)
+    det = detect_line(img, PARAMS)
+    assert_flags(det, band(0, ROWS), 0)
+    assert_on_line(det, c, hl, 0.1)
+    assert_on_line(det, c, ~hl, 0.05)
+
+
+def _double_checks(img, c):
+    dbl = band(20, 40)
+    det = detect_line(img, PARAMS)
+    missing = np.flatnonzero(dbl)[(det.flags[dbl] & F.DOUBLE) == 0]
+    assert missing.size == 0, f"rows {missing.tolist()} not flagged DOUBLE: {det.flags[missing].tolist()}"
+    assert_on_line(det, c, dbl, 0.15)
+    assert_flags(det, ~dbl, 0)
+    assert_on_line(det, c, ~dbl, 0.05)
+
+
+def test_double_peak_is_averaged():
+    """Two components of the line's own sigma 3 px apart (merged by the smoothing)."""
+    _double_checks(*case_double(sigma=SIGMA))
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "detector gap: two peaks 3 px apart resolved in the raw pixels (component sigma 1.0 px) "
+    "merge into one smoothed peak whose FWHM is about 1.24 x the line's, at the diffuse_ratio "
+    "threshold of 1.25: rows 31 and 32 of 20-39 come out with flags 0 instead of DOUBLE "
+    "(their centres are still the average within 0.04 px)"))
+def test_resolved_double_peak_is_flagged():
+    """Two narrower components 3 px apart: two maxima in the raw pixels."""
+    img, c = case_double(sigma=1.0)
+    clean = BG + 100.0 * (pixel_gauss(c[30] - 1.5, 1.0) + pixel_gauss(c[30] + 1.5, 1.0))
+    inner = clean[1:-1]
+    assert np.sum((inner > clean[:-2]) & (inner > clean[2:])) == 2
+    _double_checks(img, c)
+
+
+CASES = {"plain": case_plain, "beside": case_beside, "merged": case_merged, "hole": case_hole,
+         "jump": case_jump, "double": case_double}
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_16bit_gives_the_same_centres(name):
+    img8, c = CASES[name]()
+    det8 = detect_line(img8, PARAMS)
+    # Full scale to full scale (x 257): the same grey levels exactly.
+    det16 = detect_line(img8.astype(np.uint16) * 257, PARAMS)
+    np.testing.assert_array_equal(det16.flags, det8.flags)
+    np.testing.assert_allclose(det16.centre, det8.centre, atol=1e-6, equal_nan=True)
+    # The simulator's convention (x 256, 0.4 % darker): the same to 1e-3 px.
+    det16b = detect_line(img8.astype(np.uint16) * 256, PARAMS)
+    np.testing.assert_array_equal(det16b.flags, det8.flags)
+    np.testing.assert_allclose(det16b.centre, det8.centre, atol=1e-3, equal_nan=True)
+
+
+def test_16bit_precision_input_is_as_accurate():
+    c = line_centres()
+    img = line_image(c) + np.random.default_rng(0).normal(0.0, NOISE, (ROWS, COLS))
+    img16 = np.clip(np.rint(img * 257), 0, 65535).astype(np.uint16)
+    det8 = detect_line(expose(line_image(c)), PARAMS)
+    det16 = detect_line(img16, PARAMS)
+    np.testing.assert_array_equal(det16.flags, det8.flags)
+    assert np.nanmax(np.abs(det16.centre - c)) < 0.05
+    assert np.nanmax(np.abs(det16.centre - det8.centre)) < 0.02
+
+
+def test_rejects_colour_images():
+    with pytest.raises(ValueError):
+        detect_line(np.zeros((4, 5, 3), np.uint8), PARAMS)
+
+
+# -- subpixel -----------------------------------------------------------------------------------
+PHASES = np.arange(20) / 20.0
+
+
+@pytest.mark.parametrize("integrated", [False, True], ids=["sampled", "pixel-integrated"])
+def test_fit_gaussian_recovers_the_centre_at_every_phase(integrated):
+    x = np.arange(40, dtype=np.float64)
+    for phase in PHASES:
+        c = 20.0 + phase
+        shape = pixel_gauss(c, SIGMA, 40) if integrated else np.exp(-0.5 * ((x - c) / SIGMA) ** 2)
+        row = 10.0 + 0.5 * (x - 20.0) + PEAK * shape   # a background slope as well
+        for c0 in (np.floor(c), np.rint(c), c + 0.6):
+            got, amp, sig, bg = fit_gaussian(row, float(c0), PARAMS.fit_half_px, 1.2,
+                                             PARAMS.saturation_grey, PARAMS.fit_iterations)
+            assert abs(got - c) < 0.01, (phase, c0, got)
+            if not integrated:    # the model exactly: everything recovered
+                assert abs(amp - PEAK) < 1e-3 and abs(sig - SIGMA) < 1e-4, (phase, amp, sig)
+
+
+def test_fit_gaussian_ignores_saturated_pixels():
+    x = np.arange(40, dtype=np.float64)
+    for phase in PHASES:
+        c = 20.0 + phase
+        row = np.minimum(10.0 + 300.0 * np.exp(-0.5 * ((x - c) / 2.0) ** 2), 250.0)
+        got, amp, sig, _ = fit_gaussian(row, float(np.rint(c)), 6, 1.5, 250.0, 20)
+        assert abs(got - c) < 0.01 and abs(sig - 2.0) < 0.01, (phase, got, sig)
+
+
+def test_centroid_is_symmetric():
+    n = 40
+    for phase in PHASES:
+        c = 20.0 + phase
+        row = BG + PEAK * pixel_gauss(c, SIGMA, n)
+        got = centroid(row, float(np.rint(c)), PARAMS.fit_half_px, BG)
+        # The mirrored row gives the mirrored centre, exactly.
+        mirrored = centroid(row[::-1].copy(), float(n - 1 - np.rint(c)), PARAMS.fit_half_px, BG)
+        assert abs((n - 1 - mirrored) - got) < 1e-9, (phase, got, mirrored)
+        # A symmetric profile: its centre (to the window's truncation of the tails).
+        assert abs(got - c) < 0.005, (phase, got)
+    # On a pixel centre or a pixel edge the window is symmetric: exact (to the
+    # iteration's 1e-4 px stopping step, which it overshoots by far).
+    for c in (20.0, 20.5):
+        row = BG + PEAK * pixel_gauss(c, SIGMA, n)
+        assert abs(centroid(row, float(np.floor(c)), PARAMS.fit_half_px, BG) - c) < 1e-6
+
+
+def _clipped(c: float, clip: float, n: int = 40) -> np.ndarray:
+    x = np.arange(n, dtype=np.float64)
+    return np.minimum(BG + 400.0 * np.exp(-0.5 * ((x - c) / 2.0) ** 2), clip)
+
+
+def test_plateau_centre_is_symmetric():
+    n = 40
+    for clip in (PARAMS.saturation_grey, 255.0):
+        for phase in PHASES:
+            c = 20.0 + phase
+            row = _clipped(c, clip, n)
+            got = plateau_centre(row, float(np.rint(c)), PARAMS.fit_half_px, PARAMS.saturation_grey)
+            mirrored = plateau_centre(row[::-1].copy(), float(n - 1 - np.rint(c)),
+                                      PARAMS.fit_half_px, PARAMS.saturation_grey)
+            assert abs((n - 1 - mirrored) - got) < 1e-9, (clip, phase, got, mirrored)
+            assert abs(got - c) < 0.5, (clip, phase, got)
+    assert np.isnan(plateau_centre(np.full(n, BG), 20.0, 4, PARAMS.saturation_grey))
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "plateau_centre interpolates each end between the last unclipped pixel and the first "
+    "clipped one, whose value is the clip level, not the profile's: for a peak clipped at "
+    "the threshold (250) the ends fall on whole pixels (errors up to 0.35 px over the phases), "
+    "clipped at 255 with the threshold at 250 up to 0.18 px"))
+def test_plateau_centre_is_subpixel():
+    for clip in (PARAMS.saturation_grey, 255.0):
+        for phase in PHASES:
+            c = 20.0 + phase
+            got = plateau_centre(_clipped(c, clip), float(np.rint(c)), PARAMS.fit_half_px,
+                                 PARAMS.saturation_grey)
+            assert abs(got - c) < 0.05, (clip, phase, got)
