@@ -111,8 +111,8 @@ def rectified_rows(u: np.ndarray, v: np.ndarray, flags: np.ndarray, n_rows: int,
     vv = v[idx]
     order = np.argsort(vv, kind="stable")
     idx, vv = idx[order], vv[order]
-    pos = np.searchsorted(vv, target, side="right") - 1
-    inside = (pos >= 0) & (pos < idx.size - 1)
+    pos = np.minimum(np.searchsorted(vv, target, side="right") - 1, idx.size - 2)
+    inside = (target >= vv[0]) & (target <= vv[-1])
     p = np.clip(pos, 0, idx.size - 2)
     adjacent = (np.abs(idx[p + 1] - idx[p]) == 1) & (np.abs(u[idx[p + 1]] - u[idx[p]]) <= max_step_px)
     use = inside & adjacent

@@ -168,6 +168,11 @@ def _track(raw, s, window, widen, min_peak, low_con, merge, tol, diffuse, sat, h
     pos = np.zeros(64, np.int64)
     con = np.zeros(64)
     wid = np.zeros(64)
+    pos2 = np.zeros(64, np.int64)
+    con2 = np.zeros(64)
+    wid2 = np.zeros(64)
+    seen = np.zeros(cols, np.int64)
+    tmp = np.zeros(cols, np.int64)
     bg_inner = half
     bg_outer = half + bgw
     # 1. Acquisition per row, then the longest steady run seeds the track.
@@ -199,6 +204,7 @@ def _track(raw, s, window, widen, min_peak, low_con, merge, tol, diffuse, sat, h
     bg_inner = half
     bg_outer = half + bgw
     for direction in (1, -1):
+        seen[:] = 0
         prev = float(first[seed])
         r = seed if direction == 1 else seed - 1
         while 0 <= r < rows:
@@ -212,7 +218,9 @@ def _track(raw, s, window, widen, min_peak, low_con, merge, tol, diffuse, sat, h
             best = -1
             broad = False
             for k in range(cnt):
-                if wid[k] <= tol * line_w and wid[k] >= line_w / tol:
+                # No lower width bound here: on a highlight's flank the line's
+                # narrower half is measured against the dip and reads narrow.
+                if wid[k] <= tol * line_w:
                     if best < 0 or abs(pos[k] - prev) < abs(pos[best] - prev):
                         best = k
                 elif abs(pos[k] - prev) <= window:
@@ -222,7 +230,11 @@ def _track(raw, s, window, widen, min_peak, low_con, merge, tol, diffuse, sat, h
                 cnt = _peaks(row_s, int(prev) - widen, int(prev) + widen + 1, min_peak,
                              bg_inner, bg_outer, pos, con, wid)
                 for k in range(cnt):
-                    if wid[k] <= tol * line_w and wid[k] >= line_w / tol:
+                    # A widened find must be a real line: not weak, and not at
+                    # a column that has held a peak beside the line (a
+                    # camera-fixed highlight stays put while the line moves).
+                    if wid[k] <= tol * line_w and wid[k] >= line_w / tol and \
+                            con[k] >= low_con and seen[pos[k]] < 3:
                         if best < 0 or abs(pos[k] - prev) < abs(pos[best] - prev):
                             best = k
                 if best >= 0:
@@ -241,7 +253,7 @@ def _track(raw, s, window, widen, min_peak, low_con, merge, tol, diffuse, sat, h
             # Case 6: a second narrow peak close by -> fit both as one line.
             for k in range(cnt):
                 if k != best and abs(pos[k] - pos[best]) <= merge and \
-                        wid[k] <= tol * line_w * 1.5:
+                        wid[k] <= tol * line_w * 1.5 and con[k] >= 0.5 * con[best]:
                     c0 = 0.5 * (pos[k] + pos[best])
                     fit_half = half + int(abs(pos[k] - pos[best]) // 2 + 1)
                     f |= 64  # DOUBLE
@@ -254,7 +266,7 @@ def _track(raw, s, window, widen, min_peak, low_con, merge, tol, diffuse, sat, h
                 c = plateau_centre(row_r, c0, fit_half, sat)
                 a = top
                 sg = line_w / 2.3548
-                f |= 256  # SATURATED
+                f = (f | 256) & ~64  # SATURATED (not a double peak)
             elif f & 64:
                 c = np.nan  # a double peak: its centroid is the average
             else:
@@ -275,7 +287,19 @@ def _track(raw, s, window, widen, min_peak, low_con, merge, tol, diffuse, sat, h
             peak[r] = a
             width[r] = sg
             flg[r] = f
-            prev = c
+            # Peaks beside the line, outside the window: how many rows running
+            # each column has held one.
+            n2 = _peaks(row_s, int(c) - widen, int(c) + widen + 1, min_peak,
+                        bg_inner, bg_outer, pos2, con2, wid2)
+            tmp[:] = 0
+            for q in range(n2):
+                if abs(pos2[q] - c) > window:
+                    for j in range(max(pos2[q] - 1, 0), min(pos2[q] + 2, cols)):
+                        tmp[j] = max(tmp[j], seen[j] + 1)
+            seen[:] = tmp
+            # A clipped plateau may be a highlight: do not let it steer the track.
+            if not (f & 256):
+                prev = c
             r += direction
 
 

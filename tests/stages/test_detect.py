@@ -161,11 +161,6 @@ def test_highlight_beside_the_line_is_ignored():
     assert_on_line(det, c, band(0, ROWS), 0.05)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "detector bug: a hole in the line beside a laser-like highlight (case 1 + case 3): the "
-    "empty window is widened to +-widen_px, the highlight 25 px away is taken as a height "
-    "jump (WIDENED on the first hole row only) and tracked with flags 0 through the hole "
-    "and the rows after it, until the highlight ends; the hole is never reported"))
 def test_hole_beside_a_highlight_stays_a_hole():
     img, c = case_beside(rows=(22, 40), hole=(28, 34))
     det = detect_line(img, PARAMS)
@@ -209,12 +204,6 @@ def test_height_jump_widens_the_search_once():
     assert_on_line(det, c, band(0, ROWS), 0.05)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "detector bug: on the steep flank of a broad highlight (sigma 12 px, 12 px away, peak 220 "
-    "over a line of peak 80) the smoothed line's FWHM is measured as 2 x its narrower "
-    "half-width, against the shallow dip between line and highlight: 1.7-2.3 px where the "
-    "line's is 3.75 px, below line_w / width_tolerance = 2.34 px, so the laser peak is not "
-    "laser-like and the row is HELD with a NaN centre (rows 22-27 and 36 of 22-36)"))
 def test_sharp_peak_beside_broad_brighter_highlight_is_chosen():
     img, c = case_broad()
     hl = band(22, 37)
@@ -243,9 +232,10 @@ def test_double_peak_is_averaged():
 
 @pytest.mark.xfail(strict=True, reason=(
     "detector gap: two peaks 3 px apart resolved in the raw pixels (component sigma 1.0 px) "
-    "merge into one smoothed peak whose FWHM is about 1.24 x the line's, at the diffuse_ratio "
-    "threshold of 1.25: rows 31 and 32 of 20-39 come out with flags 0 instead of DOUBLE "
-    "(their centres are still the average within 0.04 px)"))
+    "merge into one smoothed peak; rows 31 and 32 of the band 20-39 measure a smoothed FWHM "
+    "of 5.19 and 5.08 px, under diffuse_ratio x line_w = 1.25 x 4.16 = 5.20 px, and come out "
+    "with flags 0 instead of DOUBLE (their centres are still the average within 0.04 px); a "
+    "plain line's own smoothed FWHM varies 3.5-4.4 px with the pixel phase"))
 def test_resolved_double_peak_is_flagged():
     """Two narrower components 3 px apart: two maxima in the raw pixels."""
     img, c = case_double(sigma=1.0)
