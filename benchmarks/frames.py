@@ -61,11 +61,15 @@ def main() -> None:
         res = accuracy(tmp, "A-HL", args.frames, default_ambient())
         print(f"thesis preset + highlights, {args.frames} frames: RMS {res['rms'] * 1000:.2f} um, "
               f"gross(>=0.1 mm) {res['gross'] * 100:.3f} %, coverage {res['coverage'] * 100:.2f} %")
-        vib = accuracy(tmp, "A-VIB", max(args.frames, 60),
-                       replace(default_ambient(), vibration_mm=(0.1, 0.1, 0.1)))
-        base = accuracy(tmp, "A-NOVIB", max(args.frames, 60), default_ambient())
-        print(f"vibration 0.1 mm 1-sigma (about +-2 px): RMS {vib['rms'] * 1000:.2f} um vs "
-              f"{base['rms'] * 1000:.2f} um without (ratio {vib['rms'] / base['rms']:.2f})")
+        n_vib = max(args.frames, 60)
+        base = accuracy(tmp, "A-NOVIB", n_vib, default_ambient())
+        # 0.1 mm 1-sigma toward the cameras moves the line by about +-2 px
+        # (2 sigma) in each image; a sideways (y) shake is invisible to the
+        # laser and the edge, and is reported on its own.
+        for label, vib in (("xz", (0.1, 0.0, 0.1)), ("xyz", (0.1, 0.1, 0.1))):
+            r = accuracy(tmp, f"A-VIB-{label}", n_vib, replace(default_ambient(), vibration_mm=vib))
+            print(f"vibration {label} 0.1 mm 1-sigma: RMS {r['rms'] * 1000:.2f} um vs "
+                  f"{base['rms'] * 1000:.2f} um without (ratio {r['rms'] / base['rms']:.2f})")
         # Step test: the same drum 0.038 mm larger in radius (a sheet under a block).
         plain = accuracy(tmp, "S0", 10, default_ambient(), default_drum(), seed=3)
         step = accuracy(tmp, "S1", 10, default_ambient(),

@@ -222,6 +222,19 @@ def demo(out: Path = typer.Option(Path("demo-output"), help="folder for scans an
     raise typer.Exit(EXIT_FAILED if failed or bad else EXIT_OK)
 
 
+def _register_calibration() -> None:
+    from flows.cli_calibrate import (calibrate_command, gauge_command,
+                                     simulate_boards_command, simulate_gauge_command)
+
+    app.command("calibrate")(calibrate_command)
+    app.command("gauge")(gauge_command)
+    app.command("simulate-boards")(simulate_boards_command)
+    app.command("simulate-gauge")(simulate_gauge_command)
+
+
+_register_calibration()
+
+
 def main() -> None:
     app()
 

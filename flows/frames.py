@@ -111,7 +111,8 @@ def process_part(reader, results: str | Path, detector: DetectorSpec,
                     progress(int(sum(done)))
             refs = writer.read("reference")
             full_turn = manifest.frames == manifest.encoder.pulses_per_rev
-            shifts = estimate_shifts(refs, circular=full_turn)
+            k_left = manifest.calibration.left.K
+            shifts = estimate_shifts(refs, k_left[0, 0], k_left[1, 2], circular=full_turn)
             blocks = [dask.delayed(_correct_block)(w, b, shifts[b:b + CORRECTION_BLOCK])
                       for b in range(0, manifest.frames, CORRECTION_BLOCK)]
             compute(blocks, **kw)

@@ -13,7 +13,7 @@ from typing import Callable
 import dask
 import numpy as np
 
-from schemas.scan import Encoder, ScanManifest
+from schemas.scan import Encoder, ScanManifest, parse_manifest
 from stages.render.lot import DefectRates, PartPlan, plan_lot
 from stages.render.presets import default_ambient, default_drum, preset
 from stages.render.rig import CASE_NAMES, Ambient, Renderer, RigSpec, make_renderer
@@ -61,6 +61,8 @@ def simulate_part(out_dir: Path, plan: PartPlan, rig: RigSpec, lot_id: str,
         window=dict(ren.windows), calibration=ren.calib,
         extra={"simulated": True, "golden": plan.golden},
     )
+    # The manifest must read back: refuse a bad id before any frame is drawn.
+    parse_manifest(manifest.to_dict(), f"{out_dir}/{plan.part_id}/scan.json")
     writer = ScanFolderWriter(out_dir, plan.part_id, manifest).open()
     rows = ren.shape[0]
     try:

@@ -171,7 +171,10 @@ class DetectParams:
     ----------
     max_detect_px:
         Images whose longer side exceeds this (px) are searched at reduced
-        size, then refined at full size (detection is slow on 12 MP).
+        size, then refined at full size.
+    min_detect_px:
+        When the search fails, it is repeated at half the size while the
+        longer side stays above this (px).
     subpix_fraction:
         Half-width of the ``cornerSubPix`` window as a fraction of the
         smallest distance between neighbouring corners.
@@ -185,11 +188,18 @@ class DetectParams:
         Largest circle as a fraction of the image area.
     circle_refine_iterations:
         Re-centrings of the weighted-centroid refinement of circle centres.
+    circle_window_fraction:
+        Radius of that centroid's window as a fraction of the distance
+        between neighbouring circles.
+    circle_level_percentile:
+        Percentile of the window's grey levels taken as ink (and 100 minus
+        it as paper).
     min_charuco_corners:
         Fewest ChArUco corners a view must show to be used.
     """
 
-    max_detect_px: int = 1600
+    max_detect_px: int = 4200
+    min_detect_px: int = 600
     subpix_fraction: float = 0.4
     subpix_max_half_px: int = 11
     subpix_min_half_px: int = 2
@@ -198,6 +208,8 @@ class DetectParams:
     blob_min_area_px: float = 8.0
     blob_max_area_fraction: float = 0.02
     circle_refine_iterations: int = 2
+    circle_window_fraction: float = 0.5
+    circle_level_percentile: float = 5.0
     min_charuco_corners: int = 8
 
 
@@ -256,19 +268,34 @@ def _subpix(gray: np.ndarray, points: np.ndarray, half: int, params: DetectParam
     return cv2.cornerSubPix(gray, pts, (half, half), (-1, -1), crit).reshape(-1, 2).astype(np.float64)
 
 
-def _search_image(gray: np.ndarray, params: DetectParams) -> tuple[np.ndarray, float]:
-    longest = max(gray.shape)
-    if longest <= params.max_detect_px:
-        return gray, 1.0
-    scale = params.max_detect_px / longest
-    small = cv2.resize(gray, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
-    return small, scale
+def _search_scales(shape: tuple[int, ...], params: DetectParams) -> list[float]:
+    """Scales to search at, largest first: OpenCV's chessboard search may
+    fail (slowly) at one size and succeed at the next."""
+    longest = max(shape)
+    scale = min(1.0, params.max_detect_px / longest)
+    scales = [scale]
+    while longest * scales[-1] / 2 >= params.min_detect_px:
+        scales.append(scales[-1] / 2)
+    return scales
+
+
+def _resized(gray: np.ndarray, scale: float) -> np.ndarray:
+    if scale >= 1.0:
+        return gray
+    return cv2.resize(gray, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+
+
+#: Where a square's grey level is probed: its centre and 8 points around it
+#: (units of the probe radius).
+_PROBES = np.array([(0, 0), (1, 0), (-1, 0), (0, 1), (0, -1), (0.7, 0.7), (-0.7, 0.7),
+                    (0.7, -0.7), (-0.7, -0.7)])
+#: The probe radius as a fraction of a square's side.
+_PROBE_FRACTION = 0.25
 
 
 def _mean_grey(gray: np.ndarray, centres: np.ndarray, radius: float) -> np.ndarray:
     """Mean grey value (0-255) of small discs around (n, 2) px positions."""
-    offs = np.array([(0, 0), (1, 0), (-1, 0), (0, 1), (0, -1), (0.7, 0.7), (-0.7, 0.7),
-                     (0.7, -0.7), (-0.7, -0.7)]) * radius
+    offs = _PROBES * radius
     pts = (centres[:, None, :] + offs[None]).reshape(-1, 2)
     h, w = gray.shape
     x = np.clip(np.rint(pts[:, 0]).astype(int), 0, w - 1)
@@ -288,26 +315,35 @@ def _orient_chessboard(gray: np.ndarray, corners: np.ndarray, cols: int, rows: i
     dy = g[-1].mean(axis=0) - g[0].mean(axis=0)
     if dx[0] * dy[1] - dx[1] * dy[0] < 0:
         g = g[::-1]
-    step = 0.5 * ((g[0, 1] - g[0, 0]) + (g[1, 0] - g[0, 0]))
-    radius = 0.25 * min(np.linalg.norm(g[0, 1] - g[0, 0]), np.linalg.norm(g[1, 0] - g[0, 0]))
-    step_end = 0.5 * ((g[-1, -2] - g[-1, -1]) + (g[-2, -1] - g[-1, -1]))
-    grey = _mean_grey(gray, np.array([g[0, 0] - step, g[0, 0] + step,
-                                      g[-1, -1] - step_end, g[-1, -1] + step_end]), radius)
-    outside_first, inside_first, outside_last, inside_last = grey
     # The two ends tell apart only on boards whose 180-degree turn swaps colours.
-    swaps = (cols + rows) % 2 == 1
-    if swaps and (outside_first - inside_first) > (outside_last - inside_last):
-        g = g[::-1, ::-1]
+    if (cols + rows) % 2 == 1:
+        def contrast(corner, along, across):
+            # The corner square outside ``corner`` against its neighbour in the row.
+            outside = corner - 0.5 * (along + across)
+            neighbour = corner + 0.5 * (along - across)
+            radius = _PROBE_FRACTION * min(np.linalg.norm(along), np.linalg.norm(across))
+            grey = _mean_grey(gray, np.array([outside, neighbour]), radius)
+            return grey[0] - grey[1]
+        first = contrast(g[0, 0], g[0, 1] - g[0, 0], g[1, 0] - g[0, 0])
+        last = contrast(g[-1, -1], g[-1, -2] - g[-1, -1], g[-2, -1] - g[-1, -1])
+        if first > last:
+            g = g[::-1, ::-1]
     return g.reshape(-1, 2)
 
 
 def _detect_chessboard(gray: np.ndarray, board: BoardSpec, params: DetectParams):
-    small, scale = _search_image(gray, params)
     size = (board.cols, board.rows)
     flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
-    found, corners = cv2.findChessboardCorners(small, size, flags)
+    scales = _search_scales(gray.shape, params)
+    found, corners, scale = False, None, 1.0
+    for scale in scales:
+        found, corners = cv2.findChessboardCorners(_resized(gray, scale), size, flags)
+        if found:
+            break
     if not found:
-        found, corners = cv2.findChessboardCornersSB(small, size, cv2.CALIB_CB_NORMALIZE_IMAGE)
+        scale = scales[-1]
+        found, corners = cv2.findChessboardCornersSB(_resized(gray, scale), size,
+                                                     cv2.CALIB_CB_NORMALIZE_IMAGE)
     if not found or corners is None:
         return None
     pts = (corners.reshape(-1, 2).astype(np.float64) + 0.5) / scale - 0.5
@@ -331,10 +367,11 @@ def _blob_detector(gray: np.ndarray, params: DetectParams):
 
 
 def _refine_circles(gray: np.ndarray, centres: np.ndarray, params: DetectParams) -> np.ndarray:
-    """Darkness-weighted centroids in a disc of half the neighbour distance."""
+    """Darkness-weighted centroids in a disc of ``circle_window_fraction`` of
+    the neighbour distance."""
     d = np.linalg.norm(centres[:, None] - centres[None], axis=-1)
     d[np.diag_indices_from(d)] = np.inf
-    radius = 0.5 * float(d.min())
+    radius = params.circle_window_fraction * float(d.min())
     r = int(np.ceil(radius))
     oy, ox = np.mgrid[-r:r + 1, -r:r + 1].astype(np.float64)
     img = gray.astype(np.float64)
@@ -348,12 +385,14 @@ def _refine_circles(gray: np.ndarray, centres: np.ndarray, params: DetectParams)
             patch = img[y0 - r:y0 + r + 1, x0 - r:x0 + r + 1]
             inside = (ox + x0 - cx) ** 2 + (oy + y0 - cy) ** 2 <= radius ** 2
             vals = patch[inside]
-            lo, hi = np.percentile(vals, 5), np.percentile(vals, 95)
+            lo, hi = np.percentile(vals, params.circle_level_percentile), \
+                np.percentile(vals, 100 - params.circle_level_percentile)
             if hi - lo <= 0:
                 continue
-            wgt = np.clip((hi - vals) / (hi - lo), 0, 1)
-            # Half the contrast: background noise must not pull the centroid.
-            wgt = np.clip(2 * wgt - 0.5, 0, 1)
+            darkness = np.clip((hi - vals) / (hi - lo), 0, 1)
+            # Weights rise from a quarter to three quarters of the contrast, so
+            # that background noise does not pull the centroid.
+            wgt = np.clip(2 * darkness - 0.5, 0, 1)
             if wgt.sum() <= 0:
                 continue
             out[n] = (float((wgt * (ox[inside] + x0)).sum() / wgt.sum()),
@@ -362,10 +401,14 @@ def _refine_circles(gray: np.ndarray, centres: np.ndarray, params: DetectParams)
 
 
 def _detect_circles(gray: np.ndarray, board: BoardSpec, params: DetectParams):
-    small, scale = _search_image(gray, params)
     size = (board.cols, board.rows)
-    found, centres = cv2.findCirclesGrid(small, size, flags=cv2.CALIB_CB_ASYMMETRIC_GRID,
-                                         blobDetector=_blob_detector(small, params))
+    found, centres, scale = False, None, 1.0
+    for scale in _search_scales(gray.shape, params):
+        small = _resized(gray, scale)
+        found, centres = cv2.findCirclesGrid(small, size, flags=cv2.CALIB_CB_ASYMMETRIC_GRID,
+                                             blobDetector=_blob_detector(small, params))
+        if found:
+            break
     if not found or centres is None:
         return None
     pts = (centres.reshape(-1, 2).astype(np.float64) + 0.5) / scale - 0.5
@@ -383,10 +426,9 @@ def _detect_charuco(gray: np.ndarray, board: BoardSpec, params: DetectParams):
     corners, ids, _, _ = detector.detectBoard(gray)
     if corners is None or ids is None or len(ids) < params.min_charuco_corners:
         return None
-    pts = corners.reshape(-1, 2).astype(np.float64)
-    ids = ids.ravel().astype(int)
-    half = _half_window(pts, None, params)
-    return _subpix(gray, pts, half, params), ids
+    # The detector refines its corners itself; a second cornerSubPix here would
+    # reach the markers' corners, which sit close to the chessboard's.
+    return corners.reshape(-1, 2).astype(np.float64), ids.ravel().astype(int)
 
 
 def detect_board(image: np.ndarray, board: BoardSpec,
@@ -713,7 +755,7 @@ def calibrate_stereo(pairs: list[tuple[np.ndarray, np.ndarray, np.ndarray]],
             if pos < len(good):
                 reasons.setdefault(good[pos], f"outlier in the {side} mono calibration "
                                               f"({rms:.3f} px)")
-    used = [i for k, i in enumerate(good) if i not in reasons]
+    used = [i for i in good if i not in reasons]
     if len(used) < params.min_views:
         raise ValueError(f"{len(used)} board pairs left after rejecting outliers; "
                          f"at least {params.min_views} are needed")
@@ -915,12 +957,10 @@ def fit_turntable(detections: list[Detection], K: np.ndarray, dist: np.ndarray,
         ok, rv, tv = cv2.solvePnP(d.object_points, d.image_points, K, dist, rv, tv,
                                   useExtrinsicGuess=True, flags=cv2.SOLVEPNP_ITERATIVE)
         poses.append((_rodrigues(rv), tv.ravel()))
-    obj_all = board_points_from(views)
-    if len(shared) >= 3:
-        sel = shared
-    else:
+    if len(shared) < 3:
         raise ValueError("the turntable views share fewer than 3 board points")
-    pts = np.stack([(obj_all[sel] @ r.T) + t for r, t in poses])
+    table = _point_table(views)
+    pts = np.stack([(table[shared] @ r.T) + t for r, t in poses])
     a0, c0 = _initial_axis(pts)
     free = [_signed_angle(r @ poses[0][0].T, a0) for r, _ in poses]
     free = np.unwrap(np.asarray(free))
@@ -982,14 +1022,14 @@ def fit_turntable(detections: list[Detection], K: np.ndarray, dist: np.ndarray,
     tilt = float(np.degrees(np.arccos(min(1.0, abs(float(normal @ a))))))
     face = float(((all_model - c) @ a).mean())
     origin = c + a * (face - params.board_thickness_mm)
-    centre = all_model.mean(axis=0) - c
-    radius = float(np.linalg.norm(centre - (centre @ a) * a))
+    centres = np.stack([m.mean(axis=0) - c for m in model])
+    radius = float(np.linalg.norm(centres - np.outer(centres @ a, a), axis=1).mean())
     return TurntableFit(Turntable(origin, a), float(np.sqrt(np.mean(np.sum(res ** 2, axis=1)))),
                         residual_mm, per_view, np.asarray(phis, np.float64), encoder, tilt, radius)
 
 
-def board_points_from(views: list[Detection]) -> np.ndarray:
-    """A table id -> board point (mm) covering every id the views hold."""
+def _point_table(views: list[Detection]) -> np.ndarray:
+    """Board point (mm) by id, for every id the views hold."""
     n = max(int(d.ids.max()) for d in views) + 1
     out = np.zeros((n, 3))
     for d in views:

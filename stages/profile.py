@@ -19,6 +19,7 @@ from stages.detect.classical import LineDetection
 from stages.laserplane import fit_plane, plane_residual
 from stages.rectify import Rectification, rectified_rows, rectify_points
 from stages.triangulate import ray_plane_points, stereo_points, to_world
+from stages.vibration import edge_row
 
 Detector = Callable[[np.ndarray], LineDetection]
 
@@ -32,7 +33,7 @@ class ProfileParams:
 
     plane_tolerance_mm: float = 0.15
     min_plane_points: int = 50
-    reference_band_mm: float = 4.0
+    reference_band_mm: float = 8.0
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -47,7 +48,7 @@ class FrameProfile:
     u_left: np.ndarray       # (rows,) float32 rectified column (px)
     u_right: np.ndarray      # (rows,) float32
     plane: np.ndarray        # (4,) float64: n (rectified left frame), d (mm); NaN if none
-    reference: np.ndarray    # (2,) float64: radial x (mm) and height z (mm) of the top edge
+    reference: np.ndarray    # (3,) radial x (mm) below the top edge, edge row (px, sensor), depth (mm)
 
 
 def frame_profile(left: np.ndarray, right: np.ndarray, rect: Rectification,
@@ -70,6 +71,8 @@ def frame_profile(left: np.ndarray, right: np.ndarray, rect: Rectification,
     cols_rect, flags_rect = {}, {}
     for camera, image in (("left", left), ("right", right)):
         det = detector(image)
+        if camera == "left":
+            edge = edge_row(image, det.centre) + rect.windows["left"][1]
         raw_rows = np.arange(det.centre.size, dtype=np.float64)
         u, v = rectify_points(rect, camera, det.centre, raw_rows)
         cols_rect[camera], flags_rect[camera] = rectified_rows(u, v, det.flags, n)
@@ -91,8 +94,11 @@ def frame_profile(left: np.ndarray, right: np.ndarray, rect: Rectification,
         xyz = np.where(good[:, None], stereo, np.nan)
         from_left = ray_plane_points(rect, "left", ul, plane)
         from_right = ray_plane_points(rect, "right", ur, plane)
-        only_l = left_ok & ~good & ~right_ok
-        only_r = right_ok & ~good & ~left_ok
+        # Repair only where the other camera is blinded (its line is there but
+        # hidden by a highlight); where it sees no line at all the row is at
+        # a hole's edge, and a lone point there is not to be trusted.
+        only_l = left_ok & ~good & ~right_ok & (fr & UNTRUSTED > 0)
+        only_r = right_ok & ~good & ~left_ok & (fl & UNTRUSTED > 0)
         xyz[only_l] = from_left[only_l]
         xyz[only_r] = from_right[only_r]
         out_flags[only_l | only_r] |= F.REPAIRED
@@ -104,18 +110,19 @@ def frame_profile(left: np.ndarray, right: np.ndarray, rect: Rectification,
     else:
         plane_arr = np.full(4, np.nan)
     pts = to_world(rect, xyz, *world).astype(np.float32)
+    ref = _reference(pts, xyz, params.reference_band_mm, edge)
     return FrameProfile(pts, out_flags, ul.astype(np.float32), ur.astype(np.float32), plane_arr,
-                        _reference(pts, params.reference_band_mm))
+                        ref)
 
 
-def _reference(xyz: np.ndarray, band_mm: float) -> np.ndarray:
-    """The part's top outer edge: its height (mm) and the median radial x
-    (mm) of the points within ``band_mm`` below it -- the reference that
-    vibration cancellation compares with its steady state."""
+def _reference(xyz: np.ndarray, xyz_rect: np.ndarray, band_mm: float, edge: float) -> np.ndarray:
+    """The part's top outer edge, what vibration cancellation compares with
+    its steady state: the median radial x (mm) of the points within
+    ``band_mm`` below the topmost one, the edge's image row (px) and the
+    depth of those points from the left camera (mm)."""
     z = xyz[:, 2]
     ok = np.isfinite(z)
     if not ok.any():
-        return np.full(2, np.nan)
-    top = float(np.max(z[ok]))
-    near = ok & (z > top - band_mm)
-    return np.array([float(np.median(xyz[near, 0])), top])
+        return np.array([np.nan, edge, np.nan])
+    near = ok & (z > float(np.max(z[ok])) - band_mm)
+    return np.array([float(np.median(xyz[near, 0])), edge, float(np.median(xyz_rect[near, 2]))])

@@ -26,7 +26,7 @@ _ARRAYS = {
     "u_left": (lambda rows: (rows,), "float32", np.nan),
     "u_right": (lambda rows: (rows,), "float32", np.nan),
     "plane": (lambda rows: (4,), "float64", np.nan),
-    "reference": (lambda rows: (2,), "float64", np.nan),
+    "reference": (lambda rows: (3,), "float64", np.nan),
     "checksum": (lambda rows: (2,), "uint32", 0),
 }
 

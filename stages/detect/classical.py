@@ -31,7 +31,7 @@ import numpy as np
 from numba import njit
 
 from stages.detect import flags as F
-from stages.detect.subpixel import centroid, fit_gaussian, plateau_centre
+from stages.detect.subpixel import centroid, clipped_centre, fit_gaussian
 
 
 @dataclass(frozen=True)
@@ -50,6 +50,9 @@ class ClassicalParams:
     fit_half_px: int = 4
     fit_iterations: int = 8
     background_px: int = 10
+    acquire_stride: int = 16
+    track_step_px: float = 3.0
+    seed_slope: float = 0.2
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -63,6 +66,8 @@ class LineDetection:
     peak: np.ndarray     # fitted amplitude (grey above background)
     width: np.ndarray    # fitted Gaussian sigma (px)
     flags: np.ndarray    # uint16 (rows,), stages.detect.flags
+    line_width_px: float = float("nan")   # the line's smoothed FWHM the track used
+    seed_row: int = -1                     # where the track started
 
 
 def to_grey8(image: np.ndarray) -> np.ndarray:
@@ -71,9 +76,17 @@ def to_grey8(image: np.ndarray) -> np.ndarray:
     return image.astype(np.float32) * np.float32(scale)
 
 
-def smooth_rows(grey: np.ndarray, sigma_px: float) -> np.ndarray:
-    """Gaussian smoothing along each row only (px)."""
+def gaussian_kernel(sigma_px: float) -> np.ndarray:
+    """The row-smoothing kernel: a sampled Gaussian of +-3 sigma (px), sum 1."""
     k = 2 * int(np.ceil(3 * sigma_px)) + 1
+    return cv2.getGaussianKernel(k, sigma_px).ravel().astype(np.float64)
+
+
+def smooth_rows(grey: np.ndarray, sigma_px: float) -> np.ndarray:
+    """Gaussian smoothing along each row only (px), of a whole image (the
+    detector smooths lazily, only where it searches; this is for callers
+    that need the whole smoothed image, e.g. a learned detector's inputs)."""
+    k = gaussian_kernel(sigma_px).size
     return cv2.GaussianBlur(grey, (k, 1), sigmaX=sigma_px, sigmaY=0,
                             borderType=cv2.BORDER_REPLICATE)
 
@@ -162,50 +175,119 @@ def _best_in_row(s, min_peak, bg_inner, bg_outer, pos, con, wid):
 
 
 @njit(cache=True)
-def _track(raw, s, window, widen, min_peak, low_con, merge, tol, diffuse, sat, half, iters, bgw,
-           centre, peak, width, flg):
+def _ensure(raw, s, lo_v, hi_v, r, a, b, kern):
+    """Smooth row r of ``raw`` over columns [a, b) into ``s`` unless done:
+    only the columns the search reads are ever smoothed (px)."""
+    cols = raw.shape[1]
+    hk = kern.shape[0] // 2
+    a = max(a, 0)
+    b = min(b, cols)
+    if a >= b:
+        return
+    if lo_v[r] < 0:
+        segs = ((a, b), (0, 0))
+        lo_v[r] = a
+        hi_v[r] = b
+    else:
+        # Extend to the union; the gap between old and new ranges is filled.
+        segs = ((a, lo_v[r]), (hi_v[r], b))
+        lo_v[r] = min(lo_v[r], a)
+        hi_v[r] = max(hi_v[r], b)
+    for seg in segs:
+        for i in range(seg[0], seg[1]):
+            acc = 0.0
+            for k in range(kern.shape[0]):
+                j = i + k - hk
+                if j < 0:
+                    j = 0
+                elif j >= cols:
+                    j = cols - 1
+                acc += kern[k] * raw[r, j]
+            s[r, i] = acc
+
+
+@njit(cache=True)
+def _persistent(raw, s, lo_v, hi_v, kern, margin, r, direction, col, min_peak, bg_inner,
+                bg_outer, rows_back=3):
+    """Whether the ``rows_back`` rows before r (in tracking order) all hold a
+    local maximum within 1 px of ``col``."""
+    rows, cols = s.shape
+    for b in range(1, rows_back + 1):
+        q = r - direction * b
+        if q < 0 or q >= rows:
+            return False
+        _ensure(raw, s, lo_v, hi_v, q, col - margin, col + margin + 1, kern)
+        found = False
+        for j in range(max(col - 1, 1), min(col + 2, cols - 1)):
+            if s[q, j] >= s[q, j - 1] and s[q, j] > s[q, j + 1] and \
+                    s[q, j] - _local_bg(s[q], j, bg_inner, bg_outer) >= min_peak:
+                found = True
+        if not found:
+            return False
+    return True
+
+
+@njit(cache=True)
+def _track(raw, kern, window, widen, min_peak, low_con, merge, tol, diffuse, sat, half, iters,
+           bgw, stride, max_slope, step_px, centre, peak, width, flg, info):
     rows, cols = raw.shape
+    s = np.empty((rows, cols), np.float32)
+    lo_v = np.full(rows, -1, np.int64)
+    hi_v = np.full(rows, -1, np.int64)
     pos = np.zeros(64, np.int64)
     con = np.zeros(64)
     wid = np.zeros(64)
-    pos2 = np.zeros(64, np.int64)
-    con2 = np.zeros(64)
-    wid2 = np.zeros(64)
-    seen = np.zeros(cols, np.int64)
-    tmp = np.zeros(cols, np.int64)
     bg_inner = half
     bg_outer = half + bgw
-    # 1. Acquisition per row, then the longest steady run seeds the track.
-    first = np.full(rows, -1, np.int64)
-    fw = np.zeros(rows)
-    for r in range(rows):
-        first[r], fw[r] = _best_in_row(s[r], min_peak, bg_inner, bg_outer, pos, con, wid)
+    # 1. Acquisition on every stride-th row (a whole-row search is the
+    # costly part), then the longest steady run of samples seeds the track.
+    n_s = (rows + stride - 1) // stride
+    first = np.full(n_s, -1, np.int64)
+    fw = np.zeros(n_s)
+    clipped = np.zeros(n_s, np.bool_)
+    for i in range(n_s):
+        _ensure(raw, s, lo_v, hi_v, i * stride, 0, cols, kern)
+        first[i], fw[i] = _best_in_row(s[i * stride], min_peak, bg_inner, bg_outer, pos, con, wid)
+        clipped[i] = first[i] >= 0 and raw[i * stride, first[i]] >= sat
+    # A clipped pick is more likely a highlight than the line: seed on
+    # unclipped samples, unless the line itself is clipped nearly everywhere.
+    if (clipped & (first >= 0)).sum() * 2 < (first >= 0).sum():
+        for i in range(n_s):
+            if clipped[i]:
+                first[i] = -1
+    # Between samples the line moves little (it is nearly along the columns);
+    # a looser tolerance would let a run hop onto a highlight beside it.
+    step_tol = 2.0 + stride * max_slope
     best_len, best_end, run = 0, -1, 0
-    for r in range(rows):
-        if first[r] >= 0 and r > 0 and first[r - 1] >= 0 and abs(first[r] - first[r - 1]) <= 2:
+    for i in range(n_s):
+        if first[i] >= 0 and i > 0 and first[i - 1] >= 0 and \
+                abs(first[i] - first[i - 1]) <= step_tol:
             run += 1
-        elif first[r] >= 0:
+        elif first[i] >= 0:
             run = 1
         else:
             run = 0
         if run > best_len:
-            best_len, best_end = run, r
+            best_len, best_end = run, i
     if best_len < 3:
         for r in range(rows):
             flg[r] = 1  # HOLE
             centre[r] = np.nan
         return
-    seed = best_end - best_len // 2
+    seed_i = best_end - best_len // 2
+    seed = seed_i * stride
     # The line's own width from the steady run (median of smoothed FWHM).
     ws = np.sort(fw[best_end - best_len + 1: best_end + 1])
     line_w = ws[ws.shape[0] // 2]
+    info[0] = line_w
+    info[1] = seed
     # A wide line (a photograph, a defocused rig) needs a wider fit window.
     half = max(half, int(np.ceil(0.85 * line_w)))
     bg_inner = half
     bg_outer = half + bgw
+    margin = bg_outer + 2
     for direction in (1, -1):
-        seen[:] = 0
-        prev = float(first[seed])
+        prev = float(first[seed_i])
         r = seed if direction == 1 else seed - 1
         while 0 <= r < rows:
             row_s = s[r]
@@ -213,6 +295,7 @@ def _track(raw, s, window, widen, min_peak, low_con, merge, tol, diffuse, sat, h
             f = 0
             lo = int(prev) - window
             hi = int(prev) + window + 1
+            _ensure(raw, s, lo_v, hi_v, r, lo - margin, hi + margin + 1, kern)
             cnt = _peaks(row_s, lo, hi, min_peak, bg_inner, bg_outer, pos, con, wid)
             # Laser-like candidates: narrow enough for the line.
             best = -1
@@ -221,20 +304,32 @@ def _track(raw, s, window, widen, min_peak, low_con, merge, tol, diffuse, sat, h
                 # No lower width bound here: on a highlight's flank the line's
                 # narrower half is measured against the dip and reads narrow.
                 if wid[k] <= tol * line_w:
+                    # A peak off the track that the rows before already show
+                    # at the same column is a camera-fixed highlight, not
+                    # the line moving (the line is missing here: a hole).
+                    if abs(pos[k] - prev) > step_px and \
+                            _persistent(raw, s, lo_v, hi_v, kern, margin, r, direction,
+                                        pos[k], min_peak, bg_inner, bg_outer):
+                        continue
                     if best < 0 or abs(pos[k] - prev) < abs(pos[best] - prev):
                         best = k
                 elif abs(pos[k] - prev) <= window:
                     broad = True
             if best < 0 and not broad:
                 # Case 4 or 3: widen the search; a hole stays empty.
+                _ensure(raw, s, lo_v, hi_v, r, int(prev) - widen - margin,
+                        int(prev) + widen + margin + 1, kern)
                 cnt = _peaks(row_s, int(prev) - widen, int(prev) + widen + 1, min_peak,
                              bg_inner, bg_outer, pos, con, wid)
                 for k in range(cnt):
-                    # A widened find must be a real line: not weak, and not at
-                    # a column that has held a peak beside the line (a
-                    # camera-fixed highlight stays put while the line moves).
+                    # A widened find must be a real line: not weak, and not a
+                    # peak that the rows already tracked show at the same
+                    # column (a camera-fixed highlight stays put; a line
+                    # after a jump is new there).
                     if wid[k] <= tol * line_w and wid[k] >= line_w / tol and \
-                            con[k] >= low_con and seen[pos[k]] < 3:
+                            con[k] >= low_con and \
+                            not _persistent(raw, s, lo_v, hi_v, kern, margin, r, direction,
+                                            pos[k], min_peak, bg_inner, bg_outer):
                         if best < 0 or abs(pos[k] - prev) < abs(pos[best] - prev):
                             best = k
                 if best >= 0:
@@ -263,7 +358,8 @@ def _track(raw, s, window, widen, min_peak, low_con, merge, tol, diffuse, sat, h
             for i in range(max(int(c0) - 1, 0), min(int(c0) + 2, cols)):
                 top = max(top, row_r[i])
             if top >= sat:
-                c = plateau_centre(row_r, c0, fit_half, sat)
+                bg = _local_bg(row_s, int(c0), bg_inner, bg_outer)
+                c = clipped_centre(row_r, c0, bg, 3 * half)
                 a = top
                 sg = line_w / 2.3548
                 f = (f | 256) & ~64  # SATURATED (not a double peak)
@@ -287,18 +383,9 @@ def _track(raw, s, window, widen, min_peak, low_con, merge, tol, diffuse, sat, h
             peak[r] = a
             width[r] = sg
             flg[r] = f
-            # Peaks beside the line, outside the window: how many rows running
-            # each column has held one.
-            n2 = _peaks(row_s, int(c) - widen, int(c) + widen + 1, min_peak,
-                        bg_inner, bg_outer, pos2, con2, wid2)
-            tmp[:] = 0
-            for q in range(n2):
-                if abs(pos2[q] - c) > window:
-                    for j in range(max(pos2[q] - 1, 0), min(pos2[q] + 2, cols)):
-                        tmp[j] = max(tmp[j], seen[j] + 1)
-            seen[:] = tmp
-            # A clipped plateau may be a highlight: do not let it steer the track.
-            if not (f & 256):
+            # A clipped plateau off the track may be a highlight: it does not
+            # steer the track (one on the track is the line, clipped).
+            if not (f & 256) or abs(c - prev) <= step_px:
                 prev = c
             r += direction
 
@@ -321,15 +408,16 @@ def detect_line(image: np.ndarray, params: ClassicalParams = ClassicalParams()) 
     if image.ndim != 2:
         raise ValueError(f"expected a single-channel image, got shape {image.shape}")
     grey = to_grey8(image)
-    smooth = smooth_rows(grey, params.smooth_sigma_px)
     rows = image.shape[0]
     centre = np.full(rows, np.nan)
     peak = np.zeros(rows)
     width = np.zeros(rows)
     flg = np.zeros(rows, np.uint16)
-    _track(grey, smooth, params.window_px, params.widen_px, params.min_peak_grey,
+    info = np.full(2, np.nan)
+    _track(grey, gaussian_kernel(params.smooth_sigma_px), params.window_px, params.widen_px, params.min_peak_grey,
            params.low_contrast_grey, params.double_merge_px, params.width_tolerance,
            params.diffuse_ratio,
            params.saturation_grey, params.fit_half_px, params.fit_iterations,
-           params.background_px, centre, peak, width, flg)
-    return LineDetection(centre, peak, width, flg)
+           params.background_px, max(1, min(params.acquire_stride, rows // 32)),
+           params.seed_slope, params.track_step_px, centre, peak, width, flg, info)
+    return LineDetection(centre, peak, width, flg, float(info[0]), int(info[1]))

@@ -153,23 +153,48 @@ def centroid(row, c0, half, background):
 
 
 @njit(cache=True)
-def plateau_centre(row, c0, half, saturation):
-    """Centre of a clipped peak: the midpoint of its saturated run, each end
-    refined to where the profile crosses the saturation level (px)."""
+def clipped_centre(row, c0, background, max_extent):
+    """Centre of a clipped (saturated) peak (px): the grey centroid of the
+    part of the profile above half its height over the background, the
+    clipped top included. The clipped top alone (its plateau) says little
+    about the centre; the flanks below the clip say the rest.
+
+    Parameters
+    ----------
+    row:
+        Raw grey values.
+    c0:
+        A column inside the plateau.
+    background:
+        The local background level (grey).
+    max_extent:
+        How far (px) from ``c0`` the profile may reach.
+    """
     n = row.shape[0]
     i = int(np.rint(c0))
-    if i < 0 or i >= n or row[i] < saturation:
+    if i < 0 or i >= n:
+        return np.nan
+    top = row[i]
+    for j in range(max(i - 2, 0), min(i + 3, n)):
+        if row[j] > top:
+            top = row[j]
+    level = background + 0.5 * (top - background)
+    if not top > background:
         return np.nan
     lo = i
-    while lo > 0 and row[lo - 1] >= saturation and i - lo < half * 4:
+    while lo > 0 and row[lo - 1] > level and i - lo < max_extent:
         lo -= 1
     hi = i
-    while hi < n - 1 and row[hi + 1] >= saturation and hi - i < half * 4:
+    while hi < n - 1 and row[hi + 1] > level and hi - i < max_extent:
         hi += 1
-    left = float(lo)
-    if lo > 0:
-        left = lo - 1 + (saturation - row[lo - 1]) / (row[lo] - row[lo - 1] + 1e-9)
-    right = float(hi)
-    if hi < n - 1:
-        right = hi + 1 - (saturation - row[hi + 1]) / (row[hi] - row[hi + 1] + 1e-9)
-    return 0.5 * (left + right)
+    sw = 0.0
+    sx = 0.0
+    for j in range(lo, hi + 1):
+        w = row[j] - level
+        if w > 0:
+            sw += w
+            sx += w * j
+    # The two pixels that straddle the level on each side, by their share.
+    if sw <= 0:
+        return np.nan
+    return sx / sw

@@ -225,7 +225,8 @@ class Renderer:
         rows, cols = self.shape
         theta = 2 * np.pi * k / self.rig.pulses_per_rev
         # The drum's top rim and its foot, seen near the laser sheet.
-        phi = np.linspace(-0.6, 0.6, 241)
+        # Rim points facing the cameras: the part is turned by theta.
+        phi = np.linspace(-0.6, 0.6, 241) - theta
         edges = []
         for zz, rr in ((self.drum.height_mm, self.drum.radius_mm + self.drum.flange_step_mm),
                        (0.0, self.drum.radius_mm)):

@@ -15,7 +15,7 @@ from scipy.special import ndtr
 
 from stages.detect import flags as F
 from stages.detect.classical import ClassicalParams, LineDetection, detect_line
-from stages.detect.subpixel import centroid, fit_gaussian, plateau_centre
+from stages.detect.subpixel import centroid, clipped_centre, fit_gaussian
 
 ROWS, COLS = 60, 80
 BG = 20.0
@@ -330,29 +330,21 @@ def _clipped(c: float, clip: float, n: int = 40) -> np.ndarray:
     return np.minimum(BG + 400.0 * np.exp(-0.5 * ((x - c) / 2.0) ** 2), clip)
 
 
-def test_plateau_centre_is_symmetric():
+def test_clipped_centre_is_symmetric():
     n = 40
     for clip in (PARAMS.saturation_grey, 255.0):
         for phase in PHASES:
             c = 20.0 + phase
             row = _clipped(c, clip, n)
-            got = plateau_centre(row, float(np.rint(c)), PARAMS.fit_half_px, PARAMS.saturation_grey)
-            mirrored = plateau_centre(row[::-1].copy(), float(n - 1 - np.rint(c)),
-                                      PARAMS.fit_half_px, PARAMS.saturation_grey)
+            got = clipped_centre(row, float(np.rint(c)), BG, 12)
+            mirrored = clipped_centre(row[::-1].copy(), float(n - 1 - np.rint(c)), BG, 12)
             assert abs((n - 1 - mirrored) - got) < 1e-9, (clip, phase, got, mirrored)
-            assert abs(got - c) < 0.5, (clip, phase, got)
-    assert np.isnan(plateau_centre(np.full(n, BG), 20.0, 4, PARAMS.saturation_grey))
+    assert np.isnan(clipped_centre(np.full(n, BG), 20.0, BG, 4))
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "plateau_centre interpolates each end between the last unclipped pixel and the first "
-    "clipped one, whose value is the clip level, not the profile's: for a peak clipped at "
-    "the threshold (250) the ends fall on whole pixels (errors up to 0.35 px over the phases), "
-    "clipped at 255 with the threshold at 250 up to 0.18 px"))
-def test_plateau_centre_is_subpixel():
+def test_clipped_centre_is_subpixel():
     for clip in (PARAMS.saturation_grey, 255.0):
         for phase in PHASES:
             c = 20.0 + phase
-            got = plateau_centre(_clipped(c, clip), float(np.rint(c)), PARAMS.fit_half_px,
-                                 PARAMS.saturation_grey)
+            got = clipped_centre(_clipped(c, clip), float(np.rint(c)), BG, 12)
             assert abs(got - c) < 0.05, (clip, phase, got)
