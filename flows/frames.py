@@ -62,9 +62,10 @@ def _frame_task(reader, writer: ProfileWriter, setup: FrameSetup, k: int) -> int
     prof = frame_profile(left, right, setup.rect, setup.world, setup.detector.build(),
                          setup.params)
     writer.write_frame(k, {
-        "xyz": prof.xyz, "flags": prof.flags, "u_left": prof.u_left, "u_right": prof.u_right,
-        "plane": prof.plane, "reference": prof.reference,
-        "checksum": np.array([frame_checksum(left), frame_checksum(right)], np.uint32),
+        "xyz": prof.xyz, "flags": prof.flags,
+        "u_rect": np.stack([prof.u_left, prof.u_right], axis=-1),
+        "frame_info": np.concatenate([prof.plane, prof.reference,
+                                      [frame_checksum(left), frame_checksum(right)]]),
     })
     return 1
 
@@ -109,7 +110,7 @@ def process_part(reader, results: str | Path, detector: DetectorSpec,
                 done = compute(wave, **kw)
                 if progress:
                     progress(int(sum(done)))
-            refs = writer.read("reference")
+            refs = writer.read("frame_info")[:, 4:7]
             full_turn = manifest.frames == manifest.encoder.pulses_per_rev
             k_left = manifest.calibration.left.K
             shifts = estimate_shifts(refs, k_left[0, 0], k_left[1, 2], circular=full_turn)
@@ -117,7 +118,7 @@ def process_part(reader, results: str | Path, detector: DetectorSpec,
                       for b in range(0, manifest.frames, CORRECTION_BLOCK)]
             compute(blocks, **kw)
         writer.add_array("vibration_mm", shifts.astype(np.float64))
-        checks = writer.read("checksum")
+        checks = writer.read("frame_info")[:, 7:9].astype(np.uint32)
         return writer.commit({
             "inputs_sha256": hashlib.sha256(checks.tobytes()).hexdigest(),
             "valid_fraction": float(np.isfinite(writer.read("xyz")[..., 0]).any(axis=1).mean()),

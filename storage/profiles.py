@@ -19,15 +19,17 @@ from zarr.codecs import BloscCodec
 
 PROFILES_FORMAT = "stereolaser.profiles/1"
 
+#: The per-frame scalars, packed in one array (each array written costs a
+#: chunk write per frame; four arrays instead of seven is most of the gain).
+FRAME_INFO_FIELDS = ("plane_nx", "plane_ny", "plane_nz", "plane_d_mm",
+                     "ref_x_mm", "ref_edge_row_px", "ref_depth_mm", "crc_left", "crc_right")
+
 #: name -> (trailing shape builder, dtype, fill)
 _ARRAYS = {
     "xyz": (lambda rows: (rows, 3), "float32", np.nan),
     "flags": (lambda rows: (rows,), "uint16", 0),
-    "u_left": (lambda rows: (rows,), "float32", np.nan),
-    "u_right": (lambda rows: (rows,), "float32", np.nan),
-    "plane": (lambda rows: (4,), "float64", np.nan),
-    "reference": (lambda rows: (3,), "float64", np.nan),
-    "checksum": (lambda rows: (2,), "uint32", 0),
+    "u_rect": (lambda rows: (rows, 2), "float32", np.nan),
+    "frame_info": (lambda rows: (len(FRAME_INFO_FIELDS),), "float64", np.nan),
 }
 
 
@@ -47,6 +49,11 @@ class ProfileWriter:
         self.final = profile_path(results, detector, lot_id, part_id)
         self.staging = self.final.parent / f".staging-{part_id}-{uuid.uuid4().hex[:8]}.zarr"
         self.frames, self.rows = frames, rows
+        self._arrays: dict | None = None
+
+    def __getstate__(self) -> dict:
+        # Open arrays stay in the process that opened them.
+        return {**self.__dict__, "_arrays": None}
 
     def open(self, attrs: dict) -> "ProfileWriter":
         self.final.parent.mkdir(parents=True, exist_ok=True)
@@ -55,16 +62,19 @@ class ProfileWriter:
             tail = shape(self.rows)
             root.create_array(name, shape=(self.frames,) + tail, chunks=(1,) + tail,
                               dtype=dtype, fill_value=fill, compressors=[_compressor()])
-        root.attrs.update({"format": PROFILES_FORMAT, "complete": False, **attrs})
+        root.attrs.update({"format": PROFILES_FORMAT, "complete": False,
+                           "frame_info_fields": list(FRAME_INFO_FIELDS), **attrs})
         return self
 
     def _root(self, mode: str = "r+") -> zarr.Group:
         return zarr.open_group(str(self.staging), mode=mode)
 
     def write_frame(self, k: int, values: dict[str, np.ndarray]) -> None:
-        root = self._root()
+        if self._arrays is None:
+            root = self._root()
+            self._arrays = {name: root[name] for name in _ARRAYS}
         for name, value in values.items():
-            root[name][k] = value
+            self._arrays[name][k] = value
 
     def read(self, name: str, sel=slice(None)) -> np.ndarray:
         return self._root("r")[name][sel]

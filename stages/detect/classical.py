@@ -30,6 +30,9 @@ import cv2
 import numpy as np
 from numba import njit
 
+# Reassociation and contraction only: NaN and infinity checks stay valid.
+_FAST = {"reassoc", "contract", "arcp"}
+
 from stages.detect import flags as F
 from stages.detect.subpixel import centroid, clipped_centre, fit_gaussian
 
@@ -91,7 +94,7 @@ def smooth_rows(grey: np.ndarray, sigma_px: float) -> np.ndarray:
                             borderType=cv2.BORDER_REPLICATE)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def _local_bg(s, i, inner, outer):
     n = s.shape[0]
     m = 1e30
@@ -106,7 +109,7 @@ def _local_bg(s, i, inner, outer):
     return m
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def _half_width(s, i, step, outer):
     """Distance (px) from the peak at i to its half height on one side,
     against that side's own minimum (a peak on a highlight's flank keeps its
@@ -129,13 +132,13 @@ def _half_width(s, i, step, outer):
     return abs(j - i) - (half - s[j]) / (s[prev] - s[j] + 1e-9)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def _fwhm(s, i, outer):
     """Width of a smoothed peak: twice its narrower half-width (px)."""
     return 2.0 * min(_half_width(s, i, -1, outer), _half_width(s, i, 1, outer))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def _peaks(s, lo, hi, min_peak, bg_inner, bg_outer, out_pos, out_con, out_wid):
     """Local maxima of s in [lo, hi] with contrast >= min_peak."""
     n = s.shape[0]
@@ -156,7 +159,7 @@ def _peaks(s, lo, hi, min_peak, bg_inner, bg_outer, out_pos, out_con, out_wid):
     return count
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def _best_in_row(s, min_peak, bg_inner, bg_outer, pos, con, wid):
     """Acquisition: the local maximum nearest the brightest pixel."""
     n = s.shape[0]
@@ -174,7 +177,7 @@ def _best_in_row(s, min_peak, bg_inner, bg_outer, pos, con, wid):
     return pos[best], wid[best]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def _ensure(raw, s, lo_v, hi_v, r, a, b, kern):
     """Smooth row r of ``raw`` over columns [a, b) into ``s`` unless done:
     only the columns the search reads are ever smoothed (px)."""
@@ -206,7 +209,7 @@ def _ensure(raw, s, lo_v, hi_v, r, a, b, kern):
             s[r, i] = acc
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def _persistent(raw, s, lo_v, hi_v, kern, margin, r, direction, col, min_peak, bg_inner,
                 bg_outer, rows_back=3):
     """Whether the ``rows_back`` rows before r (in tracking order) all hold a
@@ -227,7 +230,7 @@ def _persistent(raw, s, lo_v, hi_v, kern, margin, r, direction, col, min_peak, b
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def _track(raw, kern, window, widen, min_peak, low_con, merge, tol, diffuse, sat, half, iters,
            bgw, stride, max_slope, step_px, centre, peak, width, flg, info):
     rows, cols = raw.shape

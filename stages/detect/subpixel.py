@@ -13,8 +13,11 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+# Reassociation and contraction only: NaN and infinity checks stay valid.
+_FAST = {"reassoc", "contract", "arcp"}
 
-@njit(cache=True)
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def _solve(m, v):
     # Gaussian elimination with partial pivoting on a small system.
     a = m.copy()
@@ -49,7 +52,7 @@ def _solve(m, v):
     return x
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def fit_gaussian(row, c0, half, s0, saturation, iterations):
     """Fit a Gaussian to ``row`` around ``c0`` (px).
 
@@ -117,7 +120,7 @@ def fit_gaussian(row, c0, half, s0, saturation, iterations):
     return c, a, s, b
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def centroid(row, c0, half, background):
     """Background-subtracted grey centroid in a window of ``2 half + 1`` px
     that is re-centred on its own estimate, with fractional end weights so
@@ -152,7 +155,7 @@ def centroid(row, c0, half, background):
     return c
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def clipped_centre(row, c0, background, max_extent):
     """Centre of a clipped (saturated) peak (px): the grey centroid of the
     part of the profile above half its height over the background, the

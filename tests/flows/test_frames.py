@@ -53,7 +53,7 @@ def test_profiles_match_truth_and_contract(scan, tmp_path):
 def test_schedulers_give_identical_profiles(scan, tmp_path, scheduler):
     a = zarr.open_group(str(_run(scan, tmp_path / "a", "synchronous")), mode="r")
     b = zarr.open_group(str(_run(scan, tmp_path / "b", scheduler)), mode="r")
-    for name in ("xyz", "flags", "u_left", "u_right", "vibration_mm"):
+    for name in ("xyz", "flags", "u_rect", "frame_info", "vibration_mm"):
         np.testing.assert_array_equal(a[name][:], b[name][:])
 
 
