@@ -42,8 +42,11 @@ def accuracy(tmp: Path, name: str, frames: int, ambient, drum=None, seed=7) -> d
     xyz = root["xyz"][:]
     truth, rows = read_truth(scan)
     theta = 2 * np.pi * np.arange(frames) / rig.pulses_per_rev
-    # Profiles are vibration-corrected: compare against the part unshaken.
-    e = radial_errors(xyz, theta, np.zeros((frames, 3)), drum)
+    # Profiles are vibration-corrected: compare against the part unshaken,
+    # that is at its mean position over the scan (a constant shift is where
+    # the part sits, which no frame-to-frame correction can or should see).
+    shake = np.asarray(truth["vibration_mm"])
+    e = radial_errors(xyz, theta, shake.mean(axis=0) * np.ones((frames, 1)), drum)
     ok = np.isfinite(e)
     visible = np.isfinite(rows["points_left"][:][..., 0]).sum()
     return {"rms": float(np.sqrt(np.mean(e[ok] ** 2))), "gross": float(np.mean(np.abs(e[ok]) >= 0.1)),
@@ -54,6 +57,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--frames", type=int, default=40)
     ap.add_argument("--speed-frames", type=int, default=200)
+    ap.add_argument("--vibration-frames", type=int, default=240)
     args = ap.parse_args()
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores")
     with tempfile.TemporaryDirectory() as tmp:
@@ -61,7 +65,8 @@ def main() -> None:
         res = accuracy(tmp, "A-HL", args.frames, default_ambient())
         print(f"thesis preset + highlights, {args.frames} frames: RMS {res['rms'] * 1000:.2f} um, "
               f"gross(>=0.1 mm) {res['gross'] * 100:.3f} %, coverage {res['coverage'] * 100:.2f} %")
-        n_vib = max(args.frames, 60)
+        # Enough frames for the steady-state window (+-100 frames).
+        n_vib = max(args.frames, args.vibration_frames)
         base = accuracy(tmp, "A-NOVIB", n_vib, default_ambient())
         # 0.1 mm 1-sigma toward the cameras moves the line by about +-2 px
         # (2 sigma) in each image; a sideways (y) shake is invisible to the

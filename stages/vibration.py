@@ -88,7 +88,7 @@ def edge_row(image: np.ndarray, line: np.ndarray, group_px: int = 16,
 
 
 def estimate_shifts(reference: np.ndarray, focal_px: float, cy_px: float,
-                    half_window: int = 50, circular: bool = True,
+                    half_window: int = 100, circular: bool = True,
                     max_shift_mm: float = 2.0, min_half_window: int = 7) -> np.ndarray:
     """Per-frame shift (frames, 3) in the turntable frame (mm).
 

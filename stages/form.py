@@ -1,0 +1,237 @@
+"""Form of a part from its radius map: diameter, roundness and height.
+
+Per height band the profile r(theta) (the mean radius per frame over the
+band's z bins) gets the least-squares reference circle (ISO 12181 LSCI: the
+geometric circle fit in the plane) and the minimum-zone circles (MZCI: the
+two concentric circles of least radial separation holding the profile),
+found by linear programming on the limacon model ``r_i = R + a cos theta_i +
+b sin theta_i + e_i`` about the LSCI centre, exact to first order in the
+small remaining offset. Lengths in mm, angles in deg unless said otherwise.
+"""
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import least_squares, linprog
+
+
+@dataclass(frozen=True)
+class FormParams:
+    """Bands and coverage.
+
+    Attributes
+    ----------
+    band_z_mm:
+        Centres of the height bands (mm); empty for ``n_bands`` bands spread
+        evenly over the part's height.
+    band_width_mm:
+        Height of each band (mm).
+    n_bands:
+        Bands when ``band_z_mm`` is empty.
+    min_frames:
+        Least frames with data for a band to be measured.
+    min_row_coverage:
+        Least fraction of frames with data for a z bin to count as part of
+        the part (for its height).
+    """
+
+    band_z_mm: tuple[float, ...] = ()
+    band_width_mm: float = 2.0
+    n_bands: int = 3
+    min_frames: int = 8
+    min_row_coverage: float = 0.5
+
+
+@dataclass(frozen=True)
+class BandForm:
+    """The form of one height band.
+
+    Attributes
+    ----------
+    z_mm:
+        Band centre (mm).
+    frames:
+        Frames with data.
+    centre_x_mm, centre_y_mm:
+        LSCI centre in the part frame (mm).
+    diameter_mm:
+        LSCI diameter (mm).
+    roundness_lsci_mm:
+        Peak-to-valley of the radial deviations from the LSCI (mm).
+    roundness_mm:
+        Minimum-zone roundness, MZCI (mm); <= the LSCI value.
+    """
+
+    z_mm: float
+    frames: int
+    centre_x_mm: float
+    centre_y_mm: float
+    diameter_mm: float
+    roundness_lsci_mm: float
+    roundness_mm: float
+
+
+@dataclass(frozen=True)
+class FormResult:
+    """A part's form: summary and bands.
+
+    ``diameter_mm`` is the mean of the bands' LSCI diameters,
+    ``roundness_mm`` the largest MZCI roundness of a band, ``height_mm``
+    the extent in z of the bins with data (from the lowest bin's centre
+    minus half a bin to the highest's plus half). NaN where unmeasured.
+    """
+
+    diameter_mm: float
+    height_mm: float
+    roundness_mm: float
+    z_min_mm: float
+    z_max_mm: float
+    bands: tuple[BandForm, ...]
+
+
+def lsci(theta_rad: np.ndarray, r_mm: np.ndarray) -> tuple[float, float, float]:
+    """Least-squares circle of a polar profile (ISO 12181 LSCI).
+
+    Parameters
+    ----------
+    theta_rad:
+        (n,) angles (rad).
+    r_mm:
+        (n,) radii (mm).
+
+    Returns
+    -------
+    tuple of float
+        Centre x, centre y and radius (mm).
+    """
+    x, y = r_mm * np.cos(theta_rad), r_mm * np.sin(theta_rad)
+    # algebraic (Kasa) start, then the geometric fit
+    A = np.column_stack([x, y, np.ones_like(x)])
+    sol, *_ = np.linalg.lstsq(A, x * x + y * y, rcond=None)
+    cx, cy = sol[0] / 2, sol[1] / 2
+    r0 = np.sqrt(max(sol[2] + cx * cx + cy * cy, 0.0))
+    fit = least_squares(lambda p: np.hypot(x - p[0], y - p[1]) - p[2], [cx, cy, r0],
+                        xtol=1e-12, ftol=1e-12)
+    return float(fit.x[0]), float(fit.x[1]), float(fit.x[2])
+
+
+def mzci_roundness(theta_rad: np.ndarray, r_mm: np.ndarray) -> tuple[float, float, float]:
+    """Minimum-zone roundness of a polar profile (mm), by linear programming.
+
+    Minimises ``u - l`` subject to ``l <= r_i - a cos theta_i - b sin
+    theta_i <= u``: the limacon approximation, accurate when the centre
+    offset ``(a, b)`` is small against the radius (profile centred first,
+    e.g. on its LSCI).
+
+    Parameters
+    ----------
+    theta_rad:
+        (n,) angles (rad).
+    r_mm:
+        (n,) radii (mm) about a nearby centre.
+
+    Returns
+    -------
+    tuple of float
+        Roundness (mm) and the centre shift ``(a, b)`` (mm).
+    """
+    c, s = np.cos(theta_rad), np.sin(theta_rad)
+    n = r_mm.size
+    r0 = float(np.mean(r_mm))
+    rr = r_mm - r0  # conditioning
+    # variables: a, b, u, l ; minimise u - l
+    cost = np.array([0.0, 0.0, 1.0, -1.0])
+    # rr - a c - b s <= u  ->  -a c - b s - u <= -rr
+    upper = np.column_stack([-c, -s, -np.ones(n), np.zeros(n)])
+    # rr - a c - b s >= l  ->   a c + b s + l <= rr
+    lower = np.column_stack([c, s, np.zeros(n), np.ones(n)])
+    res = linprog(cost, A_ub=np.vstack([upper, lower]), b_ub=np.concatenate([-rr, rr]),
+                  bounds=[(None, None)] * 4, method="highs")
+    if not res.success:
+        raise RuntimeError(f"minimum-zone fit failed: {res.message}")
+    return float(res.x[2] - res.x[3]), float(res.x[0]), float(res.x[1])
+
+
+def band_form(theta_rad: np.ndarray, r_mm: np.ndarray, z_mm: float) -> BandForm:
+    """LSCI and MZCI of one band's profile.
+
+    Parameters
+    ----------
+    theta_rad:
+        (n,) angles (rad) of frames with data.
+    r_mm:
+        (n,) radii (mm).
+    z_mm:
+        The band's centre (mm), recorded.
+    """
+    cx, cy, R = lsci(theta_rad, r_mm)
+    x, y = r_mm * np.cos(theta_rad) - cx, r_mm * np.sin(theta_rad) - cy
+    rho, phi = np.hypot(x, y), np.arctan2(y, x)
+    dev = rho - R
+    mz, _, _ = mzci_roundness(phi, rho)
+    return BandForm(z_mm=float(z_mm), frames=int(r_mm.size), centre_x_mm=cx, centre_y_mm=cy,
+                    diameter_mm=2.0 * R, roundness_lsci_mm=float(dev.max() - dev.min()),
+                    roundness_mm=min(mz, float(dev.max() - dev.min())))
+
+
+def measure_form(radius: np.ndarray, angle_deg: np.ndarray, z_mm: np.ndarray,
+                 params: FormParams = FormParams()) -> FormResult:
+    """Diameter, roundness and height of a part from its radius map.
+
+    Parameters
+    ----------
+    radius:
+        (frames, n_z) radius from the part's axis (mm), NaN where no data.
+    angle_deg:
+        (frames,) part-frame angles (deg).
+    z_mm:
+        (n_z,) bin centres (mm), increasing.
+    params:
+        Bands and coverage.
+
+    Returns
+    -------
+    FormResult
+        Summary and per-band results; bands with too few frames are left out.
+    """
+    radius = np.asarray(radius, dtype=np.float64)
+    angle_deg = np.asarray(angle_deg, dtype=np.float64)
+    z_mm = np.asarray(z_mm, dtype=np.float64)
+    if radius.ndim != 2 or radius.shape != (angle_deg.size, z_mm.size):
+        raise ValueError(f"radius has shape {radius.shape}, expected "
+                         f"({angle_deg.size}, {z_mm.size}) from angle_deg and z_mm")
+    valid = np.isfinite(radius)
+    rows = np.nonzero(valid.mean(axis=0) >= params.min_row_coverage)[0]
+    nan = float("nan")
+    if rows.size == 0:
+        return FormResult(nan, nan, nan, nan, nan, ())
+    dz = float(np.median(np.diff(z_mm))) if z_mm.size > 1 else 0.0
+    z_lo, z_hi = float(z_mm[rows[0]]), float(z_mm[rows[-1]])
+    height = z_hi - z_lo + abs(dz)
+    centres = params.band_z_mm
+    if not centres:
+        inner_lo = z_lo + params.band_width_mm / 2
+        inner_hi = z_hi - params.band_width_mm / 2
+        centres = tuple(np.linspace(inner_lo, inner_hi, params.n_bands)) \
+            if inner_hi > inner_lo else ((z_lo + z_hi) / 2,)
+    bands = []
+    theta_all = np.deg2rad(angle_deg)
+    for zc in centres:
+        cols = np.abs(z_mm - zc) <= params.band_width_mm / 2 + 1e-9
+        if not cols.any():
+            continue
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # frames without data
+            r = np.nanmean(radius[:, cols], axis=1)
+        ok = np.isfinite(r)
+        if ok.sum() < params.min_frames:
+            continue
+        bands.append(band_form(theta_all[ok], r[ok], zc))
+    if not bands:
+        return FormResult(nan, height, nan, z_lo, z_hi, ())
+    return FormResult(diameter_mm=float(np.mean([b.diameter_mm for b in bands])),
+                      height_mm=height,
+                      roundness_mm=float(max(b.roundness_mm for b in bands)),
+                      z_min_mm=z_lo, z_max_mm=z_hi, bands=tuple(bands))

@@ -1,0 +1,263 @@
+"""Drain holes from the empty pattern of a part's unwrapped map, and their
+match against the golden part's nominal holes.
+
+A hole is a connected region without data (NaN in the deviation or radius
+map, or ``False`` in a validity mask) that lies inside the part (it touches
+neither the first nor the last z bin, which are off the part above and below)
+and has a plausible size. Its centre is the centroid of its pixels in mm on
+the unwrapped surface, its diameter that of the circle of equal area.
+Frames are ``arc_mm_per_frame`` mm of circumference apart and z bins
+``z_step_mm`` mm; for a full revolution (``wrap=True``) frame 0 follows
+frame N-1.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+from scipy.optimize import linear_sum_assignment
+
+from stages.defects import angle_at, label_periodic
+
+STATUSES = ("ok", "missing", "extra")
+
+
+@dataclass(frozen=True)
+class HoleParams:
+    """Finding holes.
+
+    Attributes
+    ----------
+    min_diameter_mm, max_diameter_mm:
+        Plausible equivalent diameters (mm); smaller empty regions are
+        dropouts, larger ones are not holes (a missing stripe, the part's end).
+    fill_islands:
+        Fill valid islands enclosed by a hole (stray points inside it)
+        before measuring.
+    """
+
+    min_diameter_mm: float = 1.0
+    max_diameter_mm: float = 40.0
+    fill_islands: bool = True
+
+
+@dataclass(frozen=True)
+class MatchParams:
+    """Matching found holes to nominal ones.
+
+    Attributes
+    ----------
+    position_tol_mm:
+        Greatest distance (mm, on the unwrapped surface) between a found hole
+        and its nominal place for the two to match.
+    diameter_tol_mm:
+        Greatest difference (mm) of a matched hole's diameter from its
+        nominal one (when the nominal one is known) for it to be in tolerance.
+    """
+
+    position_tol_mm: float = 2.0
+    diameter_tol_mm: float = 0.3
+
+
+@dataclass(frozen=True)
+class Hole:
+    """A hole found in a map.
+
+    Attributes
+    ----------
+    angle_deg:
+        Part-frame angle of its centre (deg, in [0, 360)).
+    z_mm:
+        Height of its centre (mm).
+    diameter_mm:
+        Equivalent-circle diameter (mm).
+    area_mm2:
+        Area (mm^2).
+    frame:
+        Fractional frame index of its centre.
+    """
+
+    angle_deg: float
+    z_mm: float
+    diameter_mm: float
+    area_mm2: float
+    frame: float
+
+
+@dataclass(frozen=True)
+class NominalHole:
+    """A hole of the golden part: its place and, when known, its diameter (deg, mm)."""
+
+    angle_deg: float
+    z_mm: float
+    diameter_mm: float | None = None
+
+
+@dataclass(frozen=True)
+class HoleMatch:
+    """One row of the ``holes`` table (CONTRACT section 5).
+
+    ``ok`` rows carry the found hole's place and diameter and the offset
+    from its nominal place (mm); ``missing`` rows the nominal place, NaN
+    diameter and offset; ``extra`` rows the found hole, NaN offset.
+    ``diameter_ok`` is ``False`` only for an ``ok`` hole whose nominal
+    diameter is known and missed by more than the tolerance.
+    """
+
+    hole_id: int
+    angle_deg: float
+    z_mm: float
+    diameter_mm: float
+    offset_mm: float
+    status: str
+    nominal: int | None = None
+    diameter_ok: bool = True
+
+    def to_dict(self) -> dict:
+        return {"hole_id": self.hole_id, "angle_deg": self.angle_deg, "z_mm": self.z_mm,
+                "diameter_mm": self.diameter_mm, "offset_mm": self.offset_mm,
+                "status": self.status}
+
+
+def find_holes(empty: np.ndarray, z_mm: np.ndarray, angle_deg: np.ndarray,
+               arc_mm_per_frame: float, z_step_mm: float,
+               params: HoleParams = HoleParams(),
+               wrap: bool = True) -> tuple[list[Hole], np.ndarray]:
+    """Holes as connected empty regions inside the part.
+
+    Parameters
+    ----------
+    empty:
+        (frames, n_z) bool, ``True`` where there is no data; or a float map
+        (deviation or radius, mm), whose NaNs are taken as empty.
+    z_mm:
+        (n_z,) bin centres (mm).
+    angle_deg:
+        (frames,) part-frame angles (deg).
+    arc_mm_per_frame, z_step_mm:
+        Grid steps (mm).
+    params:
+        Plausible sizes.
+    wrap:
+        Whether the map is a full revolution.
+
+    Returns
+    -------
+    tuple
+        The holes, in label order, and the (frames, n_z) int32 label image
+        (hole ``i`` of the list has label ``i + 1``).
+    """
+    empty = np.asarray(empty)
+    if empty.dtype != bool:
+        empty = ~np.isfinite(empty.astype(np.float64))
+    if empty.ndim != 2:
+        raise ValueError(f"expected a (frames, n_z) mask, got shape {empty.shape}")
+    z_mm = np.asarray(z_mm, dtype=np.float64)
+    angle_deg = np.asarray(angle_deg, dtype=np.float64)
+    if z_mm.shape != (empty.shape[1],) or angle_deg.shape != (empty.shape[0],):
+        raise ValueError(f"z_mm {z_mm.shape} and angle_deg {angle_deg.shape} do not fit "
+                         f"the map's shape {empty.shape}")
+    if not (arc_mm_per_frame > 0 and z_step_mm > 0):
+        raise ValueError("grid steps must be positive")
+    n_frames = empty.shape[0]
+    labels = label_periodic(empty, wrap)
+    edge = np.unique(np.concatenate([labels[:, 0], labels[:, -1]]))
+    pixel_mm2 = arc_mm_per_frame * z_step_mm
+    found: list[Hole] = []
+    out = np.zeros(empty.shape, dtype=np.int32)
+    for lab in range(1, labels.max() + 1):
+        if lab in edge:
+            continue
+        mask = labels == lab
+        if params.fill_islands:
+            mask = _fill(mask, wrap)
+        fi, zi = np.nonzero(mask)
+        area = fi.size * pixel_mm2
+        d = 2.0 * np.sqrt(area / np.pi)
+        if not params.min_diameter_mm <= d <= params.max_diameter_mm:
+            continue
+        if wrap:
+            # centre on a circle: unwrap around the circular mean of the frames
+            phase = np.angle(np.mean(np.exp(2j * np.pi * fi / n_frames)))
+            ref = phase / (2 * np.pi) * n_frames
+            fi = ref + (fi - ref + n_frames / 2) % n_frames - n_frames / 2
+        f_c = float(np.mean(fi)) % n_frames
+        z_c = float(np.interp(np.mean(zi), np.arange(z_mm.size), z_mm))
+        found.append(Hole(angle_deg=angle_at(f_c, angle_deg, wrap), z_mm=z_c,
+                          diameter_mm=float(d), area_mm2=float(area), frame=f_c))
+        out[mask & (out == 0)] = len(found)
+    return found, out
+
+
+def _fill(mask: np.ndarray, wrap: bool) -> np.ndarray:
+    if not wrap:
+        return ndimage.binary_fill_holes(mask)
+    # roll the hole away from the seam so filling sees it whole
+    rows = np.nonzero(mask.any(axis=1))[0]
+    shift = mask.shape[0] // 2 - int(rows[0]) if rows.size else 0
+    filled = ndimage.binary_fill_holes(np.roll(mask, shift, axis=0))
+    return np.roll(filled, -shift, axis=0)
+
+
+def mm_per_deg(angle_deg: np.ndarray, arc_mm_per_frame: float) -> float:
+    """Circumference per degree (mm/deg) of a map's frames."""
+    angle_deg = np.asarray(angle_deg, dtype=np.float64)
+    steps = np.abs((np.diff(angle_deg) + 180.0) % 360.0 - 180.0)
+    return float(arc_mm_per_frame / np.median(steps))
+
+
+def match_holes(found: list[Hole], nominal: list[NominalHole], mm_per_degree: float,
+                params: MatchParams = MatchParams()) -> list[HoleMatch]:
+    """Match found holes to nominal ones (least total distance, within tolerance).
+
+    Parameters
+    ----------
+    found:
+        The holes of the part.
+    nominal:
+        The golden part's holes.
+    mm_per_degree:
+        Circumference per degree (mm/deg), e.g. ``mm_per_deg(angle_deg, arc)``
+        or ``radius_mm * pi / 180``.
+    params:
+        Tolerances.
+
+    Returns
+    -------
+    list of HoleMatch
+        One row per nominal hole (``ok`` or ``missing``, in nominal order)
+        then one per unmatched found hole (``extra``); ``hole_id`` counts
+        from 0 in that order.
+    """
+    if not mm_per_degree > 0:
+        raise ValueError(f"mm_per_degree must be positive, got {mm_per_degree}")
+    dist = np.full((len(nominal), len(found)), np.inf)
+    for i, n in enumerate(nominal):
+        for j, h in enumerate(found):
+            da = (h.angle_deg - n.angle_deg + 180.0) % 360.0 - 180.0
+            dist[i, j] = np.hypot(da * mm_per_degree, h.z_mm - n.z_mm)
+    pairs: dict[int, int] = {}
+    if dist.size:
+        big = 1e9
+        cost = np.where(dist <= params.position_tol_mm, dist, big)
+        for i, j in zip(*linear_sum_assignment(cost)):
+            if cost[i, j] < big:
+                pairs[int(i)] = int(j)
+    rows: list[HoleMatch] = []
+    for i, n in enumerate(nominal):
+        if i in pairs:
+            h = found[pairs[i]]
+            d_ok = (n.diameter_mm is None
+                    or abs(h.diameter_mm - n.diameter_mm) <= params.diameter_tol_mm)
+            rows.append(HoleMatch(len(rows), h.angle_deg, h.z_mm, h.diameter_mm,
+                                  float(dist[i, pairs[i]]), "ok", i, d_ok))
+        else:
+            rows.append(HoleMatch(len(rows), n.angle_deg, n.z_mm, float("nan"),
+                                  float("nan"), "missing", i))
+    used = set(pairs.values())
+    for j, h in enumerate(found):
+        if j not in used:
+            rows.append(HoleMatch(len(rows), h.angle_deg, h.z_mm, h.diameter_mm,
+                                  float("nan"), "extra"))
+    return rows

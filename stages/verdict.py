@@ -1,0 +1,78 @@
+"""Pass or fail of a part against its product spec, with the reasons.
+
+Takes the measurements (mm) and the defects and hole rows as plain objects
+with the fields of the ``defects`` and ``holes`` tables (``kind``,
+``depth_mm``, ``length_mm``, ``width_mm``; ``status`` and optionally
+``diameter_ok``), so it depends on no detector.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Iterable
+
+from schemas.product import ProductSpec
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """``verdict`` is ``"pass"`` or ``"fail"``; ``reasons`` says why it failed."""
+
+    verdict: str
+    reasons: tuple[str, ...]
+
+    @property
+    def passed(self) -> bool:
+        return self.verdict == "pass"
+
+
+def judge(spec: ProductSpec, diameter_mm: float, height_mm: float, roundness_mm: float,
+          defects: Iterable[Any] = (), holes: Iterable[Any] = ()) -> Verdict:
+    """Judge a part.
+
+    Parameters
+    ----------
+    spec:
+        The product's limits.
+    diameter_mm, height_mm, roundness_mm:
+        The part's form (mm); NaN (unmeasured) fails.
+    defects:
+        Its defects (``kind``, signed ``depth_mm``, ``length_mm``, ``width_mm``).
+    holes:
+        Its hole rows (``status`` ok|missing|extra, optional ``diameter_ok``).
+
+    Returns
+    -------
+    Verdict
+        ``"fail"`` with one reason per broken limit, else ``"pass"``.
+    """
+    reasons: list[str] = []
+    for what, value, limit in (("diameter", diameter_mm, spec.diameter),
+                               ("height", height_mm, spec.height)):
+        if not limit.holds(value):
+            reasons.append(f"{what} {value:.3f} mm outside {limit.nominal_mm:g} "
+                           f"± {limit.tolerance_mm:g} mm")
+    if not (math.isfinite(roundness_mm) and roundness_mm <= spec.roundness_max_mm):
+        reasons.append(f"roundness {roundness_mm:.4f} mm over {spec.roundness_max_mm:g} mm")
+    for i, d in enumerate(defects):
+        rule = spec.defects.get(d.kind)
+        if rule is None:
+            reasons.append(f"defect {i}: unknown kind {d.kind!r}")
+            continue
+        if d.length_mm < rule.min_length_mm or d.width_mm < rule.min_width_mm:
+            continue
+        if abs(d.depth_mm) > rule.max_depth_mm:
+            reasons.append(f"{d.kind} {i}: depth {d.depth_mm:+.4f} mm over "
+                           f"{rule.max_depth_mm:g} mm ({d.length_mm:.1f} x {d.width_mm:.1f} mm)")
+    holes = list(holes)
+    missing = sum(h.status == "missing" for h in holes)
+    extra = sum(h.status == "extra" for h in holes)
+    if missing > spec.holes.max_missing:
+        reasons.append(f"{missing} holes missing (at most {spec.holes.max_missing})")
+    if extra > spec.holes.max_extra:
+        reasons.append(f"{extra} extra holes (at most {spec.holes.max_extra})")
+    wrong = sum(h.status == "ok" and not getattr(h, "diameter_ok", True) for h in holes)
+    if wrong:
+        reasons.append(f"{wrong} holes off their diameter by more than "
+                       f"{spec.holes.diameter_tol_mm:g} mm")
+    return Verdict("fail" if reasons else "pass", tuple(reasons))
