@@ -33,8 +33,8 @@ def doc():
 def test_default_drum():
     spec = default_product()
     assert spec.name == "drum"
-    assert spec.diameter.nominal_mm == 495.0 and spec.height.nominal_mm == 370.0
-    assert spec.band_z_mm == (50.0, 185.0, 320.0)
+    assert spec.diameter.nominal_mm == 495.0 and spec.height.nominal_mm == 250.0
+    assert spec.band_z_mm == (30.0, 125.0, 215.0)
     assert set(spec.defects) == {"dent", "bump", "scratch"}
     assert spec.source.endswith("drum.toml")
 
