@@ -1,0 +1,164 @@
+"""Signed deviation (mm, positive outward) of a registered part from its golden.
+
+Two views of the same thing: on the golden's (angle, z) grid, the part's
+median radius per bin minus the golden's (a map for finding defects); and per
+point, the distance to the golden surface along the golden's outward normal
+(cKDTree, batched queries).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from stages.register import GoldenReference, apply_transform
+from stages.unwrap import RangeImage, binned_median
+
+
+@dataclass(frozen=True)
+class DeviationMap:
+    """Deviation on the golden's grid.
+
+    Attributes
+    ----------
+    dev_mm:
+        (n_angle, n_z) float32 part radius minus golden radius (mm, positive
+        outward), NaN where either is missing.
+    angle_rad:
+        (n_angle,) part-frame angle of each row (rad).
+    z_mm:
+        (n_z,) bin centre heights (mm).
+    """
+
+    dev_mm: np.ndarray
+    angle_rad: np.ndarray
+    z_mm: np.ndarray
+
+    def rms_mm(self) -> float:
+        """RMS of the finite deviations (mm)."""
+        d = self.dev_mm[np.isfinite(self.dev_mm)]
+        return float(np.sqrt(np.mean(d.astype(np.float64) ** 2))) if d.size else float("nan")
+
+
+@dataclass(frozen=True)
+class PointDeviationParams:
+    """Point-to-surface deviation.
+
+    Attributes
+    ----------
+    neighbours:
+        Golden points whose tangent planes are averaged per part point.
+    max_distance_mm:
+        Part points farther than this from every golden point give NaN (mm).
+    batch:
+        Points per KD-tree query batch (bounds memory).
+    """
+
+    neighbours: int = 3
+    max_distance_mm: float = 3.0
+    batch: int = 200_000
+
+
+def grid_radius(points: np.ndarray, golden: GoldenReference,
+                transform: np.ndarray | None = None) -> np.ndarray:
+    """Median radius (mm) of part points per golden (angle, z) bin.
+
+    Parameters
+    ----------
+    points:
+        Part-frame points (..., 3) mm, NaN allowed.
+    golden:
+        The reference whose grid is used.
+    transform:
+        (4, 4) part -> golden transform (``Registration.transform``); none if None.
+
+    Returns
+    -------
+    (n_angle, n_z) float32, NaN for empty bins.
+    """
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    p = p[np.isfinite(p).all(axis=1)]
+    if transform is not None:
+        p = apply_transform(transform, p)
+    ids, inside = golden.grid_ids(p)
+    n_a, n_z = golden.radius.shape
+    r = binned_median(ids[inside], np.hypot(p[inside, 0], p[inside, 1]), n_a * n_z)
+    return r.reshape(n_a, n_z).astype(np.float32)
+
+
+def grid_deviation(points: np.ndarray, golden: GoldenReference,
+                   transform: np.ndarray | None = None) -> DeviationMap:
+    """Part radius minus golden radius on the golden's grid (mm, + outward).
+
+    Parameters are those of :func:`grid_radius`.
+    """
+    dev = grid_radius(points, golden, transform) - golden.radius
+    return DeviationMap(dev.astype(np.float32), golden.angle_rad, golden.z_mm)
+
+
+def resample_range_image(image: RangeImage, golden: GoldenReference) -> np.ndarray:
+    """A part's range image on the golden's (angle, z) grid (mm).
+
+    Each frame goes to the angle bin nearest its part angle (a later frame in
+    the same bin wins); heights are interpolated linearly between the image's
+    bin centres (NaN outside or next to an empty bin). No registration is
+    applied: for a registered part use :func:`grid_radius`.
+    """
+    n_a, n_z = golden.radius.shape
+    out = np.full((n_a, n_z), np.nan, np.float32)
+    zi = (golden.z_mm - image.z_mm[0]) / image.z_step_mm
+    j0 = np.floor(zi).astype(np.int64)
+    frac = zi - j0
+    ok = (j0 >= 0) & (j0 + 1 < image.z_mm.size)
+    j0c = np.clip(j0, 0, max(image.z_mm.size - 2, 0))
+    r = image.radius.astype(np.float64)
+    r1 = r[:, np.minimum(j0c + 1, image.z_mm.size - 1)]
+    # On a shared bin centre take the bin itself, so an empty neighbour does not blank it.
+    interp = np.where(frac < 1e-6, r[:, j0c], r[:, j0c] * (1 - frac) + r1 * frac)
+    interp[:, ~ok] = np.nan
+    rows = np.rint(image.angle_rad / golden.angle_step_rad).astype(np.int64) % n_a
+    out[rows] = interp
+    return out
+
+
+def point_deviation(points: np.ndarray, golden: GoldenReference,
+                    transform: np.ndarray | None = None,
+                    params: PointDeviationParams = PointDeviationParams()) -> np.ndarray:
+    """Signed distance (mm, + outward) of each point to the golden surface.
+
+    Parameters
+    ----------
+    points:
+        Part-frame points (n, 3) mm; NaN rows give NaN.
+    golden:
+        The reference: its thinned cloud and outward normals.
+    transform:
+        (4, 4) part -> golden transform; none if None.
+    params:
+        Neighbourhood and batching.
+
+    Returns
+    -------
+    (n,) float64 signed distances along the golden normals, averaged over the
+    ``neighbours`` nearest golden points; NaN when the nearest is farther than
+    ``max_distance_mm``.
+    """
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if transform is not None:
+        p = apply_transform(transform, p)
+    out = np.full(len(p), np.nan)
+    ok = np.flatnonzero(np.isfinite(p).all(axis=1))
+    g = golden.points.astype(np.float64)
+    nrm = golden.normals.astype(np.float64)
+    tree = cKDTree(g)
+    k = max(1, int(params.neighbours))
+    for s in range(0, len(ok), params.batch):
+        sel = ok[s:s + params.batch]
+        q = p[sel]
+        d, idx = tree.query(q, k=k, workers=-1)
+        d, idx = d.reshape(len(q), k), idx.reshape(len(q), k)
+        signed = np.einsum("nkj,nkj->nk", q[:, None, :] - g[idx], nrm[idx])
+        near = d[:, 0] <= params.max_distance_mm
+        out[sel[near]] = signed[near].mean(axis=1)
+    return out
