@@ -107,14 +107,7 @@ def ingest(scan_dirs: List[Path] = typer.Argument(..., help="scan folders to con
     raise typer.Exit(EXIT_FAILED if summary.failed else EXIT_OK)
 
 
-@app.command()
-def run(scans: List[Path] = typer.Argument(..., help="scan folders, archives, or folders of scans"),
-        results: Path = typer.Option(..., "--results", help="results folder"),
-        detector: str = typer.Option("classical", help="detector name or key (see `detectors`)"),
-        scheduler: str = typer.Option("threads", help="synchronous|threads|processes|tcp://HOST:PORT"),
-        progress: bool = typer.Option(True, help="progress bar on stderr")) -> None:
-    """Process scans: one Dask task per frame into Zarr profiles per part."""
-    from flows.frames import process_part
+def _detector_and_scheduler(detector: str, scheduler: str):
     from flows.schedulers import check_scheduler
     from stages.detect.registry import get_detector
 
@@ -123,27 +116,62 @@ def run(scans: List[Path] = typer.Argument(..., help="scan folders, archives, or
         check_scheduler(scheduler)
     except (KeyError, ValueError) as exc:
         _fail_usage(str(exc.args[0]))
+    return spec
+
+
+@app.command()
+def run(scans: List[Path] = typer.Argument(..., help="scan folders, archives, or folders of scans"),
+        results: Path = typer.Option(..., "--results", help="results folder"),
+        detector: str = typer.Option("classical", help="detector name or key (see `detectors`)"),
+        scheduler: str = typer.Option("threads", help="synchronous|threads|processes|tcp://HOST:PORT"),
+        progress: bool = typer.Option(True, help="progress bar on stderr")) -> None:
+    """Process scans: profiles per part (one Dask task per frame), inspection
+    against the golden, Parquet tables per lot."""
+    from flows.part import run_part, update_lots
+
+    spec = _detector_and_scheduler(detector, scheduler)
     readers = _open_all(scans)
-    failed = 0
+    outcomes = []
     for reader in readers:
         bar = None
+        if progress:
+            from tqdm import tqdm
+            bar = tqdm(total=len(reader.frames), desc=Path(str(reader.source)).name,
+                       unit="frame", file=sys.stderr, leave=False)
         try:
-            manifest = reader.manifest
-            if progress:
-                from tqdm import tqdm
-                bar = tqdm(total=len(reader.frames), desc=manifest.part_id, unit="frame",
-                           file=sys.stderr, leave=False)
-            path = process_part(reader, results, spec, scheduler=scheduler,
-                                progress=bar.update if bar else None)
-            typer.echo(f"ok     {manifest.lot_id}/{manifest.part_id} -> {path}")
-        except Exception as exc:  # one bad part never stops the lot
-            failed += 1
-            typer.echo(f"error  {reader.source}: {exc}")
+            res = run_part(reader, results, spec, scheduler=scheduler,
+                           progress=bar.update if bar else None)
         finally:
             if bar is not None:
                 bar.close()
-    typer.echo(f"{len(readers) - failed} processed, {failed} failed")
-    raise typer.Exit(EXIT_FAILED if failed else EXIT_OK)
+        outcomes.append(res)
+        detail = res.error if res.error else f"{res.n_defects} defect(s)"
+        typer.echo(f"{res.verdict:6s} {res.lot_id}/{res.part_id}: {detail}")
+    update_lots(results, spec.key, {o.lot_id for o in outcomes})
+    errors = sum(o.verdict == "error" for o in outcomes)
+    passed = sum(o.verdict == "pass" for o in outcomes)
+    typer.echo(f"{len(outcomes)} parts: {passed} passed, {len(outcomes) - passed - errors} "
+               f"failed, {errors} errors; tables in {results / 'tables'}")
+    raise typer.Exit(EXIT_FAILED if errors else EXIT_OK)
+
+
+@app.command()
+def golden(scans: List[Path] = typer.Argument(..., help="known-good scans of one product"),
+           results: Path = typer.Option(..., "--results", help="results folder"),
+           detector: str = typer.Option("classical", help="detector name or key"),
+           scheduler: str = typer.Option("threads", help="synchronous|threads|processes|tcp://HOST:PORT")
+           ) -> None:
+    """Register known-good part(s) as the golden reference for their product."""
+    from flows.part import make_golden
+
+    spec = _detector_and_scheduler(detector, scheduler)
+    readers = _open_all(scans)
+    try:
+        path = make_golden(readers, results, spec, scheduler=scheduler)
+    except Exception as exc:
+        typer.echo(f"error: golden not made: {exc}", err=True)
+        raise typer.Exit(EXIT_FAILED)
+    typer.echo(f"golden {path}")
 
 
 @app.command()
@@ -190,9 +218,10 @@ def detect(image: Path = typer.Argument(..., help="an image with a laser line"),
 @app.command()
 def demo(out: Path = typer.Option(Path("demo-output"), help="folder for scans and results"),
          parts: int = typer.Option(3, min=1), seed: int = typer.Option(0)) -> None:
-    """Simulate a small lot, validate it, archive it and process it."""
-    from flows.frames import process_part
+    """Simulate a small lot with a golden part, archive it, register the
+    golden, run the lot and print where the tables are."""
     from flows.ingest import run_ingest
+    from flows.part import make_golden, run_part, update_lots
     from flows.simulate import simulate_lot
     from flows.validate import validate as run_validate
     from stages.detect.registry import get_detector
@@ -210,17 +239,18 @@ def demo(out: Path = typer.Option(Path("demo-output"), help="folder for scans an
     summary = run_ingest([str(r.source) for r in reports if r.ok], str(archive))
     typer.echo(f"archive {archive}: written {summary.written}, skipped {summary.skipped}")
     spec = get_detector("classical")
-    failed = 0
-    for reader in open_scans(archive):
-        try:
-            path = process_part(reader, results, spec)
-            typer.echo(f"profiles {path}")
-        except Exception as exc:
-            failed += 1
-            typer.echo(f"error {reader.source}: {exc}")
-    typer.echo(f"results in {results}")
-    raise typer.Exit(EXIT_FAILED if failed or bad else EXIT_OK)
-
+    readers = open_scans(archive)
+    goldens = [r for r in readers if r.manifest.part_id.startswith("G-")]
+    typer.echo(f"golden {make_golden(goldens, results, spec)}")
+    outcomes = []
+    for reader in readers:
+        res = run_part(reader, results, spec)
+        outcomes.append(res)
+        typer.echo(f"{res.verdict:6s} {res.lot_id}/{res.part_id}: "
+                   f"{res.error or str(res.n_defects) + ' defect(s)'}")
+    update_lots(results, spec.key, {o.lot_id for o in outcomes})
+    typer.echo(f"tables in {results / 'tables'}, defect maps in {results / 'maps'}")
+    raise typer.Exit(EXIT_FAILED if bad or any(o.verdict == "error" for o in outcomes) else EXIT_OK)
 
 def _register_calibration() -> None:
     from flows.cli_calibrate import (calibrate_command, gauge_command,

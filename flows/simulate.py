@@ -94,17 +94,22 @@ def simulate_lot(out_dir: str | Path, parts: int = 3, lot_id: str = "L-SIM", see
                  preset_name: str = "demo", frames: int | None = None, golden: bool = True,
                  defects: bool = True, highlights: bool = True, vibration_mm: float = 0.0,
                  bit_depth: int | None = None, scheduler: str = "threads",
-                 progress: Callable[[int], None] | None = None) -> list[Path]:
+                 progress: Callable[[int], None] | None = None,
+                 pulses_per_rev: int | None = None) -> list[Path]:
     """Simulate a lot of drums; return the scan folders written.
 
     ``vibration_mm`` is the 1-sigma per-frame shake of the part along each
-    axis; ``frames`` shortens the scan (a partial revolution).
+    axis; ``frames`` shortens the scan (a partial revolution);
+    ``pulses_per_rev`` changes the encoder (a coarse full turn for tests).
     """
     overrides = {}
     if frames is not None:
         overrides["frames"] = frames
     if bit_depth is not None:
         overrides["bit_depth"] = bit_depth
+    if pulses_per_rev is not None:
+        overrides["pulses_per_rev"] = pulses_per_rev
+        overrides.setdefault("frames", pulses_per_rev)
     rig = preset(preset_name, **overrides)
     ambient: Ambient = default_ambient() if highlights else Ambient.clean()
     ambient = replace(ambient, vibration_mm=(vibration_mm,) * 3)

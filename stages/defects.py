@@ -98,6 +98,9 @@ class ScratchParams:
     grooves_only:
         Detect only grooves (negative deviation); ``False`` also finds
         narrow raised lines.
+    detrend:
+        Subtract each height bin's median over the frames first, so that a
+        band that differs all the way round is not taken for a scratch.
     """
 
     baseline_mm: float = 2.0
@@ -110,6 +113,7 @@ class ScratchParams:
     max_width_mm: float = 1.0
     min_aspect: float = 5.0
     grooves_only: bool = True
+    detrend: bool = True
 
 
 @dataclass(frozen=True)
@@ -474,6 +478,10 @@ def find_scratches(dev: np.ndarray, z_mm: np.ndarray, angle_deg: np.ndarray,
     """
     dev = _check_map(dev)
     z_mm, angle_deg = _check_grid(dev, z_mm, angle_deg, arc_mm_per_frame, z_step_mm)
+    if params.detrend:
+        # A band of height that differs all the way round (a camera-fixed
+        # highlight's rows, a golden's own error) is not a scratch.
+        dev = detrend_map(dev)
     resp = scratch_response(dev, arc_mm_per_frame, z_step_mm, params, wrap)
     finite = resp[np.isfinite(resp)]
     if finite.size == 0:

@@ -12,6 +12,8 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 from typing import Callable
 
+import warnings
+
 import numpy as np
 
 from stages.detect import flags as F
@@ -33,6 +35,10 @@ class ProfileParams:
 
     plane_tolerance_mm: float = 0.15
     min_plane_points: int = 50
+    spike_half_rows: int = 5
+    spike_tolerance_mm: float = 0.5
+    repair_half_rows: int = 10
+    repair_tolerance_mm: float = 1.5
     reference_band_mm: float = 8.0
 
     def to_dict(self) -> dict:
@@ -49,6 +55,29 @@ class FrameProfile:
     u_right: np.ndarray      # (rows,) float32
     plane: np.ndarray        # (4,) float64: n (rectified left frame), d (mm); NaN if none
     reference: np.ndarray    # (3,) radial x (mm) below the top edge, edge row (px, sensor), depth (mm)
+
+
+def _running_median(values: np.ndarray, half: int) -> np.ndarray:
+    pad = np.pad(values, half, constant_values=np.nan)
+    win = np.lib.stride_tricks.sliding_window_view(pad, 2 * half + 1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return np.nanmedian(win, axis=1)
+
+
+def _depth_deviation(depth: np.ndarray, good: np.ndarray, half: int) -> np.ndarray:
+    """|depth - running median of the good depths| (mm), NaN-aware."""
+    return np.abs(depth - _running_median(np.where(good, depth, np.nan), half))
+
+
+def _depth_near(depth: np.ndarray, good: np.ndarray, half: int) -> np.ndarray:
+    """The depth the good points around each row suggest (mm): their running
+    median, interpolated across gaps (a highlight band has none inside)."""
+    med = _running_median(np.where(good, depth, np.nan), half)
+    ok = np.flatnonzero(np.isfinite(med) & good)
+    if ok.size < 2:
+        return np.full(depth.shape, np.nan)
+    return np.interp(np.arange(depth.size), ok, med[ok])
 
 
 def frame_profile(left: np.ndarray, right: np.ndarray, rect: Rectification,
@@ -91,6 +120,12 @@ def frame_profile(left: np.ndarray, right: np.ndarray, rect: Rectification,
         left_ok = np.isfinite(ul) & (fl & UNTRUSTED == 0) & ~off
         right_ok = np.isfinite(ur) & (fr & UNTRUSTED == 0) & ~off
         good = left_ok & right_ok & both
+        # An isolated stereo point far from its neighbours' depth is a
+        # mismatch (a stray peak in one camera), not the surface.
+        spike = good & (_depth_deviation(stereo[:, 2], good, params.spike_half_rows)
+                        > params.spike_tolerance_mm)
+        good &= ~spike
+        off |= spike
         xyz = np.where(good[:, None], stereo, np.nan)
         from_left = ray_plane_points(rect, "left", ul, plane)
         from_right = ray_plane_points(rect, "right", ur, plane)
@@ -99,6 +134,12 @@ def frame_profile(left: np.ndarray, right: np.ndarray, rect: Rectification,
         # a hole's edge, and a lone point there is not to be trusted.
         only_l = left_ok & ~good & ~right_ok & (fr & UNTRUSTED > 0)
         only_r = right_ok & ~good & ~left_ok & (fl & UNTRUSTED > 0)
+        # The plane is poorly held about the line itself (the points are
+        # nearly collinear): a repaired point must stay near the depth of
+        # the good points around it, or it is not kept.
+        for cand, pts_c in ((only_l, from_left), (only_r, from_right)):
+            near = _depth_near(stereo[:, 2], good, params.repair_half_rows)
+            cand &= np.abs(pts_c[:, 2] - near) <= params.repair_tolerance_mm
         xyz[only_l] = from_left[only_l]
         xyz[only_r] = from_right[only_r]
         out_flags[only_l | only_r] |= F.REPAIRED

@@ -121,3 +121,21 @@ def unwrap(xyz_part: np.ndarray, angles_rad: np.ndarray, z_step_mm: float = 0.2,
     return RangeImage(radius=radius, z_mm=z0 + (np.arange(n_z) + 0.5) * z_step_mm,
                       angle_rad=np.mod(-theta, 2 * np.pi), arc_mm_per_frame=r_med * dtheta,
                       z_step_mm=float(z_step_mm))
+
+
+def row_spacing_mm(xyz: np.ndarray) -> float:
+    """Median height step (mm) between neighbouring rows of the profiles."""
+    dz = np.abs(np.diff(xyz[..., 2], axis=1))
+    dz = dz[np.isfinite(dz)]
+    return float(np.median(dz)) if dz.size else float("nan")
+
+
+def golden_z_step(row_spacings_mm: list[float], rows_per_bin: float = 2.0,
+                  minimum_mm: float = 0.2) -> float:
+    """Height bin (mm) of a golden's map: ``rows_per_bin`` profile rows per
+    bin (a median needs a few points; finer bins are noise), at least
+    ``minimum_mm``."""
+    spacing = np.nanmedian(np.asarray(row_spacings_mm, dtype=float))
+    if not np.isfinite(spacing):
+        return 1.0
+    return float(max(minimum_mm, round(rows_per_bin * spacing / 0.05) * 0.05))

@@ -11,6 +11,7 @@ same inputs changes no byte.
 from __future__ import annotations
 
 import fcntl
+import math
 import os
 import tempfile
 from contextlib import contextmanager
@@ -77,10 +78,18 @@ def upsert_part_rows(results: str | os.PathLike, table: str, detector: str, lot_
         keep = [r for r in old.to_pylist() if r["part_id"] not in set(part_ids)]
         merged = sorted(keep + rows, key=_sort_key(table))
         new = to_table(table, merged)
-        if new.equals(old):
+        if _same(new, old):
             return False
         _write_atomic(folder / DATA_FILE, new)
         return True
+
+
+def _same(a: pa.Table, b: pa.Table) -> bool:
+    """Equal rows, NaN equal to NaN (``Table.equals`` says NaN != NaN)."""
+    def norm(t: pa.Table) -> list:
+        return [{k: ("nan" if isinstance(v, float) and math.isnan(v) else v)
+                 for k, v in row.items()} for row in t.to_pylist()]
+    return a.schema.equals(b.schema) and norm(a) == norm(b)
 
 
 def replace_partition(results: str | os.PathLike, table: str, detector: str, lot_id: str,
@@ -90,7 +99,7 @@ def replace_partition(results: str | os.PathLike, table: str, detector: str, lot
     with _locked(folder):
         old = read_partition(results, table, detector, lot_id)
         new = to_table(table, sorted(rows, key=_sort_key(table)))
-        if new.equals(old):
+        if _same(new, old):
             return False
         _write_atomic(folder / DATA_FILE, new)
         return True

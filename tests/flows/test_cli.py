@@ -10,7 +10,7 @@ from flows.cli import app
 runner = CliRunner()
 
 
-def test_simulate_validate_run(tmp_path):
+def test_simulate_validate_golden_run(tmp_path):
     scans = tmp_path / "scans"
     res = runner.invoke(app, ["simulate", str(scans), "--parts", "1", "--frames", "3"])
     assert res.exit_code == 0, res.output
@@ -20,8 +20,10 @@ def test_simulate_validate_run(tmp_path):
     assert "2 valid, 0 invalid" in res.output
     res = runner.invoke(app, ["run", str(scans), "--results", str(tmp_path / "r"),
                               "--scheduler", "synchronous", "--no-progress"])
-    assert res.exit_code == 0, res.output
-    assert "2 processed, 0 failed" in res.output
+    # No golden yet: both parts are error rows that say what to do, exit 1.
+    assert res.exit_code == 1, res.output
+    assert "2 parts: 0 passed, 0 failed, 2 errors" in res.output
+    assert "stereolaser golden" in res.output
 
 
 def test_validate_rejects_broken_scan(tmp_path):
@@ -40,7 +42,11 @@ def test_run_error_part_exit_1_others_done(tmp_path):
     res = runner.invoke(app, ["run", str(scans), "--results", str(tmp_path / "r"),
                               "--scheduler", "synchronous", "--no-progress"])
     assert res.exit_code == 1
-    assert "000002.png" in res.output and "1 processed, 1 failed" in res.output
+    assert "000002.png" in res.output
+    from storage.tables import read_table
+    rows = {r["part_id"]: r for r in read_table(tmp_path / "r", "parts").to_pylist()}
+    assert set(rows) == {"D-000000", "G-000000"}
+    assert "000002.png" in rows["D-000000"]["error"]
 
 
 def test_usage_errors_exit_2(tmp_path):

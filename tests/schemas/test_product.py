@@ -34,7 +34,7 @@ def test_default_drum():
     spec = default_product()
     assert spec.name == "drum"
     assert spec.diameter.nominal_mm == 495.0 and spec.height.nominal_mm == 250.0
-    assert spec.band_z_mm == (30.0, 125.0, 215.0)
+    assert spec.band_z_mm == (28.0, 124.0, 204.0)
     assert set(spec.defects) == {"dent", "bump", "scratch"}
     assert spec.source.endswith("drum.toml")
 

@@ -1,0 +1,127 @@
+"""A lot's parts: frames -> profiles -> inspection -> tables, each part on
+its own so that one failing part becomes a row with verdict "error" and the
+others finish.
+
+Route of a part: ``flows.frames.process_part`` (one Dask task per frame) ->
+``storage.profiles`` -> ``stages.inspect.inspect_part`` against the golden of
+its product and detector (``storage.golden``) -> rows for ``parts``,
+``defects`` and ``holes`` (``storage.tables``) and a defect map PNG
+(``storage.maps``). After the parts, the lot's row in ``lots``.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from schemas.product import default_product
+from stages.defect_map import render_defect_map
+from stages.detect.registry import DetectorSpec
+from stages.inspect import inspect_part
+from stages.lotstats import lot_row
+from stages.merge import to_part_frame
+from stages.register import GoldenParams, GoldenReference, build_golden
+from stages.unwrap import golden_z_step, row_spacing_mm
+from storage.golden import read_golden, write_golden
+from storage.maps import map_path, write_map
+from storage.profiles import open_profiles
+from storage.tables import read_partition, replace_partition, upsert_part_rows
+
+from flows.frames import code_version, process_part
+
+
+@dataclass
+class PartResult:
+    lot_id: str
+    part_id: str
+    verdict: str
+    error: str | None
+    n_defects: int
+
+
+def _profiles(store: Path) -> tuple[np.ndarray, np.ndarray, dict]:
+    root = open_profiles(store)
+    return root["xyz"][:], np.asarray(root.attrs["angles_rad"]), dict(root.attrs)
+
+
+def make_golden(readers: list, results: str | Path, detector: DetectorSpec,
+                scheduler: str = "threads") -> Path:
+    """Register known-good scans (one product) as the golden for ``detector``."""
+    products = {r.manifest.product for r in readers}
+    if len(products) != 1:
+        raise ValueError(f"golden scans must be of one product, got {sorted(products)}")
+    clouds, sources, step, row_dz = [], [], None, []
+    for reader in readers:
+        store = process_part(reader, results, detector, scheduler=scheduler)
+        xyz, angles, attrs = _profiles(store)
+        pts = to_part_frame(xyz, angles).reshape(-1, 3)
+        clouds.append(pts[np.isfinite(pts).all(axis=1)])
+        row_dz.append(row_spacing_mm(xyz))
+        sources.append(reader.source)
+        step = 2 * math.pi / reader.manifest.encoder.pulses_per_rev
+    golden = build_golden(clouds, step, GoldenParams(z_step_mm=golden_z_step(row_dz)))
+    return write_golden(results, products.pop(), detector.key, golden.to_arrays(),
+                        {"sources": sources, "code_version": code_version()})
+
+
+def _error_row(manifest, reader, detector: str, message: str) -> dict:
+    return {"lot_id": manifest.lot_id if manifest else "unknown",
+            "part_id": manifest.part_id if manifest else Path(str(reader.source)).name,
+            "product": manifest.product if manifest else None, "detector": detector,
+            "frames": manifest.frames if manifest else None, "verdict": "error",
+            "error": message, "source": str(reader.source), "code_version": code_version()}
+
+
+def run_part(reader, results: str | Path, detector: DetectorSpec, scheduler: str = "threads",
+             progress: Callable[[int], None] | None = None) -> PartResult:
+    """One part from scan to tables; never raises for a bad part."""
+    key = detector.key
+    manifest = None
+    defect_rows: list[dict] = []
+    hole_rows: list[dict] = []
+    try:
+        manifest = reader.manifest
+        store = process_part(reader, results, detector, scheduler=scheduler, progress=progress)
+        xyz, angles, attrs = _profiles(store)
+        found = read_golden(results, manifest.product, key)
+        if found is None:
+            raise LookupError(f"no golden reference for product {manifest.product!r} and "
+                              f"detector {key}: run `stereolaser golden SCAN --results "
+                              f"{results}` first")
+        golden = GoldenReference.from_arrays(found[0])
+        spec = default_product(manifest.product)
+        insp = inspect_part(xyz, angles, golden, spec)
+        ids = {"lot_id": manifest.lot_id, "part_id": manifest.part_id, "detector": key}
+        defect_rows = [{**ids, "defect_id": i + 1, **d.to_dict()}
+                       for i, d in enumerate(insp.defects)]
+        hole_rows = [{**ids, **h.to_dict()} for h in insp.holes]
+        row = {**ids, "product": manifest.product, "frames": manifest.frames,
+               "valid_fraction": attrs.get("valid_fraction"),
+               "diameter_mm": insp.form.diameter_mm, "height_mm": insp.form.height_mm,
+               "roundness_mm": insp.form.roundness_mm, "n_defects": len(insp.defects),
+               "verdict": insp.verdict.verdict, "error": None,
+               "reasons": "; ".join(insp.verdict.reasons) or None,
+               "registration_fitness": insp.registration.fitness,
+               "registration_rmse_mm": insp.registration.inlier_rmse_mm,
+               "noise_mm": insp.noise_mm, "source": str(reader.source),
+               "inputs_sha256": attrs.get("inputs_sha256"), "code_version": code_version()}
+        image = render_defect_map(insp.dev_mm, insp.labels, insp.defects, insp.arc_mm_per_frame,
+                                  insp.z_step_mm)
+        write_map(map_path(results, key, manifest.lot_id, manifest.part_id), image)
+    except Exception as exc:  # the part is a row with its reason; the lot goes on
+        row = _error_row(manifest, reader, key, f"{type(exc).__name__}: {exc}")
+        defect_rows, hole_rows = [], []
+    lot, part = row["lot_id"], row["part_id"]
+    upsert_part_rows(results, "defects", key, lot, [part], defect_rows)
+    upsert_part_rows(results, "holes", key, lot, [part], hole_rows)
+    upsert_part_rows(results, "parts", key, lot, [part], [row])
+    return PartResult(lot, part, row["verdict"], row["error"], int(row.get("n_defects") or 0))
+
+
+def update_lots(results: str | Path, detector: str, lot_ids: set[str]) -> None:
+    for lot in sorted(lot_ids):
+        parts = read_partition(results, "parts", detector, lot).to_pylist()
+        replace_partition(results, "lots", detector, lot, [lot_row(lot, detector, parts)])

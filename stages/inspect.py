@@ -1,0 +1,111 @@
+"""A part's inspection, from its profiles to its verdict (thesis chapter 5).
+
+to the part frame (encoder angles) -> register against the golden (tilt and
+shift; the encoder fixes the turn) -> deviation and radius on the golden's
+(angle, height) grid -> defects (noise-aware, 10-profile persistence,
+scratches) -> holes matched to the golden's -> form per height band ->
+verdict against the product spec. A pure function of arrays.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from schemas.product import ProductSpec
+from stages.defects import Defect, DefectParams, ScratchParams, find_defects, noise_sigma
+from stages.deviation import grid_deviation, grid_radius
+from stages.form import FormParams, FormResult, measure_form
+from stages.holes import (HoleMatch, HoleParams, MatchParams, NominalHole, find_holes,
+                          match_holes, mm_per_deg)
+from stages.merge import to_part_frame
+from stages.register import GoldenReference, Registration, RegisterParams, register
+from stages.verdict import Verdict, judge
+
+
+@dataclass(frozen=True)
+class InspectParams:
+    register: RegisterParams = field(default_factory=RegisterParams)
+    defects: DefectParams = field(default_factory=DefectParams)
+    scratches: ScratchParams = field(default_factory=ScratchParams)
+    holes: HoleParams = field(default_factory=HoleParams)
+    match: MatchParams = field(default_factory=MatchParams)
+    form: FormParams = field(default_factory=FormParams)
+
+
+@dataclass
+class PartInspection:
+    registration: Registration
+    dev_mm: np.ndarray          # (n_angle, n_z) part minus golden, mm, + outward
+    radius_mm: np.ndarray       # (n_angle, n_z) part radius, mm
+    labels: np.ndarray          # (n_angle, n_z) defect labels
+    defects: list[Defect]
+    holes: list[HoleMatch]
+    form: FormResult
+    verdict: Verdict
+    noise_mm: float
+    arc_mm_per_frame: float
+    z_step_mm: float
+
+
+def golden_holes(golden: GoldenReference, params: HoleParams = HoleParams()) -> list[NominalHole]:
+    """The golden part's holes, as nominal places."""
+    angle_deg = np.degrees(golden.angle_rad)
+    arc = float(np.nanmedian(golden.radius)) * golden.angle_step_rad
+    found, _ = find_holes(golden.radius, golden.z_mm, angle_deg, arc, golden.z_step_mm, params,
+                          wrap=True)
+    return [NominalHole(h.angle_deg, h.z_mm, h.diameter_mm) for h in found]
+
+
+def inspect_part(xyz: np.ndarray, angles_rad: np.ndarray, golden: GoldenReference,
+                 spec: ProductSpec, nominal_holes: list[NominalHole] | None = None,
+                 params: InspectParams = InspectParams()) -> PartInspection:
+    """Inspect one part.
+
+    Parameters
+    ----------
+    xyz:
+        (frames, rows, 3) profile points in the turntable frame (mm).
+    angles_rad:
+        (frames,) turntable angle of each frame (rad).
+    golden:
+        The product's golden reference for the same detector.
+    spec:
+        The product's limits.
+    nominal_holes:
+        The golden's holes (default: found on the golden itself).
+
+    Raises
+    ------
+    RegistrationError
+        When the part cannot be registered reliably (the reason is given).
+    """
+    pts = to_part_frame(xyz, angles_rad).reshape(-1, 3)
+    pts = pts[np.isfinite(pts).all(axis=1)]
+    reg = register(pts, golden, params.register)
+    dev = grid_deviation(pts, golden, reg.transform).dev_mm
+    radius = grid_radius(pts, golden, reg.transform)
+    angle_deg = np.degrees(golden.angle_rad)
+    arc = float(np.nanmedian(golden.radius)) * golden.angle_step_rad
+    full = np.isfinite(radius).any(axis=1).mean() > 0.98
+    defects, labels = find_defects(dev, golden.z_mm, angle_deg, arc, golden.z_step_mm,
+                                   params.defects, params.scratches, wrap=full)
+    # A hole is where the part has no data, on the frames the scan covered
+    # (regions that reach the map's top or bottom are off the part).
+    covered = np.isfinite(radius).any(axis=1)
+    empty = ~np.isfinite(radius)
+    empty[~covered] = False
+    found, _ = find_holes(empty, golden.z_mm, angle_deg, arc, golden.z_step_mm, params.holes,
+                          wrap=full)
+    nominal = golden_holes(golden, params.holes) if nominal_holes is None else nominal_holes
+    # Only the golden's holes on the angles this scan covered are expected.
+    frame_of = np.rint(np.array([h.angle_deg for h in nominal]) / np.degrees(golden.angle_step_rad)
+                       ).astype(int) % covered.size if nominal else np.zeros(0, int)
+    expected = [h for h, f in zip(nominal, frame_of) if covered[f]]
+    holes = match_holes(found, expected, mm_per_deg(angle_deg, arc), params.match)
+    form_params = replace(params.form, band_z_mm=tuple(spec.band_z_mm),
+                          band_width_mm=spec.band_width_mm) if spec.band_z_mm else params.form
+    form = measure_form(radius, angle_deg, golden.z_mm, form_params)
+    verdict = judge(spec, form.diameter_mm, form.height_mm, form.roundness_mm, defects, holes)
+    return PartInspection(reg, dev, radius, labels, defects, holes, form, verdict,
+                          float(noise_sigma(dev)), arc, golden.z_step_mm)

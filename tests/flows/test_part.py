@@ -1,0 +1,60 @@
+"""The part flow end to end: golden, run, tables, error rows, reruns."""
+from __future__ import annotations
+
+import pytest
+from typer.testing import CliRunner
+
+from flows.cli import app
+from flows.simulate import simulate_lot
+from storage.tables import DATA_FILE, partition_dir, read_table
+
+runner = CliRunner()
+PULSES = 120  # a coarse full revolution: form needs the whole circumference
+
+
+@pytest.fixture(scope="module")
+def lot(tmp_path_factory):
+    out = tmp_path_factory.mktemp("lot")
+    paths = simulate_lot(out / "scans", parts=1, pulses_per_rev=PULSES, seed=3,
+                         highlights=False)
+    return out, paths
+
+
+def test_run_without_golden_gives_error_rows_not_a_crash(lot, tmp_path):
+    out, paths = lot
+    res = runner.invoke(app, ["run", str(out / "scans"), "--results", str(tmp_path),
+                              "--scheduler", "synchronous", "--no-progress"])
+    assert res.exit_code == 1, res.output
+    rows = read_table(tmp_path, "parts").to_pylist()
+    assert len(rows) == 2 and all(r["verdict"] == "error" for r in rows)
+    assert all("no golden reference" in r["error"] for r in rows)
+    lots = read_table(tmp_path, "lots").to_pylist()
+    assert lots[0]["parts"] == 2 and lots[0]["errors"] == 2
+
+
+def test_golden_then_run_writes_tables_and_rerun_changes_nothing(lot, tmp_path):
+    out, paths = lot
+    golden, part = paths
+    res = runner.invoke(app, ["golden", str(golden), "--results", str(tmp_path),
+                              "--scheduler", "synchronous"])
+    assert res.exit_code == 0, res.output
+    args = ["run", str(part), "--results", str(tmp_path), "--scheduler", "synchronous",
+            "--no-progress"]
+    res = runner.invoke(app, args)
+    assert res.exit_code == 0, res.output
+    rows = read_table(tmp_path, "parts").to_pylist()
+    assert [r["part_id"] for r in rows] == [part.name]
+    row = rows[0]
+    assert row["verdict"] in ("pass", "fail") and row["error"] is None
+    assert abs(row["diameter_mm"] - 495.0) < 0.2
+    assert row["registration_rmse_mm"] < 0.1
+    key = row["detector"]
+    files = {t: partition_dir(tmp_path, t, key, "L-SIM") / DATA_FILE
+             for t in ("parts", "defects", "holes", "lots")}
+    before = {t: (p.read_bytes(), p.stat().st_mtime_ns) for t, p in files.items() if p.exists()}
+    assert "parts" in before and "lots" in before
+    res = runner.invoke(app, args)
+    assert res.exit_code == 0, res.output
+    after = {t: (p.read_bytes(), p.stat().st_mtime_ns) for t, p in files.items() if p.exists()}
+    assert after == before
+    assert (tmp_path / "maps" / key / "L-SIM" / f"{part.name}.png").exists()
