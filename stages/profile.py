@@ -21,6 +21,7 @@ from stages.detect.classical import LineDetection
 from stages.laserplane import fit_plane, plane_residual
 from stages.rectify import Rectification, rectified_rows, rectify_points
 from stages.triangulate import ray_plane_points, stereo_points, to_world
+from stages.filters import running_nanmedian
 from stages.vibration import edge_row
 
 Detector = Callable[[np.ndarray], LineDetection]
@@ -57,23 +58,15 @@ class FrameProfile:
     reference: np.ndarray    # (3,) radial x (mm) below the top edge, edge row (px, sensor), depth (mm)
 
 
-def _running_median(values: np.ndarray, half: int) -> np.ndarray:
-    pad = np.pad(values, half, constant_values=np.nan)
-    win = np.lib.stride_tricks.sliding_window_view(pad, 2 * half + 1)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        return np.nanmedian(win, axis=1)
-
-
 def _depth_deviation(depth: np.ndarray, good: np.ndarray, half: int) -> np.ndarray:
     """|depth - running median of the good depths| (mm), NaN-aware."""
-    return np.abs(depth - _running_median(np.where(good, depth, np.nan), half))
+    return np.abs(depth - running_nanmedian(np.where(good, depth, np.nan), half))
 
 
 def _depth_near(depth: np.ndarray, good: np.ndarray, half: int) -> np.ndarray:
     """The depth the good points around each row suggest (mm): their running
     median, interpolated across gaps (a highlight band has none inside)."""
-    med = _running_median(np.where(good, depth, np.nan), half)
+    med = running_nanmedian(np.where(good, depth, np.nan), half)
     ok = np.flatnonzero(np.isfinite(med) & good)
     if ok.size < 2:
         return np.full(depth.shape, np.nan)

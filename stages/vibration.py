@@ -47,7 +47,7 @@ def _step_row(prof: np.ndarray, smooth_rows: int) -> float:
 
 
 def edge_row(image: np.ndarray, line: np.ndarray, group_px: int = 16,
-             exclude_px: float = 15.0, smooth_rows: int = 2) -> float:
+             exclude_px: float = 15.0, smooth_rows: int = 2, search_rows: int = 60) -> float:
     """Subpixel image row (px, stored image) of the part's top outer edge
     where the laser sheet meets it.
 
@@ -57,12 +57,16 @@ def edge_row(image: np.ndarray, line: np.ndarray, group_px: int = 16,
     groups, and it is read at the laser's column at the top of the line
     (``line``: the detected centre per row). There the edge point lies in the
     laser sheet, so a sideways shake of the part does not move it; elsewhere
-    the rim's slope in the image would. NaN if it cannot be found.
+    the rim's slope in the image would. Only ``search_rows`` rows either
+    side of the line's first row are searched. NaN if it cannot be found.
     """
     ok = np.flatnonzero(np.isfinite(line))
     if ok.size < 10:
         return float("nan")
     u_top = float(np.median(line[ok[:10]]))
+    # The edge is where the line begins: look only in rows around there.
+    r0 = max(int(ok[0]) - search_rows, 0)
+    image = image[r0:int(ok[0]) + search_rows]
     rows, cols = image.shape
     us, vs = [], []
     for c0 in range(0, cols - group_px + 1, group_px):
@@ -84,7 +88,7 @@ def edge_row(image: np.ndarray, line: np.ndarray, group_px: int = 16,
         if new.sum() < 4 or np.array_equal(new, keep):
             break
         keep = new
-    return float(np.polyval(coef, 0.0))
+    return float(np.polyval(coef, 0.0)) + r0
 
 
 def estimate_shifts(reference: np.ndarray, focal_px: float, cy_px: float,

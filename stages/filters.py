@@ -1,0 +1,39 @@
+"""Small 1D filters with NaN gaps, in numba (numpy's nanmedian over a sliding
+window is the slowest step of a frame otherwise)."""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True, nogil=True)
+def _running_nanmedian(values, half, out):
+    n = values.shape[0]
+    buf = np.empty(2 * half + 1)
+    for i in range(n):
+        m = 0
+        for j in range(max(i - half, 0), min(i + half + 1, n)):
+            v = values[j]
+            if v == v:  # not NaN
+                # insertion into the sorted buffer
+                k = m
+                while k > 0 and buf[k - 1] > v:
+                    buf[k] = buf[k - 1]
+                    k -= 1
+                buf[k] = v
+                m += 1
+        if m == 0:
+            out[i] = np.nan
+        elif m % 2 == 1:
+            out[i] = buf[m // 2]
+        else:
+            out[i] = 0.5 * (buf[m // 2 - 1] + buf[m // 2])
+
+
+def running_nanmedian(values: np.ndarray, half: int) -> np.ndarray:
+    """Median of the finite values within +-``half`` samples of each one
+    (NaN where there are none); same as ``np.nanmedian`` over a sliding
+    window, edges included."""
+    out = np.empty(values.shape[0])
+    _running_nanmedian(np.ascontiguousarray(values, dtype=np.float64), int(half), out)
+    return out

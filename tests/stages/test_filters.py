@@ -1,0 +1,19 @@
+import warnings
+
+import numpy as np
+
+from stages.filters import running_nanmedian
+
+
+def test_running_nanmedian_matches_numpy():
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=200)
+    x[rng.random(200) < 0.3] = np.nan
+    x[50:70] = np.nan
+    for half in (0, 1, 5, 12):
+        pad = np.pad(x, half, constant_values=np.nan)
+        win = np.lib.stride_tricks.sliding_window_view(pad, 2 * half + 1)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            want = np.nanmedian(win, axis=1)
+        np.testing.assert_array_equal(running_nanmedian(x, half), want)
