@@ -42,6 +42,8 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--preset", default="thesis")
     ap.add_argument("--pulses", type=int, default=None)
+    ap.add_argument("--work", type=Path, default=None,
+                    help="keep scans and results here (scans are reused when present)")
     args = ap.parse_args()
     over = {"pulses_per_rev": args.pulses, "frames": args.pulses} if args.pulses else {}
     rig = preset(args.preset, **over)
@@ -52,13 +54,17 @@ def main() -> None:
              PartPlan("D-CLEAN-UP", replace(drum, placement=Placement(
                  (0.0, 0.0, 0.3), np.radians(0.02), np.radians(-0.01))), amb, 3)]
     det = get_detector("classical")
-    with tempfile.TemporaryDirectory() as tmp:
-        tmp = Path(tmp)
+    with tempfile.TemporaryDirectory() as scratch:
+        tmp = args.work or Path(scratch)
         t0 = time.perf_counter()
-        scans = [simulate_part(tmp / "scans", p, rig, "L-BENCH", i) for i, p in enumerate(plans)]
+        scans = [tmp / "scans" / p.part_id if (tmp / "scans" / p.part_id).exists()
+                 else simulate_part(tmp / "scans", p, rig, "L-BENCH", i)
+                 for i, p in enumerate(plans)]
         print(f"{args.preset} preset, {rig.frames} frames: simulated 3 parts in "
               f"{time.perf_counter() - t0:.0f} s")
         readers = [open_scans(s)[0] for s in scans]
+        import shutil
+        shutil.rmtree(tmp / "res", ignore_errors=True)
         make_golden(readers[:1], tmp / "res", det)
         for reader in readers[1:]:
             t0 = time.perf_counter()

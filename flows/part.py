@@ -106,7 +106,8 @@ def run_part(reader, results: str | Path, detector: DetectorSpec, scheduler: str
                "reasons": "; ".join(insp.verdict.reasons) or None,
                "registration_fitness": insp.registration.fitness,
                "registration_rmse_mm": insp.registration.inlier_rmse_mm,
-               "noise_mm": insp.noise_mm, "source": str(reader.source),
+               "noise_mm": insp.noise_mm, "inspected_fraction": insp.inspected_fraction,
+               "source": str(reader.source),
                "inputs_sha256": attrs.get("inputs_sha256"), "code_version": code_version()}
         image = render_defect_map(insp.dev_mm, insp.labels, insp.defects, insp.arc_mm_per_frame,
                                   insp.z_step_mm)

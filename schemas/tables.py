@@ -23,7 +23,7 @@ SCHEMAS: dict[str, pa.Schema] = {
         ("verdict", _STR), ("error", _STR),
         # extras
         ("reasons", _STR), ("registration_fitness", _F64), ("registration_rmse_mm", _F64),
-        ("noise_mm", _F64), ("source", _STR), ("inputs_sha256", _STR), ("code_version", _STR),
+        ("noise_mm", _F64), ("inspected_fraction", _F64), ("source", _STR), ("inputs_sha256", _STR), ("code_version", _STR),
     ]),
     "defects": pa.schema([
         ("lot_id", _STR), ("part_id", _STR), ("detector", _STR), ("defect_id", _I64),

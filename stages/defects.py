@@ -60,6 +60,9 @@ class DefectParams:
         median over z, so that elevation offsets and a leftover form
         (eccentricity, taper) are not flagged (thesis L1323); a dent must
         then cover less than half of a frame's height and of a bin's turn.
+    per_height_noise:
+        Raise the thresholds of height bins noisier than the typical one by
+        their ratio (``band_noise_scale``).
     """
 
     smooth_mm: float = 0.5
@@ -72,6 +75,7 @@ class DefectParams:
     min_width_mm: float = 1.0
     min_coverage: float = 0.5
     detrend: bool = True
+    per_height_noise: bool = True
 
 
 @dataclass(frozen=True)
@@ -101,6 +105,9 @@ class ScratchParams:
     detrend:
         Subtract each height bin's median over the frames first, so that a
         band that differs all the way round is not taken for a scratch.
+    per_height_noise:
+        Raise the thresholds of height bins noisier than the typical one by
+        their ratio (``band_noise_scale``).
     """
 
     baseline_mm: float = 2.0
@@ -114,6 +121,7 @@ class ScratchParams:
     min_aspect: float = 5.0
     grooves_only: bool = True
     detrend: bool = True
+    per_height_noise: bool = True
 
 
 @dataclass(frozen=True)
@@ -161,6 +169,24 @@ class Defect:
 
 
 # -- noise and filters ------------------------------------------------------------------------
+
+def band_noise_scale(values: np.ndarray, smooth_bins: int = 2) -> np.ndarray:
+    """(1, n_z) factor >= 1 by which each height bin's noise exceeds the
+    typical bin's: the robust spread of the bin over the frames against the
+    median of those spreads. Thresholds scaled by it hold a constant false
+    alarm rate where some heights are noisier than others (rows a highlight
+    blinds in one camera every turn, a dim band)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        resid = values - np.nanmedian(values, axis=0, keepdims=True)
+        spread = _MAD_TO_SIGMA * np.nanmedian(np.abs(resid), axis=0)
+        typical = np.nanmedian(spread)
+    if not np.isfinite(typical) or typical <= 0:
+        return np.ones((1, values.shape[1]))
+    ratio = np.nan_to_num(spread / typical, nan=1.0)
+    ratio = ndimage.maximum_filter1d(ratio, 2 * smooth_bins + 1, mode="nearest")
+    return np.maximum(ratio, 1.0)[None, :]
+
 
 def noise_sigma(dev: np.ndarray) -> float:
     """Robust noise sigma of a deviation map (mm).
@@ -490,6 +516,8 @@ def find_scratches(dev: np.ndarray, z_mm: np.ndarray, angle_deg: np.ndarray,
     high = max(params.k_high * sigma, params.seed_floor_mm)
     low = max(params.k_low * sigma, params.grow_floor_mm)
     score = -resp if params.grooves_only else np.abs(resp)
+    if params.per_height_noise:
+        score = score / band_noise_scale(resp)
     labels = hysteresis(score, high, low, wrap)
     out_labels = np.zeros(dev.shape, dtype=np.int32)
     found: list[Defect] = []
@@ -550,10 +578,11 @@ def find_dents_bumps(dev: np.ndarray, z_mm: np.ndarray, angle_deg: np.ndarray,
     sigma = noise_sigma(dev) * _gain(sigma_px)
     high = max(params.k_high * sigma, params.seed_floor_mm)
     low = max(params.k_low * sigma, params.grow_floor_mm)
+    scale = band_noise_scale(smooth) if params.per_height_noise else 1.0
     out_labels = np.zeros(dev.shape, dtype=np.int32)
     found: list[Defect] = []
     for kind, sign in (("dent", -1.0), ("bump", 1.0)):
-        labels = hysteresis(sign * smooth, high, low, wrap)
+        labels = hysteresis(sign * smooth / scale, high, low, wrap)
         for lab in range(1, labels.max() + 1):
             mask = labels == lab
             if exclude is not None and np.count_nonzero(mask & exclude) * 2 > mask.sum():

@@ -162,3 +162,35 @@ def point_deviation(points: np.ndarray, golden: GoldenReference,
         near = d[:, 0] <= params.max_distance_mm
         out[sel[near]] = signed[near].mean(axis=1)
     return out
+
+
+def grid_deviation_interpolated(points: np.ndarray, golden: GoldenReference,
+                                transform: np.ndarray | None = None) -> DeviationMap:
+    """Part minus golden on the golden's grid, each point against the golden
+    radius interpolated at its own height (mm, + outward).
+
+    Binning radii first (:func:`grid_deviation`) compares two medians taken
+    at different heights inside a bin; on a sloped surface (a dimple's wall)
+    that alone differs by slope x offset. Here the deviation is formed per
+    point and then binned, so it does not.
+    """
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    p = p[np.isfinite(p).all(axis=1)]
+    if transform is not None:
+        p = apply_transform(transform, p)
+    ids, inside = golden.grid_ids(p)
+    p, ids = p[inside], ids[inside]
+    n_a, n_z = golden.radius.shape
+    a = ids // n_z
+    zi = (p[:, 2] - golden.z0_mm) / golden.z_step_mm - 0.5
+    j0 = np.clip(np.floor(zi).astype(np.int64), 0, n_z - 2)
+    frac = np.clip(zi - j0, 0.0, 1.0)
+    g = golden.radius.astype(np.float64)
+    g0, g1 = g[a, j0], g[a, j0 + 1]
+    # Next to an empty golden bin (a hole's edge), use the bin itself.
+    ref = np.where(np.isfinite(g0) & np.isfinite(g1), g0 * (1 - frac) + g1 * frac,
+                   np.where(frac < 0.5, g0, g1))
+    dev = np.hypot(p[:, 0], p[:, 1]) - ref
+    ok = np.isfinite(dev)
+    out = binned_median(ids[ok], dev[ok], n_a * n_z).reshape(n_a, n_z)
+    return DeviationMap(out.astype(np.float32), golden.angle_rad, golden.z_mm)

@@ -10,11 +10,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 
+import warnings
+
 import numpy as np
 
 from schemas.product import ProductSpec
 from stages.defects import Defect, DefectParams, ScratchParams, find_defects, noise_sigma
-from stages.deviation import grid_deviation, grid_radius
+from stages.deviation import grid_deviation_interpolated, grid_radius
 from stages.form import FormParams, FormResult, measure_form
 from stages.holes import (HoleMatch, HoleParams, MatchParams, NominalHole, find_holes,
                           match_holes, mm_per_deg)
@@ -31,6 +33,17 @@ class InspectParams:
     holes: HoleParams = field(default_factory=HoleParams)
     match: MatchParams = field(default_factory=MatchParams)
     form: FormParams = field(default_factory=FormParams)
+    #: Where the golden's radius changes faster than this along z (a step
+    #: face, the flange's underside) a radial deviation means nothing.
+    max_surface_slope: float = 0.5
+    #: Height either side of such a place also left out (mm).
+    steep_guard_mm: float = 1.0
+    #: Height bins whose own noise exceeds this many times the median bin's
+    #: (rows a highlight blinds in one camera every turn) are not judged.
+    noisy_band_factor: float = 2.5
+    #: A found empty region counts as a hole when its equivalent diameter is
+    #: within this band of the golden's typical hole diameter.
+    hole_size_band: tuple[float, float] = (0.6, 1.5)
 
 
 @dataclass
@@ -46,6 +59,27 @@ class PartInspection:
     noise_mm: float
     arc_mm_per_frame: float
     z_step_mm: float
+    inspected_fraction: float   # share of the measured map judged for defects
+
+
+def inspectable(dev: np.ndarray, golden: GoldenReference, params: InspectParams) -> np.ndarray:
+    """Where the map can be judged for defects: not at a step of the golden
+    surface, not in a height band much noisier than the rest (bool, like
+    ``dev``)."""
+    with np.errstate(invalid="ignore"):
+        slope = np.abs(np.gradient(golden.radius.astype(np.float64), golden.z_step_mm, axis=1))
+    steep = np.nan_to_num(slope, nan=0.0) > params.max_surface_slope
+    guard = max(int(round(params.steep_guard_mm / golden.z_step_mm)), 0)
+    if guard:
+        from scipy.ndimage import binary_dilation
+        steep = binary_dilation(steep, structure=np.ones((1, 2 * guard + 1), bool))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        resid = dev - np.nanmedian(dev, axis=0, keepdims=True)
+        sigma_z = 1.4826 * np.nanmedian(np.abs(resid), axis=0)
+        typical = np.nanmedian(sigma_z)
+    noisy = np.nan_to_num(sigma_z, nan=np.inf) > params.noisy_band_factor * typical
+    return ~steep & ~noisy[None, :]
 
 
 def golden_holes(golden: GoldenReference, params: HoleParams = HoleParams()) -> list[NominalHole]:
@@ -83,21 +117,31 @@ def inspect_part(xyz: np.ndarray, angles_rad: np.ndarray, golden: GoldenReferenc
     pts = to_part_frame(xyz, angles_rad).reshape(-1, 3)
     pts = pts[np.isfinite(pts).all(axis=1)]
     reg = register(pts, golden, params.register)
-    dev = grid_deviation(pts, golden, reg.transform).dev_mm
+    dev = grid_deviation_interpolated(pts, golden, reg.transform).dev_mm
     radius = grid_radius(pts, golden, reg.transform)
     angle_deg = np.degrees(golden.angle_rad)
     arc = float(np.nanmedian(golden.radius)) * golden.angle_step_rad
     full = np.isfinite(radius).any(axis=1).mean() > 0.98
-    defects, labels = find_defects(dev, golden.z_mm, angle_deg, arc, golden.z_step_mm,
+    judged = inspectable(dev, golden, params)
+    dev_judged = np.where(judged, dev, np.nan)
+    defects, labels = find_defects(dev_judged, golden.z_mm, angle_deg, arc, golden.z_step_mm,
                                    params.defects, params.scratches, wrap=full)
     # A hole is where the part has no data, on the frames the scan covered
     # (regions that reach the map's top or bottom are off the part).
     covered = np.isfinite(radius).any(axis=1)
     empty = ~np.isfinite(radius)
     empty[~covered] = False
-    found, _ = find_holes(empty, golden.z_mm, angle_deg, arc, golden.z_step_mm, params.holes,
-                          wrap=full)
     nominal = golden_holes(golden, params.holes) if nominal_holes is None else nominal_holes
+    # An empty region far from the golden's hole size is missing data (a
+    # blinded stretch, a hole merged with one), not a hole.
+    sizes = [h.diameter_mm for h in nominal if h.diameter_mm]
+    hole_params = params.holes
+    if sizes:
+        typical = float(np.median(sizes))
+        hole_params = replace(params.holes, min_diameter_mm=params.hole_size_band[0] * typical,
+                              max_diameter_mm=params.hole_size_band[1] * typical)
+    found, _ = find_holes(empty, golden.z_mm, angle_deg, arc, golden.z_step_mm, hole_params,
+                          wrap=full)
     # Only the golden's holes on the angles this scan covered are expected.
     frame_of = np.rint(np.array([h.angle_deg for h in nominal]) / np.degrees(golden.angle_step_rad)
                        ).astype(int) % covered.size if nominal else np.zeros(0, int)
@@ -107,5 +151,7 @@ def inspect_part(xyz: np.ndarray, angles_rad: np.ndarray, golden: GoldenReferenc
                           band_width_mm=spec.band_width_mm) if spec.band_z_mm else params.form
     form = measure_form(radius, angle_deg, golden.z_mm, form_params)
     verdict = judge(spec, form.diameter_mm, form.height_mm, form.roundness_mm, defects, holes)
+    covered_bins = np.isfinite(dev)
+    share = float((judged & covered_bins).sum() / max(covered_bins.sum(), 1))
     return PartInspection(reg, dev, radius, labels, defects, holes, form, verdict,
-                          float(noise_sigma(dev)), arc, golden.z_step_mm)
+                          float(noise_sigma(dev_judged)), arc, golden.z_step_mm, share)

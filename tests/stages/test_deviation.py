@@ -162,3 +162,25 @@ def test_simulated_part_registers_and_shows_its_dent(simulated):
     print(f"deepest spot {depth:.3f} mm at {at_deg:.1f} deg, z {at_z:.1f} mm")
     assert abs(((at_deg - 333.0 + 180) % 360) - 180) < 2.0 and abs(at_z - 120.0) < 4.0
     assert np.nanmin(m.dev_mm[_near(a, z, 333.0, 120.0, 3.0)]) < -0.06
+
+
+def test_interpolated_deviation_is_free_of_bin_sampling_on_a_slope():
+    from stages.deviation import grid_deviation, grid_deviation_interpolated
+    from stages.register import GoldenReference
+
+    n_a, n_z, dz = 36, 50, 0.2
+    step = 2 * np.pi / n_a
+    z_c = (np.arange(n_z) + 0.5) * dz
+    slope = 0.2                       # mm of radius per mm of height (a dimple's wall)
+    golden = GoldenReference(np.zeros((1, 3), np.float32), np.zeros((1, 3), np.float32),
+                             np.tile(100.0 + slope * z_c, (n_a, 1)).astype(np.float32),
+                             step, 0.0, dz)
+    # The same surface, sampled at heights a third of a bin off the centres.
+    ang = np.repeat(np.arange(n_a) * step, n_z)
+    z = np.tile(z_c + dz / 3, n_a)
+    r = 100.0 + slope * z
+    pts = np.stack([r * np.cos(ang), r * np.sin(ang), z], axis=-1)
+    binned = grid_deviation(pts, golden).dev_mm[:, 1:-1]
+    interp = grid_deviation_interpolated(pts, golden).dev_mm[:, 1:-1]
+    assert np.nanmax(np.abs(binned)) > 0.01          # slope x offset
+    assert np.nanmax(np.abs(interp)) < 1e-4
