@@ -85,15 +85,6 @@ def gaussian_kernel(sigma_px: float) -> np.ndarray:
     return cv2.getGaussianKernel(k, sigma_px).ravel().astype(np.float64)
 
 
-def smooth_rows(grey: np.ndarray, sigma_px: float) -> np.ndarray:
-    """Gaussian smoothing along each row only (px), of a whole image (the
-    detector smooths lazily, only where it searches; this is for callers
-    that need the whole smoothed image, e.g. a learned detector's inputs)."""
-    k = gaussian_kernel(sigma_px).size
-    return cv2.GaussianBlur(grey, (k, 1), sigmaX=sigma_px, sigmaY=0,
-                            borderType=cv2.BORDER_REPLICATE)
-
-
 @njit(cache=True, nogil=True, fastmath=_FAST)
 def _local_bg(s, i, inner, outer):
     n = s.shape[0]
