@@ -82,13 +82,22 @@ def inspectable(dev: np.ndarray, golden: GoldenReference, params: InspectParams)
     return ~steep & ~noisy[None, :]
 
 
-def golden_holes(golden: GoldenReference, params: HoleParams = HoleParams()) -> list[NominalHole]:
+def golden_holes(golden: GoldenReference, params: HoleParams = HoleParams(),
+                 size_band: tuple[float, float] = (0.6, 1.5)) -> list[NominalHole]:
     """The golden part's holes, as nominal places."""
     angle_deg = np.degrees(golden.angle_rad)
     arc = float(np.nanmedian(golden.radius)) * golden.angle_step_rad
     found, _ = find_holes(golden.radius, golden.z_mm, angle_deg, arc, golden.z_step_mm, params,
                           wrap=True)
-    return [NominalHole(h.angle_deg, h.z_mm, h.diameter_mm) for h in found]
+    if not found:
+        return []
+    # Keep the holes of the pattern's own size: an empty region of another
+    # size on the golden (a hole merged with a gap) is no nominal place, and
+    # a part's search (which uses the same band) could never match it.
+    typical = float(np.median([h.diameter_mm for h in found]))
+    lo, hi = size_band
+    return [NominalHole(h.angle_deg, h.z_mm, h.diameter_mm) for h in found
+            if lo * typical <= h.diameter_mm <= hi * typical]
 
 
 def inspect_part(xyz: np.ndarray, angles_rad: np.ndarray, golden: GoldenReference,
@@ -131,7 +140,8 @@ def inspect_part(xyz: np.ndarray, angles_rad: np.ndarray, golden: GoldenReferenc
     covered = np.isfinite(radius).any(axis=1)
     empty = ~np.isfinite(radius)
     empty[~covered] = False
-    nominal = golden_holes(golden, params.holes) if nominal_holes is None else nominal_holes
+    nominal = (golden_holes(golden, params.holes, params.hole_size_band)
+               if nominal_holes is None else nominal_holes)
     # An empty region far from the golden's hole size is missing data (a
     # blinded stretch, a hole merged with one), not a hole.
     sizes = [h.diameter_mm for h in nominal if h.diameter_mm]
