@@ -209,8 +209,8 @@ def detect(image: Path = typer.Argument(..., help="an image with a laser line"),
     if out is None:
         typer.echo(text, nl=False)
     else:
-        from storage.tables_csv import write_text_atomic
-        write_text_atomic(out, text)
+        from storage.atomic import write_bytes_atomic
+        write_bytes_atomic(out, text.encode())
         found = int(np.isfinite(det.centre).sum())
         typer.echo(f"{found} of {det.centre.size} rows -> {out}", err=True)
 

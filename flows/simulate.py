@@ -11,7 +11,6 @@ from pathlib import Path
 from typing import Callable
 
 import dask
-import numpy as np
 
 from schemas.scan import Encoder, ScanManifest, parse_manifest
 from stages.render.lot import DefectRates, PartPlan, plan_lot

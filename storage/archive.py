@@ -27,6 +27,7 @@ import numpy as np
 import zarr
 from zarr.codecs import ZstdCodec
 
+from storage.atomic import replace_tree
 from storage.errors import ScanError
 from storage.scans import (ARCHIVE_FORMAT, DEFAULT_THREADS, STAGING, Problem, Progress,
                            ScanReader, frame_checksum, open_scans, scan_frames)
@@ -163,14 +164,8 @@ def _publish(root: zarr.Group, archive: str, staging: str, lot_id: str, part_id:
     with _LOT_LOCK:
         root.require_group(lot_id)
     dest = os.path.join(archive, lot_id, part_id)
-    if os.path.exists(dest):
-        # Rename the old scan away first: a directory cannot replace a non-empty one.
-        old = os.path.join(archive, STAGING, f"{uuid.uuid4().hex}.old")
-        os.replace(dest, old)
-        os.replace(staging, dest)
-        shutil.rmtree(old, ignore_errors=True)
-    else:
-        os.replace(staging, dest)
+    # An older scan goes aside into the staging area, which ingest cleans.
+    replace_tree(staging, dest, os.path.join(archive, STAGING, f"{uuid.uuid4().hex}.old"))
     return dest
 
 

@@ -4,12 +4,13 @@ name and renamed into place (an older golden is replaced whole)."""
 from __future__ import annotations
 
 import os
-import shutil
 import uuid
 from pathlib import Path
 
 import numpy as np
 import zarr
+
+from storage.atomic import replace_tree
 
 GOLDEN_FORMAT = "stereolaser.golden/1"
 
@@ -28,14 +29,7 @@ def write_golden(results: str | os.PathLike, product: str, detector: str,
         root.create_array(name, data=np.asarray(value))
     root.attrs.update({"format": GOLDEN_FORMAT, "product": product, "detector": detector,
                        **attrs, "complete": True})
-    if final.exists():
-        old = final.parent / f".old-{uuid.uuid4().hex[:8]}.zarr"
-        os.replace(final, old)
-        os.replace(staging, final)
-        shutil.rmtree(old, ignore_errors=True)
-    else:
-        os.replace(staging, final)
-    return final
+    return replace_tree(staging, final)
 
 
 def read_golden(results: str | os.PathLike, product: str,

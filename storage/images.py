@@ -8,13 +8,13 @@ from __future__ import annotations
 
 import os
 import struct
-import tempfile
 import zlib
 
 import cv2
 import numpy as np
 import tifffile
 
+from storage.atomic import write_bytes_atomic
 from storage.errors import ImageError
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -185,17 +185,7 @@ def write_image(path: str | os.PathLike, array: np.ndarray) -> None:
     ok, encoded = cv2.imencode(suffix, image)
     if not ok:
         raise ImageError(path, f"{suffix} encoding failed")
-    folder, name = os.path.split(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{name}.", suffix=".tmp", dir=folder or ".")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(encoded.tobytes())
-        os.chmod(tmp, 0o644)  # mkstemp makes it private; a frame is not
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
+    write_bytes_atomic(path, encoded.tobytes())
 
 
 def read_channel(path: str | os.PathLike, channel: str = "gray") -> np.ndarray:

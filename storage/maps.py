@@ -2,11 +2,12 @@
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
 
 import cv2
 import numpy as np
+
+from storage.atomic import write_bytes_atomic
 
 
 def map_path(results: str | os.PathLike, detector: str, lot_id: str, part_id: str) -> Path:
@@ -21,9 +22,4 @@ def write_map(path: Path, image: np.ndarray) -> Path:
     blob = data.tobytes()
     if path.exists() and path.read_bytes() == blob:
         return path
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    with os.fdopen(fd, "wb") as fh:
-        fh.write(blob)
-    os.replace(tmp, path)
-    return path
+    return write_bytes_atomic(path, blob)

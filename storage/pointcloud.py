@@ -4,10 +4,11 @@ into place with ``os.replace`` so a reader never sees half a file."""
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
+
+from storage.atomic import write_bytes_atomic
 
 
 def write_ply(path: str | os.PathLike, points: np.ndarray,
@@ -32,14 +33,4 @@ def write_ply(path: str | os.PathLike, points: np.ndarray,
     header += ["end_header"]
     target = Path(path)
     target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(("\n".join(header) + "\n").encode("ascii"))
-            f.write(rec.tobytes())
-        os.replace(tmp, target)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return target
+    return write_bytes_atomic(target, ("\n".join(header) + "\n").encode("ascii") + rec.tobytes())

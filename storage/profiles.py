@@ -17,6 +17,8 @@ import numpy as np
 import zarr
 from zarr.codecs import BloscCodec
 
+from storage.atomic import replace_tree
+
 PROFILES_FORMAT = "stereolaser.profiles/1"
 
 #: The per-frame scalars, packed in one array (each array written costs a
@@ -89,16 +91,7 @@ class ProfileWriter:
     def commit(self, attrs: dict) -> Path:
         root = self._root()
         root.attrs.update({**attrs, "complete": True})
-        if self.final.exists():
-            # Replacing an older result: move it aside first so the new one
-            # appears whole under the final name, then drop the old one.
-            old = self.final.parent / f".old-{self.final.name}-{uuid.uuid4().hex[:8]}"
-            os.replace(self.final, old)
-            os.replace(self.staging, self.final)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(self.staging, self.final)
-        return self.final
+        return replace_tree(self.staging, self.final)
 
     def abort(self) -> None:
         shutil.rmtree(self.staging, ignore_errors=True)

@@ -13,7 +13,6 @@ from __future__ import annotations
 import fcntl
 import math
 import os
-import tempfile
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
@@ -22,6 +21,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from schemas.tables import METADATA_KEY, PART_KEY, SCHEMAS, table_metadata, to_table
+from storage.atomic import atomic_file
 
 DATA_FILE = "data.parquet"
 
@@ -55,15 +55,8 @@ def read_partition(results: str | os.PathLike, table: str, detector: str,
 
 
 def _write_atomic(path: Path, table: pa.Table) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
+    with atomic_file(path) as tmp:
         pq.write_table(table, tmp, compression="zstd")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def upsert_part_rows(results: str | os.PathLike, table: str, detector: str, lot_id: str,

@@ -33,7 +33,6 @@ from numba import njit
 # Reassociation and contraction only: NaN and infinity checks stay valid.
 _FAST = {"reassoc", "contract", "arcp"}
 
-from stages.detect import flags as F
 from stages.detect.subpixel import centroid, clipped_centre, fit_gaussian
 
 

@@ -16,6 +16,7 @@ import schemas
 from schemas.calibration import PlaneCamera, StereoCalibration
 from schemas.errors import SchemaError
 from schemas.scan import parse_manifest
+from contract_examples import CONTRACT_CALIBRATION as CALIBRATION, CONTRACT_CAMERA as CAMERA
 
 jsonschema = pytest.importorskip("jsonschema")
 referencing = pytest.importorskip("referencing")
@@ -25,22 +26,6 @@ FILES = {"scan": "stereolaser.scan-1.schema.json",
          "calibration": "stereolaser.calibration-1.schema.json",
          "camera": "stereolaser.camera-1.schema.json"}
 
-K = [[4638, 0, 2056], [0, 4638, 1504], [0, 0, 1]]
-CALIBRATION = {
-    "format": "stereolaser.calibration/1",
-    "image_size": [4112, 3008],
-    "left": {"K": K, "dist": [-0.08, 0.1, 0, 0, 0]},
-    "right": {"K": K, "dist": [-0.08, 0.1, 0, 0, 0]},
-    "R": [[1, 0, 0], [0, 1, 0], [0, 0, 1]],
-    "T": [-130.0, 0.0, 0.0],
-    "turntable": {"origin": [65.0, 135.0, 697.5], "axis": [0.0, -1.0, 0.0]},
-    "reprojection_error_px": 0.3,
-}
-CAMERA = {
-    "format": "stereolaser.camera/1", "image_size": [4112, 3008],
-    "K": K, "dist": [-0.08, 0.1, 0.0, 0.0, 0.0],
-    "plane": {"R": [[1, 0, 0], [0, -1, 0], [0, 0, -1]], "t": [0.0, 0.0, 500.0]},
-}
 SCAN = {
     "format": "stereolaser.scan/1", "part_id": "D-000123", "lot_id": "L-2026-12-13-A",
     "product": "drum", "rig_id": "rig-1", "captured_at": "2026-12-13T08:00:00Z",

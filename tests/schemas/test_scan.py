@@ -11,19 +11,9 @@ import pytest
 from schemas.calibration import StereoCalibration
 from schemas.errors import SchemaError
 from schemas.scan import SCAN_FORMAT, check_window, parse_manifest
+from contract_examples import CONTRACT_CALIBRATION
 
 SOURCE = "night-1/D-000123/scan.json"
-K = [[4638, 0, 2056], [0, 4638, 1504], [0, 0, 1]]
-CONTRACT_CALIBRATION = {
-    "format": "stereolaser.calibration/1",
-    "image_size": [4112, 3008],
-    "left": {"K": K, "dist": [-0.08, 0.1, 0, 0, 0]},
-    "right": {"K": K, "dist": [-0.08, 0.1, 0, 0, 0]},
-    "R": [[1, 0, 0], [0, 1, 0], [0, 0, 1]],
-    "T": [-130.0, 0.0, 0.0],
-    "turntable": {"origin": [65.0, 135.0, 697.5], "axis": [0.0, -1.0, 0.0]},
-    "reprojection_error_px": 0.3,
-}
 #: CONTRACT.md section 1 with the section 2 calibration inline.
 CONTRACT_SCAN = {
     "format": "stereolaser.scan/1",

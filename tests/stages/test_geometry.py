@@ -10,18 +10,8 @@ from schemas.calibration import StereoCalibration
 from stages.camera import project
 from stages.geometry import (camera_to_world, right_camera_centre, rot_z, turntable_frame,
                              world_to_camera)
+from contract_examples import K, CONTRACT_CALIBRATION
 
-K = [[4638, 0, 2056], [0, 4638, 1504], [0, 0, 1]]
-CONTRACT_CALIBRATION = {
-    "format": "stereolaser.calibration/1",
-    "image_size": [4112, 3008],
-    "left": {"K": K, "dist": [-0.08, 0.1, 0, 0, 0]},
-    "right": {"K": K, "dist": [-0.08, 0.1, 0, 0, 0]},
-    "R": [[1, 0, 0], [0, 1, 0], [0, 0, 1]],
-    "T": [-130.0, 0.0, 0.0],
-    "turntable": {"origin": [65.0, 135.0, 697.5], "axis": [0.0, -1.0, 0.0]},
-    "reprojection_error_px": 0.3,
-}
 
 
 def contract_calibration(**changes) -> StereoCalibration:
