@@ -146,13 +146,135 @@ def run(scans: List[Path] = typer.Argument(..., help="scan folders, archives, or
                 bar.close()
         outcomes.append(res)
         detail = res.error if res.error else f"{res.n_defects} defect(s)"
+        if res.skipped:
+            detail += " (current, skipped)"
         typer.echo(f"{res.verdict:6s} {res.lot_id}/{res.part_id}: {detail}")
     update_lots(results, spec.key, {o.lot_id for o in outcomes})
     errors = sum(o.verdict == "error" for o in outcomes)
     passed = sum(o.verdict == "pass" for o in outcomes)
+    skipped = sum(o.skipped for o in outcomes)
     typer.echo(f"{len(outcomes)} parts: {passed} passed, {len(outcomes) - passed - errors} "
-               f"failed, {errors} errors; tables in {results / 'tables'}")
+               f"failed, {errors} errors ({skipped} already current); tables in "
+               f"{results / 'tables'}")
     raise typer.Exit(EXIT_FAILED if errors else EXIT_OK)
+
+
+@app.command()
+def reprocess(archive: Path = typer.Argument(..., help="a scan archive (or scan folders)"),
+              results: Path = typer.Option(..., "--results", help="results folder"),
+              since: Optional[str] = typer.Option(None, help="only scans captured at or after "
+                                                  "this date (YYYY-MM-DD or ISO 8601)"),
+              detector: str = typer.Option("classical", help="detector name or key"),
+              scheduler: str = typer.Option("threads",
+                                            help="synchronous|threads|processes|tcp://HOST:PORT"),
+              wave: int = typer.Option(8, help="parts per wave (lots are summarised after each)"),
+              dry_run: bool = typer.Option(False, "--dry-run", help="only say what would run"),
+              progress: bool = typer.Option(True, help="progress bar on stderr")) -> None:
+    """The nightly job: process what is new or stale in an archive, in waves,
+    and print a summary with the failures."""
+    from flows.reprocess import parse_since
+    from flows.reprocess import reprocess as run_reprocess
+    from storage.errors import ScanError
+
+    spec = _detector_and_scheduler(detector, scheduler)
+    try:
+        when = parse_since(since) if since else None
+        if wave < 1:
+            raise ValueError(f"--wave must be at least 1, got {wave}")
+    except ValueError as exc:
+        _fail_usage(str(exc))
+    if not archive.exists():
+        _fail_usage(f"{archive}: no such archive or folder")
+
+    def bar_for(reader):
+        if not progress:
+            return None
+        from tqdm import tqdm
+        bar = tqdm(total=len(reader.frames), desc=Path(str(reader.source)).name, unit="frame",
+                   file=sys.stderr, leave=False)
+
+        def update(n: int) -> None:
+            bar.update(n)
+            if bar.n >= bar.total:
+                bar.close()
+        return update
+
+    try:
+        summary = run_reprocess(archive, results, spec, since=when, wave=wave,
+                                scheduler=scheduler, say=typer.echo, dry_run=dry_run,
+                                progress=bar_for)
+    except ScanError as exc:
+        _fail_usage(str(exc))
+    res = summary.results
+    passed = sum(r.verdict == "pass" for r in res)
+    failed = sum(r.verdict == "fail" for r in res)
+    typer.echo(f"processed {len(res)} part(s) in {summary.seconds:.1f} s: {passed} passed, "
+               f"{failed} failed, {len(summary.failures)} errors; "
+               f"{len(summary.plan.current)} already current")
+    for r in summary.failures:
+        typer.echo(f"  FAILED {r.lot_id}/{r.part_id}: {r.error}")
+    raise typer.Exit(EXIT_FAILED if summary.failures else EXIT_OK)
+
+
+@app.command()
+def compare(results: Path = typer.Option(..., "--results", help="results folder"),
+            detector: List[str] = typer.Option(..., "--detector",
+                                               help="give twice: A (before) then B (after)"),
+            lot: Optional[str] = typer.Option(None, help="only this lot"),
+            limit: int = typer.Option(50, help="changed parts to print (0: all)")) -> None:
+    """What changed between two detectors: verdicts, defects found or lost,
+    measurement shifts; per part and lot, printed and written as Parquet."""
+    from flows.compare import compare as run_compare
+
+    if len(detector) != 2:
+        _fail_usage(f"--detector must be given exactly twice (A and B), got {len(detector)}")
+    try:
+        cmp = run_compare(results, detector[0], detector[1], lot)
+    except (KeyError, ValueError) as exc:
+        _fail_usage(str(exc.args[0]))
+    typer.echo(f"A = {cmp.a}\nB = {cmp.b}")
+    typer.echo(f"{'lot':20s} {'both':>5s} {'changed':>7s} {'p->f':>5s} {'f->p':>5s} "
+               f"{'found':>6s} {'lost':>5s} {'yield A':>8s} {'yield B':>8s} {'d diam um':>10s}")
+    for r in cmp.lots:
+        typer.echo(f"{r['lot_id']:20s} {r['parts_both']:5d} {r['verdicts_changed']:7d} "
+                   f"{r['pass_to_fail']:5d} {r['fail_to_pass']:5d} {r['defects_found']:6d} "
+                   f"{r['defects_lost']:5d} {r['yield_a']:8.3f} {r['yield_b']:8.3f} "
+                   f"{r['diameter_mm_shift_mean'] * 1000:10.1f}")
+    changed = [r for r in cmp.parts if r["verdict_changed"] or r["defects_found"]
+               or r["defects_lost"]]
+    for r in changed[:limit] if limit else changed:
+        what = [f"{r['verdict_a']} -> {r['verdict_b']}",
+                f"defects {r['n_defects_a']} -> {r['n_defects_b']} ({r['defects_matched']} "
+                f"matched, {r['defects_found']} found: {_kinds(r['found'])}, "
+                f"{r['defects_lost']} lost: {_kinds(r['lost'])})"]
+        typer.echo(f"  {r['lot_id']}/{r['part_id']}: " + "; ".join(what))
+    if limit and len(changed) > limit:
+        typer.echo(f"  ... {len(changed) - limit} more changed part(s) in the Parquet table")
+    typer.echo(f"{len(cmp.parts)} parts compared, {len(changed)} changed -> {cmp.folder}")
+
+
+def _kinds(listing: str | None) -> str:
+    """``"dent 2, scratch 1"`` from a compare row's ``found``/``lost`` text."""
+    if not listing:
+        return "none"
+    from collections import Counter
+    counts = Counter(item.split("@", 1)[0] for item in listing.split("; "))
+    return ", ".join(f"{k} {v}" for k, v in sorted(counts.items()))
+
+
+@app.command()
+def report(results: Path = typer.Option(..., "--results", help="results folder"),
+           lot: Optional[str] = typer.Option(None, help="only this lot"),
+           detector: Optional[str] = typer.Option(None, help="only this detector")) -> None:
+    """A self-contained HTML report (lots, Pareto, capability, p-chart,
+    failed parts' defect maps); prints its path."""
+    from flows.report import write_html_report
+
+    try:
+        path = write_html_report(results, lot, detector)
+    except (FileNotFoundError, KeyError) as exc:
+        _fail_usage(str(exc.args[0]) if exc.args else str(exc))
+    typer.echo(str(path))
 
 
 @app.command()
@@ -249,7 +371,9 @@ def demo(out: Path = typer.Option(Path("demo-output"), help="folder for scans an
         typer.echo(f"{res.verdict:6s} {res.lot_id}/{res.part_id}: "
                    f"{res.error or str(res.n_defects) + ' defect(s)'}")
     update_lots(results, spec.key, {o.lot_id for o in outcomes})
+    from flows.report import write_html_report
     typer.echo(f"tables in {results / 'tables'}, defect maps in {results / 'maps'}")
+    typer.echo(f"report {write_html_report(results)}")
     raise typer.Exit(EXIT_FAILED if bad or any(o.verdict == "error" for o in outcomes) else EXIT_OK)
 
 def _register_calibration() -> None:

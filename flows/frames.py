@@ -23,7 +23,7 @@ from stages.geometry import turntable_frame
 from stages.profile import ProfileParams, frame_profile
 from stages.rectify import Rectification, stereo_rectification
 from stages.vibration import estimate_shifts
-from storage.profiles import ProfileWriter
+from storage.profiles import ProfileWriter, open_profiles, profile_path
 from storage.scans import frame_checksum
 
 from flows.schedulers import compute, scheduler_context
@@ -77,15 +77,43 @@ def _correct_block(writer: ProfileWriter, start: int, shifts: np.ndarray) -> int
     return shifts.shape[0]
 
 
+def current_profiles(results: str | Path, manifest: ScanManifest, detector: DetectorSpec,
+                     params: ProfileParams, fingerprint: str) -> Path | None:
+    """The part's complete profile store if it was made from these very
+    inputs with this detector, these parameters and this code version."""
+    path = profile_path(results, detector.key, manifest.lot_id, manifest.part_id)
+    if not path.exists():
+        return None
+    try:
+        attrs = open_profiles(path).attrs
+    except Exception:  # staged, partial or foreign: make it again
+        return None
+    same = (attrs.get("scan_fingerprint") == fingerprint
+            and attrs.get("detector") == detector.key
+            and canonical_json(attrs.get("profile_params")) == canonical_json(params.to_dict())
+            and attrs.get("code_version") == code_version())
+    return path if same else None
+
+
 def process_part(reader, results: str | Path, detector: DetectorSpec,
                  scheduler: str = "threads", params: ProfileParams = ProfileParams(),
                  progress: Callable[[int], None] | None = None) -> Path:
     """Profiles of one scan into ``RESULTS/profiles/<detector>/<lot>/<part>.zarr``.
 
+    A complete store made from the same inputs (``reader.fingerprint()``),
+    detector, parameters and code version is returned as it is: no frame is
+    read.
+
     Raises whatever a frame raised (a ``FrameError`` names the file); the
     staged store is removed and nothing is left under the final name.
     """
     manifest = reader.manifest
+    fingerprint = reader.fingerprint()
+    current = current_profiles(results, manifest, detector, params, fingerprint)
+    if current is not None:
+        if progress:
+            progress(len(reader.frames))
+        return current
     setup = frame_setup(manifest, detector, params)
     frames = reader.frames
     writer = ProfileWriter(results, detector.key, manifest.lot_id, manifest.part_id,
@@ -97,6 +125,7 @@ def process_part(reader, results: str | Path, detector: DetectorSpec,
         "profile_params": params.to_dict(),
         "code_version": code_version(),
         "source": reader.source,
+        "scan_fingerprint": fingerprint,
         "manifest_sha256": hashlib.sha256(
             canonical_json(manifest.to_dict()).encode()).hexdigest(),
         "angles_rad": [manifest.angle_rad(k) for k in range(manifest.frames)],

@@ -10,7 +10,9 @@ its product and detector (``storage.golden``) -> rows for ``parts``,
 """
 from __future__ import annotations
 
+import hashlib
 import math
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -19,16 +21,16 @@ import numpy as np
 
 from schemas.product import default_product
 from stages.defect_map import render_defect_map
-from stages.detect.registry import DetectorSpec
+from stages.detect.registry import DetectorSpec, canonical_json
 from stages.inspect import inspect_part
-from stages.lotstats import lot_row
+from stages.lotstats import lot_row, product_limits
 from stages.merge import to_part_frame
 from stages.register import GoldenParams, GoldenReference, build_golden
 from stages.unwrap import golden_z_step, row_spacing_mm
 from storage.golden import read_golden, write_golden
 from storage.maps import map_path, write_map
 from storage.profiles import open_profiles
-from storage.tables import read_partition, replace_partition, upsert_part_rows
+from storage.tables import read_committed, read_partition, replace_partition, upsert_part_rows
 
 from flows.frames import code_version, process_part
 
@@ -40,6 +42,7 @@ class PartResult:
     verdict: str
     error: str | None
     n_defects: int
+    skipped: bool = False
 
 
 def _profiles(store: Path) -> tuple[np.ndarray, np.ndarray, dict]:
@@ -75,13 +78,68 @@ def _error_row(manifest, reader, detector: str, message: str) -> dict:
             "error": message, "source": str(reader.source), "code_version": code_version()}
 
 
+def product_spec(name: str):
+    return default_product(name)
+
+
+def run_key(fingerprint: str, detector: DetectorSpec, golden_id: str, spec) -> str:
+    """What a part's results are a function of: the scan's fingerprint, the
+    detector key, the code version, the golden and the product's limits. A
+    parts row with the same key is current; any change makes it stale."""
+    doc = {"scan": fingerprint, "detector": detector.key, "code": code_version(),
+           "golden": golden_id,
+           "product": hashlib.sha256(repr(spec).encode()).hexdigest() if spec else None}
+    return hashlib.sha256(canonical_json(doc).encode()).hexdigest()[:16]
+
+
+def part_status(results: str | Path, reader, detector: DetectorSpec) -> tuple[str, str | None]:
+    """``("current"|"stale"|"new"|"error", run_key)`` of a scan's results
+    for ``detector``; ``error``: its last run failed (it is retried), or the
+    scan cannot be read (run_key None)."""
+    try:
+        manifest = reader.manifest
+        found = read_golden(results, manifest.product, detector.key)
+        golden_id = found[1].get("golden_id", "unknown") if found else "none"
+        key = run_key(reader.fingerprint(), detector, golden_id, product_spec(manifest.product))
+    except Exception:
+        return "error", None
+    rows = [r for r in read_partition(results, "parts", detector.key, manifest.lot_id).to_pylist()
+            if r["part_id"] == manifest.part_id]
+    if not rows:
+        return "new", key
+    row = rows[0]
+    if row["verdict"] == "error":
+        return "error", key
+    if row.get("run_key") != key:
+        return "stale", key
+    if not map_path(results, detector.key, manifest.lot_id, manifest.part_id).exists():
+        return "stale", key
+    return "current", key
+
+
 def run_part(reader, results: str | Path, detector: DetectorSpec, scheduler: str = "threads",
-             progress: Callable[[int], None] | None = None) -> PartResult:
-    """One part from scan to tables; never raises for a bad part."""
+             progress: Callable[[int], None] | None = None, force: bool = False) -> PartResult:
+    """One part from scan to tables; never raises for a bad part.
+
+    A part whose results are current (``part_status``) is skipped: nothing
+    is read or written. Rows are written defects, holes, then parts: the
+    parts row, with its ``run_key``, is the commit point, and defect and hole
+    rows count only where their ``run_key`` matches it
+    (``storage.tables.read_committed``).
+    """
     key = detector.key
     manifest = None
     defect_rows: list[dict] = []
     hole_rows: list[dict] = []
+    status, rkey = part_status(results, reader, detector)
+    if status == "current" and not force:
+        m = reader.manifest
+        row = [r for r in read_partition(results, "parts", key, m.lot_id).to_pylist()
+               if r["part_id"] == m.part_id][0]
+        if progress:
+            progress(len(reader.frames))
+        return PartResult(m.lot_id, m.part_id, row["verdict"], None,
+                          int(row.get("n_defects") or 0), skipped=True)
     try:
         manifest = reader.manifest
         store = process_part(reader, results, detector, scheduler=scheduler, progress=progress)
@@ -92,12 +150,14 @@ def run_part(reader, results: str | Path, detector: DetectorSpec, scheduler: str
                               f"detector {key}: run `stereolaser golden SCAN --results "
                               f"{results}` first")
         golden = GoldenReference.from_arrays(found[0])
-        spec = default_product(manifest.product)
+        golden_id = found[1].get("golden_id", "unknown")
+        spec = product_spec(manifest.product)
+        rkey = run_key(attrs["scan_fingerprint"], detector, golden_id, spec)
         insp = inspect_part(xyz, angles, golden, spec)
         ids = {"lot_id": manifest.lot_id, "part_id": manifest.part_id, "detector": key}
-        defect_rows = [{**ids, "defect_id": i + 1, **d.to_dict()}
+        defect_rows = [{**ids, "defect_id": i + 1, **d.to_dict(), "run_key": rkey}
                        for i, d in enumerate(insp.defects)]
-        hole_rows = [{**ids, **h.to_dict()} for h in insp.holes]
+        hole_rows = [{**ids, **h.to_dict(), "run_key": rkey} for h in insp.holes]
         row = {**ids, "product": manifest.product, "frames": manifest.frames,
                "valid_fraction": attrs.get("valid_fraction"),
                "diameter_mm": insp.form.diameter_mm, "height_mm": insp.form.height_mm,
@@ -108,12 +168,14 @@ def run_part(reader, results: str | Path, detector: DetectorSpec, scheduler: str
                "registration_rmse_mm": insp.registration.inlier_rmse_mm,
                "noise_mm": insp.noise_mm, "inspected_fraction": insp.inspected_fraction,
                "source": str(reader.source),
-               "inputs_sha256": attrs.get("inputs_sha256"), "code_version": code_version()}
+               "inputs_sha256": attrs.get("inputs_sha256"), "code_version": code_version(),
+               "run_key": rkey, "golden_id": golden_id}
         image = render_defect_map(insp.dev_mm, insp.labels, insp.defects, insp.arc_mm_per_frame,
                                   insp.z_step_mm)
         write_map(map_path(results, key, manifest.lot_id, manifest.part_id), image)
     except Exception as exc:  # the part is a row with its reason; the lot goes on
-        row = _error_row(manifest, reader, key, f"{type(exc).__name__}: {exc}")
+        row = {**_error_row(manifest, reader, key, f"{type(exc).__name__}: {exc}"),
+               "run_key": rkey}
         defect_rows, hole_rows = [], []
     lot, part = row["lot_id"], row["part_id"]
     upsert_part_rows(results, "defects", key, lot, [part], defect_rows)
@@ -122,7 +184,22 @@ def run_part(reader, results: str | Path, detector: DetectorSpec, scheduler: str
     return PartResult(lot, part, row["verdict"], row["error"], int(row.get("n_defects") or 0))
 
 
+def lot_limits(parts: list[dict]):
+    products = Counter(p["product"] for p in parts if p.get("product"))
+    if len(products) != 1:  # none known, or a mixed lot: no one set of limits
+        return None
+    try:
+        return product_limits(product_spec(next(iter(products))))
+    except (FileNotFoundError, ValueError):
+        return None
+
+
 def update_lots(results: str | Path, detector: str, lot_ids: set[str]) -> None:
+    """Recompute each lot's ``lots`` row from its committed rows (written
+    only where it changed)."""
     for lot in sorted(lot_ids):
         parts = read_partition(results, "parts", detector, lot).to_pylist()
-        replace_partition(results, "lots", detector, lot, [lot_row(lot, detector, parts)])
+        defects = read_committed(results, "defects", detector, lot).to_pylist()
+        holes = read_committed(results, "holes", detector, lot).to_pylist()
+        row = lot_row(lot, detector, parts, defects, holes, lot_limits(parts))
+        replace_partition(results, "lots", detector, lot, [row])

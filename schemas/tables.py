@@ -10,7 +10,12 @@ from __future__ import annotations
 
 import pyarrow as pa
 
-TABLE_VERSION = 1
+#: The characteristics with limits that ``lots`` summarises (parts columns).
+CHARACTERISTICS = ("diameter_mm", "height_mm", "roundness_mm")
+#: Defect kinds and hole findings counted in the lots Pareto.
+PARETO_KINDS = ("dent", "bump", "scratch", "hole_missing", "hole_extra")
+
+TABLE_VERSION = 2
 METADATA_KEY = b"stereolaser.table"
 
 _STR, _F64, _I64 = pa.string(), pa.float64(), pa.int64()
@@ -24,24 +29,52 @@ SCHEMAS: dict[str, pa.Schema] = {
         # extras
         ("reasons", _STR), ("registration_fitness", _F64), ("registration_rmse_mm", _F64),
         ("noise_mm", _F64), ("inspected_fraction", _F64), ("source", _STR), ("inputs_sha256", _STR), ("code_version", _STR),
+        ("run_key", _STR), ("golden_id", _STR),
     ]),
     "defects": pa.schema([
         ("lot_id", _STR), ("part_id", _STR), ("detector", _STR), ("defect_id", _I64),
         ("kind", _STR), ("frame_start", _I64), ("frame_end", _I64), ("z_mm", _F64),
         ("angle_deg", _F64), ("depth_mm", _F64), ("length_mm", _F64), ("width_mm", _F64),
         ("area_mm2", _F64),
+        # extras
+        ("run_key", _STR),
     ]),
     "holes": pa.schema([
         ("lot_id", _STR), ("part_id", _STR), ("detector", _STR), ("hole_id", _I64),
         ("angle_deg", _F64), ("z_mm", _F64), ("diameter_mm", _F64), ("offset_mm", _F64),
         ("status", _STR),
+        # extras
+        ("run_key", _STR),
     ]),
     "lots": pa.schema([
         ("lot_id", _STR), ("detector", _STR), ("parts", _I64), ("passed", _I64),
         ("failed", _I64), ("errors", _I64), ("yield", _F64),
+        # extras: defects per measured part, the Pareto of defect kinds and
+        # hole findings, capability of each characteristic with limits
         ("defects_per_unit", _F64),
+        *[(f"n_{k}", _I64) for k in PARETO_KINDS], ("pareto", _STR),
+        *[(f"{c}_{s}", _I64 if s == "n" else _F64) for c in CHARACTERISTICS
+          for s in ("n", "mean", "sigma", "cp", "cpk")],
+        ("small_sample", pa.bool_()), ("parts_digest", _STR),
     ]),
 }
+
+_SHIFTED = ("diameter_mm", "height_mm", "roundness_mm", "valid_fraction")
+#: ``stereolaser compare``'s outputs: one row per part and per lot.
+SCHEMAS["compare_parts"] = pa.schema([
+    ("detector_a", _STR), ("detector_b", _STR), ("lot_id", _STR), ("part_id", _STR),
+    ("verdict_a", _STR), ("verdict_b", _STR), ("verdict_changed", pa.bool_()),
+    ("n_defects_a", _I64), ("n_defects_b", _I64), ("defects_matched", _I64),
+    ("defects_found", _I64), ("defects_lost", _I64), ("found", _STR), ("lost", _STR),
+    ("depth_shift_mm_max", _F64), *[(f"{n}_shift", _F64) for n in _SHIFTED],
+])
+SCHEMAS["compare_lots"] = pa.schema([
+    ("detector_a", _STR), ("detector_b", _STR), ("lot_id", _STR), ("parts_a", _I64),
+    ("parts_b", _I64), ("parts_both", _I64), ("verdicts_changed", _I64), ("pass_to_fail", _I64),
+    ("fail_to_pass", _I64), ("to_error", _I64), ("from_error", _I64), ("defects_found", _I64),
+    ("defects_lost", _I64), ("yield_a", _F64), ("yield_b", _F64),
+    *[(f"{n}_shift_mean", _F64) for n in _SHIFTED],
+])
 
 #: Rows of a part, by table: the key that a rerun of the same part replaces.
 PART_KEY = ("lot_id", "part_id", "detector")

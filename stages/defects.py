@@ -99,6 +99,10 @@ class ScratchParams:
         Greatest width along z (mm); wider structures are dents or bumps.
     min_aspect:
         Least ratio of length to width.
+    min_frames:
+        Least number of profiles the scratch is seen in: a line in one
+        profile alone is noise however long the frame step makes it look
+        (at 120 pulses a revolution one frame is 13 mm of a drum).
     grooves_only:
         Detect only grooves (negative deviation); ``False`` also finds
         narrow raised lines.
@@ -119,6 +123,7 @@ class ScratchParams:
     min_length_mm: float = 10.0
     max_width_mm: float = 1.0
     min_aspect: float = 5.0
+    min_frames: int = 3
     grooves_only: bool = True
     detrend: bool = True
     per_height_noise: bool = True
@@ -525,7 +530,8 @@ def find_scratches(dev: np.ndarray, z_mm: np.ndarray, angle_deg: np.ndarray,
         mask = labels == lab
         d = _describe(mask, resp, resp, z_mm, angle_deg, arc_mm_per_frame, z_step_mm, wrap)
         if (d["length_mm"] < params.min_length_mm or d["width_mm"] > params.max_width_mm
-                or d["length_mm"] < params.min_aspect * d["width_mm"]):
+                or d["length_mm"] < params.min_aspect * d["width_mm"]
+                or int(mask.any(axis=1).sum()) < params.min_frames):
             continue
         new = len(found) + 1
         out_labels[mask] = new

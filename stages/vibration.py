@@ -12,6 +12,8 @@ the edge measurably and is not corrected (the thesis's method cannot either).
 """
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
 
@@ -23,7 +25,6 @@ def steady_state(signal: np.ndarray, half_window: int, circular: bool) -> np.nda
     else:
         pad = np.pad(signal, half_window, mode="reflect")
     win = np.lib.stride_tricks.sliding_window_view(pad, 2 * half_window + 1)
-    import warnings
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         return np.nanmedian(win, axis=1)[:n]
@@ -35,6 +36,8 @@ def _step_row(prof: np.ndarray, smooth_rows: int) -> float:
     sm = np.convolve(prof, k, mode="same")
     grad = np.diff(sm)
     i = int(np.argmax(grad[smooth_rows:-smooth_rows])) + smooth_rows
+    if i + 9 > prof.size:  # the step is at the profile's end: no bright side to measure
+        return float("nan")
     lo = float(np.mean(prof[max(i - 8, 0): max(i - 3, 1)]))
     hi = float(np.mean(prof[i + 4: i + 9]))
     if not hi > lo:

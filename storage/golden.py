@@ -3,6 +3,7 @@
 name and renamed into place (an older golden is replaced whole)."""
 from __future__ import annotations
 
+import hashlib
 import os
 import uuid
 from pathlib import Path
@@ -25,10 +26,14 @@ def write_golden(results: str | os.PathLike, product: str, detector: str,
     final.parent.mkdir(parents=True, exist_ok=True)
     staging = final.parent / f".staging-{uuid.uuid4().hex[:8]}.zarr"
     root = zarr.open_group(str(staging), mode="w")
+    digest = hashlib.sha256()
+    for name in sorted(arrays):
+        value = np.ascontiguousarray(arrays[name])
+        digest.update(f"{name}:{value.dtype}:{value.shape}".encode() + value.tobytes())
     for name, value in arrays.items():
         root.create_array(name, data=np.asarray(value))
     root.attrs.update({"format": GOLDEN_FORMAT, "product": product, "detector": detector,
-                       **attrs, "complete": True})
+                       "golden_id": digest.hexdigest()[:16], **attrs, "complete": True})
     return replace_tree(staging, final)
 
 

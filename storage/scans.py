@@ -7,6 +7,7 @@
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import re
@@ -76,6 +77,7 @@ class ScanReader(Protocol):
     def available(self, camera: str) -> list[int]: ...
     def check_structure(self) -> list[Problem]: ...
     def problems(self, threads: int = DEFAULT_THREADS) -> list[Problem]: ...
+    def fingerprint(self) -> str: ...
 
 
 def frame_checksum(image: np.ndarray) -> int:
@@ -309,6 +311,27 @@ class ScanFolder(_Reader):
         entry = self._files(camera)
         return [] if entry is None else sorted(k for k in entry[0] if k < self.manifest.frames)
 
+    def fingerprint(self) -> str:
+        """What the scan is, cheaply: a hash of ``scan.json`` (and its
+        calibration file) and every frame file's name, size and mtime. A
+        rerun that finds the same fingerprint has the same inputs; a frame
+        rewritten in place changes its mtime and so the fingerprint."""
+        h = hashlib.sha256()
+        names = ["scan.json"]
+        cal = self.manifest.calibration_file
+        if cal:
+            names.append(cal)
+        for name in names:
+            with open(os.path.join(self.path, name), "rb") as fh:
+                h.update(name.encode() + b"\0" + fh.read() + b"\0")
+        for cam in CAMERAS:
+            entry = self._files(cam)
+            for k, files in sorted((entry[0] if entry else {}).items()):
+                for name in files:
+                    st = os.stat(os.path.join(self.path, cam, name))
+                    h.update(f"{cam}/{name}:{st.st_size}:{st.st_mtime_ns}\n".encode())
+        return h.hexdigest()
+
     def read(self, camera: str, k: int) -> np.ndarray:
         """Frame ``k`` of ``camera`` as a 2D uint8/uint16 array; ``FrameError``
         names the file when it is missing or cannot be used."""
@@ -395,6 +418,12 @@ class ArchivedScan(_Reader):
             except SchemaError as exc:
                 raise _schema_error(self.source, path, exc) from exc
         return self._manifest
+
+    def fingerprint(self) -> str:
+        """What the scan is: a hash of its manifest and the crc32 of every
+        frame recorded at ingest (no pixel is read)."""
+        doc = {"manifest": self.attrs.get("manifest"), "checksums": self.attrs.get("checksums")}
+        return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
 
     def frame_path(self, camera: str, k: int) -> str:
         """The chunk file holding frame ``k`` of ``camera``."""

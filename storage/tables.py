@@ -20,7 +20,8 @@ from typing import Iterator
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from schemas.tables import METADATA_KEY, PART_KEY, SCHEMAS, table_metadata, to_table
+from schemas.tables import (METADATA_KEY, PART_KEY, SCHEMAS, TABLE_VERSION, table_metadata,
+                            to_table)
 from storage.atomic import atomic_file
 
 DATA_FILE = "data.parquet"
@@ -49,9 +50,36 @@ def read_partition(results: str | os.PathLike, table: str, detector: str,
         return to_table(table, [])
     got = pq.read_table(path)
     meta = (got.schema.metadata or {}).get(METADATA_KEY, b"").decode()
-    if not meta.startswith(f"stereolaser.tables.{table}/"):
+    prefix = f"stereolaser.tables.{table}/"
+    if not meta.startswith(prefix):
         raise ValueError(f"{path}: not a stereolaser {table} table (metadata {meta!r})")
-    return got.cast(SCHEMAS[table].with_metadata(table_metadata(table)))
+    version = meta[len(prefix):]
+    if not version.isdigit() or int(version) > TABLE_VERSION:
+        raise ValueError(f"{path}: {table} table version {version!r} is newer than this "
+                         f"stereolaser reads ({TABLE_VERSION}); upgrade stereolaser")
+    schema = SCHEMAS[table]
+    # An older version lacks only extra columns: they read as null.
+    for name in schema.names:
+        if name not in got.column_names:
+            got = got.append_column(name, pa.nulls(got.num_rows, schema.field(name).type))
+    return got.select(schema.names).cast(schema.with_metadata(table_metadata(table)))
+
+
+def read_committed(results: str | os.PathLike, table: str, detector: str,
+                   lot_id: str) -> pa.Table:
+    """A partition's rows that belong to the committed run of their part.
+
+    A part's defect and hole rows are written before its parts row (the
+    commit point); a run killed between them leaves rows whose ``run_key``
+    no parts row has. Those are not results yet and are left out.
+    """
+    rows = read_partition(results, table, detector, lot_id)
+    if table not in ("defects", "holes"):
+        return rows
+    parts = read_partition(results, "parts", detector, lot_id).to_pylist()
+    committed = {(p["part_id"], p.get("run_key")) for p in parts}
+    keep = [r for r in rows.to_pylist() if (r["part_id"], r.get("run_key")) in committed]
+    return rows if len(keep) == rows.num_rows else to_table(table, keep)
 
 
 def _write_atomic(path: Path, table: pa.Table) -> None:
@@ -114,3 +142,34 @@ def read_table(results: str | os.PathLike, table: str) -> pa.Table:
              for d in sorted(root.glob("detector=*")) for l in sorted(d.glob("lot_id=*"))
              if (l / DATA_FILE).exists()]
     return pa.concat_tables(parts) if parts else to_table(table, [])
+
+
+def detectors_in(results: str | os.PathLike) -> list[str]:
+    """The detector keys that have a ``parts`` partition under ``results``."""
+    root = Path(results) / "tables" / "parts"
+    return sorted(d.name.split("=", 1)[1] for d in root.glob("detector=*") if d.is_dir())
+
+
+def lots_of(results: str | os.PathLike, detector: str) -> list[str]:
+    root = Path(results) / "tables" / "parts" / f"detector={detector}"
+    return sorted(l.name.split("=", 1)[1] for l in root.glob("lot_id=*")
+                  if (l / DATA_FILE).exists())
+
+
+def comparison_dir(results: str | os.PathLike, a: str, b: str) -> Path:
+    return Path(results) / "compare" / f"{a}__{b}"
+
+
+def write_comparison(results: str | os.PathLike, a: str, b: str, parts: list[dict],
+                     lots: list[dict]) -> Path:
+    """``RESULTS/compare/<A>__<B>/{parts,lots}.parquet`` (each written whole,
+    atomically; an unchanged file is left alone)."""
+    folder = comparison_dir(results, a, b)
+    with _locked(folder):
+        for table, rows in (("compare_parts", parts), ("compare_lots", lots)):
+            new = to_table(table, [{"detector_a": a, "detector_b": b, **r} for r in rows])
+            path = folder / f"{table.split('_', 1)[1]}.parquet"
+            if path.exists() and _same(new, pq.read_table(path).cast(new.schema)):
+                continue
+            _write_atomic(path, new)
+    return folder

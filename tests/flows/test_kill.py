@@ -1,0 +1,123 @@
+"""A run killed (SIGKILL) at any rename leaves nothing that looks complete,
+and the next run finishes what is missing with tables byte-identical to an
+uninterrupted run."""
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pyarrow.parquet as pq
+import pytest
+from typer.testing import CliRunner
+
+from flows.cli import app
+from flows.simulate import simulate_lot
+from stages.lotstats import parts_digest
+from storage.profiles import open_profiles
+from storage.tables import read_committed, read_partition
+
+runner = CliRunner()
+ROOT = Path(__file__).resolve().parents[2]
+KILLER = Path(__file__).with_name("killer.py")
+PULSES = 120
+#: Kill points spread over the frame chunk writes, plus the last renames
+#: (profile store commit, maps, tables, lots) before and after each.
+SPREAD, TAIL = 6, 6
+
+
+def _env() -> dict:
+    return {**os.environ, "PYTHONPATH": str(ROOT)}
+
+
+def _run_args(scans: Path, results: Path) -> list[str]:
+    return ["run", str(scans), "--results", str(results), "--scheduler", "synchronous",
+            "--no-progress"]
+
+
+def _snapshot(results: Path) -> dict[str, bytes]:
+    """Every result file a reader uses (tables and maps), by relative path."""
+    out = {}
+    for sub in ("tables", "maps"):
+        for path in sorted((results / sub).rglob("*")):
+            if path.is_file() and not path.name.startswith("."):
+                out[str(path.relative_to(results))] = path.read_bytes()
+    return out
+
+
+@pytest.fixture(scope="module")
+def prepared(tmp_path_factory):
+    base = tmp_path_factory.mktemp("kill")
+    simulate_lot(base / "scans", parts=1, pulses_per_rev=PULSES, seed=5, highlights=False)
+    golden_results = base / "golden-results"
+    res = runner.invoke(app, ["golden", str(base / "scans" / "G-000005"), "--results",
+                              str(golden_results), "--scheduler", "synchronous"])
+    assert res.exit_code == 0, res.output
+    # The golden part's profiles stay (a run reuses them); the other part's
+    # frames, and both parts' inspection and rows, are what the kills cut.
+    reference = base / "reference"
+    shutil.copytree(golden_results, reference)
+    res = runner.invoke(app, _run_args(base / "scans", reference))
+    assert res.exit_code == 0, res.output
+    shutil.copytree(golden_results, base / "count")
+    counted = subprocess.run([sys.executable, str(KILLER), "count",
+                              *_run_args(base / "scans", base / "count")], env=_env(),
+                             capture_output=True, text=True)
+    total = int(counted.stderr.strip().splitlines()[-1].split()[1])
+    return base, golden_results, _snapshot(reference), total
+
+
+def _kill_points(total: int) -> list[tuple[int, str]]:
+    spread = [max(1, round(total * (i + 1) / (SPREAD + 1))) for i in range(SPREAD)]
+    tail = list(range(max(1, total - TAIL + 1), total + 1))
+    idx = sorted(set(spread) | set(tail))
+    return [(i, when) for i in idx for when in ("before", "after")]
+
+
+def _assert_nothing_looks_complete_that_is_not(results: Path) -> None:
+    for store in (results / "profiles").rglob("*.zarr"):
+        if not store.name.startswith("."):
+            open_profiles(store)  # a store under its final name is complete
+    for data in (results / "tables").rglob("data.parquet"):
+        pq.read_table(data)  # never a torn file
+    for lot_dir in (results / "tables" / "parts").glob("detector=*/lot_id=*"):
+        det, lot = lot_dir.parent.name.split("=", 1)[1], lot_dir.name.split("=", 1)[1]
+        parts = read_partition(results, "parts", det, lot).to_pylist()
+        for p in parts:
+            if p["verdict"] != "error":
+                assert (results / "maps" / det / lot / f"{p['part_id']}.png").exists()
+        n_committed = sum(int(p["n_defects"] or 0) for p in parts if p["verdict"] != "error")
+        assert read_committed(results, "defects", det, lot).num_rows == n_committed
+        lots = read_partition(results, "lots", det, lot).to_pylist()
+        for row in lots:  # a summary either matches its parts or says it does not
+            if row["parts_digest"] == parts_digest(parts):
+                assert row["parts"] == len(parts)
+
+
+def test_kill_points_cover_the_run(prepared):
+    _, _, reference, total = prepared
+    assert total > 100  # the frame chunks are renamed into place one by one
+    assert len(_kill_points(total)) >= 20
+    assert any(k.startswith("tables/lots") for k in reference)
+
+
+@pytest.mark.parametrize("point", range(2 * (SPREAD + TAIL)))
+def test_killed_run_resumes_to_identical_tables(prepared, tmp_path, point):
+    base, golden_results, reference, total = prepared
+    points = _kill_points(total)
+    if point >= len(points):
+        pytest.skip("fewer distinct kill points for this run")
+    at, when = points[point]
+    results = tmp_path / "results"
+    shutil.copytree(golden_results, results)
+    proc = subprocess.run([sys.executable, str(KILLER), str(at), when,
+                           *_run_args(base / "scans", results)], env=_env(),
+                          capture_output=True, text=True)
+    assert proc.returncode == -signal.SIGKILL, proc.stderr[-2000:]
+    _assert_nothing_looks_complete_that_is_not(results)
+    res = runner.invoke(app, _run_args(base / "scans", results))
+    assert res.exit_code == 0, res.output
+    assert _snapshot(results) == reference
