@@ -35,6 +35,8 @@ def simulate(
     golden: bool = typer.Option(True, help="also write a defect-free golden part G-<seed>"),
     defects: bool = typer.Option(True, help="inject random dents, bumps and scratches"),
     highlights: bool = typer.Option(True, help="ambient highlights (the six special cases)"),
+    layout_seed: Optional[int] = typer.Option(None, help="move and reshape the highlight "
+                                              "bands (a layout unlike the default)"),
     vibration_mm: float = typer.Option(0.0, min=0.0, help="per-frame shake of the part, 1 sigma"),
     bit_depth: Optional[int] = typer.Option(None, help="8 or 16 bit frames"),
 ) -> None:
@@ -48,7 +50,7 @@ def simulate(
         _fail_usage("--bit-depth must be 8 or 16")
     paths = simulate_lot(out_dir, parts=parts, lot_id=lot, seed=seed, preset_name=preset,
                          frames=frames, golden=golden, defects=defects, highlights=highlights,
-                         vibration_mm=vibration_mm, bit_depth=bit_depth)
+                         layout_seed=layout_seed, vibration_mm=vibration_mm, bit_depth=bit_depth)
     for path in paths:
         typer.echo(str(path))
 
@@ -107,10 +109,18 @@ def ingest(scan_dirs: List[Path] = typer.Argument(..., help="scan folders to con
     raise typer.Exit(EXIT_FAILED if summary.failed else EXIT_OK)
 
 
+def _register_models() -> None:
+    """Learned detectors found under $STEREOLASER_MODELS (or ./models)."""
+    from flows.learn import register_models
+
+    register_models(say=lambda m: typer.echo(f"warning: {m}", err=True))
+
+
 def _detector_and_scheduler(detector: str, scheduler: str):
     from flows.schedulers import check_scheduler
     from stages.detect.registry import get_detector
 
+    _register_models()
     try:
         spec = get_detector(detector)
         check_scheduler(scheduler)
@@ -253,6 +263,70 @@ def compare(results: Path = typer.Option(..., "--results", help="results folder"
     typer.echo(f"{len(cmp.parts)} parts compared, {len(changed)} changed -> {cmp.folder}")
 
 
+@app.command("train-detector")
+def train_detector(
+        scans: List[Path] = typer.Argument(..., help="training scans (simulated ones carry truth)"),
+        test: List[Path] = typer.Option([], "--test", help="held-back test scans with truth "
+                                        "(other seeds and highlight layouts)"),
+        model: List[str] = typer.Option(["all"], "--model",
+                                        help="knn|svr|tree|forest|mlp|hgb|all (repeatable)"),
+        out: Path = typer.Option(Path("models"), "--out",
+                                 help="artifact folder (put it in $STEREOLASER_MODELS)"),
+        labels: str = typer.Option("truth", help="truth, or a detector whose centres label "
+                                   "real scans (the thesis's way)"),
+        frames_per_scan: int = typer.Option(6, min=1, help="frames sampled per scan"),
+        window_px: int = typer.Option(32, min=8, help="row window (px)"),
+        folds: int = typer.Option(3, min=2, help="cross-validation folds, grouped by image"),
+        seed: int = typer.Option(0)) -> None:
+    """Train learned laser detectors on row windows (thesis chapter 8),
+    write artifacts that register as detectors, and evaluate them against
+    the classical detector (printed and saved as Parquet)."""
+    from flows.learn import (MODEL_KINDS, build_training_set, evaluate_detectors,
+                             evaluate_windows, save, thread_count, train)
+    from stages.detect.learned import WindowParams
+    from storage.errors import ScanError
+    from storage.models import write_evaluation
+
+    kinds = list(MODEL_KINDS) if "all" in model else model
+    bad = [k for k in kinds if k not in MODEL_KINDS]
+    if bad:
+        _fail_usage(f"unknown model kind(s) {bad}; choose from {list(MODEL_KINDS)} or all")
+    window = WindowParams(window_px=window_px)
+    try:
+        ts = build_training_set([str(s) for s in scans], frames_per_scan, window, labels, seed)
+        test_ts = (build_training_set([str(s) for s in test], frames_per_scan, window, "truth",
+                                      seed + 1) if test else None)
+    except (ScanError, ValueError, KeyError) as exc:
+        _fail_usage(str(exc.args[0]) if exc.args else str(exc))
+    typer.echo(f"training set: {len(ts)} rows from {len(ts.sources)} scan(s), "
+               f"{np.unique(ts.image).size} images, {labels} labels")
+    artifacts, fitted = {}, {}
+    for kind in kinds:
+        tr = train(kind, ts, folds=folds, seed=seed, threads=thread_count())
+        path = save(tr, ts, window, out)
+        artifacts[kind], fitted[kind] = path, tr.model
+        typer.echo(f"{kind:7s} cv MAE {tr.cv_mae:.3f} px on {tr.train_rows} rows in "
+                   f"{tr.seconds:.1f} s, {tr.best_params} -> {path}")
+    if test_ts is None:
+        typer.echo("no --test scans: artifacts written, not evaluated")
+        return
+    rows = [{**r, "test_set": ";".join(str(t) for t in test),
+             "artifact": str(artifacts.get(r["model"], ""))}
+            for r in evaluate_windows(fitted, test_ts)
+            + evaluate_detectors(artifacts, [str(t) for t in test])]
+    path = write_evaluation(out, rows)
+    typer.echo(f"{'model':10s} {'level':18s} {'n':>7s} {'MAE':>6s} {'RMSE':>6s} {'MSLE':>8s} "
+               f"{'R2':>7s} {'<=1px':>7s} {'<=2px':>7s} {'rows/s':>10s}")
+    for r in rows:
+        if ":" in r["level"] and r["level"].split(":")[1] not in ("plain",) and \
+                r["model"] not in ("classical",) and r["level"].startswith("window"):
+            continue  # per-case window rows are in the Parquet file
+        typer.echo(f"{r['model']:10s} {r['level']:18s} {r['n']:7d} {r['mae']:6.3f} "
+                   f"{r['rmse']:6.3f} {r['msle']:8.2e} {r['r2']:7.4f} {r['within_1px']:7.4f} "
+                   f"{r['within_2px']:7.4f} {r['rows_per_s']:10.0f}")
+    typer.echo(f"evaluation -> {path}")
+
+
 def _kinds(listing: str | None) -> str:
     """``"dent 2, scratch 1"`` from a compare row's ``found``/``lost`` text."""
     if not listing:
@@ -301,6 +375,7 @@ def detectors() -> None:
     """One line per detector: its key (what --detector takes), then a description."""
     from stages.detect.registry import detectors as all_detectors
 
+    _register_models()
     for spec in all_detectors():
         typer.echo(f"{spec.key}  {spec.description}")
 
@@ -316,6 +391,7 @@ def detect(image: Path = typer.Argument(..., help="an image with a laser line"),
     from storage.errors import ImageError
     from storage.images import read_channel
 
+    _register_models()
     try:
         spec = get_detector(detector)
         img = read_channel(image, channel)

@@ -15,7 +15,8 @@ import dask
 from schemas.scan import Encoder, ScanManifest, parse_manifest
 from stages.render.lot import DefectRates, PartPlan, plan_lot
 from stages.render.presets import default_ambient, default_drum, preset
-from stages.render.rig import CASE_NAMES, Ambient, Renderer, RigSpec, make_renderer
+from stages.render.rig import (CASE_NAMES, Ambient, Renderer, RigSpec, make_renderer,
+                               varied_highlights)
 from storage.scan_writer import ScanFolderWriter
 
 FRAMES_PER_TASK = 8
@@ -94,12 +95,15 @@ def simulate_lot(out_dir: str | Path, parts: int = 3, lot_id: str = "L-SIM", see
                  defects: bool = True, highlights: bool = True, vibration_mm: float = 0.0,
                  bit_depth: int | None = None, scheduler: str = "threads",
                  progress: Callable[[int], None] | None = None,
-                 pulses_per_rev: int | None = None) -> list[Path]:
+                 pulses_per_rev: int | None = None,
+                 layout_seed: int | None = None) -> list[Path]:
     """Simulate a lot of drums; return the scan folders written.
 
     ``vibration_mm`` is the 1-sigma per-frame shake of the part along each
     axis; ``frames`` shortens the scan (a partial revolution);
-    ``pulses_per_rev`` changes the encoder (a coarse full turn for tests).
+    ``pulses_per_rev`` changes the encoder (a coarse full turn for tests);
+    ``layout_seed`` moves and reshapes the highlight bands
+    (``stages.render.rig.varied_highlights``), e.g. for a held-back test set.
     """
     overrides = {}
     if frames is not None:
@@ -111,6 +115,9 @@ def simulate_lot(out_dir: str | Path, parts: int = 3, lot_id: str = "L-SIM", see
         overrides.setdefault("frames", pulses_per_rev)
     rig = preset(preset_name, **overrides)
     ambient: Ambient = default_ambient() if highlights else Ambient.clean()
+    if highlights and layout_seed is not None:
+        hs, es = varied_highlights(layout_seed)
+        ambient = replace(ambient, highlights=hs, effects=es)
     ambient = replace(ambient, vibration_mm=(vibration_mm,) * 3)
     rates = DefectRates() if defects else DefectRates(dents=0, bumps=0, scratches=0)
     plans = plan_lot(parts, seed, default_drum(), ambient, rates, golden=golden)

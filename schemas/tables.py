@@ -76,6 +76,14 @@ SCHEMAS["compare_lots"] = pa.schema([
     *[(f"{n}_shift_mean", _F64) for n in _SHIFTED],
 ])
 
+#: ``stereolaser train-detector``'s evaluation: one row per model, level
+#: (``window``, ``detector``, or either with ``:<special case>``) and test set.
+SCHEMAS["model_eval"] = pa.schema([
+    ("test_set", _STR), ("model", _STR), ("level", _STR), ("n", _I64), ("mae", _F64),
+    ("rmse", _F64), ("msle", _F64), ("r2", _F64), ("within_1px", _F64), ("within_2px", _F64),
+    ("rows_per_s", _F64), ("artifact", _STR),
+])
+
 #: Rows of a part, by table: the key that a rerun of the same part replaces.
 PART_KEY = ("lot_id", "part_id", "detector")
 VERDICTS = ("pass", "fail", "error")

@@ -17,7 +17,7 @@ and for the left camera the true 3D point in the turntable frame.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.special import ndtr
@@ -111,6 +111,29 @@ def thesis_highlights() -> tuple[tuple[Highlight, ...], tuple[LineEffect, ...]]:
         LineEffect("right", "dim", (0.80, 0.83), 0.0, 0.3),
     )
     return highlights, effects
+
+
+def varied_highlights(seed: int) -> tuple[tuple[Highlight, ...], tuple[LineEffect, ...]]:
+    """The thesis layout with every band moved (up to 8 % of the image
+    height), each highlight's offset, width and brightness changed and its
+    side possibly swapped: the same special cases in places and shapes a
+    model trained on the default layout has not seen."""
+    rng = np.random.default_rng([seed, 77])
+    highlights, effects = thesis_highlights()
+
+    def move(rows: tuple[float, float]) -> tuple[float, float]:
+        d = float(rng.uniform(-0.08, 0.08))
+        return (min(max(rows[0] + d, 0.02), 0.9), min(max(rows[1] + d, 0.06), 0.95))
+
+    hs = tuple(replace(h, rows=move(h.rows),
+                       offset_px=h.offset_px * float(rng.uniform(0.7, 1.3))
+                       * (1.0 if h.case != CASE_BESIDE or rng.random() < 0.5 else -1.0),
+                       sigma_px=h.sigma_px * float(rng.uniform(0.8, 1.25)),
+                       peak=min(255.0, h.peak * float(rng.uniform(0.9, 1.05))))
+               for h in highlights)
+    es = tuple(replace(e, rows=move(e.rows), param=e.param * float(rng.uniform(0.8, 1.2)))
+               for e in effects)
+    return hs, es
 
 
 @dataclass(frozen=True)

@@ -115,7 +115,7 @@ def simulated(tmp_path_factory):
     from flows.frames import process_part
     from flows.simulate import simulate_lot, simulate_part
     from stages.detect.registry import get_detector
-    from stages.render.lot import PartPlan, plan_lot
+    from stages.render.lot import plan_lot
     from stages.render.presets import default_ambient, default_drum, preset
     from storage.profiles import open_profiles
     from storage.scans import open_scans
