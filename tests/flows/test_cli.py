@@ -1,7 +1,6 @@
 """The command line through typer's CliRunner."""
 from __future__ import annotations
 
-
 from typer.testing import CliRunner
 
 from flows.cli import app

@@ -80,7 +80,7 @@ def test_changed_scan_is_rewritten(archived):
 
 
 def test_bad_scan_is_reported_others_written(tmp_path):
-    good = kit.make_scan(tmp_path / "in", "good")
+    kit.make_scan(tmp_path / "in", "good")
     bad = kit.make_scan(tmp_path / "in", "bad")
     truncated = bad / "right/000004.png"
     truncated.write_bytes(truncated.read_bytes()[:-30])
