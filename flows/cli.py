@@ -159,8 +159,10 @@ def run(scans: List[Path] = typer.Argument(..., help="scan folders, archives, or
         if res.skipped:
             detail += " (current, skipped)"
         typer.echo(f"{res.verdict:6s} {res.lot_id}/{res.part_id}: {detail}")
-    update_lots(results, spec.key, {o.lot_id for o in outcomes})
-    errors = sum(o.verdict == "error" for o in outcomes)
+    lot_problems = update_lots(results, spec.key, {o.lot_id for o in outcomes})
+    for problem in lot_problems:
+        typer.echo(f"error: {problem}", err=True)
+    errors = sum(o.verdict == "error" for o in outcomes) + len(lot_problems)
     passed = sum(o.verdict == "pass" for o in outcomes)
     skipped = sum(o.skipped for o in outcomes)
     typer.echo(f"{len(outcomes)} parts: {passed} passed, {len(outcomes) - passed - errors} "
@@ -223,7 +225,7 @@ def reprocess(archive: Path = typer.Argument(..., help="a scan archive (or scan 
                f"{len(summary.plan.current)} already current")
     for r in summary.failures:
         typer.echo(f"  FAILED {r.lot_id}/{r.part_id}: {r.error}")
-    raise typer.Exit(EXIT_FAILED if summary.failures else EXIT_OK)
+    raise typer.Exit(EXIT_FAILED if summary.failures or summary.lot_problems else EXIT_OK)
 
 
 @app.command()

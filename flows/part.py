@@ -178,9 +178,13 @@ def run_part(reader, results: str | Path, detector: DetectorSpec, scheduler: str
                "run_key": rkey}
         defect_rows, hole_rows = [], []
     lot, part = row["lot_id"], row["part_id"]
-    upsert_part_rows(results, "defects", key, lot, [part], defect_rows)
-    upsert_part_rows(results, "holes", key, lot, [part], hole_rows)
-    upsert_part_rows(results, "parts", key, lot, [part], [row])
+    try:
+        upsert_part_rows(results, "defects", key, lot, [part], defect_rows)
+        upsert_part_rows(results, "holes", key, lot, [part], hole_rows)
+        upsert_part_rows(results, "parts", key, lot, [part], [row])
+    except OSError as exc:  # a full or failing disk: this part's rows are not written
+        first = f"; before that: {row['error']}" if row.get("error") else ""
+        return PartResult(lot, part, "error", f"results not written: {exc}{first}", 0)
     return PartResult(lot, part, row["verdict"], row["error"], int(row.get("n_defects") or 0))
 
 
@@ -194,12 +198,23 @@ def lot_limits(parts: list[dict]):
         return None
 
 
-def update_lots(results: str | Path, detector: str, lot_ids: set[str]) -> None:
+def update_lots(results: str | Path, detector: str, lot_ids: set[str]) -> list[str]:
     """Recompute each lot's ``lots`` row from its committed rows (written
-    only where it changed)."""
+    only where it changed). Returns the problems of lots that could not be
+    summarised (an unwritable disk): their old row, if any, stays, and its
+    ``parts_digest`` no longer matches."""
+    problems = []
     for lot in sorted(lot_ids):
-        parts = read_partition(results, "parts", detector, lot).to_pylist()
-        defects = read_committed(results, "defects", detector, lot).to_pylist()
-        holes = read_committed(results, "holes", detector, lot).to_pylist()
-        row = lot_row(lot, detector, parts, defects, holes, lot_limits(parts))
-        replace_partition(results, "lots", detector, lot, [row])
+        try:
+            _update_lot(results, detector, lot)
+        except OSError as exc:
+            problems.append(f"lot {lot}: summary not written: {exc}")
+    return problems
+
+
+def _update_lot(results: str | Path, detector: str, lot: str) -> None:
+    parts = read_partition(results, "parts", detector, lot).to_pylist()
+    defects = read_committed(results, "defects", detector, lot).to_pylist()
+    holes = read_committed(results, "holes", detector, lot).to_pylist()
+    row = lot_row(lot, detector, parts, defects, holes, lot_limits(parts))
+    replace_partition(results, "lots", detector, lot, [row])

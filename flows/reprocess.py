@@ -59,6 +59,7 @@ class ReprocessSummary:
     plan: Plan
     results: list[PartResult] = field(default_factory=list)
     goldens: list[str] = field(default_factory=list)
+    lot_problems: list[str] = field(default_factory=list)
     seconds: float = 0.0
 
     @property
@@ -155,6 +156,8 @@ def reprocess(archive: str | Path, results: str | Path, detector: DetectorSpec,
             lots.add(res.lot_id)
             detail = res.error if res.error else f"{res.n_defects} defect(s)"
             say(f"{res.verdict:6s} {res.lot_id}/{res.part_id} ({status}): {detail}")
-        update_lots(results, detector.key, lots)
+        for problem in update_lots(results, detector.key, lots):
+            say(f"error: {problem}")
+            summary.lot_problems.append(problem)
     summary.seconds = time.perf_counter() - t0
     return summary
