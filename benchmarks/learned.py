@@ -32,12 +32,13 @@ import zarr  # noqa: E402
 from flows.frames import process_part  # noqa: E402
 from flows.learn import (MODEL_KINDS, build_training_set, evaluate_detectors,  # noqa: E402
                          evaluate_windows, save, spec_for, thread_count, train)
-from flows.simulate import simulate_lot  # noqa: E402
+from flows.simulate import simulate_lot, simulate_part  # noqa: E402
 from stages.detect.learned import WindowParams  # noqa: E402
 from stages.detect.registry import get_detector  # noqa: E402
 from stages.evaluate import radial_errors  # noqa: E402
-from stages.render.presets import default_drum  # noqa: E402
-from storage.models import write_evaluation  # noqa: E402
+from stages.render.lot import PartPlan  # noqa: E402
+from stages.render.presets import default_ambient, default_drum, preset  # noqa: E402
+from storage.models import load_model, read_model_meta, write_evaluation  # noqa: E402
 from storage.scan_writer import read_truth  # noqa: E402
 from storage.scans import open_scans  # noqa: E402
 
@@ -74,6 +75,8 @@ def main() -> None:
     ap.add_argument("--frames-per-scan", type=int, default=6)
     ap.add_argument("--profile-frames", type=int, default=24)
     ap.add_argument("--work", type=Path, default=None)
+    ap.add_argument("--reuse", action="store_true",
+                    help="evaluate the models already trained in the work folder")
     args = ap.parse_args()
     work = args.work or Path(tempfile.mkdtemp(prefix="learned-"))
     kinds = list(MODEL_KINDS) if args.models == "all" else args.models.split(",")
@@ -92,6 +95,14 @@ def main() -> None:
     models_dir = work / "models"
     artifacts, fitted = {}, {}
     for kind in kinds:
+        old = sorted(models_dir.glob(f"learned-{kind}-*"), key=lambda p: p.stat().st_mtime)
+        if args.reuse and old:
+            artifacts[kind], fitted[kind] = old[-1], load_model(old[-1])
+            meta = read_model_meta(old[-1])
+            print(f"{kind:7s} reused {old[-1].name}: cv MAE {meta['cv_mae_px']:.3f} px, "
+                  f"{meta['train_rows']} rows, {meta['train_seconds']:.0f} s, "
+                  f"{meta['best_params']}")
+            continue
         tr = train(kind, ts, seed=0, threads=thread_count())
         artifacts[kind] = save(tr, ts, window, models_dir)
         fitted[kind] = tr.model
@@ -128,7 +139,13 @@ def main() -> None:
     print(f"\nbest learned: {best} ({det[best]['within_1px']:.4f} within 1 px at the detector "
           f"level, {fast[best]:.0f} rows/s); classical {det['classical']['within_1px']:.4f}")
     if args.profile_frames:
-        scan = sim(work / "profile-7", 7, args.profile_frames, None)
+        # The drum where the truth's radial error expects it (no placement
+        # shift or tilt), as in benchmarks/frames.py.
+        out = work / f"profile-7-{args.profile_frames}"
+        scan = out / "P-7"
+        if not scan.exists():
+            rig = preset("thesis", frames=args.profile_frames)
+            simulate_part(out, PartPlan("P-7", default_drum(), default_ambient(), 7), rig, "L-P")
         c = profile_rms(scan, get_detector("classical"), work / "res-classical")
         spec = spec_for(artifacts[best])
         b = profile_rms(scan, spec, work / f"res-{best}")

@@ -7,6 +7,7 @@ configuration.
 from __future__ import annotations
 
 import sys
+from contextlib import contextmanager
 from pathlib import Path
 from typing import List, Optional
 
@@ -116,6 +117,23 @@ def _register_models() -> None:
     register_models(say=lambda m: typer.echo(f"warning: {m}", err=True))
 
 
+_WORKERS_HELP = "start a local dask.distributed cluster of N worker processes for this run"
+
+
+@contextmanager
+def _scheduler_for(scheduler: str, workers: int):
+    """``scheduler``, or the address of a LocalCluster of ``workers``."""
+    if not workers:
+        yield scheduler
+        return
+    if scheduler != "threads":
+        _fail_usage("--workers starts its own cluster: leave --scheduler out")
+    from flows.schedulers import local_cluster
+
+    with local_cluster(workers) as address:
+        yield address
+
+
 def _detector_and_scheduler(detector: str, scheduler: str):
     from flows.schedulers import check_scheduler
     from stages.detect.registry import get_detector
@@ -134,13 +152,19 @@ def run(scans: List[Path] = typer.Argument(..., help="scan folders, archives, or
         results: Path = typer.Option(..., "--results", help="results folder"),
         detector: str = typer.Option("classical", help="detector name or key (see `detectors`)"),
         scheduler: str = typer.Option("threads", help="synchronous|threads|processes|tcp://HOST:PORT"),
+        workers: int = typer.Option(0, min=0, help=_WORKERS_HELP),
         progress: bool = typer.Option(True, help="progress bar on stderr")) -> None:
     """Process scans: profiles per part (one Dask task per frame), inspection
     against the golden, Parquet tables per lot."""
-    from flows.part import run_part, update_lots
-
     spec = _detector_and_scheduler(detector, scheduler)
     readers = _open_all(scans)
+    with _scheduler_for(scheduler, workers) as chosen:
+        _run_parts(readers, results, spec, chosen, progress)
+
+
+def _run_parts(readers, results: Path, spec, scheduler: str, progress: bool) -> None:
+    from flows.part import run_part, update_lots
+
     outcomes = []
     for reader in readers:
         bar = None
@@ -162,13 +186,13 @@ def run(scans: List[Path] = typer.Argument(..., help="scan folders, archives, or
     lot_problems = update_lots(results, spec.key, {o.lot_id for o in outcomes})
     for problem in lot_problems:
         typer.echo(f"error: {problem}", err=True)
-    errors = sum(o.verdict == "error" for o in outcomes) + len(lot_problems)
+    errors = sum(o.verdict == "error" for o in outcomes)
     passed = sum(o.verdict == "pass" for o in outcomes)
     skipped = sum(o.skipped for o in outcomes)
     typer.echo(f"{len(outcomes)} parts: {passed} passed, {len(outcomes) - passed - errors} "
                f"failed, {errors} errors ({skipped} already current); tables in "
                f"{results / 'tables'}")
-    raise typer.Exit(EXIT_FAILED if errors else EXIT_OK)
+    raise typer.Exit(EXIT_FAILED if errors or lot_problems else EXIT_OK)
 
 
 @app.command()
@@ -180,6 +204,7 @@ def reprocess(archive: Path = typer.Argument(..., help="a scan archive (or scan 
               scheduler: str = typer.Option("threads",
                                             help="synchronous|threads|processes|tcp://HOST:PORT"),
               wave: int = typer.Option(8, help="parts per wave (lots are summarised after each)"),
+              workers: int = typer.Option(0, min=0, help=_WORKERS_HELP),
               dry_run: bool = typer.Option(False, "--dry-run", help="only say what would run"),
               progress: bool = typer.Option(True, help="progress bar on stderr")) -> None:
     """The nightly job: process what is new or stale in an archive, in waves,
@@ -212,9 +237,10 @@ def reprocess(archive: Path = typer.Argument(..., help="a scan archive (or scan 
         return update
 
     try:
-        summary = run_reprocess(archive, results, spec, since=when, wave=wave,
-                                scheduler=scheduler, say=typer.echo, dry_run=dry_run,
-                                progress=bar_for)
+        with _scheduler_for(scheduler, workers) as chosen:
+            summary = run_reprocess(archive, results, spec, since=when, wave=wave,
+                                    scheduler=chosen, say=typer.echo, dry_run=dry_run,
+                                    progress=bar_for)
     except ScanError as exc:
         _fail_usage(str(exc))
     res = summary.results

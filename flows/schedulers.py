@@ -31,3 +31,16 @@ def scheduler_context(name: str) -> Iterator[dict]:
 
 def compute(tasks: Sequence, **kwargs) -> tuple:
     return dask.compute(*tasks, **kwargs)
+
+
+@contextmanager
+def local_cluster(workers: int) -> Iterator[str]:
+    """A ``dask.distributed`` LocalCluster of ``workers`` single-threaded
+    worker processes for the duration; yields its scheduler address."""
+    if workers < 1:
+        raise ValueError(f"--workers must be at least 1, got {workers}")
+    from distributed import LocalCluster
+
+    with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                      dashboard_address=None) as cluster:
+        yield cluster.scheduler_address

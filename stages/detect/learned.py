@@ -6,7 +6,9 @@ the line's centre is (px, float). The rest is the classical detector's:
 its row-to-row tracking (the +-10 px window, widening after a jump, the
 six special cases) picks each row's window and says which rows have no
 line (holes, blinded rows), and its flags travel with the rows, so holes,
-held rows and the cross-camera repair apply unchanged. The model replaces
+held rows and the cross-camera repair apply unchanged. A row the track held
+(a highlight merged with the line) is given the window its neighbours
+point to; the model's centre there keeps the HELD flag. The model replaces
 the subpixel estimator and the choice of the centre inside the window;
 a prediction outside the window is no centre (flag OUTLIER).
 
@@ -116,12 +118,22 @@ class LearnedParams:
 def detect_learned(image: np.ndarray, model: Any, params: LearnedParams) -> LineDetection:
     """The classical track for context, the model for each row's centre."""
     track = detect_line(image, params.tracker)
-    rows = np.flatnonzero(np.isfinite(track.centre))
+    found = np.flatnonzero(np.isfinite(track.centre))
     centre = np.full(track.centre.shape, np.nan)
     flags = track.flags.copy()
+    # Rows the track held (a highlight merged with the line) get a window
+    # where their neighbours put the line, and the model's answer; they
+    # keep the HELD flag, so the profile still trusts the other camera there.
+    held = np.flatnonzero(~np.isfinite(track.centre) & ((track.flags & F.HELD) != 0))
+    guess = track.centre.copy()
+    if held.size and found.size >= 2:
+        guess[held] = np.interp(held, found, track.centre[found])
+    else:
+        held = held[:0]
+    rows = np.sort(np.concatenate([found, held]))
     if rows.size:
         sm = smooth_rows(image, params.window.smooth_sigma_px)
-        X, start = windows(sm, rows, track.centre[rows], params.window.window_px)
+        X, start = windows(sm, rows, guess[rows], params.window.window_px)
         pred = np.asarray(model.predict(X), dtype=np.float64).reshape(-1)
         ok = np.isfinite(pred) & (pred >= -0.5) & (pred <= params.window.window_px - 0.5)
         centre[rows[ok]] = start[ok] + pred[ok]

@@ -98,9 +98,12 @@ class DrumSpec:
         along the circumference and along z."""
         z0 = self.dimple_rows_z_mm[0]
         dphi = 2 * np.pi / self.n_cols
-        row = np.clip(np.rint((z - z0) / self.dimple_pitch_mm), 0, self.n_rows - 1).astype(int)
+        # NaN (a ray that misses the part) maps to dimple 0; its result is
+        # NaN anyway through ``ds`` and ``dz``.
+        row = np.clip(np.nan_to_num(np.rint((z - z0) / self.dimple_pitch_mm)), 0,
+                      self.n_rows - 1).astype(int)
         stagger = 0.5 * (row % 2)
-        col = np.rint(phi / dphi - stagger).astype(int) % self.n_cols
+        col = np.nan_to_num(np.rint(phi / dphi - stagger)).astype(int) % self.n_cols
         centre_phi = (col + stagger) * dphi
         ds = _wrap(phi - centre_phi) * self.radius_mm
         dz = z - (z0 + row * self.dimple_pitch_mm)

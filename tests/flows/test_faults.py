@@ -219,3 +219,16 @@ def test_worker_killed_mid_run_is_survived(lot, tmp_path):
         got = zarr.open_group(str(store), mode="r")
         for name in ("xyz", "flags", "u_rect", "vibration_mm"):
             np.testing.assert_array_equal(ref[name][:], got[name][:])
+
+
+def test_workers_option_runs_on_a_local_cluster_with_identical_tables(lot, tmp_path):
+    base, golden, clean = lot
+    results = tmp_path / "results"
+    shutil.copytree(golden, results)
+    res = runner.invoke(app, ["run", str(base / "scans"), "--results", str(results),
+                              "--workers", "2", "--no-progress"])
+    assert res.exit_code == 0, res.output
+    assert _tables(results) == clean
+    res = runner.invoke(app, ["run", str(base / "scans"), "--results", str(results),
+                              "--workers", "2", "--scheduler", "processes"])
+    assert res.exit_code == 2

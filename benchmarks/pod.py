@@ -1,0 +1,121 @@
+"""Probability of detection over dent depth, and the form of an oval drum.
+
+    .venv/bin/python benchmarks/pod.py [--pulses 1000] [--work DIR]
+                                       [--golden-scan DIR] [--ovality 0.1]
+
+Thesis preset (``--pulses`` per revolution, a full turn). Simulates a drum
+with dents of depth 0.01 to 0.06 mm (``PER_DEPTH`` of each, 20 x 12 mm, at
+spread angles and heights) and an oval drum (``--ovality`` mm peak to
+valley, no defects), registers a golden (simulated, or ``--golden-scan``
+made with the same preset and pulses), runs both and prints the share of
+dents found at each depth (a found defect within 5 mm of the dent), their
+depth errors, false defects, and the oval drum's diameter and roundness
+against the truth (diameter 495 mm; minimum-zone roundness = ovality).
+"""
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import numpy as np  # noqa: E402
+
+from flows.part import make_golden, run_part  # noqa: E402
+from flows.simulate import simulate_part  # noqa: E402
+from stages.detect.registry import get_detector  # noqa: E402
+from stages.render.drum import Defect  # noqa: E402
+from stages.render.lot import PartPlan  # noqa: E402
+from stages.render.presets import default_ambient, default_drum, preset  # noqa: E402
+from storage.scans import open_scans  # noqa: E402
+from storage.tables import read_table  # noqa: E402
+
+DEPTHS = (0.01, 0.02, 0.03, 0.04, 0.05, 0.06)
+PER_DEPTH = 3
+HEIGHTS = (60.0, 110.0, 160.0)
+
+
+def dents() -> tuple[Defect, ...]:
+    out = []
+    n = len(DEPTHS) * PER_DEPTH
+    for i in range(n):
+        depth = DEPTHS[i % len(DEPTHS)]
+        out.append(Defect("dent", 360.0 * i / n + 5.0, HEIGHTS[(i // len(DEPTHS)) % 3],
+                          -depth, 20.0, 12.0))
+    return tuple(out)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--pulses", type=int, default=1000)
+    ap.add_argument("--ovality", type=float, default=0.1)
+    ap.add_argument("--work", type=Path, default=None)
+    ap.add_argument("--golden-scan", type=Path, default=None)
+    args = ap.parse_args()
+    rig = preset("thesis", pulses_per_rev=args.pulses, frames=args.pulses)
+    drum, amb = default_drum(), default_ambient()
+    injected = dents()
+    plans = [PartPlan("D-POD", replace(drum, defects=injected), amb, 12),
+             PartPlan("D-OVAL", replace(drum, ovality_mm=args.ovality, oval_phase_rad=0.4),
+                      amb, 13)]
+    work = args.work or Path(tempfile.mkdtemp(prefix="pod-"))
+    t0 = time.perf_counter()
+    golden_scan = args.golden_scan
+    if golden_scan is None:
+        golden_scan = work / "scans" / "G-POD"
+        if not golden_scan.exists():
+            simulate_part(work / "scans", PartPlan("G-POD", drum, amb, 1, True), rig, "L-POD")
+    scans = [work / "scans" / p.part_id if (work / "scans" / p.part_id).exists()
+             else simulate_part(work / "scans", p, rig, "L-POD", i + 1)
+             for i, p in enumerate(plans)]
+    print(f"thesis preset, {args.pulses} pulses; simulated in {time.perf_counter() - t0:.0f} s")
+    det = get_detector("classical")
+    res = work / "res"
+    shutil.rmtree(res, ignore_errors=True)
+    make_golden(open_scans(golden_scan), res, det)
+    for scan in scans:
+        t0 = time.perf_counter()
+        out = run_part(open_scans(scan)[0], res, det)
+        print(f"{out.part_id}: {out.verdict} {out.error or ''} ({time.perf_counter() - t0:.0f} s)")
+    found = [f for f in read_table(res, "defects").to_pylist() if f["part_id"] == "D-POD"]
+    r_mm = drum.radius_mm
+    used, by_depth = set(), {d: [] for d in DEPTHS}
+    for d in injected:
+        best, dist = None, 1e9
+        for i, f in enumerate(found):
+            if i in used or f["kind"] not in ("dent", "bump"):
+                continue
+            da = (f["angle_deg"] - d.angle_deg + 180) % 360 - 180
+            dd = float(np.hypot(np.radians(da) * r_mm, f["z_mm"] - d.z_mm))
+            if dd < dist:
+                best, dist = i, dd
+        hit = best is not None and dist < 5.0
+        if hit:
+            used.add(best)
+        by_depth[-d.depth_mm].append((hit, found[best]["depth_mm"] - d.depth_mm if hit else None,
+                                      dist if hit else None))
+    print("dent depth   found   mean depth error   mean position error")
+    for depth, hits in by_depth.items():
+        ok = [h for h in hits if h[0]]
+        derr = np.mean([abs(h[1]) for h in ok]) if ok else float("nan")
+        perr = np.mean([h[2] for h in ok]) if ok else float("nan")
+        print(f"{depth:.2f} mm     {len(ok)}/{len(hits)}     {derr:.4f} mm          "
+              f"{perr:.2f} mm")
+    print(f"false defects on the dented part: {len(found) - len(used)}")
+    parts = {r["part_id"]: r for r in read_table(res, "parts").to_pylist()}
+    oval = parts["D-OVAL"]
+    oval_defects = [f for f in read_table(res, "defects").to_pylist() if f["part_id"] == "D-OVAL"]
+    print(f"oval drum (ovality {args.ovality} mm): diameter {oval['diameter_mm']:.4f} mm "
+          f"(error {oval['diameter_mm'] - 2 * r_mm:+.4f}), roundness {oval['roundness_mm']:.4f} mm "
+          f"(error {oval['roundness_mm'] - args.ovality:+.4f}); defects {len(oval_defects)}; "
+          f"verdict {oval['verdict']}")
+
+
+if __name__ == "__main__":
+    main()
