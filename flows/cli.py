@@ -310,7 +310,7 @@ def train_detector(
     write artifacts that register as detectors, and evaluate them against
     the classical detector (printed and saved as Parquet)."""
     from flows.learn import (MODEL_KINDS, build_training_set, evaluate_detectors,
-                             evaluate_windows, save, thread_count, train)
+                             evaluate_windows, save, save_trainset, thread_count, train)
     from stages.detect.learned import WindowParams
     from storage.errors import ScanError
     from storage.models import write_evaluation
@@ -327,7 +327,8 @@ def train_detector(
     except (ScanError, ValueError, KeyError) as exc:
         _fail_usage(str(exc.args[0]) if exc.args else str(exc))
     typer.echo(f"training set: {len(ts)} rows from {len(ts.sources)} scan(s), "
-               f"{np.unique(ts.image).size} images, {labels} labels")
+               f"{np.unique(ts.image).size} images, {labels} labels -> "
+               f"{save_trainset(ts, window, out)}")
     artifacts, fitted = {}, {}
     for kind in kinds:
         tr = train(kind, ts, folds=folds, seed=seed, threads=thread_count())

@@ -29,7 +29,8 @@ from stages.detect.learned import (LearnedFactory, LearnedParams, WindowParams,
                                    detect_learned, regression_metrics, training_rows)
 from stages.detect.registry import DetectorSpec, get_detector, register
 from stages.render.rig import CASE_NAMES
-from storage.models import find_artifacts, load_model, read_model_meta, write_model
+from storage.models import (find_artifacts, load_model, read_model_meta, write_model,
+                            write_trainset)
 from storage.scan_writer import read_truth
 from storage.scans import open_scans
 
@@ -164,6 +165,19 @@ def train(kind: str, ts: TrainingSet, folds: int = 3, seed: int = 0,
                    float(-search.best_score_), int(idx.size), time.perf_counter() - t0)
 
 
+def trainset_sha(ts: TrainingSet) -> str:
+    return hashlib.sha256(ts.X.tobytes() + ts.y.tobytes()).hexdigest()
+
+
+def save_trainset(ts: TrainingSet, window: WindowParams, out: str | Path) -> Path:
+    """The training set as ``<out>/trainset-<sha8>.zarr`` (storage.models)."""
+    sha = trainset_sha(ts)
+    return write_trainset(Path(out) / f"trainset-{sha[:8]}.zarr",
+                          {"X": ts.X, "y": ts.y, "image": ts.image, "cases": ts.cases},
+                          {"sources": ts.sources, "labels": ts.labels, "sha256": sha,
+                           "window": window.to_dict()})
+
+
 def save(trained: Trained, ts: TrainingSet, window: WindowParams, out: str | Path) -> Path:
     import sklearn
 
@@ -173,8 +187,7 @@ def save(trained: Trained, ts: TrainingSet, window: WindowParams, out: str | Pat
             "train_seconds": trained.seconds,
             "training_set": {"sources": ts.sources, "labels": ts.labels, "rows": len(ts),
                              "images": int(np.unique(ts.image).size),
-                             "sha256": hashlib.sha256(ts.X.tobytes() + ts.y.tobytes())
-                             .hexdigest()},
+                             "sha256": trainset_sha(ts)},
             "versions": {"scikit-learn": sklearn.__version__, "numpy": np.__version__,
                          "python": platform.python_version()}}
     return write_model(out, f"learned-{trained.kind}", trained.model, meta)

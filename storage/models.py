@@ -90,7 +90,7 @@ def find_artifacts() -> list[Path]:
     out = []
     for d in model_dirs():
         for sub in sorted(d.iterdir()):
-            if sub.is_dir() and not sub.name.startswith(".") and (sub / "model.json").exists():
+            if sub.is_dir() and sub.name.startswith("learned-") and (sub / "model.json").exists():
                 out.append(sub)
     return out
 

@@ -12,7 +12,7 @@ from typer.testing import CliRunner
 from flows.cli import app
 from flows.learn import build_training_set, register_models, train
 from flows.simulate import simulate_lot
-from storage.models import load_model, write_model
+from storage.models import load_model, read_trainset, write_model
 
 runner = CliRunner()
 
@@ -64,9 +64,13 @@ def test_train_detector_cli_registers_evaluates_and_runs(scans, tmp_path, monkey
     assert ("tree", "window") in levels and ("tree", "detector") in levels
     assert ("classical", "detector") in levels
     assert any(r["level"] == "detector:merged" for r in ev)
-    (artifact,) = [p for p in models.iterdir() if p.is_dir()]
+    (artifact,) = [p for p in models.iterdir() if p.is_dir() and p.name.startswith("learned-")]
     meta = json.loads((artifact / "model.json").read_text())
     assert meta["training_set"]["labels"] == "truth" and meta["model"] == "tree"
+    (trainset,) = models.glob("trainset-*.zarr")
+    arrays, attrs = read_trainset(trainset)
+    assert attrs["sha256"] == meta["training_set"]["sha256"]
+    assert arrays["X"].shape[0] == meta["training_set"]["rows"]
 
     monkeypatch.setenv("STEREOLASER_MODELS", str(models))
     res = runner.invoke(app, ["detectors"])
