@@ -64,13 +64,16 @@ def main() -> None:
     ap.add_argument("--kills", type=int, default=0)
     ap.add_argument("--seed", type=int, default=11)
     ap.add_argument("--work", type=Path, default=None)
+    ap.add_argument("--kill-window", default="0.02,1.0",
+                    help="kill between these fractions of the uninterrupted run's time")
     ap.add_argument("--only-kills", action="store_true",
                     help="reuse the work folder's archive and results; only the kill check")
     args = ap.parse_args()
     work = args.work or Path(tempfile.mkdtemp(prefix="nightly-"))
     scans, archive, results = work / "scans", work / "archive.zarr", work / "results"
     if args.only_kills:
-        kill_check(work, archive, results, args.kills, args.seed)
+        kill_check(work, archive, results, args.kills, args.seed,
+                   tuple(float(v) for v in args.kill_window.split(",")))
         return
     t0 = time.perf_counter()
     if not scans.exists():
@@ -112,7 +115,8 @@ def main() -> None:
         kill_check(work, archive, results, args.kills, args.seed)
 
 
-def kill_check(work: Path, archive: Path, results: Path, kills: int, seed: int) -> None:
+def kill_check(work: Path, archive: Path, results: Path, kills: int, seed: int,
+               window: tuple[float, float] = (0.02, 1.0)) -> None:
     """SIGKILL ``stereolaser run`` of two parts at random times; resume; compare."""
     rng = random.Random(seed)
     lot = next(p for p in sorted(archive.iterdir()) if p.is_dir() and not p.name.startswith("."))
@@ -139,7 +143,7 @@ def kill_check(work: Path, archive: Path, results: Path, kills: int, seed: int) 
         target = work / f"kill-{i}"
         shutil.rmtree(target, ignore_errors=True)
         shutil.copytree(base, target)
-        delay = rng.uniform(0.3, full)
+        delay = rng.uniform(full * window[0], full * window[1])
         proc = subprocess.Popen(cmd + [str(target)], env=env, stdout=subprocess.DEVNULL,
                                 stderr=subprocess.DEVNULL)
         time.sleep(delay)
@@ -148,12 +152,19 @@ def kill_check(work: Path, archive: Path, results: Path, kills: int, seed: int) 
             proc.send_signal(signal.SIGKILL)
         proc.wait()
         subprocess.run(cmd + [str(target)], env=env, capture_output=True, check=False)
-        ok = tables(target) == reference
+        got = tables(target)
+        ok = got == reference
         same += ok
         print(f"kill {i + 1:2d} at {delay:5.1f} s of {full:.1f} s"
               f"{'' if killed else ' (run had finished)'}: tables "
               f"{'identical' if ok else 'DIFFERENT'}")
-        shutil.rmtree(target, ignore_errors=True)
+        if ok:
+            shutil.rmtree(target, ignore_errors=True)
+        else:  # keep it to look at, and say which files differ
+            for name in sorted(set(got) | set(reference)):
+                if got.get(name) != reference.get(name):
+                    print(f"    differs: {name} ({len(got.get(name, b''))} vs "
+                          f"{len(reference.get(name, b''))} bytes) in {target}")
     print(f"random kills: {same} of {kills} resumed to byte-identical tables")
 
 

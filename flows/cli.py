@@ -153,16 +153,19 @@ def run(scans: List[Path] = typer.Argument(..., help="scan folders, archives, or
         detector: str = typer.Option("classical", help="detector name or key (see `detectors`)"),
         scheduler: str = typer.Option("threads", help="synchronous|threads|processes|tcp://HOST:PORT"),
         workers: int = typer.Option(0, min=0, help=_WORKERS_HELP),
+        force: bool = typer.Option(False, "--force", help="inspect again parts whose results "
+                                   "are current (profiles made from the same inputs are kept)"),
         progress: bool = typer.Option(True, help="progress bar on stderr")) -> None:
     """Process scans: profiles per part (one Dask task per frame), inspection
     against the golden, Parquet tables per lot."""
     spec = _detector_and_scheduler(detector, scheduler)
     readers = _open_all(scans)
     with _scheduler_for(scheduler, workers) as chosen:
-        _run_parts(readers, results, spec, chosen, progress)
+        _run_parts(readers, results, spec, chosen, progress, force)
 
 
-def _run_parts(readers, results: Path, spec, scheduler: str, progress: bool) -> None:
+def _run_parts(readers, results: Path, spec, scheduler: str, progress: bool,
+               force: bool = False) -> None:
     from flows.part import run_part, update_lots
 
     outcomes = []
@@ -174,7 +177,7 @@ def _run_parts(readers, results: Path, spec, scheduler: str, progress: bool) -> 
                        unit="frame", file=sys.stderr, leave=False)
         try:
             res = run_part(reader, results, spec, scheduler=scheduler,
-                           progress=bar.update if bar else None)
+                           progress=bar.update if bar else None, force=force)
         finally:
             if bar is not None:
                 bar.close()

@@ -164,6 +164,7 @@ def run_part(reader, results: str | Path, detector: DetectorSpec, scheduler: str
                "roundness_mm": insp.form.roundness_mm, "n_defects": len(insp.defects),
                "verdict": insp.verdict.verdict, "error": None,
                "reasons": "; ".join(insp.verdict.reasons) or None,
+               "notes": "; ".join(insp.verdict.notes) or None,
                "registration_fitness": insp.registration.fitness,
                "registration_rmse_mm": insp.registration.inlier_rmse_mm,
                "noise_mm": insp.noise_mm, "inspected_fraction": insp.inspected_fraction,

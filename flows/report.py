@@ -159,6 +159,11 @@ def _section(results: Path, detector: str, lots: list[str], all_lots: list[str])
         out.append(_table(["part", "error"], [[escape(f"{p['lot_id']}/{p['part_id']}"),
                                                escape(p.get("error") or "")] for p in errors],
                           text_cols=2, cls="errors"))
+    notes = sorted({p["notes"] for p in measured if p.get("notes")})
+    if notes:
+        out.append("<h3>Not judged</h3><ul>" + "".join(
+            f"<li>{escape(n)} ({sum(p.get('notes') == n for p in measured)} part(s))</li>"
+            for n in notes[:20]) + "</ul>")
     out.append(f"<h3>All parts ({len(sel_parts)})</h3>")
     out.append(_table(["part", "verdict", "diameter mm", "height mm", "roundness mm", "defects",
                        "valid"],

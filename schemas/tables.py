@@ -27,7 +27,7 @@ SCHEMAS: dict[str, pa.Schema] = {
         ("height_mm", _F64), ("roundness_mm", _F64), ("n_defects", _I64),
         ("verdict", _STR), ("error", _STR),
         # extras
-        ("reasons", _STR), ("registration_fitness", _F64), ("registration_rmse_mm", _F64),
+        ("reasons", _STR), ("notes", _STR), ("registration_fitness", _F64), ("registration_rmse_mm", _F64),
         ("noise_mm", _F64), ("inspected_fraction", _F64), ("source", _STR), ("inputs_sha256", _STR), ("code_version", _STR),
         ("run_key", _STR), ("golden_id", _STR),
     ]),

@@ -35,6 +35,12 @@ class FormParams:
     min_row_coverage:
         Least fraction of frames with data for a z bin to count as part of
         the part (for its height).
+    gross_mm:
+        A band point farther than this from the least-squares circle is not
+        the surface (a stray point at a hole's edge, a mismatch) and is left
+        out of the circle fits; the minimum zone takes every point it is
+        given, so one such point would be the roundness. Real form errors
+        that large are defects, which the defect map reports.
     """
 
     band_z_mm: tuple[float, ...] = ()
@@ -42,6 +48,7 @@ class FormParams:
     n_bands: int = 3
     min_frames: int = 8
     min_row_coverage: float = 0.5
+    gross_mm: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -154,7 +161,8 @@ def mzci_roundness(theta_rad: np.ndarray, r_mm: np.ndarray) -> tuple[float, floa
     return float(res.x[2] - res.x[3]), float(res.x[0]), float(res.x[1])
 
 
-def band_form(theta_rad: np.ndarray, r_mm: np.ndarray, z_mm: float) -> BandForm:
+def band_form(theta_rad: np.ndarray, r_mm: np.ndarray, z_mm: float,
+              gross_mm: float = float("inf")) -> BandForm:
     """LSCI and MZCI of one band's profile.
 
     Parameters
@@ -165,8 +173,17 @@ def band_form(theta_rad: np.ndarray, r_mm: np.ndarray, z_mm: float) -> BandForm:
         (n,) radii (mm).
     z_mm:
         The band's centre (mm), recorded.
+    gross_mm:
+        Points farther than this from a first least-squares circle are left
+        out (``FormParams.gross_mm``).
     """
     cx, cy, R = lsci(theta_rad, r_mm)
+    if np.isfinite(gross_mm):
+        x, y = r_mm * np.cos(theta_rad) - cx, r_mm * np.sin(theta_rad) - cy
+        keep = np.abs(np.hypot(x, y) - R) <= gross_mm
+        if 3 <= keep.sum() < keep.size:
+            theta_rad, r_mm = theta_rad[keep], r_mm[keep]
+            cx, cy, R = lsci(theta_rad, r_mm)
     x, y = r_mm * np.cos(theta_rad) - cx, r_mm * np.sin(theta_rad) - cy
     rho, phi = np.hypot(x, y), np.arctan2(y, x)
     dev = rho - R
@@ -228,7 +245,7 @@ def measure_form(radius: np.ndarray, angle_deg: np.ndarray, z_mm: np.ndarray,
         ok = np.isfinite(r)
         if ok.sum() < params.min_frames:
             continue
-        bands.append(band_form(theta_all[ok], r[ok], zc))
+        bands.append(band_form(theta_all[ok], r[ok], zc, params.gross_mm))
     if not bands:
         return FormResult(nan, height, nan, z_lo, z_hi, ())
     return FormResult(diameter_mm=float(np.mean([b.diameter_mm for b in bands])),

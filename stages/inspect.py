@@ -22,7 +22,7 @@ from stages.holes import (HoleMatch, HoleParams, MatchParams, NominalHole, find_
                           match_holes, mm_per_deg)
 from stages.merge import to_part_frame
 from stages.register import GoldenReference, Registration, RegisterParams, register
-from stages.verdict import Verdict, judge
+from stages.verdict import Verdict, diameter_spread_mm, judge
 
 
 @dataclass(frozen=True)
@@ -160,7 +160,13 @@ def inspect_part(xyz: np.ndarray, angles_rad: np.ndarray, golden: GoldenReferenc
     form_params = replace(params.form, band_z_mm=tuple(spec.band_z_mm),
                           band_width_mm=spec.band_width_mm) if spec.band_z_mm else params.form
     form = measure_form(radius, angle_deg, golden.z_mm, form_params)
-    verdict = judge(spec, form.diameter_mm, form.height_mm, form.roundness_mm, defects, holes)
+    devs = [h.diameter_mm - expected[h.nominal].diameter_mm for h in holes
+            if h.status == "ok" and h.nominal is not None
+            and expected[h.nominal].diameter_mm is not None]
+    verdict = judge(spec, form.diameter_mm, form.height_mm, form.roundness_mm, defects, holes,
+                    hole_spread_mm=diameter_spread_mm(devs),
+                    sampling_note=f" at this sampling ({arc:.2f} mm per frame along the "
+                                  f"circumference, {golden.z_step_mm:.2f} mm in height)")
     covered_bins = np.isfinite(dev)
     share = float((judged & covered_bins).sum() / max(covered_bins.sum(), 1))
     return PartInspection(reg, dev, radius, labels, defects, holes, form, verdict,

@@ -14,20 +14,45 @@ from typing import Any, Iterable
 from schemas.product import ProductSpec
 
 
+#: A characteristic is judged only if the measurement's own spread (3 sigma)
+#: is within its tolerance: a gauge that cannot resolve the tolerance
+#: cannot tell good parts from bad ones (measurement system analysis).
+CAPABLE_SIGMAS = 3.0
+#: Fewest holes whose spread says whether the diameters can be judged.
+MIN_HOLES_FOR_SPREAD = 5
+
+
 @dataclass(frozen=True)
 class Verdict:
-    """``verdict`` is ``"pass"`` or ``"fail"``; ``reasons`` says why it failed."""
+    """``verdict`` is ``"pass"`` or ``"fail"``; ``reasons`` says why it
+    failed; ``notes`` what was not judged and why."""
 
     verdict: str
     reasons: tuple[str, ...]
+    notes: tuple[str, ...] = ()
 
     @property
     def passed(self) -> bool:
         return self.verdict == "pass"
 
 
+def diameter_spread_mm(deviations_mm: Iterable[float]) -> float:
+    """Robust sigma (1.4826 MAD) of the holes' diameter deviations from
+    their nominal (mm): on a pattern of equal holes, mostly the measurement's
+    own spread. NaN with fewer than ``MIN_HOLES_FOR_SPREAD``."""
+    d = [v for v in deviations_mm if math.isfinite(v)]
+    if len(d) < MIN_HOLES_FOR_SPREAD:
+        return float("nan")
+    d.sort()
+    med = d[len(d) // 2] if len(d) % 2 else 0.5 * (d[len(d) // 2 - 1] + d[len(d) // 2])
+    dev = sorted(abs(v - med) for v in d)
+    mad = dev[len(dev) // 2] if len(dev) % 2 else 0.5 * (dev[len(dev) // 2 - 1] + dev[len(dev) // 2])
+    return 1.4826 * mad
+
+
 def judge(spec: ProductSpec, diameter_mm: float, height_mm: float, roundness_mm: float,
-          defects: Iterable[Any] = (), holes: Iterable[Any] = ()) -> Verdict:
+          defects: Iterable[Any] = (), holes: Iterable[Any] = (),
+          hole_spread_mm: float = float("nan"), sampling_note: str = "") -> Verdict:
     """Judge a part.
 
     Parameters
@@ -40,6 +65,11 @@ def judge(spec: ProductSpec, diameter_mm: float, height_mm: float, roundness_mm:
         Its defects (``kind``, signed ``depth_mm``, ``length_mm``, ``width_mm``).
     holes:
         Its hole rows (``status`` ok|missing|extra, optional ``diameter_ok``).
+    hole_spread_mm:
+        ``diameter_spread_mm`` of the part's holes: where 3 of it exceed the
+        diameter tolerance, hole diameters are not judged (a note says so).
+    sampling_note:
+        Added to that note (e.g. the map's sampling steps).
 
     Returns
     -------
@@ -71,8 +101,14 @@ def judge(spec: ProductSpec, diameter_mm: float, height_mm: float, roundness_mm:
         reasons.append(f"{missing} holes missing (at most {spec.holes.max_missing})")
     if extra > spec.holes.max_extra:
         reasons.append(f"{extra} extra holes (at most {spec.holes.max_extra})")
-    wrong = sum(h.status == "ok" and not getattr(h, "diameter_ok", True) for h in holes)
-    if wrong:
-        reasons.append(f"{wrong} holes off their diameter by more than "
-                       f"{spec.holes.diameter_tol_mm:g} mm")
-    return Verdict("fail" if reasons else "pass", tuple(reasons))
+    notes: list[str] = []
+    tol = spec.holes.diameter_tol_mm
+    if math.isfinite(hole_spread_mm) and CAPABLE_SIGMAS * hole_spread_mm > tol:
+        notes.append(f"hole diameters not judged: their measured spread (3 sigma "
+                     f"{CAPABLE_SIGMAS * hole_spread_mm:.2f} mm) exceeds the {tol:g} mm "
+                     f"tolerance{sampling_note}")
+    else:
+        wrong = sum(h.status == "ok" and not getattr(h, "diameter_ok", True) for h in holes)
+        if wrong:
+            reasons.append(f"{wrong} holes off their diameter by more than {tol:g} mm")
+    return Verdict("fail" if reasons else "pass", tuple(reasons), tuple(notes))

@@ -84,3 +84,23 @@ def test_verdict():
     holes = [NS(status="ok", diameter_ok=False), NS(status="missing"), NS(status="extra")]
     assert len(judge(spec, 73.0, 125.0, 0.05, holes=holes).reasons) == 3
     assert judge(spec, float("nan"), 125.0, 0.05).verdict == "fail"
+
+
+def _hole(ok=True):
+    from types import SimpleNamespace
+    return SimpleNamespace(status="ok", diameter_ok=ok)
+
+
+def test_hole_diameters_judged_only_when_the_measurement_resolves_the_tolerance():
+    from stages.verdict import diameter_spread_mm
+
+    spec = default_product()
+    holes = [_hole(False)] + [_hole(True)] * 9
+    tight = diameter_spread_mm([0.01, -0.02, 0.03, 0.0, -0.01, 0.02, 0.35])
+    loose = diameter_spread_mm([0.5, -0.6, 0.2, -0.3, 0.7, -0.4, 0.1])
+    assert 3 * tight < spec.holes.diameter_tol_mm < 3 * loose
+    v = judge(spec, 495.0, 250.0, 0.05, (), holes, hole_spread_mm=tight)
+    assert v.verdict == "fail" and "off their diameter" in v.reasons[0] and not v.notes
+    v = judge(spec, 495.0, 250.0, 0.05, (), holes, hole_spread_mm=loose, sampling_note=" (x)")
+    assert v.verdict == "pass" and "not judged" in v.notes[0] and v.notes[0].endswith("(x)")
+    assert diameter_spread_mm([0.1, 0.2]) != diameter_spread_mm([0.1, 0.2])  # NaN: too few

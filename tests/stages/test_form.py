@@ -75,3 +75,17 @@ def test_no_data():
     assert math.isnan(f.diameter_mm) and f.bands == ()
     with pytest.raises(ValueError, match="radius has shape"):
         measure_form(np.zeros((10, 5)), ang, np.arange(4.0))
+
+
+def test_a_gross_stray_point_is_not_the_roundness():
+    import numpy as np
+
+    from stages.form import band_form
+
+    theta = np.linspace(0, 2 * np.pi, 720, endpoint=False)
+    r = 247.5 + 0.05 * np.cos(2 * theta)
+    r[100] += 17.0  # a stray point at a hole's edge
+    with_stray = band_form(theta, r, 100.0)
+    robust = band_form(theta, r, 100.0, gross_mm=1.0)
+    assert with_stray.roundness_mm > 10
+    assert abs(robust.roundness_mm - 0.1) < 1e-3 and abs(robust.diameter_mm - 495.0) < 1e-3
