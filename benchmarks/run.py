@@ -95,6 +95,8 @@ def frame_rates(work: Path, frames: int, rows: list) -> None:
 
 
 def nightly(work: Path, parts: int, pulses: int, rows: list, skip: bool) -> None:
+    if skip:
+        parts = 1  # only the one-part row
     scans = work / f"night-scans-{parts}-{pulses}"
     if not scans.exists():
         t0 = time.perf_counter()
