@@ -160,19 +160,28 @@ def find_holes(empty: np.ndarray, z_mm: np.ndarray, angle_deg: np.ndarray,
                          f"the map's shape {empty.shape}")
     if not (arc_mm_per_frame > 0 and z_step_mm > 0):
         raise ValueError("grid steps must be positive")
-    n_frames = empty.shape[0]
+    n_frames, n_z = empty.shape
     labels = label_periodic(empty, wrap)
-    edge = np.unique(np.concatenate([labels[:, 0], labels[:, -1]]))
+    edge = set(np.unique(np.concatenate([labels[:, 0], labels[:, -1]])).tolist())
     pixel_mm2 = arc_mm_per_frame * z_step_mm
     found: list[Hole] = []
     out = np.zeros(empty.shape, dtype=np.int32)
-    for lab in range(1, labels.max() + 1):
-        if lab in edge:
+    # Each region is handled inside its bounding box (one pixel of margin),
+    # not on the whole map: a part has hundreds of holes.
+    for lab, box in enumerate(ndimage.find_objects(labels), start=1):
+        if box is None or lab in edge:
             continue
-        mask = labels == lab
+        fs, zs = box
+        seam = wrap and fs.start == 0 and fs.stop == n_frames  # may cross the seam
+        sub_f = slice(0, n_frames) if seam else slice(max(fs.start - 1, 0),
+                                                      min(fs.stop + 1, n_frames))
+        sub_z = slice(max(zs.start - 1, 0), min(zs.stop + 1, n_z))
+        mask = labels[sub_f, sub_z] == lab
         if params.fill_islands:
-            mask = _fill(mask, wrap)
+            mask = _fill(mask, seam)
         fi, zi = np.nonzero(mask)
+        fi = fi + sub_f.start
+        zi = zi + sub_z.start
         area = fi.size * pixel_mm2
         d = 2.0 * np.sqrt(area / np.pi)
         if not params.min_diameter_mm <= d <= params.max_diameter_mm:
@@ -186,7 +195,8 @@ def find_holes(empty: np.ndarray, z_mm: np.ndarray, angle_deg: np.ndarray,
         z_c = float(np.interp(np.mean(zi), np.arange(z_mm.size), z_mm))
         found.append(Hole(angle_deg=angle_at(f_c, angle_deg, wrap), z_mm=z_c,
                           diameter_mm=float(d), area_mm2=float(area), frame=f_c))
-        out[mask & (out == 0)] = len(found)
+        window = out[sub_f, sub_z]
+        window[mask & (window == 0)] = len(found)
     return found, out
 
 
