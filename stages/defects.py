@@ -27,6 +27,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy import ndimage
 
+from stages.filters import running_nanmedian_rows
+
 KINDS = ("dent", "bump", "scratch")
 #: MAD to sigma for a normal distribution.
 _MAD_TO_SIGMA = 1.4826
@@ -464,10 +466,9 @@ def scratch_response(dev: np.ndarray, arc_mm_per_frame: float, z_step_mm: float,
     # nan-median along z through a sliding window view
     pad = nz // 2
     padded = np.pad(filled, ((0, 0), (pad, pad)), mode="edge")
-    windows = np.lib.stride_tricks.sliding_window_view(padded, nz, axis=1)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN windows off the part
-        base = np.nanmedian(windows, axis=-1)
+    # The nan-median of each window of the edge-padded rows (numba; the
+    # same values as numpy's nanmedian over a sliding window view).
+    base = running_nanmedian_rows(padded, pad)[:, pad:pad + filled.shape[1]]
     local = filled - base
     nf = max(1, int(round(params.line_mm / arc_mm_per_frame)))
     valid = np.isfinite(local)

@@ -37,3 +37,19 @@ def running_nanmedian(values: np.ndarray, half: int) -> np.ndarray:
     out = np.empty(values.shape[0])
     _running_nanmedian(np.ascontiguousarray(values, dtype=np.float64), int(half), out)
     return out
+
+
+@njit(cache=True, nogil=True)
+def _running_nanmedian_rows(values, half, out):
+    for r in range(values.shape[0]):
+        _running_nanmedian(values[r], half, out[r])
+
+
+def running_nanmedian_rows(values: np.ndarray, half: int) -> np.ndarray:
+    """``running_nanmedian`` along the last axis of a 2D array, row by row."""
+    v = np.ascontiguousarray(values, dtype=np.float64)
+    if v.ndim != 2:
+        raise ValueError(f"expected a 2D array, got shape {v.shape}")
+    out = np.empty(v.shape)
+    _running_nanmedian_rows(v, int(half), out)
+    return out

@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 
 @dataclass(frozen=True)
@@ -62,15 +63,33 @@ def binned_median(ids: np.ndarray, values: np.ndarray, n_bins: int) -> np.ndarra
     out = np.full(n_bins, np.nan)
     if ids.size == 0:
         return out
-    order = np.lexsort((values, ids))
-    ids_s, vals_s = ids[order], values[order]
-    counts = np.bincount(ids_s, minlength=n_bins)
-    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    full = counts > 0
-    lo = starts[full] + (counts[full] - 1) // 2
-    hi = starts[full] + counts[full] // 2
-    out[full] = 0.5 * (vals_s[lo] + vals_s[hi])
+    if ids.min() < 0 or ids.max() >= n_bins:
+        raise ValueError(f"bin ids must lie in [0, {n_bins})")
+    counts = np.bincount(ids, minlength=n_bins)
+    _binned_median(ids, values, counts, out)
     return out
+
+
+@njit(cache=True, nogil=True)
+def _binned_median(ids, values, counts, out):
+    """Counting sort of the values into their bins, then each bin's median
+    from its few values (linear in the number of points)."""
+    n_bins = counts.size
+    starts = np.zeros(n_bins + 1, np.int64)
+    for b in range(n_bins):
+        starts[b + 1] = starts[b] + counts[b]
+    fill = starts[:-1].copy()
+    grouped = np.empty(values.size, np.float64)
+    for i in range(values.size):
+        b = ids[i]
+        grouped[fill[b]] = values[i]
+        fill[b] += 1
+    for b in range(n_bins):
+        c = counts[b]
+        if c == 0:
+            continue
+        seg = np.sort(grouped[starts[b]:starts[b] + c])
+        out[b] = 0.5 * (seg[(c - 1) // 2] + seg[c // 2])
 
 
 def unwrap(xyz_part: np.ndarray, angles_rad: np.ndarray, z_step_mm: float = 0.2,

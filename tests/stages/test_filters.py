@@ -17,3 +17,24 @@ def test_running_nanmedian_matches_numpy():
             warnings.simplefilter("ignore", RuntimeWarning)
             want = np.nanmedian(win, axis=1)
         np.testing.assert_array_equal(running_nanmedian(x, half), want)
+
+
+def test_running_nanmedian_rows_equals_numpy_on_padded_windows():
+    import warnings
+
+    import numpy as np
+
+    from stages.filters import running_nanmedian_rows
+
+    rng = np.random.default_rng(4)
+    a = rng.normal(size=(40, 57))
+    a[rng.random(a.shape) < 0.3] = np.nan
+    a[5] = np.nan
+    pad = 4
+    padded = np.pad(a, ((0, 0), (pad, pad)), mode="edge")
+    win = np.lib.stride_tricks.sliding_window_view(padded, 2 * pad + 1, axis=1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        want = np.nanmedian(win, axis=-1)
+    got = running_nanmedian_rows(padded, pad)[:, pad:pad + a.shape[1]]
+    np.testing.assert_array_equal(got, want)
