@@ -77,14 +77,32 @@ def grid_radius(points: np.ndarray, golden: GoldenReference,
     -------
     (n_angle, n_z) float32, NaN for empty bins.
     """
+    p, ids, rho = _on_grid(points, golden, transform)
+    n_a, n_z = golden.radius.shape
+    return binned_median(ids, rho, n_a * n_z).reshape(n_a, n_z).astype(np.float32)
+
+
+def _on_grid(points: np.ndarray, golden: GoldenReference, transform: np.ndarray | None
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The finite points in the golden's frame that fall on its grid, their
+    bin ids and their radii."""
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     p = p[np.isfinite(p).all(axis=1)]
     if transform is not None:
         p = apply_transform(transform, p)
     ids, inside = golden.grid_ids(p)
+    p = p[inside]
+    return p, ids[inside], np.hypot(p[:, 0], p[:, 1])
+
+
+def grid_maps(points: np.ndarray, golden: GoldenReference,
+              transform: np.ndarray | None = None) -> tuple["DeviationMap", np.ndarray]:
+    """``grid_deviation_interpolated`` and ``grid_radius`` of the same points,
+    transforming and binning them once."""
+    p, ids, rho = _on_grid(points, golden, transform)
     n_a, n_z = golden.radius.shape
-    r = binned_median(ids[inside], np.hypot(p[inside, 0], p[inside, 1]), n_a * n_z)
-    return r.reshape(n_a, n_z).astype(np.float32)
+    radius = binned_median(ids, rho, n_a * n_z).reshape(n_a, n_z).astype(np.float32)
+    return _interpolated(p, ids, rho, golden), radius
 
 
 def grid_deviation(points: np.ndarray, golden: GoldenReference,
@@ -174,12 +192,12 @@ def grid_deviation_interpolated(points: np.ndarray, golden: GoldenReference,
     that alone differs by slope x offset. Here the deviation is formed per
     point and then binned, so it does not.
     """
-    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    p = p[np.isfinite(p).all(axis=1)]
-    if transform is not None:
-        p = apply_transform(transform, p)
-    ids, inside = golden.grid_ids(p)
-    p, ids = p[inside], ids[inside]
+    p, ids, rho = _on_grid(points, golden, transform)
+    return _interpolated(p, ids, rho, golden)
+
+
+def _interpolated(p: np.ndarray, ids: np.ndarray, rho: np.ndarray,
+                  golden: GoldenReference) -> "DeviationMap":
     n_a, n_z = golden.radius.shape
     a = ids // n_z
     zi = (p[:, 2] - golden.z0_mm) / golden.z_step_mm - 0.5
@@ -190,7 +208,7 @@ def grid_deviation_interpolated(points: np.ndarray, golden: GoldenReference,
     # Next to an empty golden bin (a hole's edge), use the bin itself.
     ref = np.where(np.isfinite(g0) & np.isfinite(g1), g0 * (1 - frac) + g1 * frac,
                    np.where(frac < 0.5, g0, g1))
-    dev = np.hypot(p[:, 0], p[:, 1]) - ref
+    dev = rho - ref
     ok = np.isfinite(dev)
     out = binned_median(ids[ok], dev[ok], n_a * n_z).reshape(n_a, n_z)
     return DeviationMap(out.astype(np.float32), golden.angle_rad, golden.z_mm)

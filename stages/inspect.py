@@ -16,7 +16,7 @@ import numpy as np
 
 from schemas.product import ProductSpec
 from stages.defects import Defect, DefectParams, ScratchParams, find_defects, noise_sigma
-from stages.deviation import grid_deviation_interpolated, grid_radius
+from stages.deviation import grid_maps
 from stages.form import FormParams, FormResult, measure_form
 from stages.holes import (HoleMatch, HoleParams, MatchParams, NominalHole, find_holes,
                           match_holes, mm_per_deg)
@@ -126,8 +126,8 @@ def inspect_part(xyz: np.ndarray, angles_rad: np.ndarray, golden: GoldenReferenc
     pts = to_part_frame(xyz, angles_rad).reshape(-1, 3)
     pts = pts[np.isfinite(pts).all(axis=1)]
     reg = register(pts, golden, params.register)
-    dev = grid_deviation_interpolated(pts, golden, reg.transform).dev_mm
-    radius = grid_radius(pts, golden, reg.transform)
+    dev_map, radius = grid_maps(pts, golden, reg.transform)
+    dev = dev_map.dev_mm
     angle_deg = np.degrees(golden.angle_rad)
     arc = float(np.nanmedian(golden.radius)) * golden.angle_step_rad
     full = np.isfinite(radius).any(axis=1).mean() > 0.98

@@ -88,8 +88,19 @@ def _binned_median(ids, values, counts, out):
         c = counts[b]
         if c == 0:
             continue
-        seg = np.sort(grouped[starts[b]:starts[b] + c])
-        out[b] = 0.5 * (seg[(c - 1) // 2] + seg[c // 2])
+        s0 = starts[b]
+        if c <= 32:  # a few values a bin: insertion sort in place, no allocation
+            for i in range(s0 + 1, s0 + c):
+                v = grouped[i]
+                k = i
+                while k > s0 and grouped[k - 1] > v:
+                    grouped[k] = grouped[k - 1]
+                    k -= 1
+                grouped[k] = v
+            out[b] = 0.5 * (grouped[s0 + (c - 1) // 2] + grouped[s0 + c // 2])
+        else:
+            seg = np.sort(grouped[s0:s0 + c])
+            out[b] = 0.5 * (seg[(c - 1) // 2] + seg[c // 2])
 
 
 def unwrap(xyz_part: np.ndarray, angles_rad: np.ndarray, z_step_mm: float = 0.2,
