@@ -52,6 +52,8 @@ def sim(out: Path, seed: int, frames: int, layout: int | None) -> Path:
 
 
 def profile_rms(scan: Path, spec, results: Path) -> dict:
+    import shutil
+    shutil.rmtree(results, ignore_errors=True)  # time the frames, not a reused store
     reader = open_scans(scan)[0]
     t0 = time.perf_counter()
     store = process_part(reader, results, spec)
@@ -106,8 +108,8 @@ def main() -> None:
         tr = train(kind, ts, seed=0, threads=thread_count())
         artifacts[kind] = save(tr, ts, window, models_dir)
         fitted[kind] = tr.model
-        print(f"{kind:7s} cv MAE {tr.cv_mae:.3f} px, {tr.train_rows} rows, {tr.seconds:.0f} s, "
-              f"{tr.best_params}")
+        print(f"{kind:7s} cv within 1 px {tr.cv_within_1px:.4f}, MAE {tr.cv_mae:.3f} px, "
+              f"{tr.train_rows} rows, {tr.seconds:.0f} s, {tr.best_params}")
     win_rows = evaluate_windows(fitted, test)
     det_rows = evaluate_detectors(artifacts, [str(s) for s in test_scans], frames_per_scan=n)
     write_evaluation(models_dir, [{**r, "test_set": "seeds 41,42 layouts 7,8",
@@ -134,10 +136,15 @@ def main() -> None:
         nrows = next(r["n"] for r in det_rows if r["level"] == f"detector:{case}")
         print(f"{case:10s} " + " ".join(cells) + f"  ({nrows})")
     det = {r["model"]: r for r in det_rows if r["level"] == "detector"}
-    best = max(kinds, key=lambda k: det[k]["within_1px"])
     fast = {r["model"]: r["rows_per_s"] for r in win_rows if r["level"] == "window"}
-    print(f"\nbest learned: {best} ({det[best]['within_1px']:.4f} within 1 px at the detector "
-          f"level, {fast[best]:.0f} rows/s); classical {det['classical']['within_1px']:.4f}")
+    # The goal: the most accurate model among those fast enough.
+    quick = [k for k in kinds if fast[k] >= 200_000] or kinds
+    best = max(quick, key=lambda k: det[k]["within_1px"])
+    top = max(kinds, key=lambda k: det[k]["within_1px"])
+    print(f"\nmost accurate: {top} ({det[top]['within_1px']:.4f} within 1 px at the detector "
+          f"level, {fast[top]:.0f} rows/s); most accurate at >= 200k rows/s: {best} "
+          f"({det[best]['within_1px']:.4f}, {fast[best]:.0f} rows/s); "
+          f"classical {det['classical']['within_1px']:.4f}")
     if args.profile_frames:
         # The drum where the truth's radial error expects it (no placement
         # shift or tilt), as in benchmarks/frames.py.

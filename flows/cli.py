@@ -337,7 +337,8 @@ def train_detector(
         tr = train(kind, ts, folds=folds, seed=seed, threads=thread_count())
         path = save(tr, ts, window, out)
         artifacts[kind], fitted[kind] = path, tr.model
-        typer.echo(f"{kind:7s} cv MAE {tr.cv_mae:.3f} px on {tr.train_rows} rows in "
+        typer.echo(f"{kind:7s} cv within 1 px {tr.cv_within_1px:.4f}, MAE {tr.cv_mae:.3f} px "
+                   f"on {tr.train_rows} rows in "
                    f"{tr.seconds:.1f} s, {tr.best_params} -> {path}")
     if test_ts is None:
         typer.echo("no --test scans: artifacts written, not evaluated")

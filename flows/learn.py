@@ -121,9 +121,9 @@ def model_grid(kind: str, threads: int = 1):
         "knn": (KNeighborsRegressor(weights="distance"), {"n_neighbors": [5, 15]}, 30_000),
         "svr": (SVR(kernel="rbf", gamma="scale"), {"C": [3.0, 30.0], "epsilon": [0.05]}, 4_000),
         "tree": (DecisionTreeRegressor(random_state=0),
-                 {"max_depth": [12, 20], "min_samples_leaf": [4]}, None),
-        "forest": (RandomForestRegressor(n_estimators=40, random_state=0, n_jobs=threads),
-                   {"max_depth": [20], "min_samples_leaf": [1, 4]}, 60_000),
+                 {"max_depth": [12, 20, 28], "min_samples_leaf": [2, 4]}, None),
+        "forest": (RandomForestRegressor(n_estimators=20, random_state=0, n_jobs=threads),
+                   {"max_depth": [20, 28], "min_samples_leaf": [1, 2]}, 60_000),
         "mlp": (MLPRegressor(max_iter=300, early_stopping=True, random_state=0),
                 {"hidden_layer_sizes": [(64, 32), (128, 64)], "alpha": [1e-4]}, 80_000),
         "hgb": (HistGradientBoostingRegressor(max_iter=300, random_state=0),
@@ -145,12 +145,15 @@ class Trained:
     cv_mae: float
     train_rows: int
     seconds: float
+    cv_within_1px: float = float("nan")
 
 
 def train(kind: str, ts: TrainingSet, folds: int = 3, seed: int = 0,
           threads: int = 1) -> Trained:
     """Grid search with ``folds``-fold cross-validation grouped by image,
-    then a refit on the (possibly subsampled) training rows."""
+    choosing by the share of rows within 1 px, then a refit on the
+    (possibly subsampled) training rows."""
+    from sklearn.metrics import make_scorer
     from sklearn.model_selection import GridSearchCV, GroupKFold
 
     est, grid, cap = model_grid(kind, threads)
@@ -158,11 +161,21 @@ def train(kind: str, ts: TrainingSet, folds: int = 3, seed: int = 0,
     if cap is not None and idx.size > cap:
         idx = np.sort(np.random.default_rng(seed).choice(idx, cap, replace=False))
     t0 = time.perf_counter()
+    # Hyper-parameters are chosen by what the detector is judged on: the
+    # share of rows within 1 px (the MAE is reported beside it).
     search = GridSearchCV(est, grid, cv=GroupKFold(n_splits=folds),
-                          scoring="neg_mean_absolute_error", n_jobs=threads, refit=True)
+                          scoring={"within_1px": make_scorer(_within_1px),
+                                   "mae": "neg_mean_absolute_error"},
+                          refit="within_1px", n_jobs=threads)
     search.fit(ts.X[idx], ts.y[idx], groups=ts.image[idx])
-    return Trained(kind, search.best_estimator_, dict(search.best_params_),
-                   float(-search.best_score_), int(idx.size), time.perf_counter() - t0)
+    mae = float(-search.cv_results_["mean_test_mae"][search.best_index_])
+    return Trained(kind, search.best_estimator_, dict(search.best_params_), mae,
+                   int(idx.size), time.perf_counter() - t0,
+                   float(search.cv_results_["mean_test_within_1px"][search.best_index_]))
+
+
+def _within_1px(y_true: np.ndarray, y_pred: np.ndarray) -> float:
+    return float(np.mean(np.abs(np.asarray(y_pred) - np.asarray(y_true)) <= 1.0))
 
 
 def trainset_sha(ts: TrainingSet) -> str:
@@ -183,7 +196,8 @@ def save(trained: Trained, ts: TrainingSet, window: WindowParams, out: str | Pat
 
     meta = {"model": trained.kind, "window": window.to_dict(), "best_params":
             {k: (list(v) if isinstance(v, tuple) else v) for k, v in trained.best_params.items()},
-            "cv_mae_px": trained.cv_mae, "train_rows": trained.train_rows,
+            "cv_mae_px": trained.cv_mae, "cv_within_1px": trained.cv_within_1px,
+            "train_rows": trained.train_rows,
             "train_seconds": trained.seconds,
             "training_set": {"sources": ts.sources, "labels": ts.labels, "rows": len(ts),
                              "images": int(np.unique(ts.image).size),
