@@ -97,18 +97,19 @@ def current_profiles(results: str | Path, manifest: ScanManifest, detector: Dete
 
 def process_part(reader, results: str | Path, detector: DetectorSpec,
                  scheduler: str = "threads", params: ProfileParams = ProfileParams(),
-                 progress: Callable[[int], None] | None = None) -> Path:
+                 progress: Callable[[int], None] | None = None,
+                 fingerprint: str | None = None) -> Path:
     """Profiles of one scan into ``RESULTS/profiles/<detector>/<lot>/<part>.zarr``.
 
     A complete store made from the same inputs (``reader.fingerprint()``),
     detector, parameters and code version is returned as it is: no frame is
-    read.
+    read. ``fingerprint`` is ``reader.fingerprint()`` when the caller has it.
 
     Raises whatever a frame raised (a ``FrameError`` names the file); the
     staged store is removed and nothing is left under the final name.
     """
     manifest = reader.manifest
-    fingerprint = reader.fingerprint()
+    fingerprint = fingerprint or reader.fingerprint()
     current = current_profiles(results, manifest, detector, params, fingerprint)
     if current is not None:
         if progress:

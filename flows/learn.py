@@ -57,7 +57,7 @@ def _frames(n_frames: int, per_scan: int) -> list[int]:
     return sorted({int(round(v)) for v in np.linspace(0, n_frames - 1, per_scan)})
 
 
-def _labels(reader, cam: str, k: int, image: np.ndarray, truth, labeller):
+def _labels(cam: str, k: int, image: np.ndarray, truth, labeller):
     """Centre and case bits per row: simulator truth, else the labeller's."""
     if truth is not None:
         return (np.asarray(truth[f"centre_{cam}"][k], float),
@@ -94,7 +94,7 @@ def build_training_set(scans: list[str | Path], frames_per_scan: int = 6,
         for k in _frames(reader.manifest.frames, frames_per_scan):
             for ci, cam in enumerate(("left", "right")):
                 image = reader.read(cam, k)
-                centre, case = _labels(reader, cam, k, image, truth, labeller)
+                centre, case = _labels(cam, k, image, truth, labeller)
                 X, y, rows = training_rows(image, centre, window, rng)
                 Xs.append(X)
                 ys.append(y)
@@ -268,10 +268,7 @@ def evaluate_detectors(artifacts: dict[str, Path], scans: list[str | Path],
     """Detector-level metrics on test scans with truth: each row's centre
     from the classical detector and from each learned one (its model on the
     classical track), against the truth; per special case."""
-    models = {name: (load_model(a), LearnedParams(str(a), read_model_meta(a)["model_sha256"],
-                                                  name, WindowParams(**read_model_meta(a)
-                                                                     ["window"])))
-              for name, a in artifacts.items()}
+    models = {name: (load_model(a), spec_for(Path(a)).params) for name, a in artifacts.items()}
     truth_all, preds = [], {n: [] for n in ["classical", *models]}
     cases_all = []
     for reader in [r for s in scans for r in open_scans(s)]:

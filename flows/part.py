@@ -27,7 +27,7 @@ from stages.lotstats import lot_row, product_limits
 from stages.merge import to_part_frame
 from stages.register import GoldenParams, GoldenReference, build_golden
 from stages.unwrap import golden_z_step, row_spacing_mm
-from storage.golden import read_golden, write_golden
+from storage.golden import golden_attrs, read_golden, write_golden
 from storage.maps import map_path, write_map
 from storage.profiles import open_profiles
 from storage.tables import read_committed, read_partition, replace_partition, upsert_part_rows
@@ -92,29 +92,42 @@ def run_key(fingerprint: str, detector: DetectorSpec, golden_id: str, spec) -> s
     return hashlib.sha256(canonical_json(doc).encode()).hexdigest()[:16]
 
 
-def part_status(results: str | Path, reader, detector: DetectorSpec) -> tuple[str, str | None]:
-    """``("current"|"stale"|"new"|"error", run_key)`` of a scan's results
-    for ``detector``; ``error``: its last run failed (it is retried), or the
-    scan cannot be read (run_key None)."""
+@dataclass(frozen=True)
+class PartStatus:
+    """Where a scan's results for a detector stand: ``status`` is current,
+    stale, new or error (its last run failed, and it is retried; or the scan
+    cannot be read: ``run_key`` None); ``row`` its parts row, if any."""
+
+    status: str
+    run_key: str | None = None
+    fingerprint: str | None = None
+    row: dict | None = None
+
+
+def part_status(results: str | Path, reader, detector: DetectorSpec) -> PartStatus:
+    """The scan's ``PartStatus`` for ``detector`` (reads the golden's
+    attributes and the lot's parts partition, no pixel)."""
     try:
         manifest = reader.manifest
-        found = read_golden(results, manifest.product, detector.key)
-        golden_id = found[1].get("golden_id", "unknown") if found else "none"
-        key = run_key(reader.fingerprint(), detector, golden_id, product_spec(manifest.product))
+        attrs = golden_attrs(results, manifest.product, detector.key)
+        golden_id = attrs.get("golden_id", "unknown") if attrs else "none"
+        fingerprint = reader.fingerprint()
+        key = run_key(fingerprint, detector, golden_id, product_spec(manifest.product))
     except Exception:
-        return "error", None
+        return PartStatus("error")
     rows = [r for r in read_partition(results, "parts", detector.key, manifest.lot_id).to_pylist()
             if r["part_id"] == manifest.part_id]
-    if not rows:
-        return "new", key
-    row = rows[0]
-    if row["verdict"] == "error":
-        return "error", key
-    if row.get("run_key") != key:
-        return "stale", key
-    if not map_path(results, detector.key, manifest.lot_id, manifest.part_id).exists():
-        return "stale", key
-    return "current", key
+    row = rows[0] if rows else None
+    if row is None:
+        status = "new"
+    elif row["verdict"] == "error":
+        status = "error"
+    elif row.get("run_key") != key or not map_path(results, detector.key, manifest.lot_id,
+                                                     manifest.part_id).exists():
+        status = "stale"
+    else:
+        status = "current"
+    return PartStatus(status, key, fingerprint, row)
 
 
 def run_part(reader, results: str | Path, detector: DetectorSpec, scheduler: str = "threads",
@@ -131,18 +144,18 @@ def run_part(reader, results: str | Path, detector: DetectorSpec, scheduler: str
     manifest = None
     defect_rows: list[dict] = []
     hole_rows: list[dict] = []
-    status, rkey = part_status(results, reader, detector)
-    if status == "current" and not force:
-        m = reader.manifest
-        row = [r for r in read_partition(results, "parts", key, m.lot_id).to_pylist()
-               if r["part_id"] == m.part_id][0]
+    state = part_status(results, reader, detector)
+    rkey = state.run_key
+    if state.status == "current" and not force:
+        m, row = reader.manifest, state.row
         if progress:
             progress(len(reader.frames))
         return PartResult(m.lot_id, m.part_id, row["verdict"], None,
                           int(row.get("n_defects") or 0), skipped=True)
     try:
         manifest = reader.manifest
-        store = process_part(reader, results, detector, scheduler=scheduler, progress=progress)
+        store = process_part(reader, results, detector, scheduler=scheduler, progress=progress,
+                             fingerprint=state.fingerprint)
         xyz, angles, attrs = _profiles(store)
         found = read_golden(results, manifest.product, key)
         if found is None:

@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Callable
 
 from stages.detect.registry import DetectorSpec
-from storage.golden import golden_path, read_golden
+from storage.golden import golden_attrs, golden_path
 from storage.scans import open_scans
 
 from flows.part import PartResult, make_golden, part_status, run_part, update_lots
@@ -76,7 +76,7 @@ def plan(archive: str | Path, results: str | Path, detector: DetectorSpec,
             if when is not None and when < since:
                 out.before_since += 1
                 continue
-        status, _ = part_status(results, reader, detector)
+        status = part_status(results, reader, detector).status
         (out.current.append(reader) if status == "current"
          else out.todo.append((reader, status)))
     return out
@@ -94,12 +94,12 @@ def _ensure_goldens(results: str | Path, detector: DetectorSpec, readers: list,
         except Exception:
             continue
     for product in sorted(products):
-        if read_golden(results, product, detector.key) is not None:
+        if golden_attrs(results, product, detector.key) is not None:
             continue
         others = sorted(golden_path(results, product, "*").parent.parent.glob("*/golden.zarr"))
         for other in others:
-            found = read_golden(results, product, other.parent.name)
-            sources = (found[1].get("sources") if found else None) or []
+            attrs = golden_attrs(results, product, other.parent.name)
+            sources = (attrs.get("sources") if attrs else None) or []
             try:
                 golden_readers = [r for s in sources for r in open_scans(s)]
             except Exception as exc:
@@ -146,7 +146,7 @@ def reprocess(archive: str | Path, results: str | Path, detector: DetectorSpec,
     items = todo_plan.todo
     if summary.goldens:
         items = items + [(r, "stale") for r in todo_plan.current
-                         if part_status(results, r, detector)[0] != "current"]
+                         if part_status(results, r, detector).status != "current"]
     for start in range(0, len(items), wave):
         lots = set()
         for reader, status in items[start:start + wave]:

@@ -46,11 +46,7 @@ def _fmt(v: float) -> str:
         return "-"
     if v == 0:
         return "0"
-    if abs(v) >= 100:
-        return f"{v:.1f}"
-    if abs(v) >= 1:
-        return f"{v:.3g}"
-    return f"{v:.3g}"
+    return f"{v:.1f}" if abs(v) >= 100 else f"{v:.3g}"
 
 
 def _empty(kind: str, title: str, why: str) -> str:

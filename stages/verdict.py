@@ -11,6 +11,8 @@ import math
 from dataclasses import dataclass
 from typing import Any, Iterable
 
+import numpy as np
+
 from schemas.product import ProductSpec
 
 
@@ -40,14 +42,10 @@ def diameter_spread_mm(deviations_mm: Iterable[float]) -> float:
     """Robust sigma (1.4826 MAD) of the holes' diameter deviations from
     their nominal (mm): on a pattern of equal holes, mostly the measurement's
     own spread. NaN with fewer than ``MIN_HOLES_FOR_SPREAD``."""
-    d = [v for v in deviations_mm if math.isfinite(v)]
-    if len(d) < MIN_HOLES_FOR_SPREAD:
+    d = np.asarray([v for v in deviations_mm if math.isfinite(v)], dtype=np.float64)
+    if d.size < MIN_HOLES_FOR_SPREAD:
         return float("nan")
-    d.sort()
-    med = d[len(d) // 2] if len(d) % 2 else 0.5 * (d[len(d) // 2 - 1] + d[len(d) // 2])
-    dev = sorted(abs(v - med) for v in d)
-    mad = dev[len(dev) // 2] if len(dev) % 2 else 0.5 * (dev[len(dev) // 2 - 1] + dev[len(dev) // 2])
-    return 1.4826 * mad
+    return 1.4826 * float(np.median(np.abs(d - np.median(d))))
 
 
 def judge(spec: ProductSpec, diameter_mm: float, height_mm: float, roundness_mm: float,

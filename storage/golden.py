@@ -37,13 +37,27 @@ def write_golden(results: str | os.PathLike, product: str, detector: str,
     return replace_tree(staging, final)
 
 
-def read_golden(results: str | os.PathLike, product: str,
-                detector: str) -> tuple[dict[str, np.ndarray], dict] | None:
-    """The golden's arrays and attributes, or None if there is none."""
+def _open_golden(results: str | os.PathLike, product: str, detector: str) -> zarr.Group | None:
     path = golden_path(results, product, detector)
     if not path.exists():
         return None
     root = zarr.open_group(str(path), mode="r")
     if root.attrs.get("format") != GOLDEN_FORMAT or not root.attrs.get("complete"):
         raise ValueError(f"{path}: not a complete {GOLDEN_FORMAT} store")
+    return root
+
+
+def read_golden(results: str | os.PathLike, product: str,
+                detector: str) -> tuple[dict[str, np.ndarray], dict] | None:
+    """The golden's arrays and attributes, or None if there is none."""
+    root = _open_golden(results, product, detector)
+    if root is None:
+        return None
     return {name: arr[...] for name, arr in root.arrays()}, dict(root.attrs)
+
+
+def golden_attrs(results: str | os.PathLike, product: str, detector: str) -> dict | None:
+    """The golden's attributes (``golden_id``, ``sources``), no array read;
+    None if there is none."""
+    root = _open_golden(results, product, detector)
+    return None if root is None else dict(root.attrs)

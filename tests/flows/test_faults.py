@@ -39,6 +39,8 @@ from storage.profiles import open_profiles
 from storage.scans import open_scans
 from storage.tables import read_table
 
+from result_files import result_files
+
 runner = CliRunner()
 ROOT = Path(__file__).resolve().parents[2]
 PULSES = 120
@@ -47,12 +49,6 @@ PULSES = 120
 def _run(scans: Path, results: Path, *extra: str):
     return runner.invoke(app, ["run", str(scans), "--results", str(results),
                                "--scheduler", "synchronous", "--no-progress", *extra])
-
-
-def _tables(results: Path) -> dict[str, bytes]:
-    return {str(p.relative_to(results)): p.read_bytes()
-            for sub in ("tables", "maps") for p in sorted((results / sub).rglob("*"))
-            if p.is_file() and not p.name.startswith(".")}
 
 
 @pytest.fixture(scope="module")
@@ -66,7 +62,7 @@ def lot(tmp_path_factory):
     clean = base / "clean"
     shutil.copytree(golden, clean)
     assert _run(base / "scans", clean).exit_code == 0
-    return base, golden, _tables(clean)
+    return base, golden, result_files(clean)
 
 
 def _break_png(scan: Path) -> str:
@@ -158,7 +154,7 @@ def test_disk_fills_up_mid_run(lot, tmp_path):
         # error row or no row at all, never a half-written result.
         rows = {r["part_id"]: r for r in read_table(results, "parts").to_pylist()}
         assert rows.get("D-009000", {"verdict": "error"})["verdict"] == "error"
-        for name, blob in _tables(results).items():
+        for name, blob in result_files(results).items():
             if "G-000009" in name:
                 assert clean[name] == blob
         for store in (results / "profiles").rglob("*.zarr"):
@@ -168,7 +164,7 @@ def test_disk_fills_up_mid_run(lot, tmp_path):
         (mnt / "filler").unlink()
         res = _run(base / "scans", results)
         assert res.exit_code == 0, res.output
-        assert _tables(results) == clean
+        assert result_files(results) == clean
     finally:
         subprocess.run(["umount", "-l", str(mnt)], capture_output=True)
 
@@ -184,7 +180,7 @@ def test_two_runs_writing_the_same_results_at_once(lot, tmp_path):
              for _ in range(2)]
     outs = [p.communicate(timeout=600)[0].decode() for p in procs]
     assert [p.returncode for p in procs] == [0, 0], outs
-    assert _tables(results) == clean
+    assert result_files(results) == clean
 
 
 def test_worker_killed_mid_run_is_survived(lot, tmp_path):
@@ -221,14 +217,14 @@ def test_worker_killed_mid_run_is_survived(lot, tmp_path):
             np.testing.assert_array_equal(ref[name][:], got[name][:])
 
 
-def test_workers_option_runs_on_a_local_cluster_with_identical_tables(lot, tmp_path):
+def test_workers_option_runs_on_a_local_cluster_with_identicalresult_files(lot, tmp_path):
     base, golden, clean = lot
     results = tmp_path / "results"
     shutil.copytree(golden, results)
     res = runner.invoke(app, ["run", str(base / "scans"), "--results", str(results),
                               "--workers", "2", "--no-progress"])
     assert res.exit_code == 0, res.output
-    assert _tables(results) == clean
+    assert result_files(results) == clean
     res = runner.invoke(app, ["run", str(base / "scans"), "--results", str(results),
                               "--workers", "2", "--scheduler", "processes"])
     assert res.exit_code == 2

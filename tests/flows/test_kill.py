@@ -20,6 +20,8 @@ from stages.lotstats import parts_digest
 from storage.profiles import open_profiles
 from storage.tables import read_committed, read_partition
 
+from result_files import result_files
+
 runner = CliRunner()
 ROOT = Path(__file__).resolve().parents[2]
 KILLER = Path(__file__).with_name("killer.py")
@@ -36,16 +38,6 @@ def _env() -> dict:
 def _run_args(scans: Path, results: Path) -> list[str]:
     return ["run", str(scans), "--results", str(results), "--scheduler", "synchronous",
             "--no-progress"]
-
-
-def _snapshot(results: Path) -> dict[str, bytes]:
-    """Every result file a reader uses (tables and maps), by relative path."""
-    out = {}
-    for sub in ("tables", "maps"):
-        for path in sorted((results / sub).rglob("*")):
-            if path.is_file() and not path.name.startswith("."):
-                out[str(path.relative_to(results))] = path.read_bytes()
-    return out
 
 
 @pytest.fixture(scope="module")
@@ -67,7 +59,7 @@ def prepared(tmp_path_factory):
                               *_run_args(base / "scans", base / "count")], env=_env(),
                              capture_output=True, text=True)
     total = int(counted.stderr.strip().splitlines()[-1].split()[1])
-    return base, golden_results, _snapshot(reference), total
+    return base, golden_results, result_files(reference), total
 
 
 def _kill_points(total: int) -> list[tuple[int, str]]:
@@ -120,4 +112,4 @@ def test_killed_run_resumes_to_identical_tables(prepared, tmp_path, point):
     _assert_nothing_looks_complete_that_is_not(results)
     res = runner.invoke(app, _run_args(base / "scans", results))
     assert res.exit_code == 0, res.output
-    assert _snapshot(results) == reference
+    assert result_files(results) == reference
