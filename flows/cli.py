@@ -18,6 +18,10 @@ app = typer.Typer(add_completion=False, no_args_is_help=True,
                   help="Stereo-laser scans of specular parts -> 3D profiles, defects, lot tables.")
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
+SCANS_HELP = ("scan folders, archives, folders of scans, or an archive (or a lot or scan "
+              "of one) at an fsspec URL")
+RESULTS_HELP = ("results folder, or an fsspec URL such as s3://bucket/prefix (endpoint and "
+                "credentials from fsspec's configuration, e.g. FSSPEC_S3 or AWS_* variables)")
 
 
 def _fail_usage(message: str) -> None:
@@ -56,7 +60,7 @@ def simulate(
         typer.echo(str(path))
 
 
-def _open_all(paths: List[Path]):
+def _open_all(paths: List[str]):
     from storage.errors import ScanError
     from storage.scans import open_scans
 
@@ -70,7 +74,7 @@ def _open_all(paths: List[Path]):
 
 
 @app.command()
-def validate(scans: List[Path] = typer.Argument(..., help="scan folders, archives, or folders of scans")) -> None:
+def validate(scans: List[str] = typer.Argument(..., help=SCANS_HELP)) -> None:
     """Check scans without processing them: every frame's header and pixels."""
     from flows.validate import validate as run_validate
 
@@ -148,8 +152,8 @@ def _detector_and_scheduler(detector: str, scheduler: str):
 
 
 @app.command()
-def run(scans: List[Path] = typer.Argument(..., help="scan folders, archives, or folders of scans"),
-        results: Path = typer.Option(..., "--results", help="results folder"),
+def run(scans: List[str] = typer.Argument(..., help=SCANS_HELP),
+        results: str = typer.Option(..., "--results", help=RESULTS_HELP),
         detector: str = typer.Option("classical", help="detector name or key (see `detectors`)"),
         scheduler: str = typer.Option("threads", help="synchronous|threads|processes|tcp://HOST:PORT"),
         workers: int = typer.Option(0, min=0, help=_WORKERS_HELP),
@@ -164,7 +168,12 @@ def run(scans: List[Path] = typer.Argument(..., help="scan folders, archives, or
         _run_parts(readers, results, spec, chosen, progress, force)
 
 
-def _run_parts(readers, results: Path, spec, scheduler: str, progress: bool,
+def _tables_of(results: str):
+    from storage.fs import as_root
+    return as_root(results).show("tables")
+
+
+def _run_parts(readers, results: str, spec, scheduler: str, progress: bool,
                force: bool = False) -> None:
     from flows.part import run_part, update_lots
 
@@ -194,13 +203,14 @@ def _run_parts(readers, results: Path, spec, scheduler: str, progress: bool,
     skipped = sum(o.skipped for o in outcomes)
     typer.echo(f"{len(outcomes)} parts: {passed} passed, {len(outcomes) - passed - errors} "
                f"failed, {errors} errors ({skipped} already current); tables in "
-               f"{results / 'tables'}")
+               f"{_tables_of(results)}")
     raise typer.Exit(EXIT_FAILED if errors or lot_problems else EXIT_OK)
 
 
 @app.command()
-def reprocess(archive: Path = typer.Argument(..., help="a scan archive (or scan folders)"),
-              results: Path = typer.Option(..., "--results", help="results folder"),
+def reprocess(archive: str = typer.Argument(..., help="a scan archive (a folder or an "
+                                           "fsspec URL), or scan folders"),
+              results: str = typer.Option(..., "--results", help=RESULTS_HELP),
               since: Optional[str] = typer.Option(None, help="only scans captured at or after "
                                                   "this date (YYYY-MM-DD or ISO 8601)"),
               detector: str = typer.Option("classical", help="detector name or key"),
@@ -223,7 +233,7 @@ def reprocess(archive: Path = typer.Argument(..., help="a scan archive (or scan 
             raise ValueError(f"--wave must be at least 1, got {wave}")
     except ValueError as exc:
         _fail_usage(str(exc))
-    if not archive.exists():
+    if "://" not in archive and not Path(archive).exists():
         _fail_usage(f"{archive}: no such archive or folder")
 
     def bar_for(reader):
@@ -258,7 +268,7 @@ def reprocess(archive: Path = typer.Argument(..., help="a scan archive (or scan 
 
 
 @app.command()
-def compare(results: Path = typer.Option(..., "--results", help="results folder"),
+def compare(results: str = typer.Option(..., "--results", help=RESULTS_HELP),
             detector: List[str] = typer.Option(..., "--detector",
                                                help="give twice: A (before) then B (after)"),
             lot: Optional[str] = typer.Option(None, help="only this lot"),
@@ -370,7 +380,7 @@ def _kinds(listing: str | None) -> str:
 
 
 @app.command()
-def report(results: Path = typer.Option(..., "--results", help="results folder"),
+def report(results: str = typer.Option(..., "--results", help=RESULTS_HELP),
            lot: Optional[str] = typer.Option(None, help="only this lot"),
            detector: Optional[str] = typer.Option(None, help="only this detector")) -> None:
     """A self-contained HTML report (lots, Pareto, capability, p-chart,
@@ -385,8 +395,9 @@ def report(results: Path = typer.Option(..., "--results", help="results folder")
 
 
 @app.command()
-def golden(scans: List[Path] = typer.Argument(..., help="known-good scans of one product"),
-           results: Path = typer.Option(..., "--results", help="results folder"),
+def golden(scans: List[str] = typer.Argument(..., help="known-good scans of one product "
+                                              "(folders, archives or archive URLs)"),
+           results: str = typer.Option(..., "--results", help=RESULTS_HELP),
            detector: str = typer.Option("classical", help="detector name or key"),
            scheduler: str = typer.Option("threads", help="synchronous|threads|processes|tcp://HOST:PORT")
            ) -> None:

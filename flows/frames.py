@@ -23,7 +23,7 @@ from stages.geometry import turntable_frame
 from stages.profile import ProfileParams, frame_profile
 from stages.rectify import Rectification, stereo_rectification
 from stages.vibration import estimate_shifts
-from storage.profiles import ProfileWriter, open_profiles, profile_path
+from storage.profiles import ProfileWriter, open_profiles, profile_path, profiles_exist
 from storage.scans import frame_checksum
 
 from flows.schedulers import compute, scheduler_context
@@ -81,9 +81,9 @@ def current_profiles(results: str | Path, manifest: ScanManifest, detector: Dete
                      params: ProfileParams, fingerprint: str) -> Path | None:
     """The part's complete profile store if it was made from these very
     inputs with this detector, these parameters and this code version."""
-    path = profile_path(results, detector.key, manifest.lot_id, manifest.part_id)
-    if not path.exists():
+    if not profiles_exist(results, detector.key, manifest.lot_id, manifest.part_id):
         return None
+    path = profile_path(results, detector.key, manifest.lot_id, manifest.part_id)
     try:
         attrs = open_profiles(path).attrs
     except Exception:  # staged, partial or foreign: make it again

@@ -28,7 +28,7 @@ from stages.merge import to_part_frame
 from stages.register import GoldenParams, GoldenReference, build_golden
 from stages.unwrap import golden_z_step, row_spacing_mm
 from storage.golden import golden_attrs, read_golden, write_golden
-from storage.maps import map_path, write_map
+from storage.maps import map_exists, write_map
 from storage.profiles import open_profiles
 from storage.tables import read_committed, read_partition, replace_partition, upsert_part_rows
 
@@ -122,8 +122,8 @@ def part_status(results: str | Path, reader, detector: DetectorSpec) -> PartStat
         status = "new"
     elif row["verdict"] == "error":
         status = "error"
-    elif row.get("run_key") != key or not map_path(results, detector.key, manifest.lot_id,
-                                                     manifest.part_id).exists():
+    elif row.get("run_key") != key or not map_exists(results, detector.key, manifest.lot_id,
+                                                       manifest.part_id):
         status = "stale"
     else:
         status = "current"
@@ -186,7 +186,7 @@ def run_part(reader, results: str | Path, detector: DetectorSpec, scheduler: str
                "run_key": rkey, "golden_id": golden_id}
         image = render_defect_map(insp.dev_mm, insp.labels, insp.defects, insp.arc_mm_per_frame,
                                   insp.z_step_mm)
-        write_map(map_path(results, key, manifest.lot_id, manifest.part_id), image)
+        write_map(results, key, manifest.lot_id, manifest.part_id, image)
     except Exception as exc:  # the part is a row with its reason; the lot goes on
         row = {**_error_row(manifest, reader, key, f"{type(exc).__name__}: {exc}"),
                "run_key": rkey}

@@ -20,8 +20,9 @@ from pathlib import Path
 from schemas.tables import CHARACTERISTICS, PARETO_KINDS
 from stages import charts
 from stages.lotstats import capability, p_chart, parts_digest
-from storage.maps import map_path
-from storage.reports import read_map_png, report_path, write_report
+from storage.maps import read_map
+from storage.fs import as_root
+from storage.reports import write_report
 from storage.tables import detectors_in, lots_of, read_committed
 
 from flows.part import lot_limits
@@ -137,7 +138,7 @@ def _section(results: Path, detector: str, lots: list[str], all_lots: list[str])
         pid = f"{p['lot_id']}/{p['part_id']}"
         out.append(f'<div class="part"><h3>{escape(pid)} {_verdict(p["verdict"])}</h3>'
                    f"<p>{escape(_short_reasons(p.get('reasons')))}</p>")
-        png = read_map_png(map_path(results, detector, p["lot_id"], p["part_id"]))
+        png = read_map(results, detector, p["lot_id"], p["part_id"])
         if png is not None:
             out.append(f'<img class="map" alt="defect map of {escape(pid)}" '
                        f'src="data:image/png;base64,{base64.b64encode(png).decode()}">')
@@ -178,7 +179,7 @@ def _section(results: Path, detector: str, lots: list[str], all_lots: list[str])
 def build_report(results: str | Path, lot: str | None = None,
                  detector: str | None = None) -> str:
     """The report's HTML text."""
-    results = Path(results)
+    results = as_root(results)
     keys = detectors_in(results)
     if detector is not None:
         from flows.compare import resolve_key
@@ -204,5 +205,4 @@ def build_report(results: str | Path, lot: str | None = None,
 
 def write_html_report(results: str | Path, lot: str | None = None,
                       detector: str | None = None) -> Path:
-    path = report_path(results, lot)
-    return write_report(path, build_report(results, lot, detector))
+    return write_report(results, lot, build_report(results, lot, detector))

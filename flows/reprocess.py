@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Callable
 
 from stages.detect.registry import DetectorSpec
-from storage.golden import golden_attrs, golden_path
+from storage.golden import golden_attrs, golden_detectors, golden_path
 from storage.scans import open_scans
 
 from flows.part import PartResult, make_golden, part_status, run_part, update_lots
@@ -96,9 +96,9 @@ def _ensure_goldens(results: str | Path, detector: DetectorSpec, readers: list,
     for product in sorted(products):
         if golden_attrs(results, product, detector.key) is not None:
             continue
-        others = sorted(golden_path(results, product, "*").parent.parent.glob("*/golden.zarr"))
-        for other in others:
-            attrs = golden_attrs(results, product, other.parent.name)
+        for other_key in golden_detectors(results, product):
+            other = golden_path(results, product, other_key)
+            attrs = golden_attrs(results, product, other_key)
             sources = (attrs.get("sources") if attrs else None) or []
             try:
                 golden_readers = [r for s in sources for r in open_scans(s)]
@@ -108,7 +108,7 @@ def _ensure_goldens(results: str | Path, detector: DetectorSpec, readers: list,
             if not golden_readers:
                 continue
             say(f"golden for {product}/{detector.key}: building from {len(golden_readers)} "
-                f"scan(s) of the {other.parent.name} golden")
+                f"scan(s) of the {other_key} golden")
             try:
                 made.append(str(make_golden(golden_readers, results, detector, scheduler)))
             except Exception as exc:

@@ -11,21 +11,36 @@ from pathlib import Path
 import numpy as np
 import zarr
 
-from storage.atomic import replace_tree
+from storage.fs import Root, as_root
 
 GOLDEN_FORMAT = "stereolaser.golden/1"
 
 
-def golden_path(results: str | os.PathLike, product: str, detector: str) -> Path:
-    return Path(results) / "golden" / product / detector / "golden.zarr"
+Results = str | os.PathLike | Root
 
 
-def write_golden(results: str | os.PathLike, product: str, detector: str,
-                 arrays: dict[str, np.ndarray], attrs: dict) -> Path:
-    final = golden_path(results, product, detector)
-    final.parent.mkdir(parents=True, exist_ok=True)
-    staging = final.parent / f".staging-{uuid.uuid4().hex[:8]}.zarr"
-    root = zarr.open_group(str(staging), mode="w")
+def _golden_parts(product: str, detector: str) -> tuple[str, ...]:
+    return ("golden", product, detector, "golden.zarr")
+
+
+def golden_path(results: Results, product: str, detector: str) -> Path | str:
+    return as_root(results).show(*_golden_parts(product, detector))
+
+
+def golden_detectors(results: Results, product: str) -> list[str]:
+    """The detectors that have a golden for ``product``."""
+    base = as_root(results)
+    return [d for d in base.children("golden", product)
+            if base.exists("golden", product, d, "golden.zarr", "zarr.json")]
+
+
+def write_golden(results: Results, product: str, detector: str,
+                 arrays: dict[str, np.ndarray], attrs: dict) -> Path | str:
+    base = as_root(results)
+    final = _golden_parts(product, detector)
+    base.makedirs(*final[:-1])
+    staging = final[:-1] + (f".staging-{uuid.uuid4().hex[:8]}.zarr",)
+    root = zarr.open_group(base.zarr_store(*staging), mode="w")
     digest = hashlib.sha256()
     for name in sorted(arrays):
         value = np.ascontiguousarray(arrays[name])
@@ -34,20 +49,23 @@ def write_golden(results: str | os.PathLike, product: str, detector: str,
         root.create_array(name, data=np.asarray(value))
     root.attrs.update({"format": GOLDEN_FORMAT, "product": product, "detector": detector,
                        "golden_id": digest.hexdigest()[:16], **attrs, "complete": True})
-    return replace_tree(staging, final)
+    base.replace_tree(staging, final)
+    return base.show(*final)
 
 
-def _open_golden(results: str | os.PathLike, product: str, detector: str) -> zarr.Group | None:
-    path = golden_path(results, product, detector)
-    if not path.exists():
+def _open_golden(results: Results, product: str, detector: str) -> zarr.Group | None:
+    base = as_root(results)
+    path = base.show(*_golden_parts(product, detector))
+    if not base.exists(*_golden_parts(product, detector), "zarr.json"):
         return None
-    root = zarr.open_group(str(path), mode="r")
+    root = zarr.open_group(base.zarr_store(*_golden_parts(product, detector), read_only=True),
+                           mode="r")
     if root.attrs.get("format") != GOLDEN_FORMAT or not root.attrs.get("complete"):
         raise ValueError(f"{path}: not a complete {GOLDEN_FORMAT} store")
     return root
 
 
-def read_golden(results: str | os.PathLike, product: str,
+def read_golden(results: Results, product: str,
                 detector: str) -> tuple[dict[str, np.ndarray], dict] | None:
     """The golden's arrays and attributes, or None if there is none."""
     root = _open_golden(results, product, detector)
@@ -56,7 +74,7 @@ def read_golden(results: str | os.PathLike, product: str,
     return {name: arr[...] for name, arr in root.arrays()}, dict(root.attrs)
 
 
-def golden_attrs(results: str | os.PathLike, product: str, detector: str) -> dict | None:
+def golden_attrs(results: Results, product: str, detector: str) -> dict | None:
     """The golden's attributes (``golden_id``, ``sources``), no array read;
     None if there is none."""
     root = _open_golden(results, product, detector)

@@ -9,7 +9,6 @@ store without ``complete`` treats it as absent.
 from __future__ import annotations
 
 import os
-import shutil
 import uuid
 from pathlib import Path
 
@@ -17,7 +16,7 @@ import numpy as np
 import zarr
 from zarr.codecs import BloscCodec
 
-from storage.atomic import replace_tree
+from storage.fs import Root, as_root
 
 PROFILES_FORMAT = "stereolaser.profiles/1"
 
@@ -35,8 +34,14 @@ _ARRAYS = {
 }
 
 
-def profile_path(results: str | os.PathLike, detector: str, lot_id: str, part_id: str) -> Path:
-    return Path(results) / "profiles" / detector / lot_id / f"{part_id}.zarr"
+def _profile_parts(detector: str, lot_id: str, part_id: str) -> tuple[str, ...]:
+    return ("profiles", detector, lot_id, f"{part_id}.zarr")
+
+
+def profile_path(results: str | os.PathLike | Root, detector: str, lot_id: str,
+                 part_id: str) -> Path | str:
+    """Where a part's store is: a ``Path`` under a local root, else a URL."""
+    return as_root(results).show(*_profile_parts(detector, lot_id, part_id))
 
 
 def _compressor() -> BloscCodec:
@@ -46,10 +51,14 @@ def _compressor() -> BloscCodec:
 class ProfileWriter:
     """Stage one part's profile store; frame tasks call :meth:`write_frame`."""
 
-    def __init__(self, results: str | os.PathLike, detector: str, lot_id: str, part_id: str,
-                 frames: int, rows: int):
-        self.final = profile_path(results, detector, lot_id, part_id)
-        self.staging = self.final.parent / f".staging-{part_id}-{uuid.uuid4().hex[:8]}.zarr"
+    def __init__(self, results: str | os.PathLike | Root, detector: str, lot_id: str,
+                 part_id: str, frames: int, rows: int):
+        self.root = as_root(results)
+        self.final_parts = _profile_parts(detector, lot_id, part_id)
+        self.final = self.root.show(*self.final_parts)
+        self.staging_parts = self.final_parts[:-1] + (
+            f".staging-{part_id}-{uuid.uuid4().hex[:8]}.zarr",)
+        self.staging = self.root.show(*self.staging_parts)
         self.frames, self.rows = frames, rows
         self._arrays: dict | None = None
 
@@ -58,8 +67,8 @@ class ProfileWriter:
         return {**self.__dict__, "_arrays": None}
 
     def open(self, attrs: dict) -> "ProfileWriter":
-        self.final.parent.mkdir(parents=True, exist_ok=True)
-        root = zarr.open_group(str(self.staging), mode="w")
+        self.root.makedirs(*self.final_parts[:-1])
+        root = zarr.open_group(self.root.zarr_store(*self.staging_parts), mode="w")
         for name, (shape, dtype, fill) in _ARRAYS.items():
             tail = shape(self.rows)
             root.create_array(name, shape=(self.frames,) + tail, chunks=(1,) + tail,
@@ -69,7 +78,8 @@ class ProfileWriter:
         return self
 
     def _root(self, mode: str = "r+") -> zarr.Group:
-        return zarr.open_group(str(self.staging), mode=mode)
+        return zarr.open_group(self.root.zarr_store(*self.staging_parts,
+                                                    read_only=mode == "r"), mode=mode)
 
     def write_frame(self, k: int, values: dict[str, np.ndarray]) -> None:
         if self._arrays is None:
@@ -88,18 +98,36 @@ class ProfileWriter:
         self._root().create_array(name, data=value, chunks=value.shape,
                                   compressors=[_compressor()])
 
-    def commit(self, attrs: dict) -> Path:
+    def commit(self, attrs: dict) -> Path | str:
         root = self._root()
         root.attrs.update({**attrs, "complete": True})
-        return replace_tree(self.staging, self.final)
+        self.root.replace_tree(self.staging_parts, self.final_parts)
+        return self.final
 
     def abort(self) -> None:
-        shutil.rmtree(self.staging, ignore_errors=True)
+        self.root.remove_tree(*self.staging_parts)
+
+
+def open_store(path: str | os.PathLike):
+    """A read-only Zarr store for a local path or an fsspec URL."""
+    text = os.fspath(path)
+    if "://" in text:
+        return zarr.storage.FsspecStore.from_url(text, read_only=True)
+    return zarr.storage.LocalStore(text, read_only=True)
+
+
+def profiles_exist(results: str | os.PathLike | Root, detector: str, lot_id: str,
+                   part_id: str) -> bool:
+    return as_root(results).exists(*_profile_parts(detector, lot_id, part_id), "zarr.json")
 
 
 def open_profiles(path: str | os.PathLike) -> zarr.Group:
-    """Open a complete profile store, refusing a staged or partial one."""
-    root = zarr.open_group(str(path), mode="r")
+    """Open a complete profile store (a path or URL), refusing a staged or
+    partial one."""
+    try:
+        root = zarr.open_group(open_store(path), mode="r")
+    except Exception as exc:  # zarr raises several types for a missing node
+        raise FileNotFoundError(f"{path}: no {PROFILES_FORMAT} store ({exc})") from exc
     if root.attrs.get("format") != PROFILES_FORMAT or not root.attrs.get("complete"):
         raise FileNotFoundError(f"{path}: not a complete {PROFILES_FORMAT} store")
     return root

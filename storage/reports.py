@@ -6,24 +6,21 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from storage.atomic import write_bytes_atomic
+from storage.fs import Root, as_root
+
+Results = str | os.PathLike | Root
 
 
-def report_path(results: str | os.PathLike, lot_id: str | None = None) -> Path:
-    name = "report.html" if lot_id is None else f"report-{lot_id}.html"
-    return Path(results) / "reports" / name
+def _report_parts(lot_id: str | None) -> tuple[str, str]:
+    return ("reports", "report.html" if lot_id is None else f"report-{lot_id}.html")
 
 
-def write_report(path: Path, html: str) -> Path:
-    blob = html.encode("utf-8")
-    if path.exists() and path.read_bytes() == blob:
-        return path
-    return write_bytes_atomic(path, blob)
+def report_path(results: Results, lot_id: str | None = None) -> Path | str:
+    return as_root(results).show(*_report_parts(lot_id))
 
 
-def read_map_png(path: Path) -> bytes | None:
-    """A defect map's PNG bytes, or None if it is not there."""
-    try:
-        return Path(path).read_bytes()
-    except FileNotFoundError:
-        return None
+def write_report(results: Results, lot_id: str | None, html: str) -> Path | str:
+    """Write the report atomically; an identical file is left alone."""
+    root = as_root(results)
+    root.write_if_changed(_report_parts(lot_id), html.encode("utf-8"))
+    return root.show(*_report_parts(lot_id))

@@ -24,6 +24,7 @@ from schemas.calibration import StereoCalibration
 from schemas.errors import SchemaError
 from schemas.scan import CAMERAS, ScanManifest, check_window, parse_manifest
 from storage.errors import FrameError, ImageError, ScanError
+from storage.fs import Root
 from storage.images import FRAME_DTYPES, read_image
 
 ARCHIVE_FORMAT = "stereolaser.archive/1"
@@ -382,13 +383,18 @@ class ArchivedScan(_Reader):
 
     def __init__(self, archive: str | os.PathLike, lot_id: str, part_id: str,
                  group: zarr.Group | None = None):
-        self.archive = os.path.normpath(os.fspath(archive))
+        self.archive = _norm(archive)
         self.lot_id, self.part_id = lot_id, part_id
-        self.source = os.path.join(self.archive, lot_id, part_id)
+        self.source = _join(self.archive, lot_id, part_id)
+        self._root = Root(self.archive)
         self._group = group
         self._manifest: ScanManifest | None = None
         self._arrays: dict[str, zarr.Array] = {}
         self._attrs: dict | None = None
+
+    def __getstate__(self) -> dict:
+        # Open Zarr nodes stay in the process that opened them.
+        return {**self.__dict__, "_group": None, "_arrays": {}}
 
     def __repr__(self) -> str:
         return f"ArchivedScan({self.archive!r}, {self.lot_id!r}, {self.part_id!r})"
@@ -397,10 +403,11 @@ class ArchivedScan(_Reader):
     def group(self) -> zarr.Group:
         if self._group is None:
             try:
-                self._group = zarr.open_group(self.source, mode="r")
+                self._group = zarr.open_group(
+                    self._root.zarr_store(self.lot_id, self.part_id, read_only=True), mode="r")
             except Exception as exc:  # zarr raises several types for a bad node
                 raise ScanError(self.source, f"cannot open scan group: {exc}",
-                                os.path.join(self.source, "zarr.json")) from exc
+                                _join(self.source, "zarr.json")) from exc
         return self._group
 
     @property
@@ -412,7 +419,7 @@ class ArchivedScan(_Reader):
     @property
     def manifest(self) -> ScanManifest:
         if self._manifest is None:
-            path = os.path.join(self.source, "zarr.json")
+            path = _join(self.source, "zarr.json")
             try:
                 self._manifest = parse_manifest(self.attrs.get("manifest"), path)
             except SchemaError as exc:
@@ -427,7 +434,7 @@ class ArchivedScan(_Reader):
 
     def frame_path(self, camera: str, k: int) -> str:
         """The chunk file holding frame ``k`` of ``camera``."""
-        return os.path.join(self.source, camera, "c", str(k), "0", "0")
+        return _join(self.source, camera, "c", str(k), "0", "0")
 
     def _array(self, camera: str) -> zarr.Array | None:
         if camera not in self._arrays:
@@ -449,11 +456,13 @@ class ArchivedScan(_Reader):
         array = self._array(camera)
         if array is None:
             raise FrameError(self.source, camera, k, path, f"no {camera!r} array in the scan")
-        if not os.path.exists(path):
-            raise FrameError(self.source, camera, k, path, "chunk file missing")
+        # A missing chunk reads as the fill value, which fails its checksum;
+        # only then is the chunk's existence asked (one request fewer per
+        # frame in an object store).
         try:
             image = array[k]
         except Exception as exc:  # codecs raise several types for a bad chunk
+            self._raise_if_missing(camera, k, path)
             raise FrameError(self.source, camera, k, path, f"unreadable chunk: {exc}") from exc
         try:
             expected = int(self.attrs["checksums"][camera][k])
@@ -461,9 +470,14 @@ class ArchivedScan(_Reader):
             raise FrameError(self.source, camera, k, path, "no checksum recorded") from None
         actual = frame_checksum(image)
         if actual != expected:
+            self._raise_if_missing(camera, k, path)
             raise FrameError(self.source, camera, k, path,
                              f"checksum mismatch (crc32 {actual:08x}, recorded {expected:08x})")
         return image
+
+    def _raise_if_missing(self, camera: str, k: int, path: str) -> None:
+        if not self._root.exists(self.lot_id, self.part_id, camera, "c", str(k), "0", "0"):
+            raise FrameError(self.source, camera, k, path, "chunk file missing")
 
     def check_structure(self) -> list[Problem]:
         """Manifest, completeness, and each camera array's shape, type and checksums."""
@@ -472,13 +486,13 @@ class ArchivedScan(_Reader):
             attrs = self.attrs
         except ScanError as exc:
             return [Problem.from_error(exc)]
-        meta = os.path.join(self.source, "zarr.json")
+        meta = _join(self.source, "zarr.json")
         problems = []
         if attrs.get("complete") is not True:
             problems.append(Problem(self.source, None, None, meta, "scan is not complete"))
         for cam in CAMERAS:
             array = self._array(cam)
-            where = os.path.join(self.source, cam)
+            where = _join(self.source, cam)
             sums = (attrs.get("checksums") or {}).get(cam)
             if array is None:
                 problems.append(Problem(self.source, cam, None, where, f"no {cam!r} array"))
@@ -492,33 +506,57 @@ class ArchivedScan(_Reader):
         return problems
 
 
-def is_archive(path: str | os.PathLike) -> bool:
-    """Whether ``path`` is the root group of a stereolaser Zarr scan archive."""
+def _is_url(path: str | os.PathLike) -> bool:
+    return "://" in os.fspath(path)
+
+
+def _norm(path: str | os.PathLike) -> str:
     path = os.fspath(path)
-    if not os.path.isfile(os.path.join(path, "zarr.json")):
-        return False
+    return path.rstrip("/") if _is_url(path) else os.path.normpath(path)
+
+
+def _join(base: str, *parts: str) -> str:
+    return "/".join((base,) + parts) if _is_url(base) else os.path.join(base, *parts)
+
+
+def _group_attrs(root: Root, *parts: str) -> dict | None:
+    """A Zarr group's attributes read from its ``zarr.json`` (None if it is
+    not a readable group)."""
+    blob = root.read_bytes(*parts, "zarr.json")
+    if blob is None:
+        return None
     try:
-        return zarr.open_group(path, mode="r").attrs.get("format") == ARCHIVE_FORMAT
-    except Exception:  # not a readable group: not an archive
+        meta = json.loads(blob)
+    except ValueError:
+        return None
+    if not isinstance(meta, dict) or meta.get("node_type") != "group":
+        return None
+    attrs = meta.get("attributes")
+    return attrs if isinstance(attrs, dict) else {}
+
+
+def is_archive(path: str | os.PathLike) -> bool:
+    """Whether ``path`` (a folder or an fsspec URL) is the root group of a
+    stereolaser Zarr scan archive."""
+    try:
+        attrs = _group_attrs(Root(path))
+    except Exception:  # an unreachable location is no archive
         return False
+    return attrs is not None and attrs.get("format") == ARCHIVE_FORMAT
 
 
 def archived_scans(archive: str | os.PathLike) -> list[ArchivedScan]:
     """Every complete scan of an archive (half-written or staged ones are not scans)."""
-    archive = os.path.normpath(os.fspath(archive))
+    archive = _norm(archive)
+    root = Root(archive)
     scans = []
-    for lot in sorted(os.scandir(archive), key=lambda e: e.name):
-        if not lot.is_dir() or lot.name.startswith("."):
+    for lot in root.children():
+        if lot.startswith(".") or lot == "zarr.json":
             continue
-        for part in sorted(os.scandir(lot.path), key=lambda e: e.name):
-            if not os.path.isfile(os.path.join(part.path, "zarr.json")):
-                continue
-            try:
-                group = zarr.open_group(part.path, mode="r")
-            except Exception:  # an unreadable node is no complete scan
-                continue
-            if isinstance(group, zarr.Group) and group.attrs.get("complete") is True:
-                scans.append(ArchivedScan(archive, lot.name, part.name, group))
+        for part in root.children(lot):
+            attrs = _group_attrs(root, lot, part)
+            if attrs is not None and attrs.get("complete") is True:
+                scans.append(ArchivedScan(archive, lot, part))
     return scans
 
 
@@ -552,6 +590,8 @@ def open_scans(path: str | os.PathLike) -> list[ScanReader]:
     ScanError
         ``path`` does not exist or holds no scan.
     """
+    if _is_url(path):
+        return _open_remote(_norm(path))
     path = os.path.normpath(os.fspath(path))
     if os.path.isfile(path) and os.path.basename(path) == "scan.json":
         path = os.path.dirname(path) or "."
@@ -567,4 +607,24 @@ def open_scans(path: str | os.PathLike) -> list[ScanReader]:
                 "no scan found (expected a scan folder with scan.json, a stereolaser Zarr "
                 "archive, or a folder holding scan folders)")
         raise ScanError(path, what)
+    return found
+
+
+def _open_remote(url: str) -> list[ScanReader]:
+    """Readers for an archive, a lot of it or one scan of it, at an fsspec URL
+    (scan folders are the rig's local output and are read from disk)."""
+    found: list[ScanReader] = []
+    base = url
+    for _ in range(3):
+        if is_archive(base):
+            found = [s for s in archived_scans(base)
+                     if s.source == url or s.source.startswith(url + "/")]
+            break
+        base = base.rsplit("/", 1)[0]
+        if "://" not in base or base.endswith(":/"):
+            break
+    if not found:
+        what = ("the archive holds no complete scan" if is_archive(url) else
+                "no stereolaser Zarr scan archive at this URL")
+        raise ScanError(url, what)
     return found

@@ -10,45 +10,41 @@ same inputs changes no byte.
 """
 from __future__ import annotations
 
-import fcntl
+import io
 import math
 import os
-from contextlib import contextmanager
 from pathlib import Path
-from typing import Iterator
 
 import pyarrow as pa
 import pyarrow.parquet as pq
 
 from schemas.tables import (METADATA_KEY, PART_KEY, SCHEMAS, TABLE_VERSION, table_metadata,
                             to_table)
-from storage.atomic import atomic_file
+from storage.fs import Root, as_root
 
 DATA_FILE = "data.parquet"
 
-
-def partition_dir(results: str | os.PathLike, table: str, detector: str, lot_id: str) -> Path:
-    return Path(results) / "tables" / table / f"detector={detector}" / f"lot_id={lot_id}"
+Results = str | os.PathLike | Root
 
 
-@contextmanager
-def _locked(folder: Path) -> Iterator[None]:
-    folder.mkdir(parents=True, exist_ok=True)
-    with open(folder / ".lock", "a+") as fh:
-        fcntl.flock(fh, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(fh, fcntl.LOCK_UN)
+def _partition(table: str, detector: str, lot_id: str) -> tuple[str, ...]:
+    return ("tables", table, f"detector={detector}", f"lot_id={lot_id}")
 
 
-def read_partition(results: str | os.PathLike, table: str, detector: str,
+def partition_dir(results: Results, table: str, detector: str, lot_id: str) -> Path | str:
+    return as_root(results).show(*_partition(table, detector, lot_id))
+
+
+def read_partition(results: Results, table: str, detector: str,
                    lot_id: str) -> pa.Table:
     """A partition's rows (an empty table if there is none)."""
-    path = partition_dir(results, table, detector, lot_id) / DATA_FILE
-    if not path.exists():
+    root = as_root(results)
+    parts = _partition(table, detector, lot_id) + (DATA_FILE,)
+    path = root.show(*parts)
+    blob = root.read_bytes(*parts)
+    if blob is None:
         return to_table(table, [])
-    got = pq.read_table(path)
+    got = pq.read_table(io.BytesIO(blob))
     meta = (got.schema.metadata or {}).get(METADATA_KEY, b"").decode()
     prefix = f"stereolaser.tables.{table}/"
     if not meta.startswith(prefix):
@@ -65,7 +61,7 @@ def read_partition(results: str | os.PathLike, table: str, detector: str,
     return got.select(schema.names).cast(schema.with_metadata(table_metadata(table)))
 
 
-def read_committed(results: str | os.PathLike, table: str, detector: str,
+def read_committed(results: Results, table: str, detector: str,
                    lot_id: str) -> pa.Table:
     """A partition's rows that belong to the committed run of their part.
 
@@ -82,26 +78,28 @@ def read_committed(results: str | os.PathLike, table: str, detector: str,
     return rows if len(keep) == rows.num_rows else to_table(table, keep)
 
 
-def _write_atomic(path: Path, table: pa.Table) -> None:
-    with atomic_file(path) as tmp:
-        pq.write_table(table, tmp, compression="zstd")
+def _parquet_bytes(table: pa.Table) -> bytes:
+    buf = io.BytesIO()
+    pq.write_table(table, buf, compression="zstd")
+    return buf.getvalue()
 
 
-def upsert_part_rows(results: str | os.PathLike, table: str, detector: str, lot_id: str,
+def upsert_part_rows(results: Results, table: str, detector: str, lot_id: str,
                      part_ids: list[str], rows: list[dict]) -> bool:
     """Replace the rows of ``part_ids`` in a partition by ``rows``.
 
     Returns whether the partition changed (False: nothing was written).
     """
-    folder = partition_dir(results, table, detector, lot_id)
-    with _locked(folder):
-        old = read_partition(results, table, detector, lot_id)
+    root = as_root(results)
+    folder = _partition(table, detector, lot_id)
+    with root.lock(*folder):
+        old = read_partition(root, table, detector, lot_id)
         keep = [r for r in old.to_pylist() if r["part_id"] not in set(part_ids)]
         merged = sorted(keep + rows, key=_sort_key(table))
         new = to_table(table, merged)
         if _same(new, old):
             return False
-        _write_atomic(folder / DATA_FILE, new)
+        root.write_bytes(folder + (DATA_FILE,), _parquet_bytes(new))
         return True
 
 
@@ -113,16 +111,17 @@ def _same(a: pa.Table, b: pa.Table) -> bool:
     return a.schema.equals(b.schema) and norm(a) == norm(b)
 
 
-def replace_partition(results: str | os.PathLike, table: str, detector: str, lot_id: str,
+def replace_partition(results: Results, table: str, detector: str, lot_id: str,
                       rows: list[dict]) -> bool:
     """Write a whole partition (e.g. a lot's summary row); False if unchanged."""
-    folder = partition_dir(results, table, detector, lot_id)
-    with _locked(folder):
-        old = read_partition(results, table, detector, lot_id)
+    root = as_root(results)
+    folder = _partition(table, detector, lot_id)
+    with root.lock(*folder):
+        old = read_partition(root, table, detector, lot_id)
         new = to_table(table, sorted(rows, key=_sort_key(table)))
         if _same(new, old):
             return False
-        _write_atomic(folder / DATA_FILE, new)
+        root.write_bytes(folder + (DATA_FILE,), _parquet_bytes(new))
         return True
 
 
@@ -135,41 +134,48 @@ def _sort_key(table: str):
     return key
 
 
-def read_table(results: str | os.PathLike, table: str) -> pa.Table:
+def _keys(names: list[str], prefix: str) -> list[str]:
+    return [n[len(prefix):] for n in names if n.startswith(prefix)]
+
+
+def read_table(results: Results, table: str) -> pa.Table:
     """Every partition of a table, concatenated (empty if none)."""
-    root = Path(results) / "tables" / table
-    parts = [read_partition(results, table, d.name.split("=", 1)[1], l.name.split("=", 1)[1])
-             for d in sorted(root.glob("detector=*")) for l in sorted(d.glob("lot_id=*"))
-             if (l / DATA_FILE).exists()]
+    root = as_root(results)
+    parts = [read_partition(root, table, d, lot)
+             for d in _keys(root.children("tables", table), "detector=")
+             for lot in _keys(root.children("tables", table, f"detector={d}"), "lot_id=")
+             if root.exists(*_partition(table, d, lot), DATA_FILE)]
     return pa.concat_tables(parts) if parts else to_table(table, [])
 
 
-def detectors_in(results: str | os.PathLike) -> list[str]:
+def detectors_in(results: Results) -> list[str]:
     """The detector keys that have a ``parts`` partition under ``results``."""
-    root = Path(results) / "tables" / "parts"
-    return sorted(d.name.split("=", 1)[1] for d in root.glob("detector=*") if d.is_dir())
+    return _keys(as_root(results).children("tables", "parts"), "detector=")
 
 
-def lots_of(results: str | os.PathLike, detector: str) -> list[str]:
-    root = Path(results) / "tables" / "parts" / f"detector={detector}"
-    return sorted(l.name.split("=", 1)[1] for l in root.glob("lot_id=*")
-                  if (l / DATA_FILE).exists())
+def lots_of(results: Results, detector: str) -> list[str]:
+    root = as_root(results)
+    return [lot for lot in _keys(root.children("tables", "parts", f"detector={detector}"),
+                                 "lot_id=")
+            if root.exists(*_partition("parts", detector, lot), DATA_FILE)]
 
 
-def comparison_dir(results: str | os.PathLike, a: str, b: str) -> Path:
-    return Path(results) / "compare" / f"{a}__{b}"
+def comparison_dir(results: Results, a: str, b: str) -> Path | str:
+    return as_root(results).show("compare", f"{a}__{b}")
 
 
-def write_comparison(results: str | os.PathLike, a: str, b: str, parts: list[dict],
-                     lots: list[dict]) -> Path:
+def write_comparison(results: Results, a: str, b: str, parts: list[dict],
+                     lots: list[dict]) -> Path | str:
     """``RESULTS/compare/<A>__<B>/{parts,lots}.parquet`` (each written whole,
     atomically; an unchanged file is left alone)."""
-    folder = comparison_dir(results, a, b)
-    with _locked(folder):
+    root = as_root(results)
+    folder = ("compare", f"{a}__{b}")
+    with root.lock(*folder):
         for table, rows in (("compare_parts", parts), ("compare_lots", lots)):
             new = to_table(table, [{"detector_a": a, "detector_b": b, **r} for r in rows])
-            path = folder / f"{table.split('_', 1)[1]}.parquet"
-            if path.exists() and _same(new, pq.read_table(path).cast(new.schema)):
+            name = folder + (f"{table.split('_', 1)[1]}.parquet",)
+            blob = root.read_bytes(*name)
+            if blob is not None and _same(new, pq.read_table(io.BytesIO(blob)).cast(new.schema)):
                 continue
-            _write_atomic(path, new)
-    return folder
+            root.write_bytes(name, _parquet_bytes(new))
+    return root.show(*folder)
