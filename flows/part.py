@@ -60,8 +60,7 @@ def make_golden(readers: list, results: str | Path, detector: DetectorSpec,
     for reader in readers:
         store = process_part(reader, results, detector, scheduler=scheduler)
         xyz, angles, attrs = _profiles(store)
-        pts = to_part_frame(xyz, angles).reshape(-1, 3)
-        clouds.append(pts[np.isfinite(pts).all(axis=1)])
+        clouds.append(to_part_frame(xyz, angles))  # (frames, rows, 3): binned by profile
         row_dz.append(row_spacing_mm(xyz))
         sources.append(reader.source)
         step = 2 * math.pi / reader.manifest.encoder.pulses_per_rev

@@ -82,24 +82,30 @@ def grid_radius(points: np.ndarray, golden: GoldenReference,
     return binned_median(ids, rho, n_a * n_z).reshape(n_a, n_z).astype(np.float32)
 
 
-def _on_grid(points: np.ndarray, golden: GoldenReference, transform: np.ndarray | None
+def _on_grid(points: np.ndarray, golden: GoldenReference, transform: np.ndarray | None,
+             frame_ids: np.ndarray | None = None
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The finite points in the golden's frame that fall on its grid, their
-    bin ids and their radii."""
+    bin ids and their radii (``frame_ids``: see ``GoldenReference.grid_ids``)."""
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    p = p[np.isfinite(p).all(axis=1)]
+    ok = np.isfinite(p).all(axis=1)
+    p = p[ok]
+    if frame_ids is not None:
+        frame_ids = np.asarray(frame_ids).reshape(-1)[ok]
     if transform is not None:
         p = apply_transform(transform, p)
-    ids, inside = golden.grid_ids(p)
+    ids, inside = golden.grid_ids(p, frame_ids)
     p = p[inside]
     return p, ids[inside], np.hypot(p[:, 0], p[:, 1])
 
 
 def grid_maps(points: np.ndarray, golden: GoldenReference,
-              transform: np.ndarray | None = None) -> tuple["DeviationMap", np.ndarray]:
+              transform: np.ndarray | None = None,
+              frame_ids: np.ndarray | None = None) -> tuple["DeviationMap", np.ndarray]:
     """``grid_deviation_interpolated`` and ``grid_radius`` of the same points,
-    transforming and binning them once."""
-    p, ids, rho = _on_grid(points, golden, transform)
+    transforming and binning them once; with ``frame_ids`` (the profile of
+    each point) a profile's points share one angle bin."""
+    p, ids, rho = _on_grid(points, golden, transform, frame_ids)
     n_a, n_z = golden.radius.shape
     radius = binned_median(ids, rho, n_a * n_z).reshape(n_a, n_z).astype(np.float32)
     return _interpolated(p, ids, rho, golden), radius

@@ -173,11 +173,27 @@ class GoldenReference:
     def z_mm(self) -> np.ndarray:
         return self.z0_mm + (np.arange(self.radius.shape[1]) + 0.5) * self.z_step_mm
 
-    def grid_ids(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def grid_ids(self, points: np.ndarray, frame_ids: np.ndarray | None = None
+                 ) -> tuple[np.ndarray, np.ndarray]:
         """Flat (angle, z) bin id of each point (n, 3) mm and a mask of those
-        inside the grid."""
+        inside the grid.
+
+        With ``frame_ids`` (n,) (the index of the profile each point came
+        from, in encoder order), profiles are stacked by frame as the thesis
+        unwraps: all the points of a profile go to one angle bin, and
+        consecutive profiles to consecutive bins (``frame_bins``). Binned by
+        each point's own angle instead, a part sitting about half a step off
+        the golden's grid sends a profile nudged by vibration or a slanting
+        line into its neighbour's bin: one bin gets two profiles over a
+        stretch of heights and the next none, a gap that reads as a hole.
+        """
         n_a, n_z = self.radius.shape
-        a = np.rint(np.arctan2(points[:, 1], points[:, 0]) / self.angle_step_rad).astype(np.int64) % n_a
+        theta = np.arctan2(points[:, 1], points[:, 0])
+        if frame_ids is not None and np.size(frame_ids):
+            frame_ids = np.asarray(frame_ids, dtype=np.int64)
+            a = frame_bins(theta, frame_ids, self.angle_step_rad, n_a)[frame_ids]
+        else:
+            a = np.rint(theta / self.angle_step_rad).astype(np.int64) % n_a
         j = np.floor((points[:, 2] - self.z0_mm) / self.z_step_mm).astype(np.int64)
         inside = (j >= 0) & (j < n_z)
         return a * n_z + np.clip(j, 0, n_z - 1), inside
@@ -192,6 +208,42 @@ class GoldenReference:
         step, z0, dz = (float(v) for v in np.asarray(arrays["grid"]))
         return cls(np.asarray(arrays["points"], np.float32), np.asarray(arrays["normals"], np.float32),
                    np.asarray(arrays["radius"], np.float32), step, z0, dz)
+
+
+def frame_bins(theta: np.ndarray, frame_ids: np.ndarray, step_rad: float, n_bins: int
+               ) -> np.ndarray:
+    """The angle bin of each profile (indexed by frame id).
+
+    Each profile's circular mean angle, in bins, is ``u_k``. When the frames
+    advance by one bin each (the part was scanned with the golden's encoder
+    step, either direction), bin ``k`` is ``s * k + c`` with ``s`` = +-1 and
+    ``c`` the median offset, rounded once for all: consecutive profiles land
+    in consecutive bins whatever their jitter. Otherwise (another step, a
+    gap in the frames) each profile goes to the bin nearest its own angle.
+    Frames without points get bin 0 (no point refers to them).
+    """
+    n_f = int(frame_ids.max()) + 1
+    s_sum = np.bincount(frame_ids, np.sin(theta), n_f)
+    c_sum = np.bincount(frame_ids, np.cos(theta), n_f)
+    has = (s_sum != 0) | (c_sum != 0)
+    u = np.arctan2(s_sum, c_sum) / step_rad
+    nearest = np.rint(u).astype(np.int64) % n_bins
+    k = np.flatnonzero(has)
+    if k.size < 3:
+        return nearest
+    du = np.diff(u[k]) / np.diff(k)
+    du = (du + n_bins / 2) % n_bins - n_bins / 2  # the turn's seam
+    sign = float(np.sign(np.median(du)))
+    if sign == 0 or np.median(np.abs(du - sign)) > 0.3:
+        return nearest
+    off = (u[k] - sign * k + n_bins / 2) % n_bins - n_bins / 2
+    ref = float(np.median(off))
+    off = (off - ref + n_bins / 2) % n_bins - n_bins / 2 + ref  # unwrap around the median
+    c = float(np.median(off))
+    if np.max(np.abs(off - c)) > 0.5:  # not one rigid stack: a frame slipped
+        return nearest
+    shift = int(np.floor(c + 0.5))  # once, not per frame (rint rounds halves to even)
+    return (int(sign) * np.arange(n_f, dtype=np.int64) + shift) % n_bins
 
 
 def apply_transform(transform: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -221,7 +273,8 @@ def _outward_normals(pcd: o3d.geometry.PointCloud, params: GoldenParams) -> np.n
 
 
 def _golden_from_points(points: np.ndarray, angle_step_rad: float,
-                        params: GoldenParams) -> GoldenReference:
+                        params: GoldenParams,
+                        frame_ids: np.ndarray | None = None) -> GoldenReference:
     pcd = _pcd(points).voxel_down_sample(params.voxel_mm)
     normals = _outward_normals(pcd, params)
     n_a = int(round(2 * np.pi / angle_step_rad))
@@ -230,7 +283,7 @@ def _golden_from_points(points: np.ndarray, angle_step_rad: float,
     empty = np.full((n_a, n_z), np.nan, np.float32)
     g = GoldenReference(np.asarray(pcd.points, np.float32), normals.astype(np.float32), empty,
                         2 * np.pi / n_a, float(z0), float(params.z_step_mm))
-    ids, inside = g.grid_ids(points)
+    ids, inside = g.grid_ids(points, frame_ids)
     radius = binned_median(ids[inside], np.hypot(points[inside, 0], points[inside, 1]), n_a * n_z)
     return GoldenReference(g.points, g.normals, radius.reshape(n_a, n_z).astype(np.float32),
                            g.angle_step_rad, g.z0_mm, g.z_step_mm)
@@ -258,19 +311,35 @@ def build_golden(clouds: Sequence[np.ndarray], angle_step_rad: float,
     """
     if not clouds:
         raise ValueError("build_golden needs at least one cloud")
-    first = _finite(clouds[0])
-    golden = _golden_from_points(first, angle_step_rad, params)
-    merged = [first]
+    first, first_ids = finite_with_frames(clouds[0])
+    golden = _golden_from_points(first, angle_step_rad, params, first_ids)
+    merged, ids = [first], [first_ids]
+    offset = 0 if first_ids is None else int(first_ids.max()) + 1
     for i, cloud in enumerate(clouds[1:], start=1):
-        pts = _finite(cloud)
+        pts, fid = finite_with_frames(cloud)
         try:
             reg = register(pts, golden, register_params)
         except RegistrationError as e:
             raise RegistrationError(f"golden scan {i} does not register onto scan 0: {e}") from e
         merged.append(reg.apply(pts))
+        ids.append(None if fid is None else fid + offset)
+        offset += 0 if fid is None else int(fid.max()) + 1
     if len(merged) == 1:
         return golden
-    return _golden_from_points(np.concatenate(merged), angle_step_rad, params)
+    all_ids = None if any(f is None for f in ids) else np.concatenate(ids)
+    return _golden_from_points(np.concatenate(merged), angle_step_rad, params, all_ids)
+
+
+def finite_with_frames(cloud: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+    """The finite points of a cloud, (n, 3) float64, and for a (frames, rows,
+    3) cloud the frame each came from (None for an (n, 3) one)."""
+    c = np.asarray(cloud, dtype=np.float64)
+    if c.ndim == 3:
+        flat = c.reshape(-1, 3)
+        ok = np.isfinite(flat).all(axis=1)
+        frames = np.repeat(np.arange(c.shape[0], dtype=np.int64), c.shape[1])
+        return flat[ok], frames[ok]
+    return _finite(c), None
 
 
 def _tilt_shift_step(src: np.ndarray, tree: cKDTree, g_pts: np.ndarray, g_nrm: np.ndarray,

@@ -160,7 +160,8 @@ def clipped_centre(row, c0, background, max_extent):
     """Centre of a clipped (saturated) peak (px): the grey centroid of the
     part of the profile above half its height over the background, the
     clipped top included. The clipped top alone (its plateau) says little
-    about the centre; the flanks below the clip say the rest.
+    about the centre; the flanks below the clip say the rest, as far as they
+    fall monotonically (a rise is a neighbouring feature, not the line).
 
     Parameters
     ----------
@@ -184,11 +185,15 @@ def clipped_centre(row, c0, background, max_extent):
     level = background + 0.5 * (top - background)
     if not top > background:
         return np.nan
+    # A flank only falls away from the top: where the profile rises again a
+    # neighbour begins (a broad highlight beside the line), which must not
+    # pull the centre toward it.
     lo = i
-    while lo > 0 and row[lo - 1] > level and i - lo < max_extent:
+    while lo > 0 and row[lo - 1] > level and row[lo - 1] <= row[lo] and i - lo < max_extent:
         lo -= 1
     hi = i
-    while hi < n - 1 and row[hi + 1] > level and hi - i < max_extent:
+    while hi < n - 1 and row[hi + 1] > level and row[hi + 1] <= row[hi] and \
+            hi - i < max_extent:
         hi += 1
     sw = 0.0
     sx = 0.0

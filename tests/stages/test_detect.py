@@ -170,6 +170,44 @@ def test_hole_beside_a_highlight_stays_a_hole():
     assert_on_line(det, c, ~hole, 0.05)
 
 
+def case_clipped_beside_broad(rows=(10, 40), gap=3.5, sigma=8.0, peak=200.0):
+    """A clipped (saturated) line with a broad, unclipped highlight starting
+    ``gap`` px to its right over a band of rows, as on a drum's bright band:
+    half the clip level lies inside the highlight."""
+    c = line_centres()
+    img = line_image(c)
+    x = np.arange(COLS)
+    for r in range(*rows):
+        img[r] += 450.0 * pixel_gauss(c[r], SIGMA)  # clipped at 255 on 8 bits
+        img[r] += peak * np.exp(-0.5 * np.maximum(x - (c[r] + gap + sigma), 0) ** 2
+                                / sigma ** 2) * (x > c[r] + gap)
+    return expose(img), c
+
+
+def test_clipped_line_beside_a_broad_highlight_keeps_the_track():
+    """The clipped centre's flanks stop where the profile rises again; the
+    highlight used to drag the centre (and the track) 5 px toward it, and
+    when it ended the line, now off the track and seen in the rows before,
+    was taken for a camera-fixed highlight and lost for good."""
+    img, c = case_clipped_beside_broad()
+    band_rows = band(10, 40)
+    assert np.all(img[band_rows].max(axis=1) == 255)  # the construction: clipped
+    det = detect_line(img, PARAMS)
+    assert np.all(np.abs(det.centre[band_rows] - c[band_rows]) < 1.0), det.centre[band_rows]
+    after = band(40, ROWS)
+    assert_flags(det, after, 0)
+    assert_on_line(det, c, after, 0.05)
+
+
+def test_clipped_centre_stops_at_a_rising_neighbour():
+    row = _clipped(20.0, 255.0)
+    plain = clipped_centre(row, 20.0, BG, 12)
+    beside = row.copy()
+    beside[24:] = np.maximum(beside[24:], 200.0)  # a broad bright neighbour from col 24
+    assert abs(clipped_centre(beside, 20.0, BG, 12) - plain) < 0.3
+    assert abs(plain - 20.0) < 0.05
+
+
 def test_merged_saturated_highlight_is_held():
     img, c = case_merged()
     merged = band(25, 35)

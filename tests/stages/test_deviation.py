@@ -184,3 +184,38 @@ def test_interpolated_deviation_is_free_of_bin_sampling_on_a_slope():
     interp = grid_deviation_interpolated(pts, golden).dev_mm[:, 1:-1]
     assert np.nanmax(np.abs(binned)) > 0.01          # slope x offset
     assert np.nanmax(np.abs(interp)) < 1e-4
+
+
+def test_profiles_are_stacked_by_frame_whatever_their_jitter():
+    """A part half a step off the golden's grid, its profiles nudged by
+    vibration by +-0.1 step: binned point by point, a nudge across the bin
+    edge sends a profile into its neighbour's bin and leaves one empty (a
+    false hole the height of the part). Stacked by frame (``frame_ids``),
+    profile k goes to bin k + offset, every bin filled."""
+    from stages.deviation import grid_maps
+    from stages.register import finite_with_frames
+
+    frames, rows = PULSES, ROWS
+    step = 2 * np.pi / PULSES
+    z = np.linspace(0.5, 249.5, rows)
+    jitter = 0.1 * np.where(np.arange(frames) % 2, 1.0, -1.0)
+    # scanned clockwise in the part frame, as the rig's ccw turntable gives
+    phi = -(np.arange(frames) + 0.5 + jitter)[:, None] * step + 0.0 * z[None]
+    q = np.stack([247.5 * np.cos(phi), 247.5 * np.sin(phi), np.broadcast_to(z, phi.shape)], -1)
+    golden = GoldenReference(np.zeros((1, 3), np.float32), np.zeros((1, 3), np.float32),
+                             np.full((frames, 50), 247.5, np.float32), step, 0.0, 5.0)
+    pts, fid = finite_with_frames(q)
+    _, by_point = grid_maps(pts, golden)
+    _, by_frame = grid_maps(pts, golden, frame_ids=fid)
+    assert np.isnan(by_point).all(axis=1).sum() >= frames // 4  # the failure guarded against
+    assert not np.isnan(by_frame).any()
+    np.testing.assert_allclose(by_frame, 247.5, atol=1e-4)
+
+
+def test_frames_of_another_step_go_to_their_nearest_bins():
+    from stages.register import frame_bins
+
+    step = 2 * np.pi / 100
+    theta = np.repeat(np.arange(50) * 2 * step + 0.1 * step, 3)  # every other bin
+    fid = np.repeat(np.arange(50), 3)
+    np.testing.assert_array_equal(frame_bins(theta, fid, step, 100), np.arange(50) * 2)
