@@ -27,7 +27,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy import ndimage
 
-from stages.filters import running_nanmedian_rows
+from stages.filters import nanmedian_axis, running_nanmedian_rows
 
 KINDS = ("dent", "bump", "scratch")
 #: MAD to sigma for a normal distribution.
@@ -185,8 +185,8 @@ def band_noise_scale(values: np.ndarray, smooth_bins: int = 2) -> np.ndarray:
     blinds in one camera every turn, a dim band)."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
-        resid = values - np.nanmedian(values, axis=0, keepdims=True)
-        spread = _MAD_TO_SIGMA * np.nanmedian(np.abs(resid), axis=0)
+        resid = values - nanmedian_axis(values, 0, keepdims=True)
+        spread = _MAD_TO_SIGMA * nanmedian_axis(np.abs(resid), 0)
         typical = np.nanmedian(spread)
     if not np.isfinite(typical) or typical <= 0:
         return np.ones((1, values.shape[1]))
@@ -236,8 +236,8 @@ def detrend_map(dev: np.ndarray) -> np.ndarray:
     out = np.array(dev, dtype=np.float64)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # bins or frames without data
-        out -= np.nan_to_num(np.nanmedian(out, axis=0))[None, :]
-        out -= np.nan_to_num(np.nanmedian(out, axis=1))[:, None]
+        out -= np.nan_to_num(nanmedian_axis(out, 0))[None, :]
+        out -= np.nan_to_num(nanmedian_axis(out, 1))[:, None]
     return out
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from scipy.spatial import cKDTree
 
 from stages.register import GoldenReference, apply_transform
@@ -77,26 +78,65 @@ def grid_radius(points: np.ndarray, golden: GoldenReference,
     -------
     (n_angle, n_z) float32, NaN for empty bins.
     """
-    p, ids, rho = _on_grid(points, golden, transform)
+    _, ids, rho = _on_grid(points, golden, transform)
     n_a, n_z = golden.radius.shape
     return binned_median(ids, rho, n_a * n_z).reshape(n_a, n_z).astype(np.float32)
+
+
+@njit(cache=True, nogil=True)
+def _polar(p, t, theta, rho, z):
+    """Each point moved by ``t`` (4, 4): its angle, radius and height (one
+    pass, no (n, 3) temporary)."""
+    for i in range(p.shape[0]):
+        x, y, w = p[i, 0], p[i, 1], p[i, 2]
+        xx = t[0, 0] * x + t[0, 1] * y + t[0, 2] * w + t[0, 3]
+        yy = t[1, 0] * x + t[1, 1] * y + t[1, 2] * w + t[1, 3]
+        z[i] = t[2, 0] * x + t[2, 1] * y + t[2, 2] * w + t[2, 3]
+        theta[i] = np.arctan2(yy, xx)
+        rho[i] = np.hypot(xx, yy)
+
+
+@njit(cache=True, nogil=True)
+def _interp_dev(ids, z, rho, g, z0, dz, out):
+    """Each point's radius less the golden's, interpolated linearly in z
+    between bin centres of its angle bin; next to an empty golden bin (a
+    hole's edge) the bin itself."""
+    n_z = g.shape[1]
+    for i in range(ids.shape[0]):
+        a = ids[i] // n_z
+        zi = (z[i] - z0) / dz - 0.5
+        j0 = int(np.floor(zi))
+        j0 = min(max(j0, 0), n_z - 2)
+        frac = min(max(zi - j0, 0.0), 1.0)
+        g0 = g[a, j0]
+        g1 = g[a, j0 + 1]
+        if np.isfinite(g0) and np.isfinite(g1):
+            ref = g0 * (1 - frac) + g1 * frac
+        elif frac < 0.5:
+            ref = g0
+        else:
+            ref = g1
+        out[i] = rho[i] - ref
 
 
 def _on_grid(points: np.ndarray, golden: GoldenReference, transform: np.ndarray | None,
              frame_ids: np.ndarray | None = None
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The finite points in the golden's frame that fall on its grid, their
-    bin ids and their radii (``frame_ids``: see ``GoldenReference.grid_ids``)."""
+    """The heights, bin ids and radii of the finite points that fall on the
+    golden's grid once moved into its frame (``frame_ids``: see
+    ``GoldenReference.grid_ids``)."""
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     ok = np.isfinite(p).all(axis=1)
-    p = p[ok]
-    if frame_ids is not None:
-        frame_ids = np.asarray(frame_ids).reshape(-1)[ok]
-    if transform is not None:
-        p = apply_transform(transform, p)
-    ids, inside = golden.grid_ids(p, frame_ids)
-    p = p[inside]
-    return p, ids[inside], np.hypot(p[:, 0], p[:, 1])
+    if not ok.all():
+        p = p[ok]
+        if frame_ids is not None:
+            frame_ids = np.asarray(frame_ids).reshape(-1)[ok]
+    n = p.shape[0]
+    theta, rho, z = np.empty(n), np.empty(n), np.empty(n)
+    t = np.eye(4) if transform is None else np.asarray(transform, dtype=np.float64)
+    _polar(np.ascontiguousarray(p), np.ascontiguousarray(t), theta, rho, z)
+    ids, inside = golden.grid_ids_polar(theta, z, frame_ids)
+    return z[inside], ids[inside], rho[inside]
 
 
 def grid_maps(points: np.ndarray, golden: GoldenReference,
@@ -105,10 +145,10 @@ def grid_maps(points: np.ndarray, golden: GoldenReference,
     """``grid_deviation_interpolated`` and ``grid_radius`` of the same points,
     transforming and binning them once; with ``frame_ids`` (the profile of
     each point) a profile's points share one angle bin."""
-    p, ids, rho = _on_grid(points, golden, transform, frame_ids)
+    z, ids, rho = _on_grid(points, golden, transform, frame_ids)
     n_a, n_z = golden.radius.shape
     radius = binned_median(ids, rho, n_a * n_z).reshape(n_a, n_z).astype(np.float32)
-    return _interpolated(p, ids, rho, golden), radius
+    return _interpolated(z, ids, rho, golden), radius
 
 
 def grid_deviation(points: np.ndarray, golden: GoldenReference,
@@ -198,23 +238,16 @@ def grid_deviation_interpolated(points: np.ndarray, golden: GoldenReference,
     that alone differs by slope x offset. Here the deviation is formed per
     point and then binned, so it does not.
     """
-    p, ids, rho = _on_grid(points, golden, transform)
-    return _interpolated(p, ids, rho, golden)
+    z, ids, rho = _on_grid(points, golden, transform)
+    return _interpolated(z, ids, rho, golden)
 
 
-def _interpolated(p: np.ndarray, ids: np.ndarray, rho: np.ndarray,
+def _interpolated(z: np.ndarray, ids: np.ndarray, rho: np.ndarray,
                   golden: GoldenReference) -> "DeviationMap":
     n_a, n_z = golden.radius.shape
-    a = ids // n_z
-    zi = (p[:, 2] - golden.z0_mm) / golden.z_step_mm - 0.5
-    j0 = np.clip(np.floor(zi).astype(np.int64), 0, n_z - 2)
-    frac = np.clip(zi - j0, 0.0, 1.0)
-    g = golden.radius.astype(np.float64)
-    g0, g1 = g[a, j0], g[a, j0 + 1]
-    # Next to an empty golden bin (a hole's edge), use the bin itself.
-    ref = np.where(np.isfinite(g0) & np.isfinite(g1), g0 * (1 - frac) + g1 * frac,
-                   np.where(frac < 0.5, g0, g1))
-    dev = rho - ref
+    dev = np.empty(ids.shape[0])
+    _interp_dev(ids, z, rho, golden.radius.astype(np.float64), float(golden.z0_mm),
+                float(golden.z_step_mm), dev)
     ok = np.isfinite(dev)
     out = binned_median(ids[ok], dev[ok], n_a * n_z).reshape(n_a, n_z)
     return DeviationMap(out.astype(np.float32), golden.angle_rad, golden.z_mm)

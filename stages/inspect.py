@@ -17,6 +17,7 @@ import numpy as np
 from schemas.product import ProductSpec
 from stages.defects import Defect, DefectParams, ScratchParams, find_defects, noise_sigma
 from stages.deviation import grid_maps
+from stages.filters import nanmedian_axis
 from stages.form import FormParams, FormResult, measure_form
 from stages.holes import (HoleMatch, HoleParams, MatchParams, NominalHole, find_holes,
                           match_holes, mm_per_deg)
@@ -76,8 +77,8 @@ def inspectable(dev: np.ndarray, golden: GoldenReference, params: InspectParams)
         steep = binary_dilation(steep, structure=np.ones((1, 2 * guard + 1), bool))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
-        resid = dev - np.nanmedian(dev, axis=0, keepdims=True)
-        sigma_z = 1.4826 * np.nanmedian(np.abs(resid), axis=0)
+        resid = dev - nanmedian_axis(dev, 0, keepdims=True)
+        sigma_z = 1.4826 * nanmedian_axis(np.abs(resid), 0)
         typical = np.nanmedian(sigma_z)
     noisy = np.nan_to_num(sigma_z, nan=np.inf) > params.noisy_band_factor * typical
     return ~steep & ~noisy[None, :]

@@ -187,14 +187,19 @@ class GoldenReference:
         line into its neighbour's bin: one bin gets two profiles over a
         stretch of heights and the next none, a gap that reads as a hole.
         """
+        return self.grid_ids_polar(np.arctan2(points[:, 1], points[:, 0]), points[:, 2],
+                                   frame_ids)
+
+    def grid_ids_polar(self, theta: np.ndarray, z: np.ndarray,
+                       frame_ids: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """``grid_ids`` of points given by their angle (rad) and height (mm)."""
         n_a, n_z = self.radius.shape
-        theta = np.arctan2(points[:, 1], points[:, 0])
         if frame_ids is not None and np.size(frame_ids):
             frame_ids = np.asarray(frame_ids, dtype=np.int64)
             a = frame_bins(theta, frame_ids, self.angle_step_rad, n_a)[frame_ids]
         else:
             a = np.rint(theta / self.angle_step_rad).astype(np.int64) % n_a
-        j = np.floor((points[:, 2] - self.z0_mm) / self.z_step_mm).astype(np.int64)
+        j = np.floor((z - self.z0_mm) / self.z_step_mm).astype(np.int64)
         inside = (j >= 0) & (j < n_z)
         return a * n_z + np.clip(j, 0, n_z - 1), inside
 
@@ -258,7 +263,8 @@ def _pcd(points: np.ndarray) -> o3d.geometry.PointCloud:
 
 def _finite(points: np.ndarray) -> np.ndarray:
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    return p[np.isfinite(p).all(axis=1)]
+    ok = np.isfinite(p).all(axis=1)
+    return p if ok.all() else p[ok]
 
 
 def _outward_normals(pcd: o3d.geometry.PointCloud, params: GoldenParams) -> np.ndarray:

@@ -38,3 +38,20 @@ def test_running_nanmedian_rows_equals_numpy_on_padded_windows():
         want = np.nanmedian(win, axis=-1)
     got = running_nanmedian_rows(padded, pad)[:, pad:pad + a.shape[1]]
     np.testing.assert_array_equal(got, want)
+
+
+def test_nanmedian_axis_equals_numpys():
+    from stages.filters import nanmedian_axis
+
+    rng = np.random.default_rng(3)
+    a = rng.normal(size=(40, 7))
+    a[rng.random(a.shape) < 0.3] = np.nan
+    a[:, 2] = np.nan          # an empty column
+    a[5] = np.nan             # an empty row
+    import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        for axis in (0, 1):
+            np.testing.assert_array_equal(nanmedian_axis(a, axis), np.nanmedian(a, axis=axis))
+            np.testing.assert_array_equal(nanmedian_axis(a, axis, keepdims=True),
+                                          np.nanmedian(a, axis=axis, keepdims=True))
