@@ -8,26 +8,55 @@ from numba import njit
 
 @njit(cache=True, nogil=True)
 def _running_nanmedian(values, half, out):
+    # A sorted buffer of the window's finite values, slid one sample at a
+    # time: the outgoing value is found by bisection and taken out, the
+    # incoming one put in, O(window) per sample instead of a fresh sort.
     n = values.shape[0]
-    buf = np.empty(2 * half + 1)
+    buf = np.empty(2 * half + 2)
+    m = 0
+    for j in range(min(half, n)):
+        m = _insert(buf, m, values[j])
     for i in range(n):
-        m = 0
-        for j in range(max(i - half, 0), min(i + half + 1, n)):
-            v = values[j]
-            if v == v:  # not NaN
-                # insertion into the sorted buffer
-                k = m
-                while k > 0 and buf[k - 1] > v:
-                    buf[k] = buf[k - 1]
-                    k -= 1
-                buf[k] = v
-                m += 1
+        j_in = i + half
+        if j_in < n:
+            m = _insert(buf, m, values[j_in])
+        j_out = i - half - 1
+        if j_out >= 0:
+            m = _remove(buf, m, values[j_out])
         if m == 0:
             out[i] = np.nan
         elif m % 2 == 1:
             out[i] = buf[m // 2]
         else:
             out[i] = 0.5 * (buf[m // 2 - 1] + buf[m // 2])
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _insert(buf, m, v):
+    if v != v:  # NaN: not part of the window's values
+        return m
+    k = m
+    while k > 0 and buf[k - 1] > v:
+        buf[k] = buf[k - 1]
+        k -= 1
+    buf[k] = v
+    return m + 1
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _remove(buf, m, v):
+    if v != v:
+        return m
+    lo, hi = 0, m
+    while lo < hi:  # first index with buf[idx] >= v
+        mid = (lo + hi) // 2
+        if buf[mid] < v:
+            lo = mid + 1
+        else:
+            hi = mid
+    for k in range(lo, m - 1):
+        buf[k] = buf[k + 1]
+    return m - 1
 
 
 def running_nanmedian(values: np.ndarray, half: int) -> np.ndarray:
