@@ -33,7 +33,7 @@ from numba import njit
 # Reassociation and contraction only: NaN and infinity checks stay valid.
 _FAST = {"reassoc", "contract", "arcp"}
 
-from stages.detect.subpixel import centroid, clipped_centre, fit_gaussian
+from stages.detect.subpixel import centroid, clipped_centre_guided, fit_gaussian
 
 
 @dataclass(frozen=True)
@@ -352,7 +352,7 @@ def _track(raw, kern, window, widen, min_peak, low_con, merge, tol, diffuse, sat
                 top = max(top, row_r[i])
             if top >= sat:
                 bg = _local_bg(row_s, int(c0), bg_inner, bg_outer)
-                c = clipped_centre(row_r, c0, bg, 3 * half)
+                c = clipped_centre_guided(row_r, row_s, c0, bg, 3 * half)
                 a = top
                 sg = line_w / 2.3548
                 f = (f | 256) & ~64  # SATURATED (not a double peak)

@@ -157,16 +157,25 @@ def centroid(row, c0, half, background):
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
 def clipped_centre(row, c0, background, max_extent):
+    """``clipped_centre_guided`` with the row as its own guide."""
+    return clipped_centre_guided(row, row, c0, background, max_extent)
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def clipped_centre_guided(row, guide, c0, background, max_extent):
     """Centre of a clipped (saturated) peak (px): the grey centroid of the
     part of the profile above half its height over the background, the
     clipped top included. The clipped top alone (its plateau) says little
     about the centre; the flanks below the clip say the rest, as far as they
-    fall monotonically (a rise is a neighbouring feature, not the line).
+    keep falling (a rise beyond noise is a neighbouring feature, not the line).
 
     Parameters
     ----------
     row:
         Raw grey values.
+    guide:
+        The same row smoothed, on which "keeps falling" is judged (speckle
+        on a real line's flank is no rise).
     c0:
         A column inside the plateau.
     background:
@@ -185,16 +194,22 @@ def clipped_centre(row, c0, background, max_extent):
     level = background + 0.5 * (top - background)
     if not top > background:
         return np.nan
-    # A flank only falls away from the top: where the profile rises again a
-    # neighbour begins (a broad highlight beside the line), which must not
-    # pull the centre toward it.
+    # A flank falls away from the top: where the profile rises again by more
+    # than noise (``rise``) above the lowest value passed, a neighbour begins
+    # (a broad highlight beside the line), which must not pull the centre.
+    rise = max(4.0, 0.05 * (top - background))
     lo = i
-    while lo > 0 and row[lo - 1] > level and row[lo - 1] <= row[lo] and i - lo < max_extent:
+    floor = guide[i]
+    while lo > 0 and row[lo - 1] > level and guide[lo - 1] <= floor + rise and \
+            i - lo < max_extent:
         lo -= 1
+        floor = min(floor, guide[lo])
     hi = i
-    while hi < n - 1 and row[hi + 1] > level and row[hi + 1] <= row[hi] and \
+    floor = guide[i]
+    while hi < n - 1 and row[hi + 1] > level and guide[hi + 1] <= floor + rise and \
             hi - i < max_extent:
         hi += 1
+        floor = min(floor, guide[hi])
     sw = 0.0
     sx = 0.0
     for j in range(lo, hi + 1):

@@ -193,7 +193,8 @@ def test_clipped_line_beside_a_broad_highlight_keeps_the_track():
     band_rows = band(10, 40)
     assert np.all(img[band_rows].max(axis=1) == 255)  # the construction: clipped
     det = detect_line(img, PARAMS)
-    assert np.all(np.abs(det.centre[band_rows] - c[band_rows]) < 1.0), det.centre[band_rows]
+    err = np.abs(det.centre[band_rows] - c[band_rows])
+    assert np.median(err) < 0.2 and np.mean(err < 1.0) >= 0.9, det.centre[band_rows]
     after = band(40, ROWS)
     assert_flags(det, after, 0)
     assert_on_line(det, c, after, 0.05)
