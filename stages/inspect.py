@@ -21,9 +21,8 @@ from stages.filters import nanmedian_axis
 from stages.form import FormParams, FormResult, measure_form
 from stages.holes import (HoleMatch, HoleParams, MatchParams, NominalHole, find_holes,
                           match_holes, mm_per_deg)
-from stages.merge import to_part_frame
-from stages.register import (GoldenReference, Registration, RegisterParams,
-                             finite_with_frames, register)
+from stages.merge import part_points
+from stages.register import GoldenReference, Registration, RegisterParams, register
 from stages.verdict import Verdict, diameter_spread_mm, judge
 
 
@@ -125,7 +124,7 @@ def inspect_part(xyz: np.ndarray, angles_rad: np.ndarray, golden: GoldenReferenc
     RegistrationError
         When the part cannot be registered reliably (the reason is given).
     """
-    pts, frame_ids = finite_with_frames(to_part_frame(xyz, angles_rad))
+    pts, frame_ids = part_points(xyz, angles_rad)
     reg = register(pts, golden, params.register)
     dev_map, radius = grid_maps(pts, golden, reg.transform, frame_ids)
     dev = dev_map.dev_mm

@@ -7,6 +7,7 @@ frame ``k`` (contract section 3), so frame ``k``'s points are brought back by
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 
 def _check_profiles(xyz: np.ndarray, angles_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -39,6 +40,34 @@ def to_part_frame(xyz: np.ndarray, angles_rad: np.ndarray) -> np.ndarray:
     x, y = xyz[..., 0].astype(np.float64), xyz[..., 1].astype(np.float64)
     # Rz(-theta) = [[c, s], [-s, c]] on (x, y); z is unchanged.
     return np.stack([c * x + s * y, -s * x + c * y, xyz[..., 2].astype(np.float64)], axis=-1)
+
+
+@njit(cache=True, nogil=True)
+def _finite_part_points(xyz, c, s, out, frames):
+    n = 0
+    for k in range(xyz.shape[0]):
+        for r in range(xyz.shape[1]):
+            x, y, z = xyz[k, r, 0], xyz[k, r, 1], xyz[k, r, 2]
+            if np.isfinite(x) and np.isfinite(y) and np.isfinite(z):
+                xf, yf = np.float64(x), np.float64(y)
+                out[n, 0] = c[k] * xf + s[k] * yf
+                out[n, 1] = -s[k] * xf + c[k] * yf
+                out[n, 2] = np.float64(z)
+                frames[n] = k
+                n += 1
+    return n
+
+
+def part_points(xyz: np.ndarray, angles_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The finite points of a part in the part frame, (n, 3) float64 mm, and
+    the frame each came from (n,) int64: ``to_part_frame`` without its NaN
+    rows, in one pass (no (frames, rows, 3) float64 temporary)."""
+    xyz, theta = _check_profiles(xyz, angles_rad)
+    src = np.ascontiguousarray(xyz)
+    out = np.empty((src.shape[0] * src.shape[1], 3))
+    frames = np.empty(src.shape[0] * src.shape[1], np.int64)
+    n = _finite_part_points(src, np.cos(theta), np.sin(theta), out, frames)
+    return out[:n], frames[:n]
 
 
 def merge_cloud(xyz: np.ndarray, angles_rad: np.ndarray, stride: int = 1) -> np.ndarray:

@@ -57,3 +57,18 @@ def test_write_ply_reads_back_in_open3d(tmp_path):
     write_ply(path, pts[:10])  # replaces atomically, no temporary left behind
     assert len(o3d.io.read_point_cloud(str(path)).points) == 10
     assert [p.name for p in path.parent.iterdir()] == ["part.ply"]
+
+
+def test_part_points_are_to_part_frame_without_its_nan_rows():
+    from stages.merge import part_points
+    from stages.register import finite_with_frames
+
+    rng = np.random.default_rng(5)
+    xyz = rng.normal(100.0, 30.0, (7, 11, 3)).astype(np.float32)
+    xyz[rng.random((7, 11)) < 0.3] = np.nan
+    xyz[2, 3, 1] = np.nan  # one coordinate alone
+    angles = np.linspace(0, 2, 7)
+    pts, frames = part_points(xyz, angles)
+    want, want_frames = finite_with_frames(to_part_frame(xyz, angles))
+    np.testing.assert_array_equal(frames, want_frames)
+    np.testing.assert_allclose(pts, want, rtol=0, atol=1e-12)
