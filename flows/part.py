@@ -29,7 +29,7 @@ from stages.register import GoldenParams, GoldenReference, build_golden
 from stages.unwrap import golden_z_step, row_spacing_mm
 from storage.golden import golden_attrs, read_golden, write_golden
 from storage.maps import map_exists, write_map
-from storage.profiles import open_profiles
+from storage.profiles import open_profiles, read_whole
 from storage.tables import read_committed, read_partition, replace_partition, upsert_part_rows
 
 from flows.frames import code_version, process_part
@@ -47,7 +47,7 @@ class PartResult:
 
 def _profiles(store: Path) -> tuple[np.ndarray, np.ndarray, dict]:
     root = open_profiles(store)
-    return root["xyz"][:], np.asarray(root.attrs["angles_rad"]), dict(root.attrs)
+    return read_whole(root, "xyz"), np.asarray(root.attrs["angles_rad"]), dict(root.attrs)
 
 
 def make_golden(readers: list, results: str | Path, detector: DetectorSpec,

@@ -37,6 +37,10 @@ class RegisterParams:
     ----------
     voxel_mm:
         Voxel size the part cloud is thinned to before fitting (mm).
+    fit_points:
+        At most this many of the thinned points, evenly strided, drive the
+        tilt-and-shift steps (five unknowns need no more); all of them are
+        scored.
     schedule:
         ((max correspondence distance mm, Tukey scale mm, iterations), ...)
         run in order, coarse to fine.
@@ -65,6 +69,7 @@ class RegisterParams:
     """
 
     voxel_mm: float = 1.0
+    fit_points: int = 120_000
     schedule: tuple[tuple[float, float, int], ...] = ((2.0, 0.5, 10), (1.0, 0.2, 10), (0.5, 0.12, 15))
     dof: str = "tilt_shift"
     max_rz_deg: float = 0.2
@@ -422,9 +427,10 @@ def register(points: np.ndarray, golden: GoldenReference,
     iterations = 0
     if params.dof == "tilt_shift":
         tree = cKDTree(g_pts)
+        fit = src[::max(1, -(-len(src) // max(params.fit_points, 100)))]
         for max_corr, k, n_iter in params.schedule:
             for _ in range(n_iter):
-                step, cond, n_corr = _tilt_shift_step(apply_transform(t, src), tree, g_pts, g_nrm,
+                step, cond, n_corr = _tilt_shift_step(apply_transform(t, fit), tree, g_pts, g_nrm,
                                                       max_corr, k)
                 iterations += 1
                 if n_corr < 10:
@@ -435,7 +441,7 @@ def register(points: np.ndarray, golden: GoldenReference,
                                             f"{params.min_conditioning:.0e}): the surface does "
                                             "not fix tilt and shift")
                 t = step @ t
-                moved = np.abs(apply_transform(step, src[::50]) - src[::50]).max()
+                moved = np.abs(apply_transform(step, fit[::50]) - fit[::50]).max()
                 if moved < params.tol:
                     break
     else:

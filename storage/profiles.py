@@ -131,3 +131,14 @@ def open_profiles(path: str | os.PathLike) -> zarr.Group:
     if root.attrs.get("format") != PROFILES_FORMAT or not root.attrs.get("complete"):
         raise FileNotFoundError(f"{path}: not a complete {PROFILES_FORMAT} store")
     return root
+
+
+#: Whole-store reads decode many chunks per batch and keep more requests in
+#: flight (a 2500-frame part's ``xyz`` read in about half the time).
+_BULK_READ = {"codec_pipeline.batch_size": 64, "async.concurrency": 64}
+
+
+def read_whole(root: zarr.Group, name: str) -> np.ndarray:
+    """All of one array of an open store."""
+    with zarr.config.set(_BULK_READ):
+        return root[name][...]
