@@ -41,6 +41,14 @@ class FormParams:
         out of the circle fits; the minimum zone takes every point it is
         given, so one such point would be the roundness. Real form errors
         that large are defects, which the defect map reports.
+    filter_upr:
+        Cutoff of the ISO 12181-2 Gaussian profile filter (undulations per
+        revolution; 50% transmission there), applied to each band's radius
+        profile before the circles are fitted; 0 for none. Unfiltered, the
+        minimum zone of a finely sampled turn is its noise's extreme pair
+        (it grows with the number of pulses); filtered at 50 UPR an ovality
+        (2 UPR) passes whole. Used when the band's frames cover the turn on
+        a regular grid; otherwise the profile is taken as it is.
     """
 
     band_z_mm: tuple[float, ...] = ()
@@ -49,6 +57,7 @@ class FormParams:
     min_frames: int = 8
     min_row_coverage: float = 0.5
     gross_mm: float = 1.0
+    filter_upr: float = 50.0
 
 
 @dataclass(frozen=True)
@@ -161,6 +170,33 @@ def mzci_roundness(theta_rad: np.ndarray, r_mm: np.ndarray) -> tuple[float, floa
     return float(res.x[2] - res.x[3]), float(res.x[0]), float(res.x[1])
 
 
+def gaussian_upr_filter(r_mm: np.ndarray, cutoff_upr: float) -> np.ndarray:
+    """The ISO 12181-2 / ISO 16610-21 Gaussian filter of a closed profile
+    sampled evenly over one turn: transmission ``exp(-pi (alpha f / fc)^2)``
+    at ``f`` undulations per revolution, ``alpha = sqrt(ln 2 / pi)`` (half
+    the amplitude passes at the cutoff ``fc``)."""
+    r = np.asarray(r_mm, dtype=np.float64)
+    if cutoff_upr <= 0 or r.size < 4:
+        return r.copy()
+    f = np.fft.rfftfreq(r.size, d=1.0 / r.size)  # undulations per revolution
+    alpha = np.sqrt(np.log(2.0) / np.pi)
+    h = np.exp(-np.pi * (alpha * f / cutoff_upr) ** 2)
+    return np.fft.irfft(np.fft.rfft(r) * h, n=r.size)
+
+
+def _filtered_turn(r: np.ndarray, ok: np.ndarray, cutoff_upr: float) -> np.ndarray | None:
+    """A band's radius per frame (``r``, NaN where ``~ok``) filtered over the
+    turn, short gaps (holes, held rows) bridged by linear interpolation along
+    the circle first; None if too little of the turn has data."""
+    n = r.size
+    if cutoff_upr <= 0 or ok.sum() < max(8, 0.8 * n):
+        return None
+    idx = np.flatnonzero(ok)
+    ext = np.concatenate([idx - n, idx, idx + n])
+    filled = np.interp(np.arange(n), ext, np.tile(r[idx], 3))
+    return gaussian_upr_filter(filled, cutoff_upr)
+
+
 def band_form(theta_rad: np.ndarray, r_mm: np.ndarray, z_mm: float,
               gross_mm: float = float("inf")) -> BandForm:
     """LSCI and MZCI of one band's profile.
@@ -245,6 +281,21 @@ def measure_form(radius: np.ndarray, angle_deg: np.ndarray, z_mm: np.ndarray,
         ok = np.isfinite(r)
         if ok.sum() < params.min_frames:
             continue
+        # The filter needs the turn on its regular grid: a full map of one
+        # angle bin per frame (not a partial scan).
+        full_turn = angle_deg.size >= 8 and np.isclose(
+            (angle_deg[-1] - angle_deg[0]) * angle_deg.size / (angle_deg.size - 1), 360.0,
+            atol=1e-6 * 360.0)
+        smooth = None
+        if full_turn and params.filter_upr > 0 and np.isfinite(params.gross_mm):
+            # Stray points out before the filter, which would smear them.
+            cx, cy, R = lsci(theta_all[ok], r[ok])
+            far = np.abs(np.hypot(r * np.cos(theta_all) - cx, r * np.sin(theta_all) - cy) - R)
+            ok &= ~(far > params.gross_mm)
+        if full_turn:
+            smooth = _filtered_turn(r, ok, params.filter_upr)
+        if smooth is not None:
+            r = np.where(ok, smooth, np.nan)  # measured where there was data
         bands.append(band_form(theta_all[ok], r[ok], zc, params.gross_mm))
     if not bands:
         return FormResult(nan, height, nan, z_lo, z_hi, ())

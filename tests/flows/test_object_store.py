@@ -115,4 +115,7 @@ def test_an_archive_in_an_object_store_runs_on_dask_workers_writing_there(scans,
     assert a.drop_columns(["source"]).equals(b.drop_columns(["source"]))
     assert {k: v for k, v in got.items() if k != parts} == {k: v for k, v in want.items()
                                                            if k != parts}
+    # the nightly job over the bucket's archive finds nothing to do
+    out = _ok(["reprocess", remote_archive, "--results", remote, "--no-progress"])
+    assert "2 already current" in out, out
     shutil.rmtree(local)

@@ -89,3 +89,30 @@ def test_a_gross_stray_point_is_not_the_roundness():
     robust = band_form(theta, r, 100.0, gross_mm=1.0)
     assert with_stray.roundness_mm > 10
     assert abs(robust.roundness_mm - 0.1) < 1e-3 and abs(robust.diameter_mm - 495.0) < 1e-3
+
+
+def test_gaussian_upr_filter_transmits_half_at_its_cutoff():
+    from stages.form import gaussian_upr_filter
+
+    t = 2 * np.pi * np.arange(2500) / 2500
+    for upr, want in ((50, 0.5), (2, 1.0), (500, 0.0)):
+        out = gaussian_upr_filter(np.sin(upr * t), 50.0)
+        assert abs(np.abs(out).max() - want) < 2e-3, (upr, np.abs(out).max())
+
+
+def test_roundness_of_a_finely_sampled_noisy_oval_is_its_ovality():
+    """Unfiltered, the minimum zone of 2500 noisy samples is the noise's
+    extreme pair on top of the form; the 50 UPR filter leaves the form."""
+    rng = np.random.default_rng(4)
+    n, ovality = 2500, 0.1
+    ang = np.arange(n) * 360.0 / n
+    z = np.arange(0.0, 10.0, 0.5)
+    t = np.radians(ang)[:, None]
+    rad = 247.5 + ovality / 2 * np.cos(2 * t + 0.4) + rng.normal(0, 0.006, (n, z.size))
+    rad[100:110, :] = np.nan  # a hole: bridged before the filter
+    filtered = measure_form(rad, ang, z, FormParams(band_z_mm=(5.0,), band_width_mm=1.0))
+    raw = measure_form(rad, ang, z, FormParams(band_z_mm=(5.0,), band_width_mm=1.0,
+                                               filter_upr=0.0))
+    assert abs(filtered.roundness_mm - ovality) < 0.002, filtered.roundness_mm
+    assert raw.roundness_mm - ovality > 0.005, raw.roundness_mm
+    assert abs(filtered.diameter_mm - 495.0) < 0.002
