@@ -22,7 +22,7 @@ from stages.detect.registry import DetectorSpec, canonical_json
 from stages.geometry import turntable_frame
 from stages.profile import ProfileParams, frame_profile
 from stages.rectify import Rectification, stereo_rectification
-from stages.vibration import estimate_shifts
+from stages.vibration import estimate_shifts, steady_window_frames
 from storage.profiles import ProfileWriter, open_profiles, profile_path, profiles_exist
 from storage.scans import frame_checksum
 
@@ -143,7 +143,9 @@ def process_part(reader, results: str | Path, detector: DetectorSpec,
             refs = writer.read("frame_info")[:, 4:7]
             full_turn = manifest.frames == manifest.encoder.pulses_per_rev
             k_left = manifest.calibration.left.K
-            shifts = estimate_shifts(refs, k_left[0, 0], k_left[1, 2], circular=full_turn)
+            shifts = estimate_shifts(
+                refs, k_left[0, 0], k_left[1, 2], circular=full_turn,
+                half_window=steady_window_frames(manifest.encoder.pulses_per_rev))
             blocks = [dask.delayed(_correct_block)(w, b, shifts[b:b + CORRECTION_BLOCK])
                       for b in range(0, manifest.frames, CORRECTION_BLOCK)]
             compute(blocks, **kw)

@@ -94,6 +94,19 @@ def edge_row(image: np.ndarray, line: np.ndarray, group_px: int = 16,
     return float(np.polyval(coef, 0.0)) + r0
 
 
+#: Half width of the steady-state median as a turn angle (deg): 100 frames
+#: at the thesis's 2500 pulses. Fixed in frames instead, a coarser encoder
+#: widens it in angle and the median bends with the part's own shape: at
+#: 1000 pulses (+-36 deg) a 0.1 mm oval's 2-UPR form leaked 0.0096 mm into
+#: the "vibration" and was taken off the profiles (a tenth of the ovality).
+STEADY_WINDOW_DEG = 14.4
+
+
+def steady_window_frames(pulses_per_rev: int) -> int:
+    """``STEADY_WINDOW_DEG`` in frames for an encoder of ``pulses_per_rev``."""
+    return max(1, int(round(STEADY_WINDOW_DEG / 360.0 * pulses_per_rev)))
+
+
 def estimate_shifts(reference: np.ndarray, focal_px: float, cy_px: float,
                     half_window: int = 100, circular: bool = True,
                     max_shift_mm: float = 2.0, min_half_window: int = 7) -> np.ndarray:
@@ -110,7 +123,8 @@ def estimate_shifts(reference: np.ndarray, focal_px: float, cy_px: float,
     half_window:
         Frames either side in the steady-state median: the median of 2w+1
         shaken frames is off by about 1.25 sigma / sqrt(2w+1), so wide is
-        better, as long as the part's shape (ovality) is smooth over it.
+        better, as long as the part's shape (ovality) is straight over it
+        (``steady_window_frames`` gives the flows' choice).
     min_half_window:
         Shorter scans are left uncorrected (the steady state is unknown).
     circular:
