@@ -39,6 +39,11 @@ class InspectParams:
     max_surface_slope: float = 0.5
     #: Height either side of such a place also left out (mm).
     steep_guard_mm: float = 1.0
+    #: Distance from the golden's empty regions (drain holes, the part's ends)
+    #: also left out (mm): on a hole's rim the line falls off the edge and the
+    #: part's and the golden's rims, a few hundredths of a mm apart, differ
+    #: by 0.05 mm over the first 0.5 mm (a "dent" around every hole).
+    hole_guard_mm: float = 1.0
     #: Height bins whose own noise exceeds this many times the median bin's
     #: (rows a highlight blinds in one camera every turn) are not judged.
     noisy_band_factor: float = 2.5
@@ -80,7 +85,21 @@ def inspectable(dev: np.ndarray, golden: GoldenReference, params: InspectParams)
         sigma_z = 1.4826 * nanmedian_axis(np.abs(resid), 0)
         typical = np.nanmedian(sigma_z)
     noisy = np.nan_to_num(sigma_z, nan=np.inf) > params.noisy_band_factor * typical
-    return ~steep & ~noisy[None, :]
+    rim = np.zeros(dev.shape, bool)
+    if params.hole_guard_mm > 0:
+        from scipy.ndimage import binary_dilation
+        arc = float(np.nanmedian(golden.radius)) * golden.angle_step_rad
+        ga = max(int(round(params.hole_guard_mm / arc)), 0)
+        gz = max(int(round(params.hole_guard_mm / golden.z_step_mm)), 0)
+        empty = ~np.isfinite(golden.radius)
+        # Dilate along each axis (a cross-shaped, axis-aligned guard), the
+        # angle axis wrapping around the turn.
+        rim = binary_dilation(empty, structure=np.ones((1, 2 * gz + 1), bool)) if gz else empty
+        if ga:
+            padded = np.concatenate([rim[-ga:], rim, rim[:ga]])
+            rim = binary_dilation(padded, structure=np.ones((2 * ga + 1, 1), bool))[ga:-ga]
+        rim &= ~empty
+    return ~steep & ~noisy[None, :] & ~rim
 
 
 def golden_holes(golden: GoldenReference, params: HoleParams = HoleParams(),
