@@ -357,7 +357,11 @@ def _track(raw, kern, window, widen, min_peak, low_con, merge, tol, diffuse, sat
                 sg = line_w / 2.3548
                 f = (f | 256) & ~64  # SATURATED (not a double peak)
             elif f & 64:
-                c = np.nan  # a double peak: its centroid is the average
+                # A double peak: one Gaussian over both (a window two px
+                # wider) is their average. The grey centroid was 0.14 px off
+                # on the simulator's double band, the rows' Gaussian fits
+                # 0.01 px; rows flipping between the two read as a bump.
+                c, a, sg, b = fit_gaussian(row_r, c0, max(fit_half, half + 2), s0, sat, iters)
             else:
                 c, a, sg, b = fit_gaussian(row_r, c0, fit_half, s0, sat, iters)
             if not np.isfinite(c):
