@@ -33,6 +33,7 @@ from stages.detect.registry import get_detector  # noqa: E402
 from stages.render.drum import Defect  # noqa: E402
 from stages.render.lot import PartPlan  # noqa: E402
 from stages.render.presets import default_ambient, default_drum, preset  # noqa: E402
+from storage.scan_writer import read_truth  # noqa: E402
 from storage.scans import open_scans  # noqa: E402
 from storage.tables import read_table  # noqa: E402
 
@@ -57,7 +58,14 @@ def main() -> None:
     ap.add_argument("--ovality", type=float, default=0.1)
     ap.add_argument("--work", type=Path, default=None)
     ap.add_argument("--golden-scan", type=Path, default=None)
+    ap.add_argument("--report-only", action="store_true",
+                    help="only print the figures of the results already in --work")
     args = ap.parse_args()
+    if args.report_only:
+        if args.work is None:
+            ap.error("--report-only needs --work")
+        report(args.work, args.ovality)
+        return
     rig = preset("thesis", pulses_per_rev=args.pulses, frames=args.pulses)
     drum, amb = default_drum(), default_ambient()
     injected = dents()
@@ -83,6 +91,36 @@ def main() -> None:
         t0 = time.perf_counter()
         out = run_part(open_scans(scan)[0], res, det)
         print(f"{out.part_id}: {out.verdict} {out.error or ''} ({time.perf_counter() - t0:.0f} s)")
+    report(work, args.ovality)
+
+
+def holes_against_truth(res: Path, scan: Path, part_id: str) -> str:
+    """Each matched hole's centre and diameter against the simulator's."""
+    truth = read_truth(scan)[0]["holes"]
+    r_mm = default_drum().radius_mm
+    centre, diam = [], []
+    for h in read_table(res, "holes").to_pylist():
+        if h["part_id"] != part_id or h["status"] != "ok":
+            continue
+        def dist(t):
+            da = np.radians((h["angle_deg"] - t["angle_deg"] + 180) % 360 - 180) * r_mm
+            return float(np.hypot(da, h["z_mm"] - t["z_mm"]))
+        best = min(truth, key=dist)
+        centre.append(dist(best))
+        diam.append(h["diameter_mm"] - best["diameter_mm"])
+    c, d = np.array(centre), np.array(diam)
+    if not c.size:
+        return f"{part_id}: no matched hole"
+    return (f"{part_id} holes against truth ({c.size} of {len(truth)}): centre median "
+            f"{np.median(c):.3f} mm, worst {c.max():.3f} mm, {np.mean(c <= 0.1) * 100:.0f} % "
+            f"within 0.1 mm; diameter mean {d.mean():+.3f} mm, sd {d.std():.3f} mm, worst "
+            f"{np.abs(d).max():.3f} mm, {np.mean(np.abs(d) <= 0.05) * 100:.0f} % within 0.05 mm")
+
+
+def report(work: Path, ovality: float) -> None:
+    res = work / "res"
+    drum = default_drum()
+    injected = dents()
     found = [f for f in read_table(res, "defects").to_pylist() if f["part_id"] == "D-POD"]
     r_mm = drum.radius_mm
     used, by_depth = set(), {d: [] for d in DEPTHS}
@@ -111,10 +149,12 @@ def main() -> None:
     parts = {r["part_id"]: r for r in read_table(res, "parts").to_pylist()}
     oval = parts["D-OVAL"]
     oval_defects = [f for f in read_table(res, "defects").to_pylist() if f["part_id"] == "D-OVAL"]
-    print(f"oval drum (ovality {args.ovality} mm): diameter {oval['diameter_mm']:.4f} mm "
+    print(f"oval drum (ovality {ovality} mm): diameter {oval['diameter_mm']:.4f} mm "
           f"(error {oval['diameter_mm'] - 2 * r_mm:+.4f}), roundness {oval['roundness_mm']:.4f} mm "
-          f"(error {oval['roundness_mm'] - args.ovality:+.4f}); defects {len(oval_defects)}; "
+          f"(error {oval['roundness_mm'] - ovality:+.4f}); defects {len(oval_defects)}; "
           f"verdict {oval['verdict']}")
+    for part in ("D-POD", "D-OVAL"):
+        print(holes_against_truth(res, work / "scans" / part, part))
 
 
 if __name__ == "__main__":
