@@ -23,7 +23,7 @@ from stages.geometry import turntable_frame
 from stages.profile import ProfileParams, frame_profile
 from stages.rectify import Rectification, stereo_rectification
 from stages.vibration import estimate_shifts, steady_window_frames
-from storage.profiles import ProfileWriter, open_profiles, profile_path, profiles_exist
+from storage.profiles import ProfileWriter, open_profiles, profile_path
 from storage.scans import frame_checksum
 
 from flows.schedulers import compute, scheduler_context
@@ -81,12 +81,10 @@ def current_profiles(results: str | Path, manifest: ScanManifest, detector: Dete
                      params: ProfileParams, fingerprint: str) -> Path | None:
     """The part's complete profile store if it was made from these very
     inputs with this detector, these parameters and this code version."""
-    if not profiles_exist(results, detector.key, manifest.lot_id, manifest.part_id):
-        return None
     path = profile_path(results, detector.key, manifest.lot_id, manifest.part_id)
     try:
         attrs = open_profiles(path).attrs
-    except Exception:  # staged, partial or foreign: make it again
+    except Exception:  # absent, staged, partial or foreign: make it again
         return None
     same = (attrs.get("scan_fingerprint") == fingerprint
             and attrs.get("detector") == detector.key

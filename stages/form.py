@@ -197,6 +197,13 @@ def _filtered_turn(r: np.ndarray, ok: np.ndarray, cutoff_upr: float) -> np.ndarr
     return gaussian_upr_filter(filled, cutoff_upr)
 
 
+def _near_circle(theta_rad: np.ndarray, r_mm: np.ndarray, gross_mm: float) -> np.ndarray:
+    """Which points lie within ``gross_mm`` of their least-squares circle."""
+    cx, cy, R = lsci(theta_rad, r_mm)
+    x, y = r_mm * np.cos(theta_rad) - cx, r_mm * np.sin(theta_rad) - cy
+    return np.abs(np.hypot(x, y) - R) <= gross_mm
+
+
 def band_form(theta_rad: np.ndarray, r_mm: np.ndarray, z_mm: float,
               gross_mm: float = float("inf")) -> BandForm:
     """LSCI and MZCI of one band's profile.
@@ -213,13 +220,11 @@ def band_form(theta_rad: np.ndarray, r_mm: np.ndarray, z_mm: float,
         Points farther than this from a first least-squares circle are left
         out (``FormParams.gross_mm``).
     """
-    cx, cy, R = lsci(theta_rad, r_mm)
     if np.isfinite(gross_mm):
-        x, y = r_mm * np.cos(theta_rad) - cx, r_mm * np.sin(theta_rad) - cy
-        keep = np.abs(np.hypot(x, y) - R) <= gross_mm
+        keep = _near_circle(theta_rad, r_mm, gross_mm)
         if 3 <= keep.sum() < keep.size:
             theta_rad, r_mm = theta_rad[keep], r_mm[keep]
-            cx, cy, R = lsci(theta_rad, r_mm)
+    cx, cy, R = lsci(theta_rad, r_mm)
     x, y = r_mm * np.cos(theta_rad) - cx, r_mm * np.sin(theta_rad) - cy
     rho, phi = np.hypot(x, y), np.arctan2(y, x)
     dev = rho - R
@@ -271,6 +276,12 @@ def measure_form(radius: np.ndarray, angle_deg: np.ndarray, z_mm: np.ndarray,
             if inner_hi > inner_lo else ((z_lo + z_hi) / 2,)
     bands = []
     theta_all = np.deg2rad(angle_deg)
+    # The filter needs the turn on its regular grid: a full map of one
+    # angle bin per frame (not a partial scan).
+    full_turn = angle_deg.size >= 8 and np.isclose(
+        (angle_deg[-1] - angle_deg[0]) * angle_deg.size / (angle_deg.size - 1), 360.0,
+        atol=1e-6 * 360.0)
+    filtered = full_turn and params.filter_upr > 0
     for zc in centres:
         cols = np.abs(z_mm - zc) <= params.band_width_mm / 2 + 1e-9
         if not cols.any():
@@ -281,21 +292,13 @@ def measure_form(radius: np.ndarray, angle_deg: np.ndarray, z_mm: np.ndarray,
         ok = np.isfinite(r)
         if ok.sum() < params.min_frames:
             continue
-        # The filter needs the turn on its regular grid: a full map of one
-        # angle bin per frame (not a partial scan).
-        full_turn = angle_deg.size >= 8 and np.isclose(
-            (angle_deg[-1] - angle_deg[0]) * angle_deg.size / (angle_deg.size - 1), 360.0,
-            atol=1e-6 * 360.0)
-        smooth = None
-        if full_turn and params.filter_upr > 0 and np.isfinite(params.gross_mm):
-            # Stray points out before the filter, which would smear them.
-            cx, cy, R = lsci(theta_all[ok], r[ok])
-            far = np.abs(np.hypot(r * np.cos(theta_all) - cx, r * np.sin(theta_all) - cy) - R)
-            ok &= ~(far > params.gross_mm)
-        if full_turn:
+        if filtered:
+            if np.isfinite(params.gross_mm):
+                # Stray points out before the filter, which would smear them.
+                ok[ok] = _near_circle(theta_all[ok], r[ok], params.gross_mm)
             smooth = _filtered_turn(r, ok, params.filter_upr)
-        if smooth is not None:
-            r = np.where(ok, smooth, np.nan)  # measured where there was data
+            if smooth is not None:
+                r = np.where(ok, smooth, np.nan)  # measured where there was data
         bands.append(band_form(theta_all[ok], r[ok], zc, params.gross_mm))
     if not bands:
         return FormResult(nan, height, nan, z_lo, z_hi, ())

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field, replace
 import warnings
 
 import numpy as np
+from scipy.ndimage import binary_dilation
 
 from schemas.product import ProductSpec
 from stages.defects import Defect, DefectParams, ScratchParams, find_defects, noise_sigma
@@ -77,7 +78,6 @@ def inspectable(dev: np.ndarray, golden: GoldenReference, params: InspectParams)
     steep = np.nan_to_num(slope, nan=0.0) > params.max_surface_slope
     guard = max(int(round(params.steep_guard_mm / golden.z_step_mm)), 0)
     if guard:
-        from scipy.ndimage import binary_dilation
         steep = binary_dilation(steep, structure=np.ones((1, 2 * guard + 1), bool))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
@@ -87,9 +87,7 @@ def inspectable(dev: np.ndarray, golden: GoldenReference, params: InspectParams)
     noisy = np.nan_to_num(sigma_z, nan=np.inf) > params.noisy_band_factor * typical
     rim = np.zeros(dev.shape, bool)
     if params.hole_guard_mm > 0:
-        from scipy.ndimage import binary_dilation
-        arc = float(np.nanmedian(golden.radius)) * golden.angle_step_rad
-        ga = max(int(round(params.hole_guard_mm / arc)), 0)
+        ga = max(int(round(params.hole_guard_mm / golden.arc_mm)), 0)
         gz = max(int(round(params.hole_guard_mm / golden.z_step_mm)), 0)
         empty = ~np.isfinite(golden.radius)
         # Dilate along each axis (a cross-shaped, axis-aligned guard), the
@@ -106,7 +104,7 @@ def golden_holes(golden: GoldenReference, params: HoleParams = HoleParams(),
                  size_band: tuple[float, float] = (0.6, 1.5)) -> list[NominalHole]:
     """The golden part's holes, as nominal places."""
     angle_deg = np.degrees(golden.angle_rad)
-    arc = float(np.nanmedian(golden.radius)) * golden.angle_step_rad
+    arc = golden.arc_mm
     found, _ = find_holes(golden.radius, golden.z_mm, angle_deg, arc, golden.z_step_mm, params,
                           wrap=True)
     if not found:
@@ -148,7 +146,7 @@ def inspect_part(xyz: np.ndarray, angles_rad: np.ndarray, golden: GoldenReferenc
     dev_map, radius = grid_maps(pts, golden, reg.transform, frame_ids)
     dev = dev_map.dev_mm
     angle_deg = np.degrees(golden.angle_rad)
-    arc = float(np.nanmedian(golden.radius)) * golden.angle_step_rad
+    arc = golden.arc_mm
     full = np.isfinite(radius).any(axis=1).mean() > 0.98
     judged = inspectable(dev, golden, params)
     dev_judged = np.where(judged, dev, np.nan)

@@ -178,6 +178,11 @@ class GoldenReference:
     def z_mm(self) -> np.ndarray:
         return self.z0_mm + (np.arange(self.radius.shape[1]) + 0.5) * self.z_step_mm
 
+    @property
+    def arc_mm(self) -> float:
+        """An angle bin's length along the circumference at the median radius (mm)."""
+        return float(np.nanmedian(self.radius)) * self.angle_step_rad
+
     def grid_ids(self, points: np.ndarray, frame_ids: np.ndarray | None = None
                  ) -> tuple[np.ndarray, np.ndarray]:
         """Flat (angle, z) bin id of each point (n, 3) mm and a mask of those

@@ -30,7 +30,6 @@ import os
 import posixpath
 import shutil
 import socket
-import tempfile
 import time
 import uuid
 from contextlib import contextmanager
@@ -39,6 +38,8 @@ from typing import Iterator
 
 import fsspec
 from fsspec.implementations.local import LocalFileSystem
+
+from storage.atomic import replace_tree, write_bytes_atomic
 
 #: A lock object older than this (seconds) belongs to a dead run.
 LEASE_S = 600.0
@@ -115,19 +116,7 @@ class Root:
         """Write a whole file that a reader sees whole or not at all."""
         target = self.path(*parts)
         if self.local:
-            folder = os.path.dirname(target)
-            os.makedirs(folder, exist_ok=True)
-            fd, tmp = tempfile.mkstemp(prefix=f".{os.path.basename(target)}.", suffix=".tmp",
-                                       dir=folder)
-            try:
-                with os.fdopen(fd, "wb") as fh:
-                    fh.write(data)
-                os.chmod(tmp, 0o644)  # mkstemp makes it private; results are not
-                os.replace(tmp, target)
-            except BaseException:
-                if os.path.exists(tmp):
-                    os.remove(tmp)
-                raise
+            write_bytes_atomic(target, data)
         else:
             self.fs.pipe_file(target, data)
 
@@ -177,15 +166,7 @@ class Root:
     def replace_tree(self, staging: tuple[str, ...], final: tuple[str, ...]) -> None:
         """Put the folder ``staging`` in the place of ``final`` (see module doc)."""
         if self.local:
-            src, dst = self.path(*staging), self.path(*final)
-            if os.path.exists(dst):
-                old = os.path.join(os.path.dirname(dst),
-                                   f".old-{os.path.basename(dst)}-{uuid.uuid4().hex[:8]}")
-                os.replace(dst, old)
-                os.replace(src, dst)
-                shutil.rmtree(old, ignore_errors=True)
-            else:
-                os.replace(src, dst)
+            replace_tree(self.path(*staging), self.path(*final))
             return
         fs, src, dst = self.fs, self.path(*staging), self.path(*final)
         head = posixpath.join(dst, "zarr.json")

@@ -110,15 +110,7 @@ class ProfileWriter:
 
 def open_store(path: str | os.PathLike):
     """A read-only Zarr store for a local path or an fsspec URL."""
-    text = os.fspath(path)
-    if "://" in text:
-        return zarr.storage.FsspecStore.from_url(text, read_only=True)
-    return zarr.storage.LocalStore(text, read_only=True)
-
-
-def profiles_exist(results: str | os.PathLike | Root, detector: str, lot_id: str,
-                   part_id: str) -> bool:
-    return as_root(results).exists(*_profile_parts(detector, lot_id, part_id), "zarr.json")
+    return Root(path).zarr_store(read_only=True)
 
 
 def open_profiles(path: str | os.PathLike) -> zarr.Group:
