@@ -139,16 +139,76 @@ def _on_grid(points: np.ndarray, golden: GoldenReference, transform: np.ndarray 
     return z[inside], ids[inside], rho[inside]
 
 
+@dataclass(frozen=True)
+class GridPoints:
+    """A registered part's points on the golden's grid, one entry per point:
+    what the maps are medians of, kept for the measurements that need more
+    than a bin's resolution (hole edges, a scratch's groove).
+
+    Attributes
+    ----------
+    z_mm:
+        (n,) height in the golden's frame (mm).
+    ids:
+        (n,) flat (angle, z) bin id (``GoldenReference.grid_ids``).
+    rho_mm:
+        (n,) radius (mm).
+    dev_mm:
+        (n,) radius less the golden's, interpolated along z (mm, NaN next to
+        an empty golden bin on both sides).
+    n_z:
+        Height bins of the grid.
+    """
+
+    z_mm: np.ndarray
+    ids: np.ndarray
+    rho_mm: np.ndarray
+    dev_mm: np.ndarray
+    n_z: int
+
+    @property
+    def angle_bin(self) -> np.ndarray:
+        return self.ids // self.n_z
+
+    def by_angle(self, n_angle: int) -> tuple[np.ndarray, np.ndarray]:
+        """``(order, starts)``: the points of angle bin ``a`` are
+        ``order[starts[a]:starts[a + 1]]``."""
+        a = self.angle_bin
+        # Profiles are stacked by frame, so the bins come nearly sorted (one
+        # run per turn's seam): a stable sort is close to linear here.
+        order = np.argsort(a, kind="stable")
+        starts = np.searchsorted(a[order], np.arange(n_angle + 1))
+        return order, starts
+
+
+def grid_points(points: np.ndarray, golden: GoldenReference,
+                transform: np.ndarray | None = None,
+                frame_ids: np.ndarray | None = None) -> GridPoints:
+    """The points moved into the golden's frame and put on its grid (see
+    ``grid_maps``), with each one's deviation."""
+    z, ids, rho = _on_grid(points, golden, transform, frame_ids)
+    dev = np.empty(ids.shape[0])
+    _interp_dev(ids, z, rho, golden.radius.astype(np.float64), float(golden.z0_mm),
+                float(golden.z_step_mm), dev)
+    return GridPoints(z, ids, rho, dev, int(golden.radius.shape[1]))
+
+
+def maps_from_points(gp: GridPoints, golden: GoldenReference) -> tuple["DeviationMap", np.ndarray]:
+    """The deviation map and the radius map (bin medians) of ``grid_points``."""
+    n_a, n_z = golden.radius.shape
+    radius = binned_median(gp.ids, gp.rho_mm, n_a * n_z).reshape(n_a, n_z).astype(np.float32)
+    ok = np.isfinite(gp.dev_mm)
+    dev = binned_median(gp.ids[ok], gp.dev_mm[ok], n_a * n_z).reshape(n_a, n_z)
+    return DeviationMap(dev.astype(np.float32), golden.angle_rad, golden.z_mm), radius
+
+
 def grid_maps(points: np.ndarray, golden: GoldenReference,
               transform: np.ndarray | None = None,
               frame_ids: np.ndarray | None = None) -> tuple["DeviationMap", np.ndarray]:
     """``grid_deviation_interpolated`` and ``grid_radius`` of the same points,
     transforming and binning them once; with ``frame_ids`` (the profile of
     each point) a profile's points share one angle bin."""
-    z, ids, rho = _on_grid(points, golden, transform, frame_ids)
-    n_a, n_z = golden.radius.shape
-    radius = binned_median(ids, rho, n_a * n_z).reshape(n_a, n_z).astype(np.float32)
-    return _interpolated(z, ids, rho, golden), radius
+    return maps_from_points(grid_points(points, golden, transform, frame_ids), golden)
 
 
 def grid_deviation(points: np.ndarray, golden: GoldenReference,
@@ -238,16 +298,4 @@ def grid_deviation_interpolated(points: np.ndarray, golden: GoldenReference,
     that alone differs by slope x offset. Here the deviation is formed per
     point and then binned, so it does not.
     """
-    z, ids, rho = _on_grid(points, golden, transform)
-    return _interpolated(z, ids, rho, golden)
-
-
-def _interpolated(z: np.ndarray, ids: np.ndarray, rho: np.ndarray,
-                  golden: GoldenReference) -> "DeviationMap":
-    n_a, n_z = golden.radius.shape
-    dev = np.empty(ids.shape[0])
-    _interp_dev(ids, z, rho, golden.radius.astype(np.float64), float(golden.z0_mm),
-                float(golden.z_step_mm), dev)
-    ok = np.isfinite(dev)
-    out = binned_median(ids[ok], dev[ok], n_a * n_z).reshape(n_a, n_z)
-    return DeviationMap(out.astype(np.float32), golden.angle_rad, golden.z_mm)
+    return maps_from_points(grid_points(points, golden, transform), golden)[0]
