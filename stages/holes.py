@@ -6,6 +6,9 @@ map, or ``False`` in a validity mask) that lies inside the part (it touches
 neither the first nor the last z bin, which are off the part above and below)
 and has a plausible size. Its centre is the centroid of its pixels in mm on
 the unwrapped surface, its diameter that of the circle of equal area.
+``refine_holes`` then measures each hole again from the points themselves: a
+circle fitted to the hole's edge in every profile that crosses it, at the
+profile's row resolution instead of the map's bins.
 Frames are ``arc_mm_per_frame`` mm of circumference apart and z bins
 ``z_step_mm`` mm; for a full revolution (``wrap=True``) frame 0 follows
 frame N-1.
@@ -16,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy import ndimage
-from scipy.optimize import linear_sum_assignment
+from scipy.optimize import least_squares, linear_sum_assignment
 
 from stages.defects import angle_at, label_periodic
 
@@ -40,6 +43,9 @@ class HoleParams:
     min_diameter_mm: float = 1.0
     max_diameter_mm: float = 40.0
     fill_islands: bool = True
+    #: Least number of profiles crossing a hole for its edge-circle fit; a
+    #: hole seen by fewer keeps its equal-area measure.
+    min_edge_profiles: int = 4
 
 
 @dataclass(frozen=True)
@@ -271,3 +277,131 @@ def match_holes(found: list[Hole], nominal: list[NominalHole], mm_per_degree: fl
             rows.append(HoleMatch(len(rows), h.angle_deg, h.z_mm, h.diameter_mm,
                                   float("nan"), "extra"))
     return rows
+
+
+def _kasa(x: np.ndarray, y: np.ndarray) -> tuple[float, float, float]:
+    """Algebraic least-squares circle (centre x, centre y, radius)."""
+    a = np.column_stack([x, y, np.ones_like(x)])
+    c = np.linalg.lstsq(a, x * x + y * y, rcond=None)[0]
+    xc, yc = 0.5 * c[0], 0.5 * c[1]
+    return float(xc), float(yc), float(np.sqrt(max(c[2] + xc * xc + yc * yc, 0.0)))
+
+
+def hole_edges(z_by_profile: list[np.ndarray], z_centre_mm: float, half_span_mm: float,
+               min_gap_mm: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Where each profile crosses a hole: the widest gap between its heights
+    within ``z_centre_mm +- half_span_mm``, if wider than ``min_gap_mm``.
+
+    Returns ``(index, below, above)``: the profiles that cross, the height of
+    the last point below the hole and of the first above (mm).
+    """
+    idx, lo, hi = [], [], []
+    for i, z in enumerate(z_by_profile):
+        z = np.sort(z[np.abs(z - z_centre_mm) <= half_span_mm])
+        if z.size < 2:
+            continue
+        gaps = np.diff(z)
+        j = int(np.argmax(gaps))
+        if gaps[j] > min_gap_mm:
+            idx.append(i)
+            lo.append(z[j])
+            hi.append(z[j + 1])
+    return np.array(idx, int), np.array(lo), np.array(hi)
+
+
+def fit_edge_circle(s_mm: np.ndarray, below_mm: np.ndarray, above_mm: np.ndarray,
+                    row_mm: float) -> tuple[float, float, float] | None:
+    """The hole's circle (centre along the circumference, centre height,
+    radius; mm) from its crossings by profiles at ``s_mm``.
+
+    A profile's last point below a hole is not the edge: the edge lies
+    beyond it by what the row grid hides, the part of a row between that
+    point and the first missing one (the detector's stored rows, uniform in
+    [0, 1) row) plus the part of the rectified row resampling loses at a gap
+    (again uniform in [0, 1) row). Their sum is triangular on [0, 2) rows,
+    mode 1; the circle is the maximum-likelihood one under that error
+    (a least-squares fit to the midpoints starts it). ``None`` when the fit
+    fails.
+    """
+    x = np.concatenate([s_mm, s_mm])
+    last = np.concatenate([below_mm, above_mm])
+    side = np.concatenate([np.ones(s_mm.size), -np.ones(s_mm.size)])  # +1: edge above a point
+    if x.size < 6 or not row_mm > 0:
+        return None
+    xc, yc, r = _kasa(x, last + side * row_mm)
+
+    def cost(p: np.ndarray) -> np.ndarray:
+        half = np.sqrt(np.maximum(p[2] ** 2 - (x - p[0]) ** 2, 1e-12))
+        edge = p[1] - side * half                       # lower edge for points below
+        beyond = side * (edge - last) / row_mm          # rows past the last point
+        return np.sqrt(-np.log(np.clip(1.0 - np.abs(beyond - 1.0), 1e-3, None)))
+
+    try:
+        fit = least_squares(cost, [xc, yc, r], method="lm")
+    except ValueError:
+        return None
+    if not (fit.success and np.all(np.isfinite(fit.x)) and fit.x[2] > 0):
+        return None
+    return float(fit.x[0]), float(fit.x[1]), float(fit.x[2])
+
+
+def refine_holes(found: list[Hole], point_z: np.ndarray, order: np.ndarray, starts: np.ndarray,
+                 angle_deg: np.ndarray, arc_mm_per_frame: float, row_mm: float,
+                 params: HoleParams = HoleParams(), wrap: bool = True) -> list[Hole]:
+    """Each hole's centre and diameter from its edge in the profiles.
+
+    The map's bins (a frame step by some 0.2 mm) quantise a 5 mm hole's
+    equal-area diameter by a few hundredths; the profiles hold its edge at
+    every row. For each profile through the hole, the gap in its heights is
+    taken, and a circle is fitted to all the gaps' ends
+    (:func:`fit_edge_circle`).
+
+    Parameters
+    ----------
+    found:
+        Holes from :func:`find_holes` on the same grid.
+    point_z:
+        (n,) height of every point (mm); the points of angle bin ``a`` are
+        ``order[starts[a]:starts[a + 1]]`` (``GridPoints.by_angle``).
+    angle_deg:
+        (frames,) part-frame angle of each bin (deg).
+    arc_mm_per_frame:
+        Circumference per bin (mm).
+    row_mm:
+        Height step between a profile's rows (mm).
+    params:
+        ``min_edge_profiles``.
+    wrap:
+        Whether the map is a full revolution.
+
+    Returns
+    -------
+    list of Hole
+        The same holes, measured again where the fit holds (the area is the
+        fitted circle's); a hole the fit cannot measure is kept as it was.
+    """
+    n = angle_deg.size
+    out: list[Hole] = []
+    for h in found:
+        r0 = 0.5 * h.diameter_mm
+        reach = int(np.ceil(r0 / arc_mm_per_frame)) + 2
+        bins = np.arange(int(np.floor(h.frame)) - reach, int(np.ceil(h.frame)) + reach + 1)
+        if wrap:
+            bins_mod = bins % n
+        else:
+            keep = (bins >= 0) & (bins < n)
+            bins, bins_mod = bins[keep], bins[keep]
+        zs = [point_z[order[starts[a]:starts[a + 1]]] for a in bins_mod]
+        idx, lo, hi = hole_edges(zs, h.z_mm, r0 + 1.0, 2.5 * row_mm)
+        fit = None
+        if idx.size >= params.min_edge_profiles:
+            s = (bins[idx] - h.frame) * arc_mm_per_frame
+            fit = fit_edge_circle(s, lo, hi, row_mm)
+        if fit is None or abs(fit[2] - r0) > 0.25 * r0:
+            out.append(h)
+            continue
+        sc, zc, r = fit
+        f_c = (h.frame + sc / arc_mm_per_frame) % n if wrap else h.frame + sc / arc_mm_per_frame
+        out.append(Hole(angle_deg=angle_at(f_c, angle_deg, wrap), z_mm=zc, diameter_mm=2.0 * r,
+                        area_mm2=float(np.pi * r * r), frame=float(f_c)))
+    return out
