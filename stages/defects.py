@@ -28,6 +28,7 @@ import numpy as np
 from scipy import ndimage
 
 from stages.filters import nanmedian_axis, running_nanmedian_rows
+from stages.unwrap import binned_median
 
 KINDS = ("dent", "bump", "scratch")
 #: MAD to sigma for a normal distribution.
@@ -89,8 +90,14 @@ class ScratchParams:
     baseline_mm:
         Window (mm, along z) of the running median taken as the local surface.
     line_mm:
-        Length (mm, along the circumference) of the moving average that
-        integrates a scratch along its length.
+        Lengths (mm, along the circumference) of the moving averages that
+        integrate a scratch along its length: a bank of line filters, each
+        judged against its own noise, so that a long shallow scratch is
+        integrated over most of its length and a short one is not diluted.
+    width_bins:
+        Widths (height bins) over which the response is also averaged across
+        the line: a groove narrower than a bin but straddling two puts half
+        its depth in each.
     k_high, k_low:
         Seed and grow thresholds in units of the line response's noise sigma.
     seed_floor_mm, grow_floor_mm:
@@ -117,11 +124,14 @@ class ScratchParams:
     """
 
     baseline_mm: float = 2.0
-    line_mm: float = 6.0
+    line_mm: tuple[float, ...] = (6.0, 12.0, 24.0)
+    width_bins: tuple[int, ...] = (1, 2)
     k_high: float = 6.0
     k_low: float = 3.0
-    seed_floor_mm: float = 0.01
-    grow_floor_mm: float = 0.005
+    #: A 0.03 mm deep, 0.3 mm wide groove averages to about 0.01 mm over the
+    #: 0.2 mm bins it straddles: the floors sit below that.
+    seed_floor_mm: float = 0.005
+    grow_floor_mm: float = 0.0025
     min_length_mm: float = 10.0
     max_width_mm: float = 1.0
     min_aspect: float = 5.0
@@ -177,12 +187,15 @@ class Defect:
 
 # -- noise and filters ------------------------------------------------------------------------
 
-def band_noise_scale(values: np.ndarray, smooth_bins: int = 2) -> np.ndarray:
+def band_noise_scale(values: np.ndarray, smooth_bins: int = 2, stride: int = 1) -> np.ndarray:
     """(1, n_z) factor >= 1 by which each height bin's noise exceeds the
     typical bin's: the robust spread of the bin over the frames against the
     median of those spreads. Thresholds scaled by it hold a constant false
     alarm rate where some heights are noisier than others (rows a highlight
-    blinds in one camera every turn, a dim band)."""
+    blinds in one camera every turn, a dim band). ``stride`` > 1 takes the
+    spreads from every stride-th frame (for a response already averaged
+    along the frames, whose neighbours say little more)."""
+    values = values[::max(int(stride), 1)]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         resid = values - nanmedian_axis(values, 0, keepdims=True)
@@ -419,11 +432,21 @@ def angle_at(frame: float, angle_deg: np.ndarray, wrap: bool) -> float:
     return float((angle_deg[i0] + frac * step) % 360.0)
 
 
-def _describe(mask: np.ndarray, value: np.ndarray, weight: np.ndarray, z_mm: np.ndarray,
-              angle_deg: np.ndarray, arc_mm_per_frame: float, z_step_mm: float,
-              wrap: bool) -> dict:
-    n_frames = mask.shape[0]
-    fi, zi = np.nonzero(mask)
+def _components(labels: np.ndarray):
+    """``(label, frame indices, z indices)`` of each labelled component, each
+    found inside its own bounding box (a map can hold hundreds)."""
+    for lab, box in enumerate(ndimage.find_objects(labels), start=1):
+        if box is None:
+            continue
+        fi, zi = np.nonzero(labels[box] == lab)
+        yield lab, fi + box[0].start, zi + box[1].start
+
+
+def _describe(fi: np.ndarray, zi: np.ndarray, value: np.ndarray, weight: np.ndarray,
+              z_mm: np.ndarray, angle_deg: np.ndarray, arc_mm_per_frame: float,
+              z_step_mm: float, wrap: bool) -> dict:
+    """Kind-free measures of the component at pixels ``(fi, zi)``."""
+    n_frames = value.shape[0]
     start, end, count = frame_span(fi, n_frames, wrap)
     unwrapped = np.where(fi < start, fi + n_frames, fi) if wrap else fi
     w = np.abs(weight[fi, zi])
@@ -448,29 +471,26 @@ def _describe(mask: np.ndarray, value: np.ndarray, weight: np.ndarray, z_mm: np.
 
 # -- detectors --------------------------------------------------------------------------------
 
-def scratch_response(dev: np.ndarray, arc_mm_per_frame: float, z_step_mm: float,
-                     params: ScratchParams = ScratchParams(), wrap: bool = True) -> np.ndarray:
-    """The line filter's response: local depth of narrow-in-z, long-in-frames lines.
-
-    The map minus its running median along z (over ``baseline_mm``),
-    averaged along the frames over ``line_mm`` (NaN-aware).
-
-    Returns
-    -------
-    numpy.ndarray
-        (frames, n_z) response (mm), NaN where no data.
-    """
+def scratch_local(dev: np.ndarray, z_step_mm: float,
+                  params: ScratchParams = ScratchParams()) -> np.ndarray:
+    """The map less its running median along z over ``baseline_mm``: what
+    stands out of the local surface in height (mm, NaN where no data)."""
     dev = _check_map(dev)
     nz = max(3, int(round(params.baseline_mm / z_step_mm)) | 1)
     filled = np.where(np.isfinite(dev), dev, np.nan)
-    # nan-median along z through a sliding window view
     pad = nz // 2
     padded = np.pad(filled, ((0, 0), (pad, pad)), mode="edge")
     # The nan-median of each window of the edge-padded rows (numba; the
     # same values as numpy's nanmedian over a sliding window view).
     base = running_nanmedian_rows(padded, pad)[:, pad:pad + filled.shape[1]]
-    local = filled - base
-    nf = max(1, int(round(params.line_mm / arc_mm_per_frame)))
+    return filled - base
+
+
+def line_average(local: np.ndarray, line_mm: float, arc_mm_per_frame: float,
+                 wrap: bool = True) -> np.ndarray:
+    """NaN-aware moving average along the frames over ``line_mm`` (NaN
+    where under half the window has data)."""
+    nf = max(1, int(round(line_mm / arc_mm_per_frame)))
     valid = np.isfinite(local)
     mode = "wrap" if wrap else "nearest"
     num = ndimage.uniform_filter1d(np.where(valid, local, 0.0), nf, axis=0, mode=mode)
@@ -479,6 +499,91 @@ def scratch_response(dev: np.ndarray, arc_mm_per_frame: float, z_step_mm: float,
         out = num / den
     out[~(den >= 0.5)] = np.nan
     return out
+
+
+def scratch_response(dev: np.ndarray, arc_mm_per_frame: float, z_step_mm: float,
+                     params: ScratchParams = ScratchParams(), wrap: bool = True,
+                     line_mm: float | None = None) -> np.ndarray:
+    """The line filter's response: local depth of narrow-in-z, long-in-frames lines.
+
+    The map minus its running median along z (over ``baseline_mm``),
+    averaged along the frames over ``line_mm`` (default: the shortest of
+    ``params.line_mm``; NaN-aware).
+
+    Returns
+    -------
+    numpy.ndarray
+        (frames, n_z) response (mm), NaN where no data.
+    """
+    length = min(params.line_mm) if line_mm is None else line_mm
+    return line_average(scratch_local(dev, z_step_mm, params), length, arc_mm_per_frame, wrap)
+
+
+def _across(resp: np.ndarray, width: int) -> np.ndarray:
+    """Mean of ``width`` consecutive height bins, at the first of them (NaN
+    unless all are finite)."""
+    if width <= 1:
+        return resp
+    out = np.full(resp.shape, np.nan)
+    n = resp.shape[1] - width + 1
+    if n > 0:
+        out[:, :n] = sum(resp[:, k:k + n] for k in range(width)) / width
+    return out
+
+
+def _spread(values: np.ndarray, width: int) -> np.ndarray:
+    """Each bin takes the largest of the windows of ``width`` bins starting
+    at or before it that cover it (NaN ignored)."""
+    if width <= 1:
+        return values
+    filled = np.where(np.isfinite(values), values, -np.inf)
+    out = ndimage.maximum_filter1d(filled, width, axis=1, mode="constant", cval=-np.inf,
+                                   origin=(width - 1) // 2)
+    return np.where(np.isfinite(out), out, np.nan)
+
+
+def _line_extent(fi: np.ndarray, zi: np.ndarray, depth: np.ndarray, reach: int,
+                 wrap: bool) -> tuple[np.ndarray, np.ndarray]:
+    """The pixels of a detected line, measured on its filter's response.
+
+    A moving average over a line longer than itself reaches half the line's
+    depth at the line's true ends, whatever threshold found it: along the
+    component's height bins, the frames (up to ``reach`` beyond the
+    component, where the filter may have smeared it or the grow threshold
+    cut it short) whose deepest response holds half the line's typical
+    depth (its 90th percentile), in one run through the component's
+    deepest frame.
+    """
+    n = depth.shape[0]
+    rows = np.unique(zi)
+    order = np.sort(np.unique(fi))
+    if wrap and order.size and order[-1] - order[0] > n // 2:  # across the seam
+        order = np.sort(np.where(order < n // 2, order + n, order))
+    span = np.arange(order[0] - reach, order[-1] + reach + 1)
+    if wrap:
+        frames = span % n
+    else:
+        span = span[(span >= 0) & (span < n)]
+        frames = span
+    sub = depth[np.ix_(frames, rows)]
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        prof = np.nanmax(sub, axis=1)
+        if not np.isfinite(prof).any():
+            return fi[:0], zi[:0]
+        half = 0.5 * np.nanpercentile(prof, 90)
+        on = np.nan_to_num(prof, nan=-np.inf) >= half
+    top = int(np.nanargmax(prof))
+    lo = top
+    while lo > 0 and on[lo - 1]:
+        lo -= 1
+    hi = top
+    while hi < on.size - 1 and on[hi + 1]:
+        hi += 1
+    with np.errstate(invalid="ignore"):
+        keep = np.nan_to_num(sub[lo:hi + 1], nan=-np.inf) >= half
+    f_idx, z_idx = np.nonzero(keep)
+    return frames[lo:hi + 1][f_idx], rows[z_idx]
 
 
 def find_scratches(dev: np.ndarray, z_mm: np.ndarray, angle_deg: np.ndarray,
@@ -514,28 +619,55 @@ def find_scratches(dev: np.ndarray, z_mm: np.ndarray, angle_deg: np.ndarray,
         # A band of height that differs all the way round (a camera-fixed
         # highlight's rows, a golden's own error) is not a scratch.
         dev = detrend_map(dev)
-    resp = scratch_response(dev, arc_mm_per_frame, z_step_mm, params, wrap)
-    finite = resp[np.isfinite(resp)]
-    if finite.size == 0:
-        return [], np.zeros(dev.shape, dtype=np.int32)
-    sigma = _MAD_TO_SIGMA * float(np.median(np.abs(finite - np.median(finite))))
-    high = max(params.k_high * sigma, params.seed_floor_mm)
-    low = max(params.k_low * sigma, params.grow_floor_mm)
-    score = -resp if params.grooves_only else np.abs(resp)
-    if params.per_height_noise:
-        score = score / band_noise_scale(resp)
-    labels = hysteresis(score, high, low, wrap)
+    local = scratch_local(dev, z_step_mm, params)
+    grooves = params.grooves_only
+    # A bank of line filters (a length along the frames, a width across),
+    # each run as a detector of its own against its own noise; a line seen
+    # by several is kept once, from the filter that sees it most clearly.
+    candidates: list[tuple[float, tuple[np.ndarray, np.ndarray], dict]] = []
+    for length in params.line_mm:
+        along = line_average(local, length, arc_mm_per_frame, wrap)
+        for width in params.width_bins:
+            resp = _across(along, width)
+            # The response is an average over ``nf`` frames: its noise is
+            # estimated from every (nf / 4)-th frame, which holds the same.
+            stride = max(1, int(round(length / arc_mm_per_frame)) // 4)
+            sample = resp[::stride]
+            finite = sample[np.isfinite(sample)]
+            if finite.size == 0:
+                continue
+            sigma = _MAD_TO_SIGMA * float(np.median(np.abs(finite - np.median(finite))))
+            if not sigma > 0:
+                continue
+            depth = -resp if grooves else np.abs(resp)
+            scale = band_noise_scale(resp, stride=stride) if params.per_height_noise else 1.0
+            with np.errstate(invalid="ignore"):
+                u = depth / (sigma * scale)
+                # Seeds need the seed floor's depth, growth the grow floor's.
+                score = np.where(depth >= params.grow_floor_mm, u, 0.0)
+                score = np.where(depth >= params.seed_floor_mm, score,
+                                 np.minimum(score, params.k_high))
+            labels = hysteresis(_spread(score, width), params.k_high, params.k_low, wrap)
+            reach = max(1, int(round(length / arc_mm_per_frame))) // 2 + 1
+            depth_bins = _spread(depth, width)
+            for _, fi, zi in _components(labels):
+                fi, zi = _line_extent(fi, zi, depth_bins, reach, wrap)
+                if fi.size == 0:
+                    continue
+                d = _describe(fi, zi, along, along, z_mm, angle_deg, arc_mm_per_frame,
+                              z_step_mm, wrap)
+                if (d["length_mm"] < params.min_length_mm or d["width_mm"] > params.max_width_mm
+                        or d["length_mm"] < params.min_aspect * d["width_mm"]
+                        or d["frames"] < params.min_frames):
+                    continue
+                candidates.append((float(np.nanmax(score[fi, zi])), (fi, zi), d))
     out_labels = np.zeros(dev.shape, dtype=np.int32)
     found: list[Defect] = []
-    for lab in range(1, labels.max() + 1):
-        mask = labels == lab
-        d = _describe(mask, resp, resp, z_mm, angle_deg, arc_mm_per_frame, z_step_mm, wrap)
-        if (d["length_mm"] < params.min_length_mm or d["width_mm"] > params.max_width_mm
-                or d["length_mm"] < params.min_aspect * d["width_mm"]
-                or int(mask.any(axis=1).sum()) < params.min_frames):
-            continue
+    for _, where, d in sorted(candidates, key=lambda c: -c[0]):
+        if (out_labels[where] > 0).any():
+            continue  # the same line, seen better by another filter
         new = len(found) + 1
-        out_labels[mask] = new
+        out_labels[where] = new
         found.append(_defect(new, "scratch", d))
     return found, out_labels
 
@@ -590,17 +722,17 @@ def find_dents_bumps(dev: np.ndarray, z_mm: np.ndarray, angle_deg: np.ndarray,
     found: list[Defect] = []
     for kind, sign in (("dent", -1.0), ("bump", 1.0)):
         labels = hysteresis(sign * smooth / scale, high, low, wrap)
-        for lab in range(1, labels.max() + 1):
-            mask = labels == lab
-            if exclude is not None and np.count_nonzero(mask & exclude) * 2 > mask.sum():
+        for _, fi, zi in _components(labels):
+            if exclude is not None and np.count_nonzero(exclude[fi, zi]) * 2 > fi.size:
                 continue
-            d = _describe(mask, smooth, smooth, z_mm, angle_deg, arc_mm_per_frame,
+            d = _describe(fi, zi, smooth, smooth, z_mm, angle_deg, arc_mm_per_frame,
                           z_step_mm, wrap)
             if (d["frames"] < params.min_frames or d["length_mm"] < params.min_length_mm
                     or d["width_mm"] < params.min_width_mm):
                 continue
             new = len(found) + 1
-            out_labels[mask & (out_labels == 0)] = new
+            free = out_labels[fi, zi] == 0
+            out_labels[fi[free], zi[free]] = new
             found.append(_defect(new, kind, d))
     return found, out_labels
 
@@ -648,3 +780,53 @@ def find_defects(dev: np.ndarray, z_mm: np.ndarray, angle_deg: np.ndarray,
     put = (b_labels > 0) & (labels == 0)
     labels[put] = b_labels[put] + offset
     return scratches + [replace(b, label=b.label + offset) for b in blobs], labels
+
+
+def groove_depth(point_z: np.ndarray, point_dev: np.ndarray, order: np.ndarray,
+                 starts: np.ndarray, frame_start: int, frame_end: int, z_centre_mm: float,
+                 half_window_mm: float, step_mm: float, grooves: bool = True,
+                 min_points: int = 3) -> float:
+    """A scratch's depth (mm) from the points themselves, not from the map.
+
+    A groove narrower than a map bin loses part of its depth to the bin's
+    median; its points keep it at the profile's row step. The deviations of
+    the points in the scratch's frames (``frame_start`` to ``frame_end``,
+    through the seam when ``frame_start > frame_end``) within
+    ``half_window_mm`` of its height are taken per ``step_mm`` of height,
+    as medians along the scratch; the depth is the deepest of those against
+    their median over the window. NaN when too few points.
+
+    Parameters
+    ----------
+    point_z, point_dev:
+        (n,) height (mm) and deviation (mm) of every point.
+    order, starts:
+        The points of angle bin ``a`` are ``order[starts[a]:starts[a + 1]]``.
+    """
+    n = starts.size - 1
+    if frame_start <= frame_end:
+        bins = np.arange(frame_start, frame_end + 1)
+    else:
+        bins = np.concatenate([np.arange(frame_start, n), np.arange(0, frame_end + 1)])
+    if not bins.size or not step_mm > 0:
+        return float("nan")
+    sel = np.concatenate([order[starts[a]:starts[a + 1]] for a in bins])
+    z = point_z[sel]
+    near = np.abs(z - z_centre_mm) <= half_window_mm
+    z, dev = z[near], point_dev[sel][near]
+    ok = np.isfinite(dev)
+    z, dev = z[ok], dev[ok]
+    if not z.size:
+        return float("nan")
+    k = np.floor((z - (z_centre_mm - half_window_mm)) / step_mm).astype(np.int64)
+    n_bins = int(np.ceil(2 * half_window_mm / step_mm)) + 1
+    k = np.clip(k, 0, n_bins - 1)
+    counts = np.bincount(k, minlength=n_bins)
+    profile = binned_median(k, dev, n_bins)
+    profile[counts < min_points] = np.nan
+    if np.isfinite(profile).sum() < 3:
+        return float("nan")
+    rel = profile - np.nanmedian(profile)
+    if grooves:
+        return float(np.nanmin(rel))
+    return float(rel[np.nanargmax(np.abs(rel))])

@@ -137,3 +137,47 @@ def test_offsets_and_leftover_form_are_not_defects():
     assert found[0].depth_mm == pytest.approx(-0.03, abs=0.01)
     raw = DefectParams(detrend=False)
     assert [d.kind for d in find_defects(dev, z, ang, ARC, DZ, raw)[0]] != ["dent"]
+
+
+def test_long_shallow_scratch_needs_the_longer_filters():
+    """A groove too shallow for the shortest line filter is integrated by the
+    longer ones of the bank; each filter keeps its own false-alarm rate, so
+    the clean maps above stay clean with the same bank."""
+    from dataclasses import replace as _replace
+    from stages.defects import ScratchParams
+    z, ang = grid()
+    dev = np.random.default_rng(21).normal(0.0, 0.009, (N_FRAMES, N_Z)).astype(np.float32)
+    zc = 20.0
+    rows = np.abs(z - zc) <= 0.15 + 1e-9
+    dev[100:150][:, rows] -= 0.014      # 31 mm long, 1.6 sigma of the bin noise
+    short = _replace(ScratchParams(), line_mm=(6.0,))
+    assert [d.kind for d in find_defects(dev, z, ang, ARC, DZ, scratch=short)[0]] == []
+    found, _ = find_defects(dev, z, ang, ARC, DZ)
+    assert [d.kind for d in found] == ["scratch"]
+    s = found[0]
+    assert abs(s.z_mm - zc) < 0.3
+    assert abs(s.angle_deg - 125.0) < 3.0            # 1 deg per frame here
+    assert 20.0 < s.length_mm < 45.0
+
+
+def test_groove_depth_from_points_at_row_step():
+    """A 0.3 mm groove in 0.1 mm rows keeps its depth in the points, where
+    a 0.2 mm bin's median halves it."""
+    from stages.defects import groove_depth
+    rng = np.random.default_rng(4)
+    n_frames, rows = 40, 120
+    z = 10.0 + 0.1 * np.arange(rows) + 0.03
+    groove = np.where(np.abs(z - 16.0) <= 0.15, -0.03 * (1 - ((z - 16.0) / 0.15) ** 2), 0.0)
+    pz = np.tile(z, n_frames)
+    pdev = np.tile(groove, n_frames) + rng.normal(0, 0.004, n_frames * rows)
+    pa = np.repeat(np.arange(n_frames), rows)
+    order = np.argsort(pa, kind="stable")
+    starts = np.searchsorted(pa[order], np.arange(n_frames + 1))
+    d = groove_depth(pz, pdev, order, starts, 5, 34, 16.0, 1.0, 0.1)
+    assert d == pytest.approx(groove.min(), abs=0.005)
+    # through the seam: frames 35..39 then 0..4
+    d_seam = groove_depth(pz, pdev, order, starts, 35, 4, 16.0, 1.0, 0.1)
+    assert d_seam == pytest.approx(groove.min(), abs=0.006)
+    # a 0.2 mm bin (two rows) reads it shallower
+    binned = 0.5 * (groove[::2] + groove[1::2])
+    assert binned.min() > groove.min() + 0.005
