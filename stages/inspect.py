@@ -16,14 +16,16 @@ import numpy as np
 from scipy.ndimage import binary_dilation
 
 from schemas.product import ProductSpec
-from stages.defects import Defect, DefectParams, ScratchParams, find_defects, noise_sigma
-from stages.deviation import grid_maps
+from stages.defects import (Defect, DefectParams, ScratchParams, find_defects,
+                            groove_depth, noise_sigma)
+from stages.deviation import grid_points, maps_from_points
 from stages.filters import nanmedian_axis
 from stages.form import FormParams, FormResult, measure_form
 from stages.holes import (HoleMatch, HoleParams, MatchParams, NominalHole, find_holes,
-                          match_holes, mm_per_deg)
+                          match_holes, mm_per_deg, refine_holes)
 from stages.merge import part_points
 from stages.register import GoldenReference, Registration, RegisterParams, register
+from stages.unwrap import row_spacing_mm
 from stages.verdict import Verdict, diameter_spread_mm, judge
 
 
@@ -143,7 +145,9 @@ def inspect_part(xyz: np.ndarray, angles_rad: np.ndarray, golden: GoldenReferenc
     """
     pts, frame_ids = part_points(xyz, angles_rad)
     reg = register(pts, golden, params.register)
-    dev_map, radius = grid_maps(pts, golden, reg.transform, frame_ids)
+    gp = grid_points(pts, golden, reg.transform, frame_ids)
+    del pts, frame_ids
+    dev_map, radius = maps_from_points(gp, golden)
     dev = dev_map.dev_mm
     angle_deg = np.degrees(golden.angle_rad)
     arc = golden.arc_mm
@@ -152,6 +156,16 @@ def inspect_part(xyz: np.ndarray, angles_rad: np.ndarray, golden: GoldenReferenc
     dev_judged = np.where(judged, dev, np.nan)
     defects, labels = find_defects(dev_judged, golden.z_mm, angle_deg, arc, golden.z_step_mm,
                                    params.defects, params.scratches, wrap=full)
+    order, starts = gp.by_angle(radius.shape[0])
+    row_mm = row_spacing_mm(xyz)
+    # A scratch narrower than a bin: its depth from the points, at row step.
+    for i, d in enumerate(defects):
+        if d.kind == "scratch":
+            fine = groove_depth(gp.z_mm, gp.dev_mm, order, starts, d.frame_start, d.frame_end,
+                                d.z_mm, 0.5 * params.scratches.baseline_mm, row_mm,
+                                params.scratches.grooves_only)
+            if np.isfinite(fine):
+                defects[i] = replace(d, depth_mm=fine)
     # A hole is where the part has no data, on the frames the scan covered
     # (regions that reach the map's top or bottom are off the part).
     covered = np.isfinite(radius).any(axis=1)
@@ -169,6 +183,8 @@ def inspect_part(xyz: np.ndarray, angles_rad: np.ndarray, golden: GoldenReferenc
                               max_diameter_mm=params.hole_size_band[1] * typical)
     found, _ = find_holes(empty, golden.z_mm, angle_deg, arc, golden.z_step_mm, hole_params,
                           wrap=full)
+    found = refine_holes(found, gp.z_mm, order, starts, angle_deg, arc, row_mm, hole_params,
+                         wrap=full)
     # Only the golden's holes on the angles this scan covered are expected.
     frame_of = np.rint(np.array([h.angle_deg for h in nominal]) / np.degrees(golden.angle_step_rad)
                        ).astype(int) % covered.size if nominal else np.zeros(0, int)
