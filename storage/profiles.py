@@ -16,6 +16,7 @@ import numpy as np
 import zarr
 from zarr.codecs import BloscCodec
 
+from storage.chunks import FrameChunks
 from storage.fs import Root, as_root
 
 PROFILES_FORMAT = "stereolaser.profiles/1"
@@ -61,10 +62,11 @@ class ProfileWriter:
         self.staging = self.root.show(*self.staging_parts)
         self.frames, self.rows = frames, rows
         self._arrays: dict | None = None
+        self._chunks: dict = {}
 
     def __getstate__(self) -> dict:
         # Open arrays stay in the process that opened them.
-        return {**self.__dict__, "_arrays": None}
+        return {**self.__dict__, "_arrays": None, "_chunks": {}}
 
     def open(self, attrs: dict) -> "ProfileWriter":
         self.root.makedirs(*self.final_parts[:-1])
@@ -82,11 +84,20 @@ class ProfileWriter:
                                                     read_only=mode == "r"), mode=mode)
 
     def write_frame(self, k: int, values: dict[str, np.ndarray]) -> None:
+        """Frame ``k``'s chunk of each array (a chunk is one frame; the frame
+        task that owns it writes it whole, see ``storage.chunks``)."""
         if self._arrays is None:
             root = self._root()
             self._arrays = {name: root[name] for name in _ARRAYS}
+            self._chunks = {name: FrameChunks.for_array(self.root, self.staging_parts + (name,),
+                                                        array)
+                            for name, array in self._arrays.items()}
         for name, value in values.items():
-            self._arrays[name][k] = value
+            chunks = self._chunks.get(name)
+            if chunks is not None:
+                chunks.write(k, value)
+            else:
+                self._arrays[name][k] = value
 
     def read(self, name: str, sel=slice(None)) -> np.ndarray:
         return self._root("r")[name][sel]

@@ -24,6 +24,7 @@ from schemas.calibration import StereoCalibration
 from schemas.errors import SchemaError
 from schemas.scan import CAMERAS, ScanManifest, check_window, parse_manifest
 from storage.errors import FrameError, ImageError, ScanError
+from storage.chunks import FrameChunks
 from storage.fs import Root
 from storage.images import FRAME_DTYPES, read_image
 
@@ -390,11 +391,12 @@ class ArchivedScan(_Reader):
         self._group = group
         self._manifest: ScanManifest | None = None
         self._arrays: dict[str, zarr.Array] = {}
+        self._chunks: dict[str, FrameChunks | None] = {}
         self._attrs: dict | None = None
 
     def __getstate__(self) -> dict:
         # Open Zarr nodes stay in the process that opened them.
-        return {**self.__dict__, "_group": None, "_arrays": {}}
+        return {**self.__dict__, "_group": None, "_arrays": {}, "_chunks": {}}
 
     def __repr__(self) -> str:
         return f"ArchivedScan({self.archive!r}, {self.lot_id!r}, {self.part_id!r})"
@@ -456,14 +458,29 @@ class ArchivedScan(_Reader):
         array = self._array(camera)
         if array is None:
             raise FrameError(self.source, camera, k, path, f"no {camera!r} array in the scan")
-        # A missing chunk reads as the fill value, which fails its checksum;
-        # only then is the chunk's existence asked (one request fewer per
-        # frame in an object store).
-        try:
-            image = array[k]
-        except Exception as exc:  # codecs raise several types for a bad chunk
-            self._raise_if_missing(camera, k, path)
-            raise FrameError(self.source, camera, k, path, f"unreadable chunk: {exc}") from exc
+        if camera not in self._chunks:
+            self._chunks[camera] = FrameChunks.for_array(
+                self._root, (self.lot_id, self.part_id, camera), array)
+        chunks = self._chunks[camera]
+        if chunks is not None:
+            # The chunk's object read and decoded here (see storage.chunks).
+            try:
+                image = chunks.read(k)
+            except Exception as exc:  # codecs raise several types for a bad chunk
+                raise FrameError(self.source, camera, k, path,
+                                 f"unreadable chunk: {exc}") from exc
+            if image is None:
+                raise FrameError(self.source, camera, k, path, "chunk file missing")
+        else:
+            # A missing chunk reads as the fill value, which fails its
+            # checksum; only then is the chunk's existence asked (one
+            # request fewer per frame in an object store).
+            try:
+                image = array[k]
+            except Exception as exc:  # codecs raise several types for a bad chunk
+                self._raise_if_missing(camera, k, path)
+                raise FrameError(self.source, camera, k, path,
+                                 f"unreadable chunk: {exc}") from exc
         try:
             expected = int(self.attrs["checksums"][camera][k])
         except (KeyError, IndexError, TypeError, ValueError):
