@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 
 def project(points_cam: np.ndarray, K: np.ndarray, dist: np.ndarray) -> np.ndarray:
@@ -34,6 +35,33 @@ def _distort_normalised(x: np.ndarray, y: np.ndarray, d: np.ndarray):
             y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y)
 
 
+@njit(cache=True, nogil=True)
+def _undistort_points(xd, yd, d, iterations, h, x_out, y_out):
+    """Newton steps per point, the same arithmetic as the numpy form."""
+    k1, k2, p1, p2, k3, k4, k5, k6 = d[0], d[1], d[2], d[3], d[4], d[5], d[6], d[7]
+    for i in range(xd.shape[0]):
+        x, y = xd[i], yd[i]
+        for _ in range(iterations):
+            fx, fy = _distort_one(x, y, k1, k2, p1, p2, k3, k4, k5, k6)
+            ex, ey = fx - xd[i], fy - yd[i]
+            ax, ay = _distort_one(x + h, y, k1, k2, p1, p2, k3, k4, k5, k6)
+            bx, by = _distort_one(x, y + h, k1, k2, p1, p2, k3, k4, k5, k6)
+            j11, j21 = (ax - fx) / h, (ay - fy) / h
+            j12, j22 = (bx - fx) / h, (by - fy) / h
+            det = j11 * j22 - j12 * j21
+            x, y = x - (j22 * ex - j12 * ey) / det, y - (-j21 * ex + j11 * ey) / det
+        x_out[i] = x
+        y_out[i] = y
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _distort_one(x, y, k1, k2, p1, p2, k3, k4, k5, k6):
+    r2 = x * x + y * y
+    radial = (1 + r2 * (k1 + r2 * (k2 + r2 * k3))) / (1 + r2 * (k4 + r2 * (k5 + r2 * k6)))
+    return (x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x),
+            y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y)
+
+
 def undistort_normalised(uv: np.ndarray, K: np.ndarray, dist: np.ndarray,
                          iterations: int = 8) -> np.ndarray:
     """Invert the distortion: distorted pixels (n, 2) -> ideal normalised
@@ -41,18 +69,12 @@ def undistort_normalised(uv: np.ndarray, K: np.ndarray, dist: np.ndarray,
     Jacobian), accurate to far below 1e-6 px for lens-like distortion."""
     d = np.zeros(8)
     d[: len(dist)] = dist
+    uv = np.asarray(uv, dtype=np.float64)
     yd = (uv[:, 1] - K[1, 2]) / K[1, 1]
     xd = (uv[:, 0] - K[0, 2] - K[0, 1] * yd) / K[0, 0]
-    x, y = xd.copy(), yd.copy()
-    h = 1e-7
-    for _ in range(iterations):
-        fx, fy = _distort_normalised(x, y, d)
-        ex, ey = fx - xd, fy - yd
-        ax, ay = _distort_normalised(x + h, y, d)
-        bx, by = _distort_normalised(x, y + h, d)
-        j11, j21 = (ax - fx) / h, (ay - fy) / h
-        j12, j22 = (bx - fx) / h, (by - fy) / h
-        det = j11 * j22 - j12 * j21
-        x = x - (j22 * ex - j12 * ey) / det
-        y = y - (-j21 * ex + j11 * ey) / det
+    x, y = np.empty_like(xd), np.empty_like(yd)
+    # One compiled pass per point (the numpy form made 24 temporaries of
+    # every coordinate per call: a millisecond a camera per frame).
+    _undistort_points(np.ascontiguousarray(xd), np.ascontiguousarray(yd), d, int(iterations),
+                      1e-7, x, y)
     return np.stack([x, y], axis=-1)

@@ -18,18 +18,17 @@ _FAST = {"reassoc", "contract", "arcp"}
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
-def _solve(m, v):
-    # Gaussian elimination with partial pivoting on a small system.
-    a = m.copy()
-    b = v.copy()
-    n = v.shape[0]
+def _solve_into(a, b, x):
+    """Solve the small system ``a x = b`` in place (Gaussian elimination with
+    partial pivoting; ``a`` and ``b`` are overwritten). False if singular."""
+    n = b.shape[0]
     for i in range(n):
         p = i
         for r in range(i + 1, n):
             if abs(a[r, i]) > abs(a[p, i]):
                 p = r
         if abs(a[p, i]) < 1e-12:
-            return b * np.nan
+            return False
         if p != i:
             for c in range(n):
                 t = a[i, c]
@@ -43,13 +42,12 @@ def _solve(m, v):
             for c in range(i, n):
                 a[r, c] -= f * a[i, c]
             b[r] -= f * b[i]
-    x = np.zeros(n)
     for i in range(n - 1, -1, -1):
-        s = b[i]
+        acc = b[i]
         for c in range(i + 1, n):
-            s -= a[i, c] * x[c]
-        x[i] = s / a[i, i]
-    return x
+            acc -= a[i, c] * x[c]
+        x[i] = acc / a[i, i]
+    return True
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
@@ -76,37 +74,75 @@ def fit_gaussian(row, c0, half, s0, saturation, iterations):
     c = c0
     s = s0
     g = 0.0
-    p = np.zeros(5)
-    jtj = np.zeros((5, 5))
-    jtr = np.zeros(5)
+    m = np.empty((5, 5))
+    v = np.empty(5)
+    step = np.empty(5)
     for _ in range(iterations):
-        jtj[:, :] = 0.0
-        jtr[:] = 0.0
+        # The normal equations J^T J step = J^T r of the five parameters
+        # (amplitude, centre, sigma, background, slope), accumulated as
+        # scalars: the matrix is symmetric and the background's derivative 1.
+        s00 = s01 = s02 = s03 = s04 = 0.0
+        s11 = s12 = s13 = s14 = 0.0
+        s22 = s23 = s24 = 0.0
+        s33 = s34 = s44 = 0.0
+        r0 = r1 = r2 = r3 = r4 = 0.0
         used = 0
+        inv_s2 = 1.0 / (s * s)
         for i in range(lo, hi + 1):
             y = row[i]
             if y >= saturation:
                 continue
             dx = i - c
-            e = np.exp(-0.5 * dx * dx / (s * s))
-            f = b + g * (i - c0) + a * e
-            p[0] = e
-            p[1] = a * e * dx / (s * s)
-            p[2] = a * e * dx * dx / (s * s * s)
-            p[3] = 1.0
-            p[4] = i - c0
-            r = y - f
-            for u in range(5):
-                jtr[u] += p[u] * r
-                for w in range(5):
-                    jtj[u, w] += p[u] * p[w]
+            e = np.exp(-0.5 * dx * dx * inv_s2)
+            p4 = i - c0
+            p1 = a * e * dx * inv_s2
+            p2 = p1 * dx / s
+            r = y - (b + g * p4 + a * e)
+            s00 += e * e
+            s01 += e * p1
+            s02 += e * p2
+            s03 += e
+            s04 += e * p4
+            s11 += p1 * p1
+            s12 += p1 * p2
+            s13 += p1
+            s14 += p1 * p4
+            s22 += p2 * p2
+            s23 += p2
+            s24 += p2 * p4
+            s33 += 1.0
+            s34 += p4
+            s44 += p4 * p4
+            r0 += e * r
+            r1 += p1 * r
+            r2 += p2 * r
+            r3 += r
+            r4 += p4 * r
             used += 1
         if used < 6:
             return np.nan, 0.0, 0.0, 0.0
-        for u in range(5):
-            jtj[u, u] *= 1.0 + 1e-6
-        step = _solve(jtj, jtr)
-        if not np.isfinite(step[0]):
+        d = 1.0 + 1e-6
+        m[0, 0] = s00 * d
+        m[1, 1] = s11 * d
+        m[2, 2] = s22 * d
+        m[3, 3] = s33 * d
+        m[4, 4] = s44 * d
+        m[0, 1] = m[1, 0] = s01
+        m[0, 2] = m[2, 0] = s02
+        m[0, 3] = m[3, 0] = s03
+        m[0, 4] = m[4, 0] = s04
+        m[1, 2] = m[2, 1] = s12
+        m[1, 3] = m[3, 1] = s13
+        m[1, 4] = m[4, 1] = s14
+        m[2, 3] = m[3, 2] = s23
+        m[2, 4] = m[4, 2] = s24
+        m[3, 4] = m[4, 3] = s34
+        v[0] = r0
+        v[1] = r1
+        v[2] = r2
+        v[3] = r3
+        v[4] = r4
+        if not _solve_into(m, v, step) or not np.isfinite(step[1]):
             return np.nan, 0.0, 0.0, 0.0
         a += step[0]
         c += step[1]
