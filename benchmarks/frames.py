@@ -58,49 +58,103 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=40)
     ap.add_argument("--speed-frames", type=int, default=200)
     ap.add_argument("--vibration-frames", type=int, default=240)
+    ap.add_argument("--speed-only", action="store_true",
+                    help="only the speed figures (and where the time goes)")
     args = ap.parse_args()
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores")
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        res = accuracy(tmp, "A-HL", args.frames, default_ambient())
-        print(f"thesis preset + highlights, {args.frames} frames: RMS {res['rms'] * 1000:.2f} um, "
-              f"gross(>=0.1 mm) {res['gross'] * 100:.3f} %, coverage {res['coverage'] * 100:.2f} %")
-        # Enough frames for the steady-state window (+-100 frames).
-        n_vib = max(args.frames, args.vibration_frames)
-        base = accuracy(tmp, "A-NOVIB", n_vib, default_ambient())
-        # 0.1 mm 1-sigma toward the cameras moves the line by about +-2 px
-        # (2 sigma) in each image; a sideways (y) shake is invisible to the
-        # laser and the edge, and is reported on its own.
-        for label, vib in (("xz", (0.1, 0.0, 0.1)), ("xyz", (0.1, 0.1, 0.1))):
-            r = accuracy(tmp, f"A-VIB-{label}", n_vib, replace(default_ambient(), vibration_mm=vib))
-            print(f"vibration {label} 0.1 mm 1-sigma: RMS {r['rms'] * 1000:.2f} um vs "
-                  f"{base['rms'] * 1000:.2f} um without (ratio {r['rms'] / base['rms']:.2f})")
-        # Step test: the same drum 0.038 mm larger in radius (a sheet under a block).
-        plain = accuracy(tmp, "S0", 10, default_ambient(), default_drum(), seed=3)
-        step = accuracy(tmp, "S1", 10, default_ambient(),
-                        default_drum(radius_mm=default_drum().radius_mm + 0.038), seed=4)
-        r0 = np.nanmedian(np.hypot(plain["xyz"][..., 0], plain["xyz"][..., 1]))
-        r1 = np.nanmedian(np.hypot(step["xyz"][..., 0], step["xyz"][..., 1]))
-        print(f"step test: 0.038 mm step measured as {r1 - r0:.4f} mm")
+        if not args.speed_only:
+            accuracy_figures(tmp, args)
+        speed(tmp, args.speed_frames)
 
-        # Speed from an archive.
-        rig = preset("thesis", frames=args.speed_frames)
-        scan = simulate_part(tmp / "scans-speed", PartPlan("SPEED", default_drum(),
-                                                           default_ambient(), 11), rig, "L-B")
-        run_ingest([str(scan)], str(tmp / "arch.zarr"))
-        reader = open_scans(tmp / "arch.zarr")[0]
-        t0 = time.perf_counter()
-        import dask
-        tasks = [dask.delayed(lambda k: (reader.read("left", k), reader.read("right", k)) and 1)(k)
-                 for k in reader.frames]
-        dask.compute(*tasks, scheduler="threads")
-        t_read = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        process_part(reader, tmp / "res-speed", get_detector("classical"))
-        t_run = time.perf_counter() - t0
-        n = args.speed_frames
-        print(f"speed ({n} frames, 2 x 3008x480): read+decompress {n / t_read:.1f} frames/s, "
-              f"whole frame flow {n / t_run:.1f} frames/s")
+
+def accuracy_figures(tmp: Path, args) -> None:
+    res = accuracy(tmp, "A-HL", args.frames, default_ambient())
+    print(f"thesis preset + highlights, {args.frames} frames: RMS {res['rms'] * 1000:.2f} um, "
+          f"gross(>=0.1 mm) {res['gross'] * 100:.3f} %, coverage {res['coverage'] * 100:.2f} %")
+    # Enough frames for the steady-state window (+-100 frames).
+    n_vib = max(args.frames, args.vibration_frames)
+    base = accuracy(tmp, "A-NOVIB", n_vib, default_ambient())
+    # 0.1 mm 1-sigma toward the cameras moves the line by about +-2 px
+    # (2 sigma) in each image; a sideways (y) shake is invisible to the
+    # laser and the edge, and is reported on its own.
+    for label, vib in (("xz", (0.1, 0.0, 0.1)), ("xyz", (0.1, 0.1, 0.1))):
+        r = accuracy(tmp, f"A-VIB-{label}", n_vib, replace(default_ambient(), vibration_mm=vib))
+        print(f"vibration {label} 0.1 mm 1-sigma: RMS {r['rms'] * 1000:.2f} um vs "
+              f"{base['rms'] * 1000:.2f} um without (ratio {r['rms'] / base['rms']:.2f})")
+    # Step test: the same drum 0.038 mm larger in radius (a sheet under a block).
+    plain = accuracy(tmp, "S0", 10, default_ambient(), default_drum(), seed=3)
+    step = accuracy(tmp, "S1", 10, default_ambient(),
+                    default_drum(radius_mm=default_drum().radius_mm + 0.038), seed=4)
+    r0 = np.nanmedian(np.hypot(plain["xyz"][..., 0], plain["xyz"][..., 1]))
+    r1 = np.nanmedian(np.hypot(step["xyz"][..., 0], step["xyz"][..., 1]))
+    print(f"step test: 0.038 mm step measured as {r1 - r0:.4f} mm")
+
+
+
+def speed(tmp: Path, n: int) -> None:
+    """Frames/s of the whole frame flow and of reading alone, then where one
+    thread's time goes per frame."""
+    # Speed from an archive.
+    rig = preset("thesis", frames=n)
+    scan = simulate_part(tmp / "scans-speed", PartPlan("SPEED", default_drum(),
+                                                       default_ambient(), 11), rig, "L-B")
+    run_ingest([str(scan)], str(tmp / "arch.zarr"))
+    reader = open_scans(tmp / "arch.zarr")[0]
+    t0 = time.perf_counter()
+    import dask
+    tasks = [dask.delayed(lambda k: (reader.read("left", k), reader.read("right", k)) and 1)(k)
+             for k in reader.frames]
+    dask.compute(*tasks, scheduler="threads")
+    t_read = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    process_part(reader, tmp / "res-speed", get_detector("classical"))
+    t_run = time.perf_counter() - t0
+    print(f"speed ({n} frames, 2 x 3008x480, threads): read+decompress {n / t_read:.1f} "
+          f"frames/s, whole frame flow {n / t_run:.1f} frames/s "
+          f"({t_run / t_read:.2f}x the read-only time)")
+    breakdown(reader, min(n, 40))
+
+
+def breakdown(reader, n: int) -> None:
+    """One thread, per frame: read, detect (both cameras), the rest of the
+    profile, and the store write (ms)."""
+    from flows.frames import frame_setup
+    from stages.profile import frame_profile
+    from storage.profiles import ProfileWriter
+    from storage.scans import frame_checksum
+    setup = frame_setup(reader.manifest, get_detector("classical"))
+    det = setup.detector.build()
+    frames = reader.frames[:n]
+    t = time.perf_counter()
+    images = [(reader.read("left", k), reader.read("right", k)) for k in frames]
+    t_read = time.perf_counter() - t
+    t = time.perf_counter()
+    for left, right in images:
+        det(left)
+        det(right)
+    t_det = time.perf_counter() - t
+    t = time.perf_counter()
+    profs = [frame_profile(left, right, setup.rect, setup.world, det, setup.params)
+             for left, right in images]
+    t_prof = time.perf_counter() - t
+    with tempfile.TemporaryDirectory() as out:
+        writer = ProfileWriter(out, "bench", "L", "P", reader.manifest.frames,
+                               setup.rect.rows).open({})
+        t = time.perf_counter()
+        for k, (prof, (left, right)) in zip(frames, zip(profs, images)):
+            writer.write_frame(k, {
+                "xyz": prof.xyz, "flags": prof.flags,
+                "u_rect": np.stack([prof.u_left, prof.u_right], axis=-1),
+                "frame_info": np.concatenate([prof.plane, prof.reference,
+                                              [frame_checksum(left), frame_checksum(right)]])})
+        t_write = time.perf_counter() - t
+    ms = 1e3 / len(frames)
+    print(f"one thread, per frame ({len(frames)} frames): read {t_read * ms:.1f} ms, "
+          f"detect both cameras {t_det * ms:.1f} ms, rest of the profile "
+          f"{(t_prof - t_det) * ms:.1f} ms, write {t_write * ms:.1f} ms; "
+          f"total {(t_read + t_prof + t_write) * ms:.1f} ms")
 
 
 if __name__ == "__main__":
