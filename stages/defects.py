@@ -782,19 +782,45 @@ def find_defects(dev: np.ndarray, z_mm: np.ndarray, angle_deg: np.ndarray,
     return scratches + [replace(b, label=b.label + offset) for b in blobs], labels
 
 
-def groove_depth(point_z: np.ndarray, point_dev: np.ndarray, order: np.ndarray,
-                 starts: np.ndarray, frame_start: int, frame_end: int, z_centre_mm: float,
-                 half_window_mm: float, step_mm: float, grooves: bool = True,
-                 min_points: int = 3) -> float:
-    """A scratch's depth (mm) from the points themselves, not from the map.
+def _bins_between(frame_start: int, frame_end: int, n: int) -> np.ndarray:
+    """Angle bins from ``frame_start`` to ``frame_end`` inclusive, through
+    the seam when ``frame_start > frame_end``."""
+    if frame_start <= frame_end:
+        return np.arange(frame_start, frame_end + 1)
+    return np.concatenate([np.arange(frame_start, n), np.arange(0, frame_end + 1)])
+
+
+def _points_near(point_z, point_dev, order, starts, bins, z_centre_mm, half_mm):
+    sel = np.concatenate([order[starts[a]:starts[a + 1]] for a in bins]) if bins.size \
+        else np.zeros(0, np.int64)
+    z = point_z[sel]
+    keep = (np.abs(z - z_centre_mm) <= half_mm) & np.isfinite(point_dev[sel])
+    return z[keep], point_dev[sel][keep]
+
+
+@dataclass(frozen=True)
+class GrooveSection:
+    """A scratch's cross-section from its points: depth (mm, signed), the
+    height of its deepest step (mm) and its half width at half depth (mm)."""
+
+    depth_mm: float
+    z_mm: float
+    half_width_mm: float
+
+
+def groove_section(point_z: np.ndarray, point_dev: np.ndarray, order: np.ndarray,
+                   starts: np.ndarray, frame_start: int, frame_end: int, z_centre_mm: float,
+                   half_window_mm: float, step_mm: float, grooves: bool = True,
+                   min_points: int = 3) -> GrooveSection | None:
+    """A scratch's cross-section from the points themselves, not the map.
 
     A groove narrower than a map bin loses part of its depth to the bin's
     median; its points keep it at the profile's row step. The deviations of
     the points in the scratch's frames (``frame_start`` to ``frame_end``,
     through the seam when ``frame_start > frame_end``) within
-    ``half_window_mm`` of its height are taken per ``step_mm`` of height,
-    as medians along the scratch; the depth is the deepest of those against
-    their median over the window. NaN when too few points.
+    ``half_window_mm`` of its height are taken per ``step_mm`` of height, as
+    medians along the scratch, against their median over the window; the
+    deepest step is the depth. ``None`` when too few points.
 
     Parameters
     ----------
@@ -804,29 +830,129 @@ def groove_depth(point_z: np.ndarray, point_dev: np.ndarray, order: np.ndarray,
         The points of angle bin ``a`` are ``order[starts[a]:starts[a + 1]]``.
     """
     n = starts.size - 1
-    if frame_start <= frame_end:
-        bins = np.arange(frame_start, frame_end + 1)
-    else:
-        bins = np.concatenate([np.arange(frame_start, n), np.arange(0, frame_end + 1)])
+    bins = _bins_between(frame_start, frame_end, n)
     if not bins.size or not step_mm > 0:
-        return float("nan")
-    sel = np.concatenate([order[starts[a]:starts[a + 1]] for a in bins])
-    z = point_z[sel]
-    near = np.abs(z - z_centre_mm) <= half_window_mm
-    z, dev = z[near], point_dev[sel][near]
-    ok = np.isfinite(dev)
-    z, dev = z[ok], dev[ok]
+        return None
+    z, dev = _points_near(point_z, point_dev, order, starts, bins, z_centre_mm, half_window_mm)
     if not z.size:
-        return float("nan")
-    k = np.floor((z - (z_centre_mm - half_window_mm)) / step_mm).astype(np.int64)
+        return None
+    lo = z_centre_mm - half_window_mm
+    k = np.floor((z - lo) / step_mm).astype(np.int64)
     n_bins = int(np.ceil(2 * half_window_mm / step_mm)) + 1
     k = np.clip(k, 0, n_bins - 1)
     counts = np.bincount(k, minlength=n_bins)
     profile = binned_median(k, dev, n_bins)
     profile[counts < min_points] = np.nan
     if np.isfinite(profile).sum() < 3:
-        return float("nan")
+        return None
     rel = profile - np.nanmedian(profile)
-    if grooves:
-        return float(np.nanmin(rel))
-    return float(rel[np.nanargmax(np.abs(rel))])
+    j = int(np.nanargmin(rel)) if grooves else int(np.nanargmax(np.abs(rel)))
+    depth = float(rel[j])
+    # half width at half depth, in steps either side of the deepest one
+    strong = np.nan_to_num(rel / depth, nan=0.0) >= 0.5
+    a = b = j
+    while a > 0 and strong[a - 1]:
+        a -= 1
+    while b < n_bins - 1 and strong[b + 1]:
+        b += 1
+    return GrooveSection(depth, lo + (0.5 * (a + b) + 0.5) * step_mm,
+                         0.5 * (b - a + 1) * step_mm)
+
+
+def groove_depth(point_z: np.ndarray, point_dev: np.ndarray, order: np.ndarray,
+                 starts: np.ndarray, frame_start: int, frame_end: int, z_centre_mm: float,
+                 half_window_mm: float, step_mm: float, grooves: bool = True,
+                 min_points: int = 3) -> float:
+    """``groove_section``'s depth (mm), NaN when it has none."""
+    sec = groove_section(point_z, point_dev, order, starts, frame_start, frame_end,
+                         z_centre_mm, half_window_mm, step_mm, grooves, min_points)
+    return float("nan") if sec is None else sec.depth_mm
+
+
+def groove_extent(point_z: np.ndarray, point_dev: np.ndarray, order: np.ndarray,
+                  starts: np.ndarray, frame_start: int, frame_end: int,
+                  section: GrooveSection, half_window_mm: float, reach: int,
+                  smooth_frames: int, wrap: bool = True) -> tuple[int, int] | None:
+    """A scratch's first and last angle bin, from its points.
+
+    Per bin from ``reach`` before ``frame_start`` to ``reach`` after
+    ``frame_end``: the median deviation of the points within the groove's
+    half width of its height, less the median of the rest of the window
+    (the local surface). Averaged over ``smooth_frames`` bins, the groove is
+    where that holds half the typical depth along it (the 90th percentile),
+    in one run through the deepest bin; a moving average over a line longer
+    than itself reaches half its depth at the line's true ends. ``None``
+    when there are too few points.
+    """
+    n = starts.size - 1
+    first, last = frame_start - reach, frame_end + reach
+    if frame_start > frame_end:
+        last += n
+    span = np.arange(first, last + 1)
+    if wrap:
+        bins = span % n
+    else:
+        span = span[(span >= 0) & (span < n)]
+        bins = span
+    inner = max(section.half_width_mm, 1e-6)
+    depth = np.full(bins.size, np.nan)
+    for i, a in enumerate(bins):
+        z, dev = _points_near(point_z, point_dev, order, starts, np.array([a]), section.z_mm,
+                              half_window_mm)
+        if z.size < 4:
+            continue
+        inside = np.abs(z - section.z_mm) <= inner
+        if inside.any() and (~inside).sum() >= 2:
+            depth[i] = np.median(dev[inside]) - np.median(dev[~inside])
+    if np.isfinite(depth).sum() < max(3, smooth_frames):
+        return None
+    sign = 1.0 if section.depth_mm < 0 else -1.0
+    valid = np.isfinite(depth)
+    width = max(int(smooth_frames), 1)
+    num = ndimage.uniform_filter1d(np.where(valid, -sign * depth, 0.0), width, mode="nearest")
+    den = ndimage.uniform_filter1d(valid.astype(np.float64), width, mode="nearest")
+    with np.errstate(invalid="ignore", divide="ignore"):
+        prof = np.where(den >= 0.5, num / den, np.nan)
+    if not np.isfinite(prof).any():
+        return None
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        half = 0.5 * np.nanpercentile(prof, 90)
+    on = np.nan_to_num(prof, nan=-np.inf) >= half
+    top = int(np.nanargmax(prof))
+    lo = hi = top
+    while lo > 0 and on[lo - 1]:
+        lo -= 1
+    while hi < on.size - 1 and on[hi + 1]:
+        hi += 1
+    return int(bins[lo]), int(bins[hi])
+
+
+def refine_scratch(d: Defect, point_z: np.ndarray, point_dev: np.ndarray, order: np.ndarray,
+                   starts: np.ndarray, angle_deg: np.ndarray, arc_mm_per_frame: float,
+                   row_mm: float, params: ScratchParams = ScratchParams(),
+                   wrap: bool = True) -> Defect:
+    """A scratch found on the map, measured again on its points: its
+    cross-section (depth, height, width: ``groove_section``) at the
+    profile's row step, then its ends along the frames (``groove_extent``).
+    Whatever cannot be measured so keeps the map's value."""
+    half = 0.5 * params.baseline_mm
+    sec = groove_section(point_z, point_dev, order, starts, d.frame_start, d.frame_end,
+                         d.z_mm, half, row_mm, params.grooves_only)
+    if sec is None:
+        return d
+    out = replace(d, depth_mm=sec.depth_mm, z_mm=sec.z_mm,
+                  width_mm=max(2 * sec.half_width_mm, row_mm))
+    reach = int(round(max(params.line_mm) / arc_mm_per_frame)) // 2 + 2
+    smooth = max(1, int(round(min(params.line_mm) / arc_mm_per_frame)))
+    ends = groove_extent(point_z, point_dev, order, starts, d.frame_start, d.frame_end, sec,
+                         half, reach, smooth, wrap)
+    if ends is None:
+        return out
+    n = starts.size - 1
+    start, end = ends
+    count = (end - start) % n + 1 if wrap else end - start + 1
+    centre = (start + 0.5 * (count - 1)) % n if wrap else start + 0.5 * (count - 1)
+    return replace(out, frame_start=start, frame_end=end, length_mm=count * arc_mm_per_frame,
+                   area_mm2=count * arc_mm_per_frame * out.width_mm,
+                   angle_deg=angle_at(centre, angle_deg, wrap))

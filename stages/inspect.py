@@ -16,8 +16,8 @@ import numpy as np
 from scipy.ndimage import binary_dilation
 
 from schemas.product import ProductSpec
-from stages.defects import (Defect, DefectParams, ScratchParams, find_defects,
-                            groove_depth, noise_sigma)
+from stages.defects import (Defect, DefectParams, ScratchParams, find_defects, noise_sigma,
+                            refine_scratch)
 from stages.deviation import grid_points, maps_from_points
 from stages.filters import nanmedian_axis
 from stages.form import FormParams, FormResult, measure_form
@@ -158,14 +158,10 @@ def inspect_part(xyz: np.ndarray, angles_rad: np.ndarray, golden: GoldenReferenc
                                    params.defects, params.scratches, wrap=full)
     order, starts = gp.by_angle(radius.shape[0])
     row_mm = row_spacing_mm(xyz)
-    # A scratch narrower than a bin: its depth from the points, at row step.
-    for i, d in enumerate(defects):
-        if d.kind == "scratch":
-            fine = groove_depth(gp.z_mm, gp.dev_mm, order, starts, d.frame_start, d.frame_end,
-                                d.z_mm, 0.5 * params.scratches.baseline_mm, row_mm,
-                                params.scratches.grooves_only)
-            if np.isfinite(fine):
-                defects[i] = replace(d, depth_mm=fine)
+    # A scratch narrower than a bin: measured again on its points, at row step.
+    defects = [refine_scratch(d, gp.z_mm, gp.dev_mm, order, starts, angle_deg, arc, row_mm,
+                              params.scratches, wrap=full) if d.kind == "scratch" else d
+               for d in defects]
     # A hole is where the part has no data, on the frames the scan covered
     # (regions that reach the map's top or bottom are off the part).
     covered = np.isfinite(radius).any(axis=1)

@@ -181,3 +181,33 @@ def test_groove_depth_from_points_at_row_step():
     # a 0.2 mm bin (two rows) reads it shallower
     binned = 0.5 * (groove[::2] + groove[1::2])
     assert binned.min() > groove.min() + 0.005
+
+
+def test_refine_scratch_measures_the_groove_on_its_points():
+    """A map-found scratch whose ends and depth the map blurs is measured
+    again on its points: depth at row step, ends within a frame or two."""
+    from stages.defects import Defect, ScratchParams, refine_scratch
+    rng = np.random.default_rng(6)
+    n_frames, rows, arc = 300, 200, 0.62
+    z = 10.0 + 0.1 * np.arange(rows) + 0.04
+    zc, first, last = 20.0, 120, 169          # 50 frames, 31 mm
+    groove = np.where(np.abs(z - zc) <= 0.15, -0.03 * (1 - ((z - zc) / 0.15) ** 2), 0.0)
+    pz = np.tile(z, n_frames)
+    pa = np.repeat(np.arange(n_frames), rows)
+    pdev = rng.normal(0, 0.008, pz.size)
+    on = (pa >= first) & (pa <= last)
+    pdev[on] += np.tile(groove, n_frames)[on]
+    order = np.argsort(pa, kind="stable")
+    starts = np.searchsorted(pa[order], np.arange(n_frames + 1))
+    ang = np.arange(n_frames) * (360.0 / n_frames)
+    # as the map would report it: shorter, shifted and shallower
+    rough = Defect(label=1, kind="scratch", depth_mm=-0.012, length_mm=25 * arc, width_mm=0.4,
+                   area_mm2=10 * arc, frame_start=130, frame_end=154, z_mm=20.05,
+                   angle_deg=float(ang[142]))
+    d = refine_scratch(rough, pz, pdev, order, starts, ang, arc, 0.1, ScratchParams())
+    assert d.depth_mm == pytest.approx(groove.min(), abs=0.006)
+    assert abs(d.z_mm - zc) < 0.1
+    assert abs(d.frame_start - first) <= 2 and abs(d.frame_end - last) <= 2
+    centre_deg = ang[(first + last) // 2] + 0.5 * (360.0 / n_frames)
+    assert abs(d.angle_deg - centre_deg) * (arc / (360.0 / n_frames)) < 1.0   # mm
+    assert 0.1 <= d.width_mm <= 0.4
