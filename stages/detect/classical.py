@@ -24,6 +24,7 @@ Grey levels are in 8-bit units whatever the bit depth.
 """
 from __future__ import annotations
 
+import threading
 from dataclasses import asdict, dataclass
 
 import cv2
@@ -221,10 +222,12 @@ def _persistent(raw, s, lo_v, hi_v, kern, margin, r, direction, col, min_peak, b
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
-def _track(raw, kern, window, widen, min_peak, low_con, merge, tol, diffuse, sat, half, iters,
+def _track(raw, s, kern, window, widen, min_peak, low_con, merge, tol, diffuse, sat, half, iters,
            bgw, stride, max_slope, step_px, centre, peak, width, flg, info):
+    """``s`` is scratch space of ``raw``'s shape: only the columns the
+    search reads are smoothed into it, which ``lo_v``/``hi_v`` record, so
+    what it held before does not matter."""
     rows, cols = raw.shape
-    s = np.empty((rows, cols), np.float32)
     lo_v = np.full(rows, -1, np.int64)
     hi_v = np.full(rows, -1, np.int64)
     pos = np.zeros(64, np.int64)
@@ -387,6 +390,20 @@ def _track(raw, kern, window, widen, min_peak, low_con, merge, tol, diffuse, sat
             r += direction
 
 
+_LOCAL = threading.local()
+
+
+def _buffers(shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """This thread's float32 grey image and smoothing space of ``shape``,
+    reused from frame to frame: two new 6 MB arrays a camera a frame cost
+    more in page faults than the detector's own search."""
+    cache = getattr(_LOCAL, "buffers", None)
+    if cache is None or cache[0].shape != tuple(shape):
+        cache = (np.empty(shape, np.float32), np.empty(shape, np.float32))
+        _LOCAL.buffers = cache
+    return cache
+
+
 def detect_line(image: np.ndarray, params: ClassicalParams = ClassicalParams()) -> LineDetection:
     """Detect the laser centre in every row of one camera's image.
 
@@ -404,14 +421,16 @@ def detect_line(image: np.ndarray, params: ClassicalParams = ClassicalParams()) 
     """
     if image.ndim != 2:
         raise ValueError(f"expected a single-channel image, got shape {image.shape}")
-    grey = to_grey8(image)
+    grey, smooth = _buffers(image.shape)
+    np.multiply(image, np.float32(255.0 / 65535.0 if image.dtype == np.uint16 else 1.0),
+                out=grey, casting="unsafe")
     rows = image.shape[0]
     centre = np.full(rows, np.nan)
     peak = np.zeros(rows)
     width = np.zeros(rows)
     flg = np.zeros(rows, np.uint16)
     info = np.full(2, np.nan)
-    _track(grey, gaussian_kernel(params.smooth_sigma_px), params.window_px, params.widen_px, params.min_peak_grey,
+    _track(grey, smooth, gaussian_kernel(params.smooth_sigma_px), params.window_px, params.widen_px, params.min_peak_grey,
            params.low_contrast_grey, params.double_merge_px, params.width_tolerance,
            params.diffuse_ratio,
            params.saturation_grey, params.fit_half_px, params.fit_iterations,
