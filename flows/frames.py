@@ -66,6 +66,7 @@ def _frame_task(reader, writer: ProfileWriter, setup: FrameSetup, k: int) -> int
         "u_rect": np.stack([prof.u_left, prof.u_right], axis=-1),
         "frame_info": np.concatenate([prof.plane, prof.reference,
                                       [frame_checksum(left), frame_checksum(right)]]),
+        "edge_rows": prof.edge,
     })
     return 1
 

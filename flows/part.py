@@ -50,6 +50,12 @@ def _profiles(store: Path) -> tuple[np.ndarray, np.ndarray, dict]:
     return read_whole(root, "xyz"), np.asarray(root.attrs["angles_rad"]), dict(root.attrs)
 
 
+def _edge_rows(store: Path) -> np.ndarray | None:
+    """The store's ``edge_rows`` (stores of 0.2 and before have none)."""
+    root = open_profiles(store)
+    return read_whole(root, "edge_rows") if "edge_rows" in root else None
+
+
 def make_golden(readers: list, results: str | Path, detector: DetectorSpec,
                 scheduler: str = "threads") -> Path:
     """Register known-good scans (one product) as the golden for ``detector``."""
@@ -165,7 +171,7 @@ def run_part(reader, results: str | Path, detector: DetectorSpec, scheduler: str
         golden_id = found[1].get("golden_id", "unknown")
         spec = product_spec(manifest.product)
         rkey = run_key(attrs["scan_fingerprint"], detector, golden_id, spec)
-        insp = inspect_part(xyz, angles, golden, spec)
+        insp = inspect_part(xyz, angles, golden, spec, edge_rows=_edge_rows(store))
         ids = {"lot_id": manifest.lot_id, "part_id": manifest.part_id, "detector": key}
         defect_rows = [{**ids, "defect_id": i + 1, **d.to_dict(), "run_key": rkey}
                        for i, d in enumerate(insp.defects)]

@@ -120,22 +120,27 @@ def _interp_dev(ids, z, rho, g, z0, dz, out):
 
 
 def _on_grid(points: np.ndarray, golden: GoldenReference, transform: np.ndarray | None,
-             frame_ids: np.ndarray | None = None
-             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+             frame_ids: np.ndarray | None = None, with_index: bool = False):
     """The heights, bin ids and radii of the finite points that fall on the
     golden's grid once moved into its frame (``frame_ids``: see
-    ``GoldenReference.grid_ids``)."""
+    ``GoldenReference.grid_ids``); with ``with_index`` also the indices of
+    those points among ``points``."""
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     ok = np.isfinite(p).all(axis=1)
+    index = np.arange(p.shape[0]) if with_index else None
     if not ok.all():
         p = p[ok]
         if frame_ids is not None:
             frame_ids = np.asarray(frame_ids).reshape(-1)[ok]
+        if with_index:
+            index = index[ok]
     n = p.shape[0]
     theta, rho, z = np.empty(n), np.empty(n), np.empty(n)
     t = np.eye(4) if transform is None else np.asarray(transform, dtype=np.float64)
     _polar(np.ascontiguousarray(p), np.ascontiguousarray(t), theta, rho, z)
     ids, inside = golden.grid_ids_polar(theta, z, frame_ids)
+    if with_index:
+        return z[inside], ids[inside], rho[inside], index[inside]
     return z[inside], ids[inside], rho[inside]
 
 
@@ -158,6 +163,9 @@ class GridPoints:
         an empty golden bin on both sides).
     n_z:
         Height bins of the grid.
+    carried:
+        (n,) a per-point value handed to ``grid_points`` (``carry``), kept
+        for the points that stayed; None if none was.
     """
 
     z_mm: np.ndarray
@@ -165,6 +173,7 @@ class GridPoints:
     rho_mm: np.ndarray
     dev_mm: np.ndarray
     n_z: int
+    carried: np.ndarray | None = None
 
     @property
     def angle_bin(self) -> np.ndarray:
@@ -183,14 +192,17 @@ class GridPoints:
 
 def grid_points(points: np.ndarray, golden: GoldenReference,
                 transform: np.ndarray | None = None,
-                frame_ids: np.ndarray | None = None) -> GridPoints:
+                frame_ids: np.ndarray | None = None,
+                carry: np.ndarray | None = None) -> GridPoints:
     """The points moved into the golden's frame and put on its grid (see
-    ``grid_maps``), with each one's deviation."""
-    z, ids, rho = _on_grid(points, golden, transform, frame_ids)
+    ``grid_maps``), with each one's deviation; ``carry`` (n,) is a value per
+    input point kept alongside (``GridPoints.carried``)."""
+    z, ids, rho, kept = _on_grid(points, golden, transform, frame_ids, with_index=True)
     dev = np.empty(ids.shape[0])
     _interp_dev(ids, z, rho, golden.radius.astype(np.float64), float(golden.z0_mm),
                 float(golden.z_step_mm), dev)
-    return GridPoints(z, ids, rho, dev, int(golden.radius.shape[1]))
+    carried = None if carry is None else np.asarray(carry).reshape(-1)[kept]
+    return GridPoints(z, ids, rho, dev, int(golden.radius.shape[1]), carried)
 
 
 def maps_from_points(gp: GridPoints, golden: GoldenReference) -> tuple["DeviationMap", np.ndarray]:

@@ -288,29 +288,58 @@ def _kasa(x: np.ndarray, y: np.ndarray) -> tuple[float, float, float]:
 
 
 def hole_edges(z_by_profile: list[np.ndarray], z_centre_mm: float, half_span_mm: float,
-               min_gap_mm: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+               min_gap_mm: float, ext_by_profile: list[np.ndarray] | None = None):
     """Where each profile crosses a hole: the widest gap between its heights
     within ``z_centre_mm +- half_span_mm``, if wider than ``min_gap_mm``.
 
     Returns ``(index, below, above)``: the profiles that cross, the height of
-    the last point below the hole and of the first above (mm).
+    the last point below the hole and of the first above (mm); with
+    ``ext_by_profile`` (each point's ``edge_rows``) also ``(below_ext,
+    above_ext)``, those two points' values (rows, NaN where unknown).
     """
-    idx, lo, hi = [], [], []
+    idx, lo, hi, lo_e, hi_e = [], [], [], [], []
     for i, z in enumerate(z_by_profile):
-        z = np.sort(z[np.abs(z - z_centre_mm) <= half_span_mm])
-        if z.size < 2:
+        near = np.abs(z - z_centre_mm) <= half_span_mm
+        order = np.argsort(z[near], kind="stable")
+        zz = z[near][order]
+        if zz.size < 2:
             continue
-        gaps = np.diff(z)
+        gaps = np.diff(zz)
         j = int(np.argmax(gaps))
         if gaps[j] > min_gap_mm:
             idx.append(i)
-            lo.append(z[j])
-            hi.append(z[j + 1])
-    return np.array(idx, int), np.array(lo), np.array(hi)
+            lo.append(zz[j])
+            hi.append(zz[j + 1])
+            if ext_by_profile is not None:
+                e = ext_by_profile[i][near][order]
+                lo_e.append(e[j])
+                hi_e.append(e[j + 1])
+    out = (np.array(idx, int), np.array(lo), np.array(hi))
+    if ext_by_profile is None:
+        return out
+    return out + (np.array(lo_e, float), np.array(hi_e, float))
+
+
+def _geometric_circle(x: np.ndarray, y: np.ndarray, w: np.ndarray
+                      ) -> tuple[float, float, float] | None:
+    """Weighted least-squares circle on geometric distances."""
+    xc, yc, r = _kasa(x, y)
+
+    def cost(p: np.ndarray) -> np.ndarray:
+        return w * (np.hypot(x - p[0], y - p[1]) - p[2])
+
+    try:
+        fit = least_squares(cost, [xc, yc, r], method="lm")
+    except ValueError:
+        return None
+    if not (fit.success and np.all(np.isfinite(fit.x)) and fit.x[2] > 0):
+        return None
+    return float(fit.x[0]), float(fit.x[1]), float(fit.x[2])
 
 
 def fit_edge_circle(s_mm: np.ndarray, below_mm: np.ndarray, above_mm: np.ndarray,
-                    row_mm: float) -> tuple[float, float, float] | None:
+                    row_mm: float, beyond_rows: tuple[np.ndarray, np.ndarray] | None = None,
+                    min_measured: float = 0.8) -> tuple[float, float, float] | None:
     """The hole's circle (centre along the circumference, centre height,
     radius; mm) from its crossings by profiles at ``s_mm``.
 
@@ -322,12 +351,27 @@ def fit_edge_circle(s_mm: np.ndarray, below_mm: np.ndarray, above_mm: np.ndarray
     mode 1; the circle is the maximum-likelihood one under that error
     (a least-squares fit to the midpoints starts it). ``None`` when the fit
     fails.
+
+    With ``beyond_rows`` (how far past each last point the frame flow put
+    the edge from the partly lit rows, ``stages.profile.gap_edges``; NaN
+    where it could not) and at least ``min_measured`` of the points so
+    measured, the edge points are those and the circle is their least
+    squares one (points without a measure at the model's mode, one row on,
+    weighted by the ratio of the two errors).
     """
     x = np.concatenate([s_mm, s_mm])
     last = np.concatenate([below_mm, above_mm])
     side = np.concatenate([np.ones(s_mm.size), -np.ones(s_mm.size)])  # +1: edge above a point
     if x.size < 6 or not row_mm > 0:
         return None
+    if beyond_rows is not None:
+        ext = np.concatenate([np.asarray(beyond_rows[0], float), np.asarray(beyond_rows[1], float)])
+        known = np.isfinite(ext)
+        if known.mean() >= min_measured:
+            edge = last + side * np.where(known, ext, 1.0) * row_mm
+            # triangular on [0, 2) rows: sd 0.41 row; a measured edge about 0.15
+            weight = np.where(known, 1.0, 0.15 / 0.41)
+            return _geometric_circle(x, edge, weight)
     xc, yc, r = _kasa(x, last + side * row_mm)
 
     def cost(p: np.ndarray) -> np.ndarray:
@@ -347,7 +391,8 @@ def fit_edge_circle(s_mm: np.ndarray, below_mm: np.ndarray, above_mm: np.ndarray
 
 def refine_holes(found: list[Hole], point_z: np.ndarray, order: np.ndarray, starts: np.ndarray,
                  angle_deg: np.ndarray, arc_mm_per_frame: float, row_mm: float,
-                 params: HoleParams = HoleParams(), wrap: bool = True) -> list[Hole]:
+                 params: HoleParams = HoleParams(), wrap: bool = True,
+                 point_edge_rows: np.ndarray | None = None) -> list[Hole]:
     """Each hole's centre and diameter from its edge in the profiles.
 
     The map's bins (a frame step by some 0.2 mm) quantise a 5 mm hole's
@@ -373,6 +418,9 @@ def refine_holes(found: list[Hole], point_z: np.ndarray, order: np.ndarray, star
         ``min_edge_profiles``.
     wrap:
         Whether the map is a full revolution.
+    point_edge_rows:
+        (n,) each point's ``edge_rows`` from the profiles (NaN where none),
+        or None: the edge then follows the row grid's error model alone.
 
     Returns
     -------
@@ -391,12 +439,19 @@ def refine_holes(found: list[Hole], point_z: np.ndarray, order: np.ndarray, star
         else:
             keep = (bins >= 0) & (bins < n)
             bins, bins_mod = bins[keep], bins[keep]
-        zs = [point_z[order[starts[a]:starts[a + 1]]] for a in bins_mod]
-        idx, lo, hi = hole_edges(zs, h.z_mm, r0 + 1.0, 2.5 * row_mm)
+        sel = [order[starts[a]:starts[a + 1]] for a in bins_mod]
+        zs = [point_z[q] for q in sel]
+        beyond = None
+        if point_edge_rows is not None:
+            idx, lo, hi, lo_e, hi_e = hole_edges(zs, h.z_mm, r0 + 1.0, 2.5 * row_mm,
+                                                 [point_edge_rows[q] for q in sel])
+            beyond = (lo_e, hi_e)
+        else:
+            idx, lo, hi = hole_edges(zs, h.z_mm, r0 + 1.0, 2.5 * row_mm)
         fit = None
         if idx.size >= params.min_edge_profiles:
             s = (bins[idx] - h.frame) * arc_mm_per_frame
-            fit = fit_edge_circle(s, lo, hi, row_mm)
+            fit = fit_edge_circle(s, lo, hi, row_mm, beyond)
         if fit is None or abs(fit[2] - r0) > 0.25 * r0:
             out.append(h)
             continue

@@ -122,7 +122,8 @@ def golden_holes(golden: GoldenReference, params: HoleParams = HoleParams(),
 
 def inspect_part(xyz: np.ndarray, angles_rad: np.ndarray, golden: GoldenReference,
                  spec: ProductSpec, nominal_holes: list[NominalHole] | None = None,
-                 params: InspectParams = InspectParams()) -> PartInspection:
+                 params: InspectParams = InspectParams(),
+                 edge_rows: np.ndarray | None = None) -> PartInspection:
     """Inspect one part.
 
     Parameters
@@ -137,6 +138,12 @@ def inspect_part(xyz: np.ndarray, angles_rad: np.ndarray, golden: GoldenReferenc
         The product's limits.
     nominal_holes:
         The golden's holes (default: found on the golden itself).
+    params:
+        The stages' parameters.
+    edge_rows:
+        (frames, rows) the profiles' ``edge_rows`` (how far each point before
+        a gap has surface beyond it, in rows), or None: hole edges then
+        follow the row grid's error model alone.
 
     Raises
     ------
@@ -145,7 +152,11 @@ def inspect_part(xyz: np.ndarray, angles_rad: np.ndarray, golden: GoldenReferenc
     """
     pts, frame_ids = part_points(xyz, angles_rad)
     reg = register(pts, golden, params.register)
-    gp = grid_points(pts, golden, reg.transform, frame_ids)
+    carry = None
+    if edge_rows is not None and np.shape(edge_rows) == np.shape(xyz)[:2]:
+        # part_points keeps the finite points in frame, then row order
+        carry = np.asarray(edge_rows)[np.isfinite(xyz).all(axis=2)]
+    gp = grid_points(pts, golden, reg.transform, frame_ids, carry)
     del pts, frame_ids
     dev_map, radius = maps_from_points(gp, golden)
     dev = dev_map.dev_mm
@@ -180,7 +191,7 @@ def inspect_part(xyz: np.ndarray, angles_rad: np.ndarray, golden: GoldenReferenc
     found, _ = find_holes(empty, golden.z_mm, angle_deg, arc, golden.z_step_mm, hole_params,
                           wrap=full)
     found = refine_holes(found, gp.z_mm, order, starts, angle_deg, arc, row_mm, hole_params,
-                         wrap=full)
+                         wrap=full, point_edge_rows=gp.carried)
     # Only the golden's holes on the angles this scan covered are expected.
     frame_of = np.rint(np.array([h.angle_deg for h in nominal]) / np.degrees(golden.angle_step_rad)
                        ).astype(int) % covered.size if nominal else np.zeros(0, int)

@@ -40,6 +40,9 @@ class ProfileParams:
     repair_half_rows: int = 10
     repair_tolerance_mm: float = 1.5
     reference_band_mm: float = 8.0
+    #: The detector's floor (grey) below which a partly lit row at a hole's
+    #: edge goes undetected (``ClassicalParams.min_peak_grey``).
+    edge_floor_grey: float = 12.0
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -55,6 +58,103 @@ class FrameProfile:
     u_right: np.ndarray      # (rows,) float32
     plane: np.ndarray        # (4,) float64: n (rectified left frame), d (mm); NaN if none
     reference: np.ndarray    # (3,) radial x (mm) below the top edge, edge row (px, sensor), depth (mm)
+    edge: np.ndarray | None = None  # (rows,) float32: see ``gap_edges``; NaN elsewhere
+
+
+def camera_gap_edges(det: LineDetection, min_peak_grey: float, full: float = 0.9,
+                     max_partial_rows: int = 3, ref_rows: tuple[int, int] = (3, 12)
+                     ) -> list[tuple[int, int, float]]:
+    """Where one camera's line stops at a gap (a hole), below the row step.
+
+    A row the edge of a hole crosses is lit over part of its height, and its
+    line's amplitude is that share of the full line's (the rows just before,
+    ``ref_rows`` away). From the last row lit in full, the edge lies half a
+    row on plus the shares of the partly lit rows after it, plus half the
+    share the first undetected row can have (below the detection floor,
+    ``min_peak_grey`` against the full amplitude).
+
+    Returns
+    -------
+    list of (row, direction, edge)
+        The detected stored row bounding each gap, the direction (+1 or -1)
+        into the gap, and the edge (fractional stored row).
+    """
+    found = np.isfinite(det.centre)
+    n = found.size
+    out: list[tuple[int, int, float]] = []
+    if found.sum() < 2 * ref_rows[1]:
+        return out
+    idx = np.flatnonzero(found)
+    steps = np.flatnonzero(np.diff(idx) > 1)
+    bounds = [(int(idx[i]), 1) for i in steps] + [(int(idx[i + 1]), -1) for i in steps]
+    for r_b, direction in bounds:
+        ref = [r_b - direction * k for k in range(ref_rows[0], ref_rows[1] + 1)]
+        ref = [r for r in ref if 0 <= r < n and found[r]]
+        if len(ref) < 3:
+            continue
+        a_ref = float(np.median(det.peak[ref]))
+        if not a_ref > 0:
+            continue
+        shares = []
+        r = r_b
+        for _ in range(max_partial_rows + 1):
+            if not (0 <= r < n and found[r]):
+                break
+            f = min(max(float(det.peak[r]) / a_ref, 0.0), 1.0)
+            if f >= full:
+                break
+            shares.append(f)
+            r -= direction
+        else:
+            continue  # no fully lit row near the gap: no edge to measure from
+        if not (0 <= r < n and found[r]):
+            continue
+        floor = min(1.0, min_peak_grey / a_ref)
+        edge = r + direction * (0.5 + sum(shares) + 0.5 * floor)
+        out.append((r_b, direction, float(edge)))
+    return out
+
+
+def gap_edges(rect: Rectification, camera_edges: dict[str, list[tuple[int, int, float]]],
+              centres: dict[str, np.ndarray], valid: np.ndarray, max_rows: float = 3.0
+              ) -> np.ndarray:
+    """Each profile point that ends a run before a gap: how far (rectified
+    rows, >= 0) the surface goes on past it into the gap, from the cameras'
+    ``camera_gap_edges`` (mapped into rectified rows; the two cameras'
+    estimates averaged). NaN for every other row.
+    """
+    n = valid.size
+    out = np.full(n, np.nan, np.float32)
+    idx = np.flatnonzero(valid)
+    if idx.size < 2:
+        return out
+    steps = np.flatnonzero(np.diff(idx) > 1)
+    ends = {int(idx[i]): 1 for i in steps}
+    for i in steps:
+        r = int(idx[i + 1])
+        ends[r] = 0 if r in ends else -1  # a lone point between two gaps: neither
+    marks: dict[int, list[float]] = {}
+    for camera, edges in camera_edges.items():
+        if not edges:
+            continue
+        rows = np.array([e[0] for e in edges], np.float64)
+        cols = centres[camera][rows.astype(int)]
+        _, v_b = rectify_points(rect, camera, cols, rows)
+        _, v_e = rectify_points(rect, camera, cols, np.array([e[2] for e in edges]))
+        for (r_b, direction, _), vb, ve in zip(edges, v_b, v_e):
+            if not (np.isfinite(vb) and np.isfinite(ve)):
+                continue
+            # the profile's end point on this side, near the camera's last row
+            near = [r for r, d in ends.items() if d == direction and abs(r - vb) <= max_rows]
+            if not near:
+                continue
+            r = min(near, key=lambda q: abs(q - vb))
+            ext = direction * (ve - r)
+            if 0.0 <= ext <= max_rows:
+                marks.setdefault(r, []).append(float(ext))
+    for r, exts in marks.items():
+        out[r] = np.float32(np.mean(exts))
+    return out
 
 
 def _depth_deviation(depth: np.ndarray, good: np.ndarray, half: int) -> np.ndarray:
@@ -90,8 +190,12 @@ def frame_profile(left: np.ndarray, right: np.ndarray, rect: Rectification,
     """
     n = rect.rows
     cols_rect, flags_rect = {}, {}
+    camera_edges: dict[str, list] = {}
+    centres: dict[str, np.ndarray] = {}
     for camera, image in (("left", left), ("right", right)):
         det = detector(image)
+        camera_edges[camera] = camera_gap_edges(det, params.edge_floor_grey)
+        centres[camera] = det.centre
         if camera == "left":
             edge = edge_row(image, det.centre) + rect.windows["left"][1]
         raw_rows = np.arange(det.centre.size, dtype=np.float64)
@@ -144,8 +248,9 @@ def frame_profile(left: np.ndarray, right: np.ndarray, rect: Rectification,
         plane_arr = np.full(4, np.nan)
     pts = to_world(rect, xyz, *world).astype(np.float32)
     ref = _reference(pts, xyz, params.reference_band_mm, edge)
+    edges = gap_edges(rect, camera_edges, centres, np.isfinite(pts[:, 0]))
     return FrameProfile(pts, out_flags, ul.astype(np.float32), ur.astype(np.float32), plane_arr,
-                        ref)
+                        ref, edges)
 
 
 def _reference(xyz: np.ndarray, xyz_rect: np.ndarray, band_mm: float, edge: float) -> np.ndarray:

@@ -187,3 +187,27 @@ def test_refine_holes_on_binned_map():
     err_before = np.mean([abs(h.diameter_mm - 2 * min(truth, key=lambda t: abs(((h.frame - t[0] + 300) % 600) - 300))[2]) for h in found])
     err_after = np.mean([abs(h.diameter_mm - 2 * min(truth, key=lambda t: abs(((h.frame - t[0] + 300) % 600) - 300))[2]) for h in refined])
     assert err_after < err_before
+
+
+def test_measured_edges_give_the_circle_directly():
+    """With each crossing's distance from its last point to the edge
+    measured (the frame flow's edge_rows), the circle is found to a small
+    fraction of the row step whatever the rows' phase."""
+    from stages.holes import fit_edge_circle
+    rng = np.random.default_rng(11)
+    s = np.arange(-6, 7) * STEP + 0.17
+    zc, r = 20.03, 2.5
+    keep = np.abs(s) < r
+    s = s[keep]
+    half = np.sqrt(r * r - s * s)
+    phase = rng.uniform()                                  # one phase for every profile
+    rows = 10.0 + (np.arange(400) + phase) * ROW
+    lo = np.array([rows[rows < zc - h].max() for h in half])
+    hi = np.array([rows[rows > zc + h].min() for h in half])
+    ext_lo = (zc - half - lo) / ROW + rng.normal(0, 0.1, s.size)
+    ext_hi = (hi - (zc + half)) / ROW + rng.normal(0, 0.1, s.size)
+    fit = fit_edge_circle(s, lo, hi, ROW, (ext_lo, ext_hi))
+    assert abs(fit[2] - r) < 0.01 and abs(fit[1] - zc) < 0.01
+    # too few measured: the row grid's model takes over (and still fits)
+    none = np.full(s.size, np.nan)
+    assert fit_edge_circle(s, lo, hi, ROW, (none, none)) is not None

@@ -158,3 +158,26 @@ def test_detector_reports_no_wrong_trusted_rows_on_renders(ambient):
             bad += [(k, camera, int(r), round(float(err[r]), 2), int(det.flags[r]))
                     for r in np.flatnonzero(wrong)]
     assert not bad, bad
+
+
+def test_camera_gap_edges_read_the_partly_lit_rows():
+    """A hole's edge crosses a row part way: that row's line is as much
+    weaker, and the edge is placed below the row step from it."""
+    from stages.detect.classical import LineDetection
+    from stages.profile import camera_gap_edges
+    rows = 120
+    centre = np.full(rows, 200.0)
+    peak = np.full(rows, 100.0)
+    centre[50:71] = np.nan               # no line in rows 50..70
+    peak[50:71] = 0.0
+    peak[49] = 40.0                      # lit over its upper 0.4: the edge at 48.9
+    peak[71] = 70.0                      # lit over its lower 0.7: the edge at 70.8
+    det = LineDetection(centre, peak, np.ones(rows), np.zeros(rows, np.uint16))
+    edges = {d: e for _, d, e in camera_gap_edges(det, 12.0)}
+    floor = 0.5 * 12.0 / 100.0           # half the share an undetected row can have
+    assert edges[1] == pytest.approx(48.9 + floor, abs=1e-9)
+    assert edges[-1] == pytest.approx(70.8 - floor, abs=1e-9)
+    # a line lit in full up to the gap: the edge half a row on
+    peak[49], peak[71] = 100.0, 100.0
+    edges = {d: e for _, d, e in camera_gap_edges(det, 12.0)}
+    assert edges[1] == pytest.approx(49.5 + floor) and edges[-1] == pytest.approx(70.5 - floor)
