@@ -13,7 +13,7 @@ from __future__ import annotations
 import hashlib
 import math
 from collections import Counter
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable
 
@@ -22,7 +22,7 @@ import numpy as np
 from schemas.product import default_product
 from stages.defect_map import render_defect_map
 from stages.detect.registry import DetectorSpec, canonical_json
-from stages.inspect import inspect_part
+from stages.inspect import inspect_part, measure_holes
 from stages.lotstats import lot_row, product_limits
 from stages.merge import to_part_frame
 from stages.register import GoldenParams, GoldenReference, build_golden
@@ -62,15 +62,19 @@ def make_golden(readers: list, results: str | Path, detector: DetectorSpec,
     products = {r.manifest.product for r in readers}
     if len(products) != 1:
         raise ValueError(f"golden scans must be of one product, got {sorted(products)}")
-    clouds, sources, step, row_dz = [], [], None, []
+    clouds, sources, step, row_dz, first = [], [], None, [], None
     for reader in readers:
         store = process_part(reader, results, detector, scheduler=scheduler)
         xyz, angles, attrs = _profiles(store)
+        if first is None:
+            first = (xyz, angles, _edge_rows(store))
         clouds.append(to_part_frame(xyz, angles))  # (frames, rows, 3): binned by profile
         row_dz.append(row_spacing_mm(xyz))
         sources.append(reader.source)
         step = 2 * math.pi / reader.manifest.encoder.pulses_per_rev
     golden = build_golden(clouds, step, GoldenParams(z_step_mm=golden_z_step(row_dz)))
+    # Its holes measured on its first scan's points, as a part's are.
+    golden = replace(golden, holes=measure_holes(first[0], first[1], golden, first[2]))
     return write_golden(results, products.pop(), detector.key, golden.to_arrays(),
                         {"sources": sources, "code_version": code_version()})
 

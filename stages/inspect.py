@@ -21,7 +21,7 @@ from stages.defects import (Defect, DefectParams, ScratchParams, find_defects, n
 from stages.deviation import grid_points, maps_from_points
 from stages.filters import nanmedian_axis
 from stages.form import FormParams, FormResult, measure_form
-from stages.holes import (HoleMatch, HoleParams, MatchParams, NominalHole, find_holes,
+from stages.holes import (Hole, HoleMatch, HoleParams, MatchParams, NominalHole, find_holes,
                           match_holes, mm_per_deg, refine_holes)
 from stages.merge import part_points
 from stages.register import GoldenReference, Registration, RegisterParams, register
@@ -104,11 +104,15 @@ def inspectable(dev: np.ndarray, golden: GoldenReference, params: InspectParams)
 
 def golden_holes(golden: GoldenReference, params: HoleParams = HoleParams(),
                  size_band: tuple[float, float] = (0.6, 1.5)) -> list[NominalHole]:
-    """The golden part's holes, as nominal places."""
-    angle_deg = np.degrees(golden.angle_rad)
-    arc = golden.arc_mm
-    found, _ = find_holes(golden.radius, golden.z_mm, angle_deg, arc, golden.z_step_mm, params,
-                          wrap=True)
+    """The golden part's holes, as nominal places: those measured on its
+    points when it was made (``GoldenReference.holes``), else those of its
+    radius map."""
+    if golden.holes is not None:
+        found = [Hole(float(a), float(z), float(d), float(np.pi * d * d / 4), 0.0)
+                 for a, z, d in np.asarray(golden.holes).reshape(-1, 3)]
+    else:
+        found, _ = find_holes(golden.radius, golden.z_mm, np.degrees(golden.angle_rad),
+                              golden.arc_mm, golden.z_step_mm, params, wrap=True)
     if not found:
         return []
     # Keep the holes of the pattern's own size: an empty region of another
@@ -118,6 +122,27 @@ def golden_holes(golden: GoldenReference, params: HoleParams = HoleParams(),
     lo, hi = size_band
     return [NominalHole(h.angle_deg, h.z_mm, h.diameter_mm) for h in found
             if lo * typical <= h.diameter_mm <= hi * typical]
+
+
+def measure_holes(xyz: np.ndarray, angles_rad: np.ndarray, golden: GoldenReference,
+                  edge_rows: np.ndarray | None = None,
+                  params: HoleParams = HoleParams()) -> np.ndarray:
+    """A golden's own holes measured on one of its scans' profiles (its first:
+    the golden's frame), as ``inspect_part`` measures a part's: (n, 3)
+    part-frame angle (deg), height (mm), diameter (mm)."""
+    pts, frame_ids = part_points(xyz, angles_rad)
+    carry = None
+    if edge_rows is not None and np.shape(edge_rows) == np.shape(xyz)[:2]:
+        carry = np.asarray(edge_rows)[np.isfinite(xyz).all(axis=2)]
+    gp = grid_points(pts, golden, None, frame_ids, carry)
+    angle_deg = np.degrees(golden.angle_rad)
+    found, _ = find_holes(golden.radius, golden.z_mm, angle_deg, golden.arc_mm,
+                          golden.z_step_mm, params, wrap=True)
+    order, starts = gp.by_angle(golden.radius.shape[0])
+    found = refine_holes(found, gp.z_mm, order, starts, angle_deg, golden.arc_mm,
+                         row_spacing_mm(xyz), params, wrap=True, point_edge_rows=gp.carried)
+    return np.array([[h.angle_deg, h.z_mm, h.diameter_mm] for h in found],
+                    np.float64).reshape(-1, 3)
 
 
 def inspect_part(xyz: np.ndarray, angles_rad: np.ndarray, golden: GoldenReference,

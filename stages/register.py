@@ -161,6 +161,11 @@ class GoldenReference:
         Angle bin width (rad), the encoder's step.
     z0_mm, z_step_mm:
         Lower edge of the first z bin and bin height (mm).
+    holes:
+        (n, 3) the golden's own holes measured on its points (part-frame
+        angle deg, height mm, diameter mm; ``stages.inspect.measure_holes``),
+        or None (a golden of 0.2 and before): then they are found on
+        ``radius`` alone.
     """
 
     points: np.ndarray
@@ -169,6 +174,7 @@ class GoldenReference:
     angle_step_rad: float
     z0_mm: float
     z_step_mm: float
+    holes: np.ndarray | None = None
 
     @property
     def angle_rad(self) -> np.ndarray:
@@ -215,14 +221,19 @@ class GoldenReference:
 
     def to_arrays(self) -> dict[str, np.ndarray]:
         """Arrays for storage (``storage`` decides where they go)."""
-        return {"points": self.points, "normals": self.normals, "radius": self.radius,
-                "grid": np.array([self.angle_step_rad, self.z0_mm, self.z_step_mm])}
+        out = {"points": self.points, "normals": self.normals, "radius": self.radius,
+               "grid": np.array([self.angle_step_rad, self.z0_mm, self.z_step_mm])}
+        if self.holes is not None:
+            out["holes"] = np.asarray(self.holes, np.float64).reshape(-1, 3)
+        return out
 
     @classmethod
     def from_arrays(cls, arrays: dict[str, np.ndarray]) -> "GoldenReference":
         step, z0, dz = (float(v) for v in np.asarray(arrays["grid"]))
+        holes = arrays.get("holes")
         return cls(np.asarray(arrays["points"], np.float32), np.asarray(arrays["normals"], np.float32),
-                   np.asarray(arrays["radius"], np.float32), step, z0, dz)
+                   np.asarray(arrays["radius"], np.float32), step, z0, dz,
+                   None if holes is None else np.asarray(holes, np.float64).reshape(-1, 3))
 
 
 def frame_bins(theta: np.ndarray, frame_ids: np.ndarray, step_rad: float, n_bins: int

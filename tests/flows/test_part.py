@@ -58,3 +58,31 @@ def test_golden_then_run_writes_tables_and_rerun_changes_nothing(lot, tmp_path):
     after = {t: (p.read_bytes(), p.stat().st_mtime_ns) for t, p in files.items() if p.exists()}
     assert after == before
     assert (tmp_path / "maps" / key / "L-SIM" / f"{part.name}.png").exists()
+
+
+def test_golden_holds_its_holes_measured_on_its_points(lot, tmp_path):
+    """The golden's nominal holes are measured on its own profiles as a
+    part's are (edge fit), stored with it and used as the nominal places;
+    a scan of the same drum matches them. (At this test's 120 pulses a frame
+    is 13 mm of circumference: sizes are not judged here, see
+    benchmarks/pod.py.)"""
+    from stages.inspect import golden_holes
+    from stages.register import GoldenReference
+    from storage.golden import read_golden
+    out, paths = lot
+    golden, part = paths
+    assert runner.invoke(app, ["golden", str(golden), "--results", str(tmp_path),
+                               "--scheduler", "synchronous"]).exit_code == 0
+    res = runner.invoke(app, ["run", str(part), "--results", str(tmp_path), "--scheduler",
+                              "synchronous", "--no-progress"])
+    assert res.exit_code == 0, res.output
+    key = read_table(tmp_path, "parts").to_pylist()[0]["detector"]
+    arrays, _ = read_golden(tmp_path, "drum", key)
+    assert arrays["holes"].ndim == 2 and arrays["holes"].shape[1] == 3
+    ref = GoldenReference.from_arrays(arrays)
+    nominal = golden_holes(ref)
+    assert len(nominal) >= 0.9 * arrays["holes"].shape[0] > 0
+    stored = {(round(a, 6), round(z, 6)) for a, z, _ in arrays["holes"]}
+    assert all((round(n.angle_deg, 6), round(n.z_mm, 6)) in stored for n in nominal)
+    ok = [h for h in read_table(tmp_path, "holes").to_pylist() if h["status"] == "ok"]
+    assert len(ok) >= 0.8 * len(nominal)   # 44 of 50 at this sampling
