@@ -651,6 +651,11 @@ def find_scratches(dev: np.ndarray, z_mm: np.ndarray, angle_deg: np.ndarray,
             reach = max(1, int(round(length / arc_mm_per_frame))) // 2 + 1
             depth_bins = _spread(depth, width)
             for _, fi, zi in _components(labels):
+                # Wider than a scratch where the filter found it: a blob
+                # (a dent's flank, a stretch of bad profiles), however narrow
+                # its deepest core.
+                if (zi.max() - zi.min() + 1 - (width - 1)) * z_step_mm > params.max_width_mm:
+                    continue
                 fi, zi = _line_extent(fi, zi, depth_bins, reach, wrap)
                 if fi.size == 0:
                     continue

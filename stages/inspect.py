@@ -47,6 +47,10 @@ class InspectParams:
     #: part's and the golden's rims, a few hundredths of a mm apart, differ
     #: by 0.05 mm over the first 0.5 mm (a "dent" around every hole).
     hole_guard_mm: float = 1.0
+    #: A bin this far (mm) from the golden is a stray point (a mismatch in a
+    #: nearly empty profile: -20 mm seen at the demo's sampling), not a
+    #: defect: it is not judged.
+    gross_mm: float = 2.0
     #: Height bins whose own noise exceeds this many times the median bin's
     #: (rows a highlight blinds in one camera every turn) are not judged.
     noisy_band_factor: float = 2.5
@@ -99,7 +103,9 @@ def inspectable(dev: np.ndarray, golden: GoldenReference, params: InspectParams)
             padded = np.concatenate([rim[-ga:], rim, rim[:ga]])
             rim = binary_dilation(padded, structure=np.ones((2 * ga + 1, 1), bool))[ga:-ga]
         rim &= ~empty
-    return ~steep & ~noisy[None, :] & ~rim
+    with np.errstate(invalid="ignore"):
+        gross = np.abs(dev) > params.gross_mm
+    return ~steep & ~noisy[None, :] & ~rim & ~gross
 
 
 def golden_holes(golden: GoldenReference, params: HoleParams = HoleParams(),
@@ -143,6 +149,18 @@ def measure_holes(xyz: np.ndarray, angles_rad: np.ndarray, golden: GoldenReferen
                          row_spacing_mm(xyz), params, wrap=True, point_edge_rows=gp.carried)
     return np.array([[h.angle_deg, h.z_mm, h.diameter_mm] for h in found],
                     np.float64).reshape(-1, 3)
+
+
+def _drop(defects: list[Defect], labels: np.ndarray, drop: list[bool]
+          ) -> tuple[list[Defect], np.ndarray]:
+    """The defects without those flagged in ``drop``, labels renumbered 1..n."""
+    lut = np.zeros(len(defects) + 1, dtype=labels.dtype)
+    kept = []
+    for d, gone in zip(defects, drop):
+        if not gone:
+            kept.append(replace(d, label=len(kept) + 1))
+            lut[d.label] = len(kept)
+    return kept, lut[labels]
 
 
 def inspect_part(xyz: np.ndarray, angles_rad: np.ndarray, golden: GoldenReference,
@@ -198,6 +216,13 @@ def inspect_part(xyz: np.ndarray, angles_rad: np.ndarray, golden: GoldenReferenc
     defects = [refine_scratch(d, gp.z_mm, gp.dev_mm, order, starts, angle_deg, arc, row_mm,
                               params.scratches, wrap=full) if d.kind == "scratch" else d
                for d in defects]
+    # One the points show shorter than a scratch is not one.
+    sp = params.scratches
+    short = [d.kind == "scratch" and (d.length_mm < sp.min_length_mm
+                                      or d.length_mm < sp.min_frames * arc - 1e-9)
+             for d in defects]
+    if any(short):
+        defects, labels = _drop(defects, labels, short)
     # A hole is where the part has no data, on the frames the scan covered
     # (regions that reach the map's top or bottom are off the part).
     covered = np.isfinite(radius).any(axis=1)

@@ -41,3 +41,20 @@ def test_a_holes_rim_is_not_judged_so_its_edge_effect_is_no_dent():
     # away from the hole everything is judged
     judged = inspectable(dev, g, InspectParams())
     assert judged[d > 4.5].all()
+
+
+def test_stray_points_far_off_the_golden_are_not_judged():
+    """A bin 20 mm off (a lone mismatch in a nearly empty profile) is no
+    defect; averaged into a line filter it made deep false scratches."""
+    g, a, z, hole = _golden_with_hole()
+    rng = np.random.default_rng(2)
+    dev = rng.normal(0, 0.004, hole.shape)
+    dev[hole] = np.nan
+    dev[1200, 100:102] = -20.0
+    judged = inspectable(dev, g, InspectParams())
+    assert not judged[1200, 100:102].any()
+    assert judged[1200, 110] and judged[1199, 100]
+    arc = 247.5 * g.angle_step_rad
+    found, _ = find_defects(np.where(judged, dev, np.nan), g.z_mm, np.degrees(g.angle_rad), arc,
+                            g.z_step_mm, DefectParams(), ScratchParams(), wrap=True)
+    assert found == []
