@@ -47,13 +47,14 @@ class PartResult:
 
 def _profiles(store: Path) -> tuple[np.ndarray, np.ndarray, dict]:
     root = open_profiles(store)
-    return read_whole(root, "xyz"), np.asarray(root.attrs["angles_rad"]), dict(root.attrs)
+    return (read_whole(root, "xyz", store), np.asarray(root.attrs["angles_rad"]),
+            dict(root.attrs))
 
 
 def _edge_rows(store: Path) -> np.ndarray | None:
     """The store's ``edge_rows`` (stores of 0.2 and before have none)."""
     root = open_profiles(store)
-    return read_whole(root, "edge_rows") if "edge_rows" in root else None
+    return read_whole(root, "edge_rows", store) if "edge_rows" in root else None
 
 
 def make_golden(readers: list, results: str | Path, detector: DetectorSpec,

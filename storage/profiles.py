@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import uuid
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -144,7 +145,26 @@ def open_profiles(path: str | os.PathLike) -> zarr.Group:
 _BULK_READ = {"codec_pipeline.batch_size": 64, "async.concurrency": 64}
 
 
-def read_whole(root: zarr.Group, name: str) -> np.ndarray:
-    """All of one array of an open store."""
-    with zarr.config.set(_BULK_READ):
-        return root[name][...]
+def read_whole(root: zarr.Group, name: str, path: str | os.PathLike | None = None,
+               threads: int = 4) -> np.ndarray:
+    """All of one array of an open store.
+
+    With the store's ``path``, one-frame chunks are read and decoded as
+    objects on ``threads`` threads (``storage.chunks``; numcodecs releases
+    the GIL): a 2500-frame part's ``xyz`` in a third of Zarr's time.
+    """
+    array = root[name]
+    chunks = (FrameChunks.for_array(as_root(str(path)), (name,), array)
+              if path is not None else None)
+    if chunks is None:
+        with zarr.config.set(_BULK_READ):
+            return array[...]
+    out = np.empty(array.shape, array.dtype)
+
+    def one(k: int) -> None:
+        value = chunks.read(k)
+        out[k] = chunks.fill if value is None else value
+
+    with ThreadPoolExecutor(max(1, threads)) as pool:
+        list(pool.map(one, range(array.shape[0])))
+    return out

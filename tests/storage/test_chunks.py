@@ -102,3 +102,16 @@ def test_object_store_round_trip(s3_store):
     np.testing.assert_array_equal(zarr.open_group(root.zarr_store("store"), mode="r")["xyz"][1], v)
     np.testing.assert_array_equal(chunks.read(1), v)
     assert chunks.read(2) is None
+
+
+def test_read_whole_by_chunks_equals_zarr(tmp_path):
+    from storage.profiles import read_whole
+    root = Root(str(tmp_path))
+    arr = _array(root, "xyz", (7, 20, 3), "float32",
+                 BloscCodec(cname="zstd", clevel=3, shuffle="shuffle"), np.nan)
+    arr[:5] = _values((5, 20, 3), "float32", 3)      # frames 5 and 6 never written
+    group = zarr.open_group(root.zarr_store("store"), mode="r")
+    by_zarr = read_whole(group, "xyz")
+    by_chunks = read_whole(group, "xyz", root.path("store"))
+    np.testing.assert_array_equal(by_zarr, by_chunks)
+    assert np.isnan(by_chunks[5:]).all()
