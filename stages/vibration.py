@@ -4,7 +4,7 @@ Each frame measures a reference on the part's top outer edge: the image row
 of the edge itself (the part against the dark background, averaged over many
 columns, subpixel), its depth, and the radial position of the laser points
 just below it (``stages.profile``). Against the steady state -- a running
-median over neighbouring frames, which keeps the part's real shape (ovality,
+trimmed mean over neighbouring frames, which keeps the part's real shape (ovality,
 run-out) and drops frame-to-frame shake -- the differences give the frame's
 shift toward the cameras (x) and along the axis (z), and the frame's points
 are moved back by it. A sideways shift (y) moves neither the laser points nor
@@ -17,17 +17,40 @@ import warnings
 import numpy as np
 
 
-def steady_state(signal: np.ndarray, half_window: int, circular: bool) -> np.ndarray:
-    """Running median (NaN-aware) over +-``half_window`` samples."""
+#: Share of each window's samples left out at either end of the steady
+#: state's trimmed mean: 0.25, the interquartile mean, is off by about
+#: 1.1 sigma / sqrt(2w+1) against the median's 1.25 and bends with a
+#: 0.1 mm oval by 0.0034 mm over the turn against the median's 0.0032
+#: (the 10 % trimmed mean: 1.04 and 0.0039).
+STEADY_TRIM = 0.25
+
+
+def steady_state(signal: np.ndarray, half_window: int, circular: bool,
+                 trim: float = STEADY_TRIM) -> np.ndarray:
+    """Running trimmed mean (NaN-aware) over +-``half_window`` samples:
+    ``trim`` of each window's finite samples dropped at either end
+    (``STEADY_TRIM``); a few bad references do not pull it, and
+    ``trim=0.5`` is the running median."""
     n = signal.size
     if circular:
         pad = np.concatenate([signal[-half_window:], signal, signal[:half_window]])
     else:
         pad = np.pad(signal, half_window, mode="reflect")
-    win = np.lib.stride_tricks.sliding_window_view(pad, 2 * half_window + 1)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        return np.nanmedian(win, axis=1)[:n]
+    win = np.lib.stride_tricks.sliding_window_view(pad, 2 * half_window + 1)[:n]
+    if trim >= 0.5:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            return np.nanmedian(win, axis=1)
+    ordered = np.sort(win, axis=1)                      # NaN last
+    m = np.isfinite(ordered).sum(axis=1)
+    k = np.floor(trim * m).astype(np.int64)
+    csum = np.concatenate([np.zeros((n, 1)), np.cumsum(np.nan_to_num(ordered), axis=1)], axis=1)
+    rows = np.arange(n)
+    kept = m - 2 * k
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = (csum[rows, m - k] - csum[rows, k]) / kept
+    out[kept <= 0] = np.nan
+    return out
 
 
 def _step_row(prof: np.ndarray, smooth_rows: int) -> float:
