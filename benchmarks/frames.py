@@ -120,10 +120,9 @@ def speed(tmp: Path, n: int) -> None:
 def breakdown(reader, n: int) -> None:
     """One thread, per frame: read, detect (both cameras), the rest of the
     profile, and the store write (ms)."""
-    from flows.frames import frame_setup
+    from flows.frames import frame_arrays, frame_setup
     from stages.profile import frame_profile
     from storage.profiles import ProfileWriter
-    from storage.scans import frame_checksum
     setup = frame_setup(reader.manifest, get_detector("classical"))
     det = setup.detector.build()
     frames = reader.frames[:n]
@@ -144,11 +143,7 @@ def breakdown(reader, n: int) -> None:
                                setup.rect.rows).open({})
         t = time.perf_counter()
         for k, (prof, (left, right)) in zip(frames, zip(profs, images)):
-            writer.write_frame(k, {
-                "xyz": prof.xyz, "flags": prof.flags,
-                "u_rect": np.stack([prof.u_left, prof.u_right], axis=-1),
-                "frame_info": np.concatenate([prof.plane, prof.reference,
-                                              [frame_checksum(left), frame_checksum(right)]])})
+            writer.write_frame(k, frame_arrays(prof, left, right))
         t_write = time.perf_counter() - t
     ms = 1e3 / len(frames)
     print(f"one thread, per frame ({len(frames)} frames): read {t_read * ms:.1f} ms, "

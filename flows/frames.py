@@ -56,18 +56,23 @@ def frame_setup(manifest: ScanManifest, detector: DetectorSpec,
     return FrameSetup(rect, turntable_frame(manifest.calibration), detector, params)
 
 
-def _frame_task(reader, writer: ProfileWriter, setup: FrameSetup, k: int) -> int:
-    left = reader.read("left", k)
-    right = reader.read("right", k)
-    prof = frame_profile(left, right, setup.rect, setup.world, setup.detector.build(),
-                         setup.params)
-    writer.write_frame(k, {
+def frame_arrays(prof, left: np.ndarray, right: np.ndarray) -> dict[str, np.ndarray]:
+    """A frame's profile as the store's per-frame arrays."""
+    return {
         "xyz": prof.xyz, "flags": prof.flags,
         "u_rect": np.stack([prof.u_left, prof.u_right], axis=-1),
         "frame_info": np.concatenate([prof.plane, prof.reference,
                                       [frame_checksum(left), frame_checksum(right)]]),
         "edge_rows": prof.edge,
-    })
+    }
+
+
+def _frame_task(reader, writer: ProfileWriter, setup: FrameSetup, k: int) -> int:
+    left = reader.read("left", k)
+    right = reader.read("right", k)
+    prof = frame_profile(left, right, setup.rect, setup.world, setup.detector.build(),
+                         setup.params)
+    writer.write_frame(k, frame_arrays(prof, left, right))
     return 1
 
 

@@ -45,16 +45,15 @@ class PartResult:
     skipped: bool = False
 
 
-def _profiles(store: Path) -> tuple[np.ndarray, np.ndarray, dict]:
+def _profiles(store: Path, edges: bool = False
+              ) -> tuple[np.ndarray, np.ndarray, dict, np.ndarray | None]:
+    """A store's ``xyz``, frame angles and attributes, and with ``edges`` its
+    ``edge_rows`` (None otherwise, and for stores of 0.2, which have none)."""
     root = open_profiles(store)
+    edge_rows = (read_whole(root, "edge_rows", store) if edges and "edge_rows" in root
+                 else None)
     return (read_whole(root, "xyz", store), np.asarray(root.attrs["angles_rad"]),
-            dict(root.attrs))
-
-
-def _edge_rows(store: Path) -> np.ndarray | None:
-    """The store's ``edge_rows`` (stores of 0.2 and before have none)."""
-    root = open_profiles(store)
-    return read_whole(root, "edge_rows", store) if "edge_rows" in root else None
+            dict(root.attrs), edge_rows)
 
 
 def make_golden(readers: list, results: str | Path, detector: DetectorSpec,
@@ -66,9 +65,9 @@ def make_golden(readers: list, results: str | Path, detector: DetectorSpec,
     clouds, sources, step, row_dz, first = [], [], None, [], None
     for reader in readers:
         store = process_part(reader, results, detector, scheduler=scheduler)
-        xyz, angles, attrs = _profiles(store)
+        xyz, angles, attrs, edge_rows = _profiles(store, edges=first is None)
         if first is None:
-            first = (xyz, angles, _edge_rows(store))
+            first = (xyz, angles, edge_rows)
         clouds.append(to_part_frame(xyz, angles))  # (frames, rows, 3): binned by profile
         row_dz.append(row_spacing_mm(xyz))
         sources.append(reader.source)
@@ -166,7 +165,7 @@ def run_part(reader, results: str | Path, detector: DetectorSpec, scheduler: str
         manifest = reader.manifest
         store = process_part(reader, results, detector, scheduler=scheduler, progress=progress,
                              fingerprint=state.fingerprint)
-        xyz, angles, attrs = _profiles(store)
+        xyz, angles, attrs, edge_rows = _profiles(store, edges=True)
         found = read_golden(results, manifest.product, key)
         if found is None:
             raise LookupError(f"no golden reference for product {manifest.product!r} and "
@@ -176,7 +175,7 @@ def run_part(reader, results: str | Path, detector: DetectorSpec, scheduler: str
         golden_id = found[1].get("golden_id", "unknown")
         spec = product_spec(manifest.product)
         rkey = run_key(attrs["scan_fingerprint"], detector, golden_id, spec)
-        insp = inspect_part(xyz, angles, golden, spec, edge_rows=_edge_rows(store))
+        insp = inspect_part(xyz, angles, golden, spec, edge_rows=edge_rows)
         ids = {"lot_id": manifest.lot_id, "part_id": manifest.part_id, "detector": key}
         defect_rows = [{**ids, "defect_id": i + 1, **d.to_dict(), "run_key": rkey}
                        for i, d in enumerate(insp.defects)]

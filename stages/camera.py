@@ -27,14 +27,6 @@ def project(points_cam: np.ndarray, K: np.ndarray, dist: np.ndarray) -> np.ndarr
     return np.stack([u, v], axis=-1)
 
 
-def _distort_normalised(x: np.ndarray, y: np.ndarray, d: np.ndarray):
-    k1, k2, p1, p2, k3, k4, k5, k6 = d
-    r2 = x * x + y * y
-    radial = (1 + r2 * (k1 + r2 * (k2 + r2 * k3))) / (1 + r2 * (k4 + r2 * (k5 + r2 * k6)))
-    return (x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x),
-            y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y)
-
-
 @njit(cache=True, nogil=True)
 def _undistort_points(xd, yd, d, iterations, h, x_out, y_out):
     """Newton steps per point, the same arithmetic as the numpy form."""

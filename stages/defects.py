@@ -542,6 +542,37 @@ def _spread(values: np.ndarray, width: int) -> np.ndarray:
     return np.where(np.isfinite(out), out, np.nan)
 
 
+def _run_through(on: np.ndarray, i: int) -> tuple[int, int]:
+    """First and last index of the run of ``on`` that holds index ``i``."""
+    lo = hi = i
+    while lo > 0 and on[lo - 1]:
+        lo -= 1
+    while hi < on.size - 1 and on[hi + 1]:
+        hi += 1
+    return lo, hi
+
+
+def _frame_span(first: int, last: int, n: int, wrap: bool) -> np.ndarray:
+    """Angle bins ``first`` to ``last`` (may run past either end): taken
+    round the turn when ``wrap``, else cut to the map."""
+    span = np.arange(first, last + 1)
+    return span % n if wrap else span[(span >= 0) & (span < n)]
+
+
+def _half_run(prof: np.ndarray) -> tuple[int, int, float] | None:
+    """Where a line's profile along the frames holds half its typical depth
+    (its 90th percentile), in one run through the deepest frame: ``(first,
+    last, half)``; None for a profile without data."""
+    if not np.isfinite(prof).any():
+        return None
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        half = 0.5 * np.nanpercentile(prof, 90)
+    on = np.nan_to_num(prof, nan=-np.inf) >= half
+    lo, hi = _run_through(on, int(np.nanargmax(prof)))
+    return lo, hi, float(half)
+
+
 def _line_extent(fi: np.ndarray, zi: np.ndarray, depth: np.ndarray, reach: int,
                  wrap: bool) -> tuple[np.ndarray, np.ndarray]:
     """The pixels of a detected line, measured on its filter's response.
@@ -559,27 +590,14 @@ def _line_extent(fi: np.ndarray, zi: np.ndarray, depth: np.ndarray, reach: int,
     order = np.sort(np.unique(fi))
     if wrap and order.size and order[-1] - order[0] > n // 2:  # across the seam
         order = np.sort(np.where(order < n // 2, order + n, order))
-    span = np.arange(order[0] - reach, order[-1] + reach + 1)
-    if wrap:
-        frames = span % n
-    else:
-        span = span[(span >= 0) & (span < n)]
-        frames = span
+    frames = _frame_span(int(order[0]) - reach, int(order[-1]) + reach, n, wrap)
     sub = depth[np.ix_(frames, rows)]
     with np.errstate(invalid="ignore"), warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
-        prof = np.nanmax(sub, axis=1)
-        if not np.isfinite(prof).any():
-            return fi[:0], zi[:0]
-        half = 0.5 * np.nanpercentile(prof, 90)
-        on = np.nan_to_num(prof, nan=-np.inf) >= half
-    top = int(np.nanargmax(prof))
-    lo = top
-    while lo > 0 and on[lo - 1]:
-        lo -= 1
-    hi = top
-    while hi < on.size - 1 and on[hi + 1]:
-        hi += 1
+        run = _half_run(np.nanmax(sub, axis=1))
+    if run is None:
+        return fi[:0], zi[:0]
+    lo, hi, half = run
     with np.errstate(invalid="ignore"):
         keep = np.nan_to_num(sub[lo:hi + 1], nan=-np.inf) >= half
     f_idx, z_idx = np.nonzero(keep)
@@ -787,14 +805,6 @@ def find_defects(dev: np.ndarray, z_mm: np.ndarray, angle_deg: np.ndarray,
     return scratches + [replace(b, label=b.label + offset) for b in blobs], labels
 
 
-def _bins_between(frame_start: int, frame_end: int, n: int) -> np.ndarray:
-    """Angle bins from ``frame_start`` to ``frame_end`` inclusive, through
-    the seam when ``frame_start > frame_end``."""
-    if frame_start <= frame_end:
-        return np.arange(frame_start, frame_end + 1)
-    return np.concatenate([np.arange(frame_start, n), np.arange(0, frame_end + 1)])
-
-
 def _points_near(point_z, point_dev, order, starts, bins, z_centre_mm, half_mm):
     sel = np.concatenate([order[starts[a]:starts[a + 1]] for a in bins]) if bins.size \
         else np.zeros(0, np.int64)
@@ -835,7 +845,7 @@ def groove_section(point_z: np.ndarray, point_dev: np.ndarray, order: np.ndarray
         The points of angle bin ``a`` are ``order[starts[a]:starts[a + 1]]``.
     """
     n = starts.size - 1
-    bins = _bins_between(frame_start, frame_end, n)
+    bins = _frame_span(frame_start, frame_end + (n if frame_start > frame_end else 0), n, True)
     if not bins.size or not step_mm > 0:
         return None
     z, dev = _points_near(point_z, point_dev, order, starts, bins, z_centre_mm, half_window_mm)
@@ -854,12 +864,7 @@ def groove_section(point_z: np.ndarray, point_dev: np.ndarray, order: np.ndarray
     j = int(np.nanargmin(rel)) if grooves else int(np.nanargmax(np.abs(rel)))
     depth = float(rel[j])
     # half width at half depth, in steps either side of the deepest one
-    strong = np.nan_to_num(rel / depth, nan=0.0) >= 0.5
-    a = b = j
-    while a > 0 and strong[a - 1]:
-        a -= 1
-    while b < n_bins - 1 and strong[b + 1]:
-        b += 1
+    a, b = _run_through(np.nan_to_num(rel / depth, nan=0.0) >= 0.5, j)
     return GrooveSection(depth, lo + (0.5 * (a + b) + 0.5) * step_mm,
                          0.5 * (b - a + 1) * step_mm)
 
@@ -890,15 +895,8 @@ def groove_extent(point_z: np.ndarray, point_dev: np.ndarray, order: np.ndarray,
     when there are too few points.
     """
     n = starts.size - 1
-    first, last = frame_start - reach, frame_end + reach
-    if frame_start > frame_end:
-        last += n
-    span = np.arange(first, last + 1)
-    if wrap:
-        bins = span % n
-    else:
-        span = span[(span >= 0) & (span < n)]
-        bins = span
+    last = frame_end + reach + (n if frame_start > frame_end else 0)
+    bins = _frame_span(frame_start - reach, last, n, wrap)
     inner = max(section.half_width_mm, 1e-6)
     depth = np.full(bins.size, np.nan)
     for i, a in enumerate(bins):
@@ -918,19 +916,10 @@ def groove_extent(point_z: np.ndarray, point_dev: np.ndarray, order: np.ndarray,
     den = ndimage.uniform_filter1d(valid.astype(np.float64), width, mode="nearest")
     with np.errstate(invalid="ignore", divide="ignore"):
         prof = np.where(den >= 0.5, num / den, np.nan)
-    if not np.isfinite(prof).any():
+    run = _half_run(prof)
+    if run is None:
         return None
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        half = 0.5 * np.nanpercentile(prof, 90)
-    on = np.nan_to_num(prof, nan=-np.inf) >= half
-    top = int(np.nanargmax(prof))
-    lo = hi = top
-    while lo > 0 and on[lo - 1]:
-        lo -= 1
-    while hi < on.size - 1 and on[hi + 1]:
-        hi += 1
-    return int(bins[lo]), int(bins[hi])
+    return int(bins[run[0]]), int(bins[run[1]])
 
 
 def refine_scratch(d: Defect, point_z: np.ndarray, point_dev: np.ndarray, order: np.ndarray,

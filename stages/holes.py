@@ -320,21 +320,22 @@ def hole_edges(z_by_profile: list[np.ndarray], z_centre_mm: float, half_span_mm:
     return out + (np.array(lo_e, float), np.array(hi_e, float))
 
 
-def _geometric_circle(x: np.ndarray, y: np.ndarray, w: np.ndarray
-                      ) -> tuple[float, float, float] | None:
-    """Weighted least-squares circle on geometric distances."""
-    xc, yc, r = _kasa(x, y)
-
-    def cost(p: np.ndarray) -> np.ndarray:
-        return w * (np.hypot(x - p[0], y - p[1]) - p[2])
-
+def _circle_by(cost, start: tuple[float, float, float]) -> tuple[float, float, float] | None:
+    """The circle (centre x, centre y, radius) minimising ``cost`` from
+    ``start`` (Levenberg-Marquardt), or None when the fit fails."""
     try:
-        fit = least_squares(cost, [xc, yc, r], method="lm")
+        fit = least_squares(cost, list(start), method="lm")
     except ValueError:
         return None
     if not (fit.success and np.all(np.isfinite(fit.x)) and fit.x[2] > 0):
         return None
     return float(fit.x[0]), float(fit.x[1]), float(fit.x[2])
+
+
+def _geometric_circle(x: np.ndarray, y: np.ndarray, w: np.ndarray
+                      ) -> tuple[float, float, float] | None:
+    """Weighted least-squares circle on geometric distances."""
+    return _circle_by(lambda p: w * (np.hypot(x - p[0], y - p[1]) - p[2]), _kasa(x, y))
 
 
 def fit_edge_circle(s_mm: np.ndarray, below_mm: np.ndarray, above_mm: np.ndarray,
@@ -372,7 +373,6 @@ def fit_edge_circle(s_mm: np.ndarray, below_mm: np.ndarray, above_mm: np.ndarray
             # triangular on [0, 2) rows: sd 0.41 row; a measured edge about 0.15
             weight = np.where(known, 1.0, 0.15 / 0.41)
             return _geometric_circle(x, edge, weight)
-    xc, yc, r = _kasa(x, last + side * row_mm)
 
     def cost(p: np.ndarray) -> np.ndarray:
         half = np.sqrt(np.maximum(p[2] ** 2 - (x - p[0]) ** 2, 1e-12))
@@ -380,13 +380,7 @@ def fit_edge_circle(s_mm: np.ndarray, below_mm: np.ndarray, above_mm: np.ndarray
         beyond = side * (edge - last) / row_mm          # rows past the last point
         return np.sqrt(-np.log(np.clip(1.0 - np.abs(beyond - 1.0), 1e-3, None)))
 
-    try:
-        fit = least_squares(cost, [xc, yc, r], method="lm")
-    except ValueError:
-        return None
-    if not (fit.success and np.all(np.isfinite(fit.x)) and fit.x[2] > 0):
-        return None
-    return float(fit.x[0]), float(fit.x[1]), float(fit.x[2])
+    return _circle_by(cost, _kasa(x, last + side * row_mm))
 
 
 def refine_holes(found: list[Hole], point_z: np.ndarray, order: np.ndarray, starts: np.ndarray,

@@ -130,6 +130,14 @@ def golden_holes(golden: GoldenReference, params: HoleParams = HoleParams(),
             if lo * typical <= h.diameter_mm <= hi * typical]
 
 
+def _per_point(per_row: np.ndarray | None, xyz: np.ndarray) -> np.ndarray | None:
+    """A (frames, rows) array's values at the points ``part_points`` keeps
+    (the finite ones, in frame then row order); None if there is none."""
+    if per_row is None or np.shape(per_row) != np.shape(xyz)[:2]:
+        return None
+    return np.asarray(per_row)[np.isfinite(xyz).all(axis=2)]
+
+
 def measure_holes(xyz: np.ndarray, angles_rad: np.ndarray, golden: GoldenReference,
                   edge_rows: np.ndarray | None = None,
                   params: HoleParams = HoleParams()) -> np.ndarray:
@@ -137,10 +145,7 @@ def measure_holes(xyz: np.ndarray, angles_rad: np.ndarray, golden: GoldenReferen
     the golden's frame), as ``inspect_part`` measures a part's: (n, 3)
     part-frame angle (deg), height (mm), diameter (mm)."""
     pts, frame_ids = part_points(xyz, angles_rad)
-    carry = None
-    if edge_rows is not None and np.shape(edge_rows) == np.shape(xyz)[:2]:
-        carry = np.asarray(edge_rows)[np.isfinite(xyz).all(axis=2)]
-    gp = grid_points(pts, golden, None, frame_ids, carry)
+    gp = grid_points(pts, golden, None, frame_ids, _per_point(edge_rows, xyz))
     angle_deg = np.degrees(golden.angle_rad)
     found, _ = find_holes(golden.radius, golden.z_mm, angle_deg, golden.arc_mm,
                           golden.z_step_mm, params, wrap=True)
@@ -195,11 +200,7 @@ def inspect_part(xyz: np.ndarray, angles_rad: np.ndarray, golden: GoldenReferenc
     """
     pts, frame_ids = part_points(xyz, angles_rad)
     reg = register(pts, golden, params.register)
-    carry = None
-    if edge_rows is not None and np.shape(edge_rows) == np.shape(xyz)[:2]:
-        # part_points keeps the finite points in frame, then row order
-        carry = np.asarray(edge_rows)[np.isfinite(xyz).all(axis=2)]
-    gp = grid_points(pts, golden, reg.transform, frame_ids, carry)
+    gp = grid_points(pts, golden, reg.transform, frame_ids, _per_point(edge_rows, xyz))
     del pts, frame_ids
     dev_map, radius = maps_from_points(gp, golden)
     dev = dev_map.dev_mm

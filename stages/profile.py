@@ -129,23 +129,26 @@ def gap_edges(rect: Rectification, camera_edges: dict[str, list[tuple[int, int, 
     if idx.size < 2:
         return out
     steps = np.flatnonzero(np.diff(idx) > 1)
-    ends = {int(idx[i]): 1 for i in steps}
-    for i in steps:
-        r = int(idx[i + 1])
-        ends[r] = 0 if r in ends else -1  # a lone point between two gaps: neither
+    before, after = idx[steps], idx[steps + 1]   # last point before a gap, first after
+    # a lone point between two gaps ends neither
+    ends = {1: np.setdiff1d(before, after), -1: np.setdiff1d(after, before)}  # sorted
     marks: dict[int, list[float]] = {}
     for camera, edges in camera_edges.items():
         if not edges:
             continue
         rows = np.array([e[0] for e in edges], np.float64)
         cols = centres[camera][rows.astype(int)]
-        _, v_b = rectify_points(rect, camera, cols, rows)
-        _, v_e = rectify_points(rect, camera, cols, np.array([e[2] for e in edges]))
-        for (r_b, direction, _), vb, ve in zip(edges, v_b, v_e):
+        # the camera's last rows and its edges, in rectified rows, at once
+        _, v = rectify_points(rect, camera, np.concatenate([cols, cols]),
+                              np.concatenate([rows, [e[2] for e in edges]]))
+        for (r_b, direction, _), vb, ve in zip(edges, v[:rows.size], v[rows.size:]):
             if not (np.isfinite(vb) and np.isfinite(ve)):
                 continue
-            # the profile's end point on this side, near the camera's last row
-            near = [r for r, d in ends.items() if d == direction and abs(r - vb) <= max_rows]
+            # the profile's end point on this side nearest the camera's last
+            # row (the lower one of two as near), within max_rows
+            cand = ends[direction]
+            j = int(np.searchsorted(cand, vb))
+            near = [int(q) for q in cand[max(j - 1, 0):j + 1] if abs(q - vb) <= max_rows]
             if not near:
                 continue
             r = min(near, key=lambda q: abs(q - vb))
