@@ -56,6 +56,10 @@ class ClassicalParams:
     acquire_stride: int = 16
     track_step_px: float = 3.0
     seed_slope: float = 0.2
+    #: After this many rows without a line, the acquisition samples ahead may
+    #: re-seed the track wherever the line resumes (beyond the widened
+    #: search): two consecutive samples that agree, laser-like and not weak.
+    reacquire_rows: int = 32
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -223,7 +227,7 @@ def _persistent(raw, s, lo_v, hi_v, kern, margin, r, direction, col, min_peak, b
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
 def _track(raw, s, kern, window, widen, min_peak, low_con, merge, tol, diffuse, sat, half, iters,
-           bgw, stride, max_slope, step_px, centre, peak, width, flg, info):
+           bgw, stride, max_slope, step_px, reacquire, centre, peak, width, flg, info):
     """``s`` is scratch space of ``raw``'s shape: only the columns the
     search reads are smoothed into it, which ``lo_v``/``hi_v`` record, so
     what it held before does not matter."""
@@ -285,10 +289,26 @@ def _track(raw, s, kern, window, widen, min_peak, low_con, merge, tol, diffuse, 
     for direction in (1, -1):
         prev = float(first[seed_i])
         r = seed if direction == 1 else seed - 1
+        lost = 0
         while 0 <= r < rows:
             row_s = s[r]
             row_r = raw[r]
             f = 0
+            if lost >= reacquire and r % stride == 0:
+                # Long lost (the line resumes on another surface, farther
+                # off than the widened search reaches): re-seed from this
+                # sample row if it and the next sample ahead agree on a
+                # laser-like line. (Its rows before this sample are left:
+                # they would look like a camera-fixed highlight.)
+                i = r // stride
+                j = i + direction
+                if 0 <= j < n_s and first[i] >= 0 and first[j] >= 0 and \
+                        abs(first[i] - first[j]) <= step_tol and \
+                        fw[i] <= tol * line_w and abs(first[i] - prev) > widen and \
+                        row_s[first[i]] - _local_bg(row_s, first[i], bg_inner, bg_outer) \
+                        >= low_con:
+                    prev = float(first[i])
+                    f |= 4  # WIDENED: found past a jump beyond the search
             lo = int(prev) - window
             hi = int(prev) + window + 1
             _ensure(raw, s, lo_v, hi_v, r, lo - margin, hi + margin + 1, kern)
@@ -333,6 +353,7 @@ def _track(raw, s, kern, window, widen, min_peak, low_con, merge, tol, diffuse, 
             if best < 0:
                 centre[r] = np.nan
                 flg[r] = 32 if broad else 1  # HELD (merged highlight) or HOLE
+                lost += 1
                 r += direction
                 continue
             c0 = float(pos[best])
@@ -375,8 +396,10 @@ def _track(raw, s, kern, window, widen, min_peak, low_con, merge, tol, diffuse, 
             if not np.isfinite(c):
                 centre[r] = np.nan
                 flg[r] = 1
+                lost += 1
                 r += direction
                 continue
+            lost = 0
             if con[best] < low_con:
                 f |= 8  # LOW_CONTRAST
             centre[r] = c
@@ -435,5 +458,6 @@ def detect_line(image: np.ndarray, params: ClassicalParams = ClassicalParams()) 
            params.diffuse_ratio,
            params.saturation_grey, params.fit_half_px, params.fit_iterations,
            params.background_px, max(1, min(params.acquire_stride, rows // 32)),
-           params.seed_slope, params.track_step_px, centre, peak, width, flg, info)
+           params.seed_slope, params.track_step_px, params.reacquire_rows, centre, peak, width,
+           flg, info)
     return LineDetection(centre, peak, width, flg, float(info[0]), int(info[1]))

@@ -52,7 +52,7 @@ def register(spec: DetectorSpec) -> None:
     _REGISTRY[spec.name] = spec
 
 
-register(DetectorSpec("classical", "2", "the thesis's ambient-light detector: Gaussian "
+register(DetectorSpec("classical", "3", "the thesis's ambient-light detector: Gaussian "
                       "smoothing, tracking in +-10 px, the six special cases, Gaussian "
                       "subpixel fit", ClassicalParams(), _classical))
 register(DetectorSpec("centroid", "1", "baseline: grey centre of gravity above a threshold "

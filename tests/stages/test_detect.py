@@ -243,6 +243,46 @@ def test_height_jump_widens_the_search_once():
     assert_on_line(det, c, band(0, ROWS), 0.05)
 
 
+def _resumed_line(rows=200, cols=200, gap=(80, 130), far=110.0, blob=None):
+    """A line at ~40 px that stops at ``gap`` and resumes ``far`` px off (a
+    second surface); ``blob``: (row0, row1, col) a short narrow spot in the gap."""
+    c = 40.3 + 0.05 * np.arange(rows)
+    c[gap[1]:] += far
+    img = np.full((rows, cols), BG)
+    for r in range(rows):
+        if not gap[0] <= r < gap[1]:
+            img[r] += PEAK * pixel_gauss(c[r], SIGMA, cols)
+    if blob is not None:
+        for r in range(blob[0], blob[1]):
+            img[r] += PEAK * pixel_gauss(blob[2], SIGMA, cols)
+    return expose(img), c
+
+
+def test_line_resuming_beyond_the_widened_search_is_reacquired():
+    img, c = _resumed_line()
+    stride = min(PARAMS.acquire_stride, img.shape[0] // 32)
+    assert 110 > PARAMS.widen_px and 50 > PARAMS.reacquire_rows
+    det = detect_line(img, PARAMS)
+    assert np.all(det.flags[80:130] & F.HOLE)
+    # re-seeded on the first acquisition row of the new segment, tracked on
+    seed = -(-130 // stride) * stride
+    assert det.flags[seed] & F.WIDENED, f"row {seed} flags {det.flags[seed]}"
+    found = np.isfinite(det.centre)
+    assert not found[130:seed].any()
+    rows = np.arange(200)
+    assert np.all(found[seed:]) and np.all(found[:80])
+    assert np.all(np.abs(det.centre[found] - c[found]) < 0.05)
+    assert_flags(det, (rows > seed), 0)
+
+
+def test_short_spot_in_a_gap_does_not_reseed_the_track():
+    # The spot covers one acquisition row only: no two samples agree on it.
+    img, c = _resumed_line(far=0.0, blob=(118, 123, 150.0))
+    det = detect_line(img, PARAMS)
+    assert np.all(np.isnan(det.centre[80:130]))
+    assert np.all(np.abs(det.centre[130:] - c[130:]) < 0.05)
+
+
 def test_sharp_peak_beside_broad_brighter_highlight_is_chosen():
     img, c = case_broad()
     hl = band(22, 37)
