@@ -51,6 +51,10 @@ class ClassicalParams:
     diffuse_ratio: float = 1.25
     saturation_grey: float = 250.0
     fit_half_px: int = 4
+    #: The Gaussian fit's half window in the line's smoothed FWHMs (at least
+    #: ``fit_half_px``): pixels beyond the line's flanks pin its background
+    #: and slope, which a window of the flanks alone leaves to the noise.
+    fit_span: float = 1.3
     fit_iterations: int = 8
     background_px: int = 10
     acquire_stride: int = 16
@@ -227,7 +231,8 @@ def _persistent(raw, s, lo_v, hi_v, kern, margin, r, direction, col, min_peak, b
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
 def _track(raw, s, kern, window, widen, min_peak, low_con, merge, tol, diffuse, sat, half, iters,
-           bgw, stride, max_slope, step_px, reacquire, centre, peak, width, flg, info):
+           bgw, stride, max_slope, step_px, reacquire, span_ratio, centre, peak, width, flg,
+           info):
     """``s`` is scratch space of ``raw``'s shape: only the columns the
     search reads are smoothed into it, which ``lo_v``/``hi_v`` record, so
     what it held before does not matter."""
@@ -283,6 +288,7 @@ def _track(raw, s, kern, window, widen, min_peak, low_con, merge, tol, diffuse, 
     info[1] = seed
     # A wide line (a photograph, a defocused rig) needs a wider fit window.
     half = max(half, int(np.ceil(0.85 * line_w)))
+    span = max(half, int(np.ceil(span_ratio * line_w)))
     bg_inner = half
     bg_outer = half + bgw
     margin = bg_outer + 2
@@ -385,9 +391,10 @@ def _track(raw, s, kern, window, widen, min_peak, low_con, merge, tol, diffuse, 
                 # wider) is their average. The grey centroid was 0.14 px off
                 # on the simulator's double band, the rows' Gaussian fits
                 # 0.01 px; rows flipping between the two read as a bump.
-                c, a, sg, b = fit_gaussian(row_r, c0, max(fit_half, half + 2), s0, sat, iters)
+                c, a, sg, b = fit_gaussian(row_r, c0, max(fit_half, half + 2) + span - half, s0, sat,
+                                          iters)
             else:
-                c, a, sg, b = fit_gaussian(row_r, c0, fit_half, s0, sat, iters)
+                c, a, sg, b = fit_gaussian(row_r, c0, max(fit_half, span), s0, sat, iters)
             if not np.isfinite(c):
                 bg = _local_bg(row_s, int(c0), bg_inner, bg_outer)
                 c = centroid(row_r, c0, fit_half, bg)
@@ -458,6 +465,6 @@ def detect_line(image: np.ndarray, params: ClassicalParams = ClassicalParams()) 
            params.diffuse_ratio,
            params.saturation_grey, params.fit_half_px, params.fit_iterations,
            params.background_px, max(1, min(params.acquire_stride, rows // 32)),
-           params.seed_slope, params.track_step_px, params.reacquire_rows, centre, peak, width,
-           flg, info)
+           params.seed_slope, params.track_step_px, params.reacquire_rows, params.fit_span,
+           centre, peak, width, flg, info)
     return LineDetection(centre, peak, width, flg, float(info[0]), int(info[1]))

@@ -283,6 +283,27 @@ def test_short_spot_in_a_gap_does_not_reseed_the_track():
     assert np.all(np.abs(det.centre[130:] - c[130:]) < 0.05)
 
 
+def test_wider_fit_window_lowers_the_centre_noise():
+    # 600 rows of a plain line in heavier noise: the default window (1.3
+    # smoothed line widths) against the flanks-only window of 0.3.x.
+    rows = 600
+    c = C0 + 0.013 * np.arange(rows)           # every subpixel phase
+    img = np.full((rows, COLS), BG)
+    for r in range(rows):
+        img[r] += PEAK * pixel_gauss(c[r], SIGMA)
+    noisy = np.clip(np.rint(img + np.random.default_rng(5).normal(0, 3.0, img.shape)), 0, 255)
+    noisy = noisy.astype(np.uint8)
+    wide = detect_line(noisy, PARAMS)
+    narrow = detect_line(noisy, ClassicalParams(fit_span=0.0))
+    e_wide, e_narrow = wide.centre - c, narrow.centre - c
+    assert np.all(np.isfinite(e_wide)) and np.all(np.isfinite(e_narrow))
+    assert abs(e_wide.mean()) < 0.01
+    # white-noise Cramer-Rao bound of the centre alone: sigma_n / A sqrt(2 s / sqrt(pi))
+    crlb = 3.0 / PEAK * np.sqrt(2 * SIGMA / np.sqrt(np.pi))
+    assert e_wide.std() < 0.93 * e_narrow.std(), (e_wide.std(), e_narrow.std())
+    assert e_wide.std() < 1.2 * crlb, (e_wide.std(), crlb)
+
+
 def test_sharp_peak_beside_broad_brighter_highlight_is_chosen():
     img, c = case_broad()
     hl = band(22, 37)
