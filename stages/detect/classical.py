@@ -12,6 +12,8 @@ special cases:
 3. holes: no peak above ``min_peak_grey`` -> HOLE;
 4. a height jump outside the window: nothing in the window -> the search is
    widened to +-``widen_px`` and the nearest laser-like peak taken (WIDENED);
+   a track lost for ``reacquire_rows`` rows is re-seeded where the line
+   resumes farther off (two acquisition rows agreeing; WIDENED too);
 5. a sharp laser peak beside a broad brighter highlight: only laser-like
    (narrow) peaks are candidates, the nearest to the previous row wins;
 6. a diffused line with two close peaks: peaks closer than
@@ -19,7 +21,9 @@ special cases:
 
 "Laser-like" means a smoothed FWHM within ``width_tolerance`` of the line's
 running width, learnt from the longest steady run of rows. The centre is a
-least-squares Gaussian fit on the raw pixels (``stages.detect.subpixel``).
+least-squares Gaussian fit on the raw pixels (``stages.detect.subpixel``)
+over +-``fit_span`` smoothed line widths, so that the background and its
+slope are held by pixels beyond the line's flanks.
 Grey levels are in 8-bit units whatever the bit depth.
 """
 from __future__ import annotations
