@@ -58,8 +58,11 @@ def fit_gaussian(row, c0, half, s0, saturation, iterations):
     the fit fails (then callers fall back to :func:`centroid`).
     """
     n = row.shape[0]
-    lo = int(np.floor(c0)) - half
-    hi = int(np.floor(c0)) + half + 1
+    # Symmetric about the pixel nearest the start: where the row is not the
+    # model (a double peak, a highlight's flank) a window reaching a pixel
+    # farther on one side pulls the centre that way.
+    lo = int(np.rint(c0)) - half
+    hi = int(np.rint(c0)) + half
     if lo < 0:
         lo = 0
     if hi > n - 1:
@@ -151,7 +154,9 @@ def fit_gaussian(row, c0, half, s0, saturation, iterations):
         g += step[4]
         if s < 0.3 or s > half or a <= 0 or abs(c - c0) > half:
             return np.nan, 0.0, 0.0, 0.0
-        if abs(step[1]) < 1e-4:
+        # Converged when the centre, width and amplitude all stand still: on
+        # a row symmetric about the start the centre never moves at all.
+        if abs(step[1]) < 1e-4 and abs(step[2]) < 1e-3 and abs(step[0]) < 1e-3 * a:
             break
     return c, a, s, b
 
