@@ -292,7 +292,8 @@ def _track(raw, s, kern, window, widen, min_peak, low_con, merge, tol, diffuse, 
     info[1] = seed
     # A wide line (a photograph, a defocused rig) needs a wider fit window.
     half = max(half, int(np.ceil(0.85 * line_w)))
-    span = max(half, int(np.ceil(span_ratio * line_w)))
+    # The Gaussian fit reaches this much farther than the search's half.
+    fit_extra = max(half, int(np.ceil(span_ratio * line_w))) - half
     bg_inner = half
     bg_outer = half + bgw
     margin = bg_outer + 2
@@ -395,10 +396,10 @@ def _track(raw, s, kern, window, widen, min_peak, low_con, merge, tol, diffuse, 
                 # wider) is their average. The grey centroid was 0.14 px off
                 # on the simulator's double band, the rows' Gaussian fits
                 # 0.01 px; rows flipping between the two read as a bump.
-                c, a, sg, b = fit_gaussian(row_r, c0, max(fit_half, half + 2) + span - half, s0, sat,
-                                          iters)
+                c, a, sg, b = fit_gaussian(row_r, c0, max(fit_half, half + 2) + fit_extra, s0,
+                                          sat, iters)
             else:
-                c, a, sg, b = fit_gaussian(row_r, c0, max(fit_half, span), s0, sat, iters)
+                c, a, sg, b = fit_gaussian(row_r, c0, fit_half + fit_extra, s0, sat, iters)
             if not np.isfinite(c):
                 bg = _local_bg(row_s, int(c0), bg_inner, bg_outer)
                 c = centroid(row_r, c0, fit_half, bg)
