@@ -24,7 +24,7 @@ import zarr
 from flows.frames import process_part
 from flows.ingest import run_ingest
 from flows.simulate import simulate_part
-from stages.detect.registry import get_detector
+from stages.frame.detect.registry import get_detector
 from stages.evaluate import radial_errors
 from stages.render.lot import PartPlan
 from stages.render.presets import default_ambient, default_drum, preset
@@ -121,7 +121,7 @@ def breakdown(reader, n: int) -> None:
     """One thread, per frame: read, detect (both cameras), the rest of the
     profile, and the store write (ms)."""
     from flows.frames import frame_arrays, frame_setup
-    from stages.profile import frame_profile
+    from stages.frame.profile import frame_profile
     from storage.profiles import ProfileWriter
     setup = frame_setup(reader.manifest, get_detector("classical"))
     det = setup.detector.build()

@@ -28,7 +28,7 @@ sys.path.insert(0, str(ROOT))
 
 from flows.part import make_golden  # noqa: E402
 from flows.simulate import simulate_part  # noqa: E402
-from stages.detect.registry import get_detector  # noqa: E402
+from stages.frame.detect.registry import get_detector  # noqa: E402
 from stages.render.lot import PartPlan  # noqa: E402
 from stages.render.presets import default_ambient, default_drum, preset  # noqa: E402
 from storage.scans import open_scans  # noqa: E402

@@ -18,7 +18,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from stages.detect.classical import detect_line
+from stages.frame.detect.classical import detect_line
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "horus-laser"
 

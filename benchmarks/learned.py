@@ -33,8 +33,8 @@ from flows.frames import process_part  # noqa: E402
 from flows.learn import (MODEL_KINDS, build_training_set, evaluate_detectors,  # noqa: E402
                          evaluate_windows, save, spec_for, thread_count, train)
 from flows.simulate import simulate_lot, simulate_part  # noqa: E402
-from stages.detect.learned import WindowParams  # noqa: E402
-from stages.detect.registry import get_detector  # noqa: E402
+from stages.frame.detect.learned import WindowParams  # noqa: E402
+from stages.frame.detect.registry import get_detector  # noqa: E402
 from stages.evaluate import radial_errors  # noqa: E402
 from stages.render.lot import PartPlan  # noqa: E402
 from stages.render.presets import default_ambient, default_drum, preset  # noqa: E402

@@ -32,7 +32,7 @@ from flows.ingest import run_ingest  # noqa: E402
 from flows.part import make_golden  # noqa: E402
 from flows.reprocess import reprocess  # noqa: E402
 from flows.simulate import simulate_lot  # noqa: E402
-from stages.detect.registry import get_detector  # noqa: E402
+from stages.frame.detect.registry import get_detector  # noqa: E402
 from storage.scans import open_scans  # noqa: E402
 
 

@@ -22,7 +22,7 @@ import numpy as np
 
 from flows.part import make_golden, run_part
 from flows.simulate import simulate_part
-from stages.detect.registry import get_detector
+from stages.frame.detect.registry import get_detector
 from stages.render.drum import Defect, Placement
 from stages.render.lot import PartPlan
 from stages.render.presets import default_ambient, default_drum, preset

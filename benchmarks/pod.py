@@ -29,7 +29,7 @@ import numpy as np  # noqa: E402
 
 from flows.part import make_golden, run_part  # noqa: E402
 from flows.simulate import simulate_part  # noqa: E402
-from stages.detect.registry import get_detector  # noqa: E402
+from stages.frame.detect.registry import get_detector  # noqa: E402
 from stages.render.drum import Defect  # noqa: E402
 from stages.render.lot import PartPlan  # noqa: E402
 from stages.render.presets import default_ambient, default_drum, preset  # noqa: E402

@@ -140,7 +140,7 @@ def _scheduler_for(scheduler: str, workers: int):
 
 def _detector_and_scheduler(detector: str, scheduler: str):
     from flows.schedulers import check_scheduler
-    from stages.detect.registry import get_detector
+    from stages.frame.detect.registry import get_detector
 
     _register_models()
     try:
@@ -324,7 +324,7 @@ def train_detector(
     the classical detector (printed and saved as Parquet)."""
     from flows.learn import (MODEL_KINDS, build_training_set, evaluate_detectors,
                              evaluate_windows, save, save_trainset, thread_count, train)
-    from stages.detect.learned import WindowParams
+    from stages.frame.detect.learned import WindowParams
     from storage.errors import ScanError
     from storage.models import write_evaluation
 
@@ -417,7 +417,7 @@ def golden(scans: List[str] = typer.Argument(..., help="known-good scans of one 
 @app.command()
 def detectors() -> None:
     """One line per detector: its key (what --detector takes), then a description."""
-    from stages.detect.registry import detectors as all_detectors
+    from stages.frame.detect.registry import detectors as all_detectors
 
     _register_models()
     for spec in all_detectors():
@@ -430,8 +430,8 @@ def detect(image: Path = typer.Argument(..., help="an image with a laser line"),
            detector: str = typer.Option("classical", help="detector name or key"),
            out: Optional[Path] = typer.Option(None, help="CSV file (default: stdout)")) -> None:
     """Run a detector on one image and write per-row centres as CSV."""
-    from stages.detect.flags import describe
-    from stages.detect.registry import get_detector
+    from stages.frame.detect.flags import describe
+    from stages.frame.detect.registry import get_detector
     from storage.errors import ImageError
     from storage.images import read_channel
 
@@ -466,7 +466,7 @@ def demo(out: Path = typer.Option(Path("demo-output"), help="folder for scans an
     from flows.part import make_golden, run_part, update_lots
     from flows.simulate import simulate_lot
     from flows.validate import validate as run_validate
-    from stages.detect.registry import get_detector
+    from stages.frame.detect.registry import get_detector
     from storage.scans import open_scans
 
     scans_dir, archive, results = out / "scans", out / "archive.zarr", out / "results"

@@ -18,9 +18,9 @@ from typing import Optional
 import typer
 
 from schemas.errors import SchemaError
-from stages.calibrate import (THESIS_MAX_RMS_PX, CalibrationParams, TurntableParams,
+from stages.rig.calibrate import (THESIS_MAX_RMS_PX, CalibrationParams, TurntableParams,
                               parse_board)
-from stages.gauge import GaugeError
+from stages.rig.gauge import GaugeError
 from storage.boards import BoardFolderError
 from storage.errors import ImageError
 

@@ -1,7 +1,7 @@
 """``stereolaser compare``: two detectors' results side by side.
 
 Reads the committed rows of both detectors (``storage.tables``), compares
-them per part and lot (``stages.compare``) and writes the comparison as
+them per part and lot (``stages.lot.compare``) and writes the comparison as
 Parquet under ``RESULTS/compare/<A>__<B>/``.
 """
 from __future__ import annotations
@@ -9,8 +9,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from stages.compare import compare_lots, compare_parts
-from stages.detect.registry import get_detector
+from stages.lot.compare import compare_lots, compare_parts
+from stages.frame.detect.registry import get_detector
 from storage.tables import (detectors_in, lots_of, read_committed, write_comparison)
 
 

@@ -1,7 +1,7 @@
 """A part's frames as a Dask graph: one task per frame.
 
 Each task reads its own frame from the scan (no pixels in the graph), runs
-``stages.profile.frame_profile`` and writes its own chunk of the part's
+``stages.frame.profile.frame_profile`` and writes its own chunk of the part's
 profile store. After the frames, the vibration correction (a part-level
 stage on the per-frame references) moves each frame's points back, in blocks
 of frames that again own their chunks; then the store is committed.
@@ -18,11 +18,11 @@ import dask
 import numpy as np
 
 from schemas.scan import ScanManifest
-from stages.detect.registry import DetectorSpec, canonical_json
+from stages.frame.detect.registry import DetectorSpec, canonical_json
 from stages.geometry import turntable_frame
-from stages.profile import ProfileParams, frame_profile
-from stages.rectify import Rectification, stereo_rectification
-from stages.vibration import estimate_shifts, steady_window_frames
+from stages.frame.profile import ProfileParams, frame_profile
+from stages.frame.rectify import Rectification, stereo_rectification
+from stages.frame.vibration import estimate_shifts, steady_window_frames
 from storage.profiles import ProfileWriter, open_profiles, profile_path
 from storage.scans import frame_checksum
 

@@ -1,11 +1,11 @@
 """The route of a single-image gauge: image + ``stereolaser.camera/1`` ->
-``stages.gauge`` -> diameter and height (thesis chapter 7)."""
+``stages.rig.gauge`` -> diameter and height (thesis chapter 7)."""
 from __future__ import annotations
 
 import os
 from pathlib import Path
 
-from stages.gauge import GaugeParams, GaugeResult, gauge
+from stages.rig.gauge import GaugeParams, GaugeResult, gauge
 from stages.render.boards import pixel_rays
 from stages.render.cylinder import CylinderSpec, plane_camera, render_cylinder, thesis_positions
 from storage.boards import (read_board_image, read_plane_camera, write_board_image, write_json,

@@ -23,11 +23,11 @@ from typing import Callable
 
 import numpy as np
 
-from stages.detect import flags as F
-from stages.detect.classical import detect_line
-from stages.detect.learned import (LearnedFactory, LearnedParams, WindowParams,
+from stages.frame.detect import flags as F
+from stages.frame.detect.classical import detect_line
+from stages.frame.detect.learned import (LearnedFactory, LearnedParams, WindowParams,
                                    detect_learned, regression_metrics, training_rows)
-from stages.detect.registry import DetectorSpec, get_detector, register
+from stages.frame.detect.registry import DetectorSpec, get_detector, register
 from stages.render.rig import CASE_NAMES
 from storage.models import (find_artifacts, load_model, read_model_meta, write_model,
                             write_trainset)

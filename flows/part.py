@@ -3,7 +3,7 @@ its own so that one failing part becomes a row with verdict "error" and the
 others finish.
 
 Route of a part: ``flows.frames.process_part`` (one Dask task per frame) ->
-``storage.profiles`` -> ``stages.inspect.inspect_part`` against the golden of
+``storage.profiles`` -> ``stages.part.inspect.inspect_part`` against the golden of
 its product and detector (``storage.golden``) -> rows for ``parts``,
 ``defects`` and ``holes`` (``storage.tables``) and a defect map PNG
 (``storage.maps``). After the parts, the lot's row in ``lots``.
@@ -20,13 +20,13 @@ from typing import Callable
 import numpy as np
 
 from schemas.product import default_product
-from stages.defect_map import render_defect_map
-from stages.detect.registry import DetectorSpec, canonical_json
-from stages.inspect import inspect_part, measure_holes
-from stages.lotstats import lot_row, product_limits
-from stages.merge import to_part_frame
-from stages.register import GoldenParams, GoldenReference, build_golden
-from stages.unwrap import golden_z_step, row_spacing_mm
+from stages.part.defect_map import render_defect_map
+from stages.frame.detect.registry import DetectorSpec, canonical_json
+from stages.part.inspect import inspect_part, measure_holes
+from stages.lot.lotstats import lot_row, product_limits
+from stages.part.merge import to_part_frame
+from stages.part.register import GoldenParams, GoldenReference, build_golden
+from stages.part.unwrap import golden_z_step, row_spacing_mm
 from storage.golden import golden_attrs, read_golden, write_golden
 from storage.maps import map_exists, write_map
 from storage.profiles import open_profiles, read_whole

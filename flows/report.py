@@ -1,6 +1,6 @@
 """``stereolaser report``: one self-contained HTML file per results folder
 (or per lot) that opens without a network: CSS inline, charts as inline SVG
-(``stages.charts``), defect maps as ``data:`` PNGs.
+(``stages.lot.charts``), defect maps as ``data:`` PNGs.
 
 Per detector: the lots table (with a warning where a lot's summary no
 longer matches its parts), the Pareto of findings, capability per
@@ -18,8 +18,8 @@ from html import escape
 from pathlib import Path
 
 from schemas.tables import CHARACTERISTICS, PARETO_KINDS
-from stages import charts
-from stages.lotstats import capability, p_chart, parts_digest
+from stages.lot import charts
+from stages.lot.lotstats import capability, p_chart, parts_digest
 from storage.maps import read_map
 from storage.fs import as_root
 from storage.reports import write_report

@@ -22,7 +22,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Callable
 
-from stages.detect.registry import DetectorSpec
+from stages.frame.detect.registry import DetectorSpec
 from storage.golden import golden_attrs, golden_detectors, golden_path
 from storage.scans import open_scans
 

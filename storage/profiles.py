@@ -34,7 +34,7 @@ _ARRAYS = {
     "u_rect": (lambda rows: (rows, 2), "float32", np.nan),
     "frame_info": (lambda rows: (len(FRAME_INFO_FIELDS),), "float64", np.nan),
     # rows a profile point's surface goes on past it into a gap (a hole's
-    # edge, below the row step: stages.profile.gap_edges); NaN elsewhere
+    # edge, below the row step: stages.frame.profile.gap_edges); NaN elsewhere
     "edge_rows": (lambda rows: (rows,), "float32", np.nan),
 }
 

@@ -34,7 +34,7 @@ from typer.testing import CliRunner
 from flows.cli import app
 from flows.frames import process_part
 from flows.simulate import simulate_lot
-from stages.detect.registry import get_detector
+from stages.frame.detect.registry import get_detector
 from storage.profiles import open_profiles
 from storage.scans import open_scans
 from storage.tables import read_table

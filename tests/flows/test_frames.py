@@ -7,7 +7,7 @@ import zarr
 
 from flows.frames import process_part
 from flows.simulate import simulate_lot
-from stages.detect.registry import get_detector
+from stages.frame.detect.registry import get_detector
 from stages.evaluate import radial_errors
 from stages.render.drum import DrumSpec
 from storage.profiles import open_profiles

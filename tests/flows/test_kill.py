@@ -16,7 +16,7 @@ from typer.testing import CliRunner
 
 from flows.cli import app
 from flows.simulate import simulate_lot
-from stages.lotstats import parts_digest
+from stages.lot.lotstats import parts_digest
 from storage.profiles import open_profiles
 from storage.tables import read_committed, read_partition
 

@@ -66,8 +66,8 @@ def test_golden_holds_its_holes_measured_on_its_points(lot, tmp_path):
     a scan of the same drum matches them. (At this test's 120 pulses a frame
     is 13 mm of circumference: sizes are not judged here, see
     benchmarks/pod.py.)"""
-    from stages.inspect import golden_holes
-    from stages.register import GoldenReference
+    from stages.part.inspect import golden_holes
+    from stages.part.register import GoldenReference
     from storage.golden import read_golden
     out, paths = lot
     golden, part = paths

@@ -8,7 +8,7 @@ import pytest
 
 from schemas.errors import SchemaError
 from schemas.product import PRODUCT_FORMAT, default_product, loads_product, parse_product
-from stages.verdict import judge
+from stages.part.verdict import judge
 
 MINIMAL = f"""
 format = "{PRODUCT_FORMAT}"
@@ -92,7 +92,7 @@ def _hole(ok=True):
 
 
 def test_hole_diameters_judged_only_when_the_measurement_resolves_the_tolerance():
-    from stages.verdict import diameter_spread_mm
+    from stages.part.verdict import diameter_spread_mm
 
     spec = default_product()
     holes = [_hole(False)] + [_hole(True)] * 9

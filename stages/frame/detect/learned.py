@@ -1,0 +1,181 @@
+"""Learned laser detectors on 1D row intensity profiles (thesis chapter 8).
+
+A model sees one row at a time: a window of ``window_px`` pixels of the
+Gaussian-smoothed row, min-max normalised, and predicts where in the window
+the line's centre is (px, float). The rest is the classical detector's:
+its row-to-row tracking (the +-10 px window, widening after a jump, the
+six special cases) picks each row's window and says which rows have no
+line (holes, blinded rows), and its flags travel with the rows, so holes,
+held rows and the cross-camera repair apply unchanged. A row the track held
+(a highlight merged with the line) is given the window its neighbours
+point to; the model's centre there keeps the HELD flag. The model replaces
+the subpixel estimator and the choice of the centre inside the window;
+a prediction outside the window is no centre (flag OUTLIER).
+
+Training rows come from the same windows: centred on the true centre
+moved by a random ``jitter_px`` (so the model must find the line, not
+echo the window's middle), labelled with the true centre (simulator
+truth) or a chosen detector's centre. Pure functions; the model is any
+object with ``predict(X) -> y`` (scikit-learn estimators, or the optional
+PyTorch ones).
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from functools import partial
+from typing import Any, Callable
+
+import cv2
+import numpy as np
+
+from stages.frame.detect import flags as F
+from stages.frame.detect.classical import (ClassicalParams, LineDetection, detect_line,
+                                     gaussian_kernel, to_grey8)
+
+
+@dataclass(frozen=True)
+class WindowParams:
+    """How a row becomes a feature vector."""
+
+    window_px: int = 32
+    smooth_sigma_px: float = 1.2
+    jitter_px: float = 8.0   # training only: the window's offset from the truth
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def smooth_rows(image: np.ndarray, sigma_px: float) -> np.ndarray:
+    """Each row smoothed by a Gaussian (8-bit grey units, float32)."""
+    grey = to_grey8(image)
+    k = gaussian_kernel(sigma_px).astype(np.float32)
+    return cv2.sepFilter2D(grey, -1, k, np.ones(1, np.float32), borderType=cv2.BORDER_REPLICATE)
+
+
+def windows(smoothed: np.ndarray, rows: np.ndarray, centres: np.ndarray,
+            window_px: int) -> tuple[np.ndarray, np.ndarray]:
+    """Feature vectors and offsets of windows centred near ``centres``.
+
+    Parameters
+    ----------
+    smoothed:
+        (H, W) smoothed image.
+    rows, centres:
+        (n,) row index and the column the window is centred on (px).
+
+    Returns
+    -------
+    X:
+        (n, window_px) float32, each row min-max normalised to 0..1.
+    offset:
+        (n,) int: the image column of the window's first pixel (the window
+        is moved inside the image where it would cross its edge).
+    """
+    width = smoothed.shape[1]
+    start = np.rint(np.asarray(centres, float) - window_px / 2).astype(np.int64)
+    start = np.clip(start, 0, max(width - window_px, 0))
+    idx = start[:, None] + np.arange(window_px)[None, :]
+    idx = np.minimum(idx, width - 1)
+    X = smoothed[np.asarray(rows)[:, None], idx].astype(np.float32)
+    lo = X.min(axis=1, keepdims=True)
+    span = X.max(axis=1, keepdims=True) - lo
+    X = (X - lo) / np.maximum(span, 1e-3)
+    return X, start
+
+
+def training_rows(image: np.ndarray, centre: np.ndarray, params: WindowParams,
+                  rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(X, y, rows) of one image's rows that have a centre (truth or labels):
+    ``y`` is the centre's position inside the window (px)."""
+    rows = np.flatnonzero(np.isfinite(centre))
+    if rows.size == 0:
+        return (np.zeros((0, params.window_px), np.float32), np.zeros(0, np.float32), rows)
+    sm = smooth_rows(image, params.smooth_sigma_px)
+    guess = centre[rows] + rng.uniform(-params.jitter_px, params.jitter_px, rows.size)
+    X, start = windows(sm, rows, guess, params.window_px)
+    y = (centre[rows] - start).astype(np.float32)
+    inside = (y >= 0) & (y <= params.window_px - 1)
+    return X[inside], y[inside], rows[inside]
+
+
+@dataclass(frozen=True)
+class LearnedParams:
+    """A learned detector: the model artifact (by content hash), its window,
+    and the classical tracker that supplies each row's window."""
+
+    artifact: str
+    artifact_sha256: str
+    model: str
+    window: WindowParams = WindowParams()
+    tracker: ClassicalParams = ClassicalParams()
+
+    def to_dict(self) -> dict:
+        # The path is where the model is, not what it is: only the hash keys it.
+        return {"artifact_sha256": self.artifact_sha256, "model": self.model,
+                "window": self.window.to_dict(), "tracker": self.tracker.to_dict()}
+
+
+def detect_learned(image: np.ndarray, model: Any, params: LearnedParams) -> LineDetection:
+    """The classical track for context, the model for each row's centre."""
+    track = detect_line(image, params.tracker)
+    found = np.flatnonzero(np.isfinite(track.centre))
+    centre = np.full(track.centre.shape, np.nan)
+    flags = track.flags.copy()
+    # Rows the track held (a highlight merged with the line) get a window
+    # where their neighbours put the line, and the model's answer; they
+    # keep the HELD flag, so the profile still trusts the other camera there.
+    held = np.flatnonzero(~np.isfinite(track.centre) & ((track.flags & F.HELD) != 0))
+    guess = track.centre.copy()
+    if held.size and found.size >= 2:
+        guess[held] = np.interp(held, found, track.centre[found])
+    else:
+        held = held[:0]
+    rows = np.sort(np.concatenate([found, held]))
+    if rows.size:
+        sm = smooth_rows(image, params.window.smooth_sigma_px)
+        X, start = windows(sm, rows, guess[rows], params.window.window_px)
+        pred = np.asarray(model.predict(X), dtype=np.float64).reshape(-1)
+        ok = np.isfinite(pred) & (pred >= -0.5) & (pred <= params.window.window_px - 0.5)
+        centre[rows[ok]] = start[ok] + pred[ok]
+        flags[rows[~ok]] |= F.OUTLIER
+    return LineDetection(centre, track.peak, track.width, flags, track.line_width_px,
+                         track.seed_row)
+
+
+class LearnedFactory:
+    """A detector factory for the registry: ``load(path)`` gives the model
+    (once per build, in the process that runs the detector). A class, not a
+    closure, so that a detector spec pickles to worker processes."""
+
+    def __init__(self, load: Callable[[str], Any]):
+        self.load = load
+
+    def __call__(self, params: LearnedParams) -> Callable[[np.ndarray], LineDetection]:
+        return partial(detect_learned, model=self.load(params.artifact), params=params)
+
+
+# --- metrics (the thesis's Table 8.x and B.1) ---------------------------------
+
+def regression_metrics(y_true: np.ndarray, y_pred: np.ndarray) -> dict[str, float]:
+    """MAE, RMSE, MSLE, R squared and the shares within 1 and 2 px (positions
+    in px; MSLE on positions shifted to start at 1 so the log is defined)."""
+    t = np.asarray(y_true, float)
+    p = np.asarray(y_pred, float)
+    ok = np.isfinite(t)
+    t, p = t[ok], p[ok]
+    n = t.size
+    if n == 0:
+        return {"n": 0, "mae": np.nan, "rmse": np.nan, "msle": np.nan, "r2": np.nan,
+                "within_1px": np.nan, "within_2px": np.nan}
+    missing = ~np.isfinite(p)
+    err = np.abs(np.where(missing, np.inf, p - t))
+    fin = ~missing
+    e = (p - t)[fin]
+    shift = 1.0 - min(t.min(), p[fin].min() if fin.any() else 0.0)
+    msle = float(np.mean((np.log(p[fin] + shift) - np.log(t[fin] + shift)) ** 2)) if fin.any() \
+        else np.nan
+    ss = float(np.sum((t[fin] - t[fin].mean()) ** 2))
+    return {"n": int(n), "mae": float(np.mean(np.abs(e))) if fin.any() else np.nan,
+            "rmse": float(np.sqrt(np.mean(e ** 2))) if fin.any() else np.nan,
+            "msle": msle, "r2": 1.0 - float(np.sum(e ** 2)) / ss if ss > 0 else np.nan,
+            "within_1px": float(np.mean(err <= 1.0)), "within_2px": float(np.mean(err <= 2.0))}

@@ -1,0 +1,1 @@
+"""Lot level: statistics over a lot's parts, detector comparisons, charts."""

@@ -1,0 +1,456 @@
+"""Drain holes from the empty pattern of a part's unwrapped map, and their
+match against the golden part's nominal holes.
+
+A hole is a connected region without data (NaN in the deviation or radius
+map, or ``False`` in a validity mask) that lies inside the part (it touches
+neither the first nor the last z bin, which are off the part above and below)
+and has a plausible size. Its centre is the centroid of its pixels in mm on
+the unwrapped surface, its diameter that of the circle of equal area.
+``refine_holes`` then measures each hole again from the points themselves: a
+circle fitted to the hole's edge in every profile that crosses it, at the
+profile's row resolution instead of the map's bins.
+Frames are ``arc_mm_per_frame`` mm of circumference apart and z bins
+``z_step_mm`` mm; for a full revolution (``wrap=True``) frame 0 follows
+frame N-1.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+from scipy.optimize import least_squares, linear_sum_assignment
+
+from stages.part.defects import angle_at, label_periodic
+
+STATUSES = ("ok", "missing", "extra")
+
+
+@dataclass(frozen=True)
+class HoleParams:
+    """Finding holes.
+
+    Attributes
+    ----------
+    min_diameter_mm, max_diameter_mm:
+        Plausible equivalent diameters (mm); smaller empty regions are
+        dropouts, larger ones are not holes (a missing stripe, the part's end).
+    fill_islands:
+        Fill valid islands enclosed by a hole (stray points inside it)
+        before measuring.
+    """
+
+    min_diameter_mm: float = 1.0
+    max_diameter_mm: float = 40.0
+    fill_islands: bool = True
+    #: Least number of profiles crossing a hole for its edge-circle fit; a
+    #: hole seen by fewer keeps its equal-area measure.
+    min_edge_profiles: int = 4
+
+
+@dataclass(frozen=True)
+class MatchParams:
+    """Matching found holes to nominal ones.
+
+    Attributes
+    ----------
+    position_tol_mm:
+        Greatest distance (mm, on the unwrapped surface) between a found hole
+        and its nominal place for the two to match.
+    diameter_tol_mm:
+        Greatest difference (mm) of a matched hole's diameter from its
+        nominal one (when the nominal one is known) for it to be in tolerance.
+    """
+
+    position_tol_mm: float = 2.0
+    diameter_tol_mm: float = 0.3
+
+
+@dataclass(frozen=True)
+class Hole:
+    """A hole found in a map.
+
+    Attributes
+    ----------
+    angle_deg:
+        Part-frame angle of its centre (deg, in [0, 360)).
+    z_mm:
+        Height of its centre (mm).
+    diameter_mm:
+        Equivalent-circle diameter (mm).
+    area_mm2:
+        Area (mm^2).
+    frame:
+        Fractional frame index of its centre.
+    """
+
+    angle_deg: float
+    z_mm: float
+    diameter_mm: float
+    area_mm2: float
+    frame: float
+
+
+@dataclass(frozen=True)
+class NominalHole:
+    """A hole of the golden part: its place and, when known, its diameter (deg, mm)."""
+
+    angle_deg: float
+    z_mm: float
+    diameter_mm: float | None = None
+
+
+@dataclass(frozen=True)
+class HoleMatch:
+    """One row of the ``holes`` table (CONTRACT section 5).
+
+    ``ok`` rows carry the found hole's place and diameter and the offset
+    from its nominal place (mm); ``missing`` rows the nominal place, NaN
+    diameter and offset; ``extra`` rows the found hole, NaN offset.
+    ``diameter_ok`` is ``False`` only for an ``ok`` hole whose nominal
+    diameter is known and missed by more than the tolerance.
+    """
+
+    hole_id: int
+    angle_deg: float
+    z_mm: float
+    diameter_mm: float
+    offset_mm: float
+    status: str
+    nominal: int | None = None
+    diameter_ok: bool = True
+
+    def to_dict(self) -> dict:
+        return {"hole_id": self.hole_id, "angle_deg": self.angle_deg, "z_mm": self.z_mm,
+                "diameter_mm": self.diameter_mm, "offset_mm": self.offset_mm,
+                "status": self.status}
+
+
+def find_holes(empty: np.ndarray, z_mm: np.ndarray, angle_deg: np.ndarray,
+               arc_mm_per_frame: float, z_step_mm: float,
+               params: HoleParams = HoleParams(),
+               wrap: bool = True) -> tuple[list[Hole], np.ndarray]:
+    """Holes as connected empty regions inside the part.
+
+    Parameters
+    ----------
+    empty:
+        (frames, n_z) bool, ``True`` where there is no data; or a float map
+        (deviation or radius, mm), whose NaNs are taken as empty.
+    z_mm:
+        (n_z,) bin centres (mm).
+    angle_deg:
+        (frames,) part-frame angles (deg).
+    arc_mm_per_frame, z_step_mm:
+        Grid steps (mm).
+    params:
+        Plausible sizes.
+    wrap:
+        Whether the map is a full revolution.
+
+    Returns
+    -------
+    tuple
+        The holes, in label order, and the (frames, n_z) int32 label image
+        (hole ``i`` of the list has label ``i + 1``).
+    """
+    empty = np.asarray(empty)
+    if empty.dtype != bool:
+        empty = ~np.isfinite(empty.astype(np.float64))
+    if empty.ndim != 2:
+        raise ValueError(f"expected a (frames, n_z) mask, got shape {empty.shape}")
+    z_mm = np.asarray(z_mm, dtype=np.float64)
+    angle_deg = np.asarray(angle_deg, dtype=np.float64)
+    if z_mm.shape != (empty.shape[1],) or angle_deg.shape != (empty.shape[0],):
+        raise ValueError(f"z_mm {z_mm.shape} and angle_deg {angle_deg.shape} do not fit "
+                         f"the map's shape {empty.shape}")
+    if not (arc_mm_per_frame > 0 and z_step_mm > 0):
+        raise ValueError("grid steps must be positive")
+    n_frames, n_z = empty.shape
+    labels = label_periodic(empty, wrap)
+    edge = set(np.unique(np.concatenate([labels[:, 0], labels[:, -1]])).tolist())
+    pixel_mm2 = arc_mm_per_frame * z_step_mm
+    found: list[Hole] = []
+    out = np.zeros(empty.shape, dtype=np.int32)
+    # Each region is handled inside its bounding box (one pixel of margin),
+    # not on the whole map: a part has hundreds of holes.
+    for lab, box in enumerate(ndimage.find_objects(labels), start=1):
+        if box is None or lab in edge:
+            continue
+        fs, zs = box
+        seam = wrap and fs.start == 0 and fs.stop == n_frames  # may cross the seam
+        sub_f = slice(0, n_frames) if seam else slice(max(fs.start - 1, 0),
+                                                      min(fs.stop + 1, n_frames))
+        sub_z = slice(max(zs.start - 1, 0), min(zs.stop + 1, n_z))
+        mask = labels[sub_f, sub_z] == lab
+        if params.fill_islands:
+            mask = _fill(mask, seam)
+        fi, zi = np.nonzero(mask)
+        fi = fi + sub_f.start
+        zi = zi + sub_z.start
+        area = fi.size * pixel_mm2
+        d = 2.0 * np.sqrt(area / np.pi)
+        if not params.min_diameter_mm <= d <= params.max_diameter_mm:
+            continue
+        if wrap:
+            # centre on a circle: unwrap around the circular mean of the frames
+            phase = np.angle(np.mean(np.exp(2j * np.pi * fi / n_frames)))
+            ref = phase / (2 * np.pi) * n_frames
+            fi = ref + (fi - ref + n_frames / 2) % n_frames - n_frames / 2
+        f_c = float(np.mean(fi)) % n_frames
+        z_c = float(np.interp(np.mean(zi), np.arange(z_mm.size), z_mm))
+        found.append(Hole(angle_deg=angle_at(f_c, angle_deg, wrap), z_mm=z_c,
+                          diameter_mm=float(d), area_mm2=float(area), frame=f_c))
+        window = out[sub_f, sub_z]
+        window[mask & (window == 0)] = len(found)
+    return found, out
+
+
+def _fill(mask: np.ndarray, wrap: bool) -> np.ndarray:
+    if not wrap:
+        return ndimage.binary_fill_holes(mask)
+    # roll the hole away from the seam so filling sees it whole
+    rows = np.nonzero(mask.any(axis=1))[0]
+    shift = mask.shape[0] // 2 - int(rows[0]) if rows.size else 0
+    filled = ndimage.binary_fill_holes(np.roll(mask, shift, axis=0))
+    return np.roll(filled, -shift, axis=0)
+
+
+def mm_per_deg(angle_deg: np.ndarray, arc_mm_per_frame: float) -> float:
+    """Circumference per degree (mm/deg) of a map's frames."""
+    angle_deg = np.asarray(angle_deg, dtype=np.float64)
+    steps = np.abs((np.diff(angle_deg) + 180.0) % 360.0 - 180.0)
+    return float(arc_mm_per_frame / np.median(steps))
+
+
+def match_holes(found: list[Hole], nominal: list[NominalHole], mm_per_degree: float,
+                params: MatchParams = MatchParams()) -> list[HoleMatch]:
+    """Match found holes to nominal ones (least total distance, within tolerance).
+
+    Parameters
+    ----------
+    found:
+        The holes of the part.
+    nominal:
+        The golden part's holes.
+    mm_per_degree:
+        Circumference per degree (mm/deg), e.g. ``mm_per_deg(angle_deg, arc)``
+        or ``radius_mm * pi / 180``.
+    params:
+        Tolerances.
+
+    Returns
+    -------
+    list of HoleMatch
+        One row per nominal hole (``ok`` or ``missing``, in nominal order)
+        then one per unmatched found hole (``extra``); ``hole_id`` counts
+        from 0 in that order.
+    """
+    if not mm_per_degree > 0:
+        raise ValueError(f"mm_per_degree must be positive, got {mm_per_degree}")
+    dist = np.full((len(nominal), len(found)), np.inf)
+    for i, n in enumerate(nominal):
+        for j, h in enumerate(found):
+            da = (h.angle_deg - n.angle_deg + 180.0) % 360.0 - 180.0
+            dist[i, j] = np.hypot(da * mm_per_degree, h.z_mm - n.z_mm)
+    pairs: dict[int, int] = {}
+    if dist.size:
+        big = 1e9
+        cost = np.where(dist <= params.position_tol_mm, dist, big)
+        for i, j in zip(*linear_sum_assignment(cost)):
+            if cost[i, j] < big:
+                pairs[int(i)] = int(j)
+    rows: list[HoleMatch] = []
+    for i, n in enumerate(nominal):
+        if i in pairs:
+            h = found[pairs[i]]
+            d_ok = (n.diameter_mm is None
+                    or abs(h.diameter_mm - n.diameter_mm) <= params.diameter_tol_mm)
+            rows.append(HoleMatch(len(rows), h.angle_deg, h.z_mm, h.diameter_mm,
+                                  float(dist[i, pairs[i]]), "ok", i, d_ok))
+        else:
+            rows.append(HoleMatch(len(rows), n.angle_deg, n.z_mm, float("nan"),
+                                  float("nan"), "missing", i))
+    used = set(pairs.values())
+    for j, h in enumerate(found):
+        if j not in used:
+            rows.append(HoleMatch(len(rows), h.angle_deg, h.z_mm, h.diameter_mm,
+                                  float("nan"), "extra"))
+    return rows
+
+
+def _kasa(x: np.ndarray, y: np.ndarray) -> tuple[float, float, float]:
+    """Algebraic least-squares circle (centre x, centre y, radius)."""
+    a = np.column_stack([x, y, np.ones_like(x)])
+    c = np.linalg.lstsq(a, x * x + y * y, rcond=None)[0]
+    xc, yc = 0.5 * c[0], 0.5 * c[1]
+    return float(xc), float(yc), float(np.sqrt(max(c[2] + xc * xc + yc * yc, 0.0)))
+
+
+def hole_edges(z_by_profile: list[np.ndarray], z_centre_mm: float, half_span_mm: float,
+               min_gap_mm: float, ext_by_profile: list[np.ndarray] | None = None):
+    """Where each profile crosses a hole: the widest gap between its heights
+    within ``z_centre_mm +- half_span_mm``, if wider than ``min_gap_mm``.
+
+    Returns ``(index, below, above)``: the profiles that cross, the height of
+    the last point below the hole and of the first above (mm); with
+    ``ext_by_profile`` (each point's ``edge_rows``) also ``(below_ext,
+    above_ext)``, those two points' values (rows, NaN where unknown).
+    """
+    idx, lo, hi, lo_e, hi_e = [], [], [], [], []
+    for i, z in enumerate(z_by_profile):
+        near = np.abs(z - z_centre_mm) <= half_span_mm
+        order = np.argsort(z[near], kind="stable")
+        zz = z[near][order]
+        if zz.size < 2:
+            continue
+        gaps = np.diff(zz)
+        j = int(np.argmax(gaps))
+        if gaps[j] > min_gap_mm:
+            idx.append(i)
+            lo.append(zz[j])
+            hi.append(zz[j + 1])
+            if ext_by_profile is not None:
+                e = ext_by_profile[i][near][order]
+                lo_e.append(e[j])
+                hi_e.append(e[j + 1])
+    out = (np.array(idx, int), np.array(lo), np.array(hi))
+    if ext_by_profile is None:
+        return out
+    return out + (np.array(lo_e, float), np.array(hi_e, float))
+
+
+def _circle_by(cost, start: tuple[float, float, float]) -> tuple[float, float, float] | None:
+    """The circle (centre x, centre y, radius) minimising ``cost`` from
+    ``start`` (Levenberg-Marquardt), or None when the fit fails."""
+    try:
+        fit = least_squares(cost, list(start), method="lm")
+    except ValueError:
+        return None
+    if not (fit.success and np.all(np.isfinite(fit.x)) and fit.x[2] > 0):
+        return None
+    return float(fit.x[0]), float(fit.x[1]), float(fit.x[2])
+
+
+def _geometric_circle(x: np.ndarray, y: np.ndarray, w: np.ndarray
+                      ) -> tuple[float, float, float] | None:
+    """Weighted least-squares circle on geometric distances."""
+    return _circle_by(lambda p: w * (np.hypot(x - p[0], y - p[1]) - p[2]), _kasa(x, y))
+
+
+def fit_edge_circle(s_mm: np.ndarray, below_mm: np.ndarray, above_mm: np.ndarray,
+                    row_mm: float, beyond_rows: tuple[np.ndarray, np.ndarray] | None = None,
+                    min_measured: float = 0.8) -> tuple[float, float, float] | None:
+    """The hole's circle (centre along the circumference, centre height,
+    radius; mm) from its crossings by profiles at ``s_mm``.
+
+    A profile's last point below a hole is not the edge: the edge lies
+    beyond it by what the row grid hides, the part of a row between that
+    point and the first missing one (the detector's stored rows, uniform in
+    [0, 1) row) plus the part of the rectified row resampling loses at a gap
+    (again uniform in [0, 1) row). Their sum is triangular on [0, 2) rows,
+    mode 1; the circle is the maximum-likelihood one under that error
+    (a least-squares fit to the midpoints starts it). ``None`` when the fit
+    fails.
+
+    With ``beyond_rows`` (how far past each last point the frame flow put
+    the edge from the partly lit rows, ``stages.frame.profile.gap_edges``; NaN
+    where it could not) and at least ``min_measured`` of the points so
+    measured, the edge points are those and the circle is their least
+    squares one (points without a measure at the model's mode, one row on,
+    weighted by the ratio of the two errors).
+    """
+    x = np.concatenate([s_mm, s_mm])
+    last = np.concatenate([below_mm, above_mm])
+    side = np.concatenate([np.ones(s_mm.size), -np.ones(s_mm.size)])  # +1: edge above a point
+    if x.size < 6 or not row_mm > 0:
+        return None
+    if beyond_rows is not None:
+        ext = np.concatenate([np.asarray(beyond_rows[0], float), np.asarray(beyond_rows[1], float)])
+        known = np.isfinite(ext)
+        if known.mean() >= min_measured:
+            edge = last + side * np.where(known, ext, 1.0) * row_mm
+            # triangular on [0, 2) rows: sd 0.41 row; a measured edge about 0.15
+            weight = np.where(known, 1.0, 0.15 / 0.41)
+            return _geometric_circle(x, edge, weight)
+
+    def cost(p: np.ndarray) -> np.ndarray:
+        half = np.sqrt(np.maximum(p[2] ** 2 - (x - p[0]) ** 2, 1e-12))
+        edge = p[1] - side * half                       # lower edge for points below
+        beyond = side * (edge - last) / row_mm          # rows past the last point
+        return np.sqrt(-np.log(np.clip(1.0 - np.abs(beyond - 1.0), 1e-3, None)))
+
+    return _circle_by(cost, _kasa(x, last + side * row_mm))
+
+
+def refine_holes(found: list[Hole], point_z: np.ndarray, order: np.ndarray, starts: np.ndarray,
+                 angle_deg: np.ndarray, arc_mm_per_frame: float, row_mm: float,
+                 params: HoleParams = HoleParams(), wrap: bool = True,
+                 point_edge_rows: np.ndarray | None = None) -> list[Hole]:
+    """Each hole's centre and diameter from its edge in the profiles.
+
+    The map's bins (a frame step by some 0.2 mm) quantise a 5 mm hole's
+    equal-area diameter by a few hundredths; the profiles hold its edge at
+    every row. For each profile through the hole, the gap in its heights is
+    taken, and a circle is fitted to all the gaps' ends
+    (:func:`fit_edge_circle`).
+
+    Parameters
+    ----------
+    found:
+        Holes from :func:`find_holes` on the same grid.
+    point_z:
+        (n,) height of every point (mm); the points of angle bin ``a`` are
+        ``order[starts[a]:starts[a + 1]]`` (``GridPoints.by_angle``).
+    angle_deg:
+        (frames,) part-frame angle of each bin (deg).
+    arc_mm_per_frame:
+        Circumference per bin (mm).
+    row_mm:
+        Height step between a profile's rows (mm).
+    params:
+        ``min_edge_profiles``.
+    wrap:
+        Whether the map is a full revolution.
+    point_edge_rows:
+        (n,) each point's ``edge_rows`` from the profiles (NaN where none),
+        or None: the edge then follows the row grid's error model alone.
+
+    Returns
+    -------
+    list of Hole
+        The same holes, measured again where the fit holds (the area is the
+        fitted circle's); a hole the fit cannot measure is kept as it was.
+    """
+    n = angle_deg.size
+    out: list[Hole] = []
+    for h in found:
+        r0 = 0.5 * h.diameter_mm
+        reach = int(np.ceil(r0 / arc_mm_per_frame)) + 2
+        bins = np.arange(int(np.floor(h.frame)) - reach, int(np.ceil(h.frame)) + reach + 1)
+        if wrap:
+            bins_mod = bins % n
+        else:
+            keep = (bins >= 0) & (bins < n)
+            bins, bins_mod = bins[keep], bins[keep]
+        sel = [order[starts[a]:starts[a + 1]] for a in bins_mod]
+        zs = [point_z[q] for q in sel]
+        beyond = None
+        if point_edge_rows is not None:
+            idx, lo, hi, lo_e, hi_e = hole_edges(zs, h.z_mm, r0 + 1.0, 2.5 * row_mm,
+                                                 [point_edge_rows[q] for q in sel])
+            beyond = (lo_e, hi_e)
+        else:
+            idx, lo, hi = hole_edges(zs, h.z_mm, r0 + 1.0, 2.5 * row_mm)
+        fit = None
+        if idx.size >= params.min_edge_profiles:
+            s = (bins[idx] - h.frame) * arc_mm_per_frame
+            fit = fit_edge_circle(s, lo, hi, row_mm, beyond)
+        if fit is None or abs(fit[2] - r0) > 0.25 * r0:
+            out.append(h)
+            continue
+        sc, zc, r = fit
+        f_c = (h.frame + sc / arc_mm_per_frame) % n if wrap else h.frame + sc / arc_mm_per_frame
+        out.append(Hole(angle_deg=angle_at(f_c, angle_deg, wrap), z_mm=zc, diameter_mm=2.0 * r,
+                        area_mm2=float(np.pi * r * r), frame=float(f_c)))
+    return out

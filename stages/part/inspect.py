@@ -1,0 +1,264 @@
+"""A part's inspection, from its profiles to its verdict (thesis chapter 5).
+
+to the part frame (encoder angles) -> register against the golden (tilt and
+shift; the encoder fixes the turn) -> deviation and radius on the golden's
+(angle, height) grid -> defects (noise-aware, 10-profile persistence,
+scratches) -> holes matched to the golden's -> form per height band ->
+verdict against the product spec. A pure function of arrays.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import warnings
+
+import numpy as np
+from scipy.ndimage import binary_dilation
+
+from schemas.product import ProductSpec
+from stages.part.defects import (Defect, DefectParams, ScratchParams, find_defects, noise_sigma,
+                            refine_scratch)
+from stages.part.deviation import grid_points, maps_from_points
+from stages.filters import nanmedian_axis
+from stages.part.form import FormParams, FormResult, measure_form
+from stages.part.holes import (Hole, HoleMatch, HoleParams, MatchParams, NominalHole, find_holes,
+                          match_holes, mm_per_deg, refine_holes)
+from stages.part.merge import part_points
+from stages.part.register import GoldenReference, Registration, RegisterParams, register
+from stages.part.unwrap import row_spacing_mm
+from stages.part.verdict import Verdict, diameter_spread_mm, judge
+
+
+@dataclass(frozen=True)
+class InspectParams:
+    register: RegisterParams = field(default_factory=RegisterParams)
+    defects: DefectParams = field(default_factory=DefectParams)
+    scratches: ScratchParams = field(default_factory=ScratchParams)
+    holes: HoleParams = field(default_factory=HoleParams)
+    match: MatchParams = field(default_factory=MatchParams)
+    form: FormParams = field(default_factory=FormParams)
+    #: Where the golden's radius changes faster than this along z (a step
+    #: face, the flange's underside) a radial deviation means nothing.
+    max_surface_slope: float = 0.5
+    #: Height either side of such a place also left out (mm).
+    steep_guard_mm: float = 1.0
+    #: Distance from the golden's empty regions (drain holes, the part's ends)
+    #: also left out (mm): on a hole's rim the line falls off the edge and the
+    #: part's and the golden's rims, a few hundredths of a mm apart, differ
+    #: by 0.05 mm over the first 0.5 mm (a "dent" around every hole).
+    hole_guard_mm: float = 1.0
+    #: A bin this far (mm) from the golden is a stray point (a mismatch in a
+    #: nearly empty profile: -20 mm seen at the demo's sampling), not a
+    #: defect: it is not judged.
+    gross_mm: float = 2.0
+    #: Height bins whose own noise exceeds this many times the median bin's
+    #: (rows a highlight blinds in one camera every turn) are not judged.
+    noisy_band_factor: float = 2.5
+    #: A found empty region counts as a hole when its equivalent diameter is
+    #: within this band of the golden's typical hole diameter.
+    hole_size_band: tuple[float, float] = (0.6, 1.5)
+
+
+@dataclass
+class PartInspection:
+    registration: Registration
+    dev_mm: np.ndarray          # (n_angle, n_z) part minus golden, mm, + outward
+    radius_mm: np.ndarray       # (n_angle, n_z) part radius, mm
+    labels: np.ndarray          # (n_angle, n_z) defect labels
+    defects: list[Defect]
+    holes: list[HoleMatch]
+    form: FormResult
+    verdict: Verdict
+    noise_mm: float
+    arc_mm_per_frame: float
+    z_step_mm: float
+    inspected_fraction: float   # share of the measured map judged for defects
+
+
+def inspectable(dev: np.ndarray, golden: GoldenReference, params: InspectParams) -> np.ndarray:
+    """Where the map can be judged for defects: not at a step of the golden
+    surface, not in a height band much noisier than the rest (bool, like
+    ``dev``)."""
+    with np.errstate(invalid="ignore"):
+        slope = np.abs(np.gradient(golden.radius.astype(np.float64), golden.z_step_mm, axis=1))
+    steep = np.nan_to_num(slope, nan=0.0) > params.max_surface_slope
+    guard = max(int(round(params.steep_guard_mm / golden.z_step_mm)), 0)
+    if guard:
+        steep = binary_dilation(steep, structure=np.ones((1, 2 * guard + 1), bool))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        resid = dev - nanmedian_axis(dev, 0, keepdims=True)
+        sigma_z = 1.4826 * nanmedian_axis(np.abs(resid), 0)
+        typical = np.nanmedian(sigma_z)
+    noisy = np.nan_to_num(sigma_z, nan=np.inf) > params.noisy_band_factor * typical
+    rim = np.zeros(dev.shape, bool)
+    if params.hole_guard_mm > 0:
+        ga = max(int(round(params.hole_guard_mm / golden.arc_mm)), 0)
+        gz = max(int(round(params.hole_guard_mm / golden.z_step_mm)), 0)
+        empty = ~np.isfinite(golden.radius)
+        # Dilate along each axis (a cross-shaped, axis-aligned guard), the
+        # angle axis wrapping around the turn.
+        rim = binary_dilation(empty, structure=np.ones((1, 2 * gz + 1), bool)) if gz else empty
+        if ga:
+            padded = np.concatenate([rim[-ga:], rim, rim[:ga]])
+            rim = binary_dilation(padded, structure=np.ones((2 * ga + 1, 1), bool))[ga:-ga]
+        rim &= ~empty
+    with np.errstate(invalid="ignore"):
+        gross = np.abs(dev) > params.gross_mm
+    return ~steep & ~noisy[None, :] & ~rim & ~gross
+
+
+def golden_holes(golden: GoldenReference, params: HoleParams = HoleParams(),
+                 size_band: tuple[float, float] = (0.6, 1.5)) -> list[NominalHole]:
+    """The golden part's holes, as nominal places: those measured on its
+    points when it was made (``GoldenReference.holes``), else those of its
+    radius map."""
+    if golden.holes is not None:
+        found = [Hole(float(a), float(z), float(d), float(np.pi * d * d / 4), 0.0)
+                 for a, z, d in np.asarray(golden.holes).reshape(-1, 3)]
+    else:
+        found, _ = find_holes(golden.radius, golden.z_mm, np.degrees(golden.angle_rad),
+                              golden.arc_mm, golden.z_step_mm, params, wrap=True)
+    if not found:
+        return []
+    # Keep the holes of the pattern's own size: an empty region of another
+    # size on the golden (a hole merged with a gap) is no nominal place, and
+    # a part's search (which uses the same band) could never match it.
+    typical = float(np.median([h.diameter_mm for h in found]))
+    lo, hi = size_band
+    return [NominalHole(h.angle_deg, h.z_mm, h.diameter_mm) for h in found
+            if lo * typical <= h.diameter_mm <= hi * typical]
+
+
+def _per_point(per_row: np.ndarray | None, xyz: np.ndarray) -> np.ndarray | None:
+    """A (frames, rows) array's values at the points ``part_points`` keeps
+    (the finite ones, in frame then row order); None if there is none."""
+    if per_row is None or np.shape(per_row) != np.shape(xyz)[:2]:
+        return None
+    return np.asarray(per_row)[np.isfinite(xyz).all(axis=2)]
+
+
+def measure_holes(xyz: np.ndarray, angles_rad: np.ndarray, golden: GoldenReference,
+                  edge_rows: np.ndarray | None = None,
+                  params: HoleParams = HoleParams()) -> np.ndarray:
+    """A golden's own holes measured on one of its scans' profiles (its first:
+    the golden's frame), as ``inspect_part`` measures a part's: (n, 3)
+    part-frame angle (deg), height (mm), diameter (mm)."""
+    pts, frame_ids = part_points(xyz, angles_rad)
+    gp = grid_points(pts, golden, None, frame_ids, _per_point(edge_rows, xyz))
+    angle_deg = np.degrees(golden.angle_rad)
+    found, _ = find_holes(golden.radius, golden.z_mm, angle_deg, golden.arc_mm,
+                          golden.z_step_mm, params, wrap=True)
+    order, starts = gp.by_angle(golden.radius.shape[0])
+    found = refine_holes(found, gp.z_mm, order, starts, angle_deg, golden.arc_mm,
+                         row_spacing_mm(xyz), params, wrap=True, point_edge_rows=gp.carried)
+    return np.array([[h.angle_deg, h.z_mm, h.diameter_mm] for h in found],
+                    np.float64).reshape(-1, 3)
+
+
+def _drop(defects: list[Defect], labels: np.ndarray, drop: list[bool]
+          ) -> tuple[list[Defect], np.ndarray]:
+    """The defects without those flagged in ``drop``, labels renumbered 1..n."""
+    lut = np.zeros(len(defects) + 1, dtype=labels.dtype)
+    kept = []
+    for d, gone in zip(defects, drop):
+        if not gone:
+            kept.append(replace(d, label=len(kept) + 1))
+            lut[d.label] = len(kept)
+    return kept, lut[labels]
+
+
+def inspect_part(xyz: np.ndarray, angles_rad: np.ndarray, golden: GoldenReference,
+                 spec: ProductSpec, nominal_holes: list[NominalHole] | None = None,
+                 params: InspectParams = InspectParams(),
+                 edge_rows: np.ndarray | None = None) -> PartInspection:
+    """Inspect one part.
+
+    Parameters
+    ----------
+    xyz:
+        (frames, rows, 3) profile points in the turntable frame (mm).
+    angles_rad:
+        (frames,) turntable angle of each frame (rad).
+    golden:
+        The product's golden reference for the same detector.
+    spec:
+        The product's limits.
+    nominal_holes:
+        The golden's holes (default: found on the golden itself).
+    params:
+        The stages' parameters.
+    edge_rows:
+        (frames, rows) the profiles' ``edge_rows`` (how far each point before
+        a gap has surface beyond it, in rows), or None: hole edges then
+        follow the row grid's error model alone.
+
+    Raises
+    ------
+    RegistrationError
+        When the part cannot be registered reliably (the reason is given).
+    """
+    pts, frame_ids = part_points(xyz, angles_rad)
+    reg = register(pts, golden, params.register)
+    gp = grid_points(pts, golden, reg.transform, frame_ids, _per_point(edge_rows, xyz))
+    del pts, frame_ids
+    dev_map, radius = maps_from_points(gp, golden)
+    dev = dev_map.dev_mm
+    angle_deg = np.degrees(golden.angle_rad)
+    arc = golden.arc_mm
+    full = np.isfinite(radius).any(axis=1).mean() > 0.98
+    judged = inspectable(dev, golden, params)
+    dev_judged = np.where(judged, dev, np.nan)
+    defects, labels = find_defects(dev_judged, golden.z_mm, angle_deg, arc, golden.z_step_mm,
+                                   params.defects, params.scratches, wrap=full)
+    order, starts = gp.by_angle(radius.shape[0])
+    row_mm = row_spacing_mm(xyz)
+    # A scratch narrower than a bin: measured again on its points, at row step.
+    defects = [refine_scratch(d, gp.z_mm, gp.dev_mm, order, starts, angle_deg, arc, row_mm,
+                              params.scratches, wrap=full) if d.kind == "scratch" else d
+               for d in defects]
+    # One the points show shorter than a scratch is not one.
+    sp = params.scratches
+    short = [d.kind == "scratch" and (d.length_mm < sp.min_length_mm
+                                      or d.length_mm < sp.min_frames * arc - 1e-9)
+             for d in defects]
+    if any(short):
+        defects, labels = _drop(defects, labels, short)
+    # A hole is where the part has no data, on the frames the scan covered
+    # (regions that reach the map's top or bottom are off the part).
+    covered = np.isfinite(radius).any(axis=1)
+    empty = ~np.isfinite(radius)
+    empty[~covered] = False
+    nominal = (golden_holes(golden, params.holes, params.hole_size_band)
+               if nominal_holes is None else nominal_holes)
+    # An empty region far from the golden's hole size is missing data (a
+    # blinded stretch, a hole merged with one), not a hole.
+    sizes = [h.diameter_mm for h in nominal if h.diameter_mm]
+    hole_params = params.holes
+    if sizes:
+        typical = float(np.median(sizes))
+        hole_params = replace(params.holes, min_diameter_mm=params.hole_size_band[0] * typical,
+                              max_diameter_mm=params.hole_size_band[1] * typical)
+    found, _ = find_holes(empty, golden.z_mm, angle_deg, arc, golden.z_step_mm, hole_params,
+                          wrap=full)
+    found = refine_holes(found, gp.z_mm, order, starts, angle_deg, arc, row_mm, hole_params,
+                         wrap=full, point_edge_rows=gp.carried)
+    # Only the golden's holes on the angles this scan covered are expected.
+    frame_of = np.rint(np.array([h.angle_deg for h in nominal]) / np.degrees(golden.angle_step_rad)
+                       ).astype(int) % covered.size if nominal else np.zeros(0, int)
+    expected = [h for h, f in zip(nominal, frame_of) if covered[f]]
+    holes = match_holes(found, expected, mm_per_deg(angle_deg, arc), params.match)
+    form_params = replace(params.form, band_z_mm=tuple(spec.band_z_mm),
+                          band_width_mm=spec.band_width_mm) if spec.band_z_mm else params.form
+    form = measure_form(radius, angle_deg, golden.z_mm, form_params)
+    devs = [h.diameter_mm - expected[h.nominal].diameter_mm for h in holes
+            if h.status == "ok" and h.nominal is not None
+            and expected[h.nominal].diameter_mm is not None]
+    verdict = judge(spec, form.diameter_mm, form.height_mm, form.roundness_mm, defects, holes,
+                    hole_spread_mm=diameter_spread_mm(devs),
+                    sampling_note=f" at this sampling ({arc:.2f} mm per frame along the "
+                                  f"circumference, {golden.z_step_mm:.2f} mm in height)")
+    covered_bins = np.isfinite(dev)
+    share = float((judged & covered_bins).sum() / max(covered_bins.sum(), 1))
+    return PartInspection(reg, dev, radius, labels, defects, holes, form, verdict,
+                          float(noise_sigma(dev_judged)), arc, golden.z_step_mm, share)

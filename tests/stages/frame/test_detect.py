@@ -1,0 +1,450 @@
+"""The classical detector (thesis chapter 4) on constructed images.
+
+Every image is built here from numbers: a background of ``BG`` grey, a laser
+line of Gaussian sigma ``SIGMA`` px and peak ``PEAK`` grey integrated over
+each pixel's width, whose centre drifts slowly from row to row (so that every
+subpixel phase occurs), the special case of one test added on top, light
+noise from a fixed seed, then 8-bit quantisation. Parameters are the
+defaults of :class:`ClassicalParams` throughout.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.special import ndtr
+
+from stages.frame.detect import flags as F
+from stages.frame.detect.classical import ClassicalParams, LineDetection, detect_line
+from stages.frame.detect.subpixel import centroid, clipped_centre, fit_gaussian
+
+ROWS, COLS = 60, 80
+BG = 20.0
+PEAK = 150.0
+SIGMA = 1.4
+NOISE = 1.0            # grey, 1 sigma
+C0, DRIFT = 35.3, 0.07  # px, px per row
+PARAMS = ClassicalParams()
+UNTRUSTED = F.HELD | F.SATURATED
+
+
+# -- construction -------------------------------------------------------------------------------
+def pixel_gauss(centre: float, sigma: float, cols: int = COLS) -> np.ndarray:
+    """A unit-peak Gaussian integrated over each pixel [i - 0.5, i + 0.5]."""
+    x = np.arange(cols)
+    return (ndtr((x + 0.5 - centre) / sigma) - ndtr((x - 0.5 - centre) / sigma)) \
+        * sigma * np.sqrt(2 * np.pi)
+
+
+def line_centres(rows: int = ROWS) -> np.ndarray:
+    return C0 + DRIFT * np.arange(rows)
+
+
+def line_image(centres: np.ndarray, peak: float = PEAK, sigma: float = SIGMA,
+               present: np.ndarray | None = None) -> np.ndarray:
+    """Noise-free float image of the line (grey), no line where not ``present``."""
+    img = np.full((centres.size, COLS), BG)
+    for r, c in enumerate(centres):
+        if present is None or present[r]:
+            img[r] += peak * pixel_gauss(c, sigma)
+    return img
+
+
+def expose(img: np.ndarray, seed: int = 0) -> np.ndarray:
+    """Light noise with a fixed seed, then 8-bit quantisation (clipped)."""
+    noisy = img + np.random.default_rng(seed).normal(0.0, NOISE, img.shape)
+    return np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
+
+
+def band(lo: int, hi: int) -> np.ndarray:
+    m = np.zeros(ROWS, bool)
+    m[lo:hi] = True
+    return m
+
+
+def assert_on_line(det: LineDetection, truth: np.ndarray, rows: np.ndarray, tol: float = 0.05):
+    err = det.centre[rows] - truth[rows]
+    bad = np.flatnonzero(rows)[~(np.abs(err) < tol)]
+    assert bad.size == 0, (f"rows {bad.tolist()} off the line by more than {tol} px: "
+                           f"centre {det.centre[bad].round(3).tolist()} vs "
+                           f"{truth[bad].round(3).tolist()}, flags {det.flags[bad].tolist()}")
+
+
+def assert_flags(det: LineDetection, rows: np.ndarray, value: int):
+    got = det.flags[rows]
+    bad = np.flatnonzero(rows)[got != value]
+    assert bad.size == 0, f"rows {bad.tolist()} have flags {det.flags[bad].tolist()}, expected {value}"
+
+
+# -- the special cases ----------------------------------------------------------------------------
+def case_plain():
+    c = line_centres()
+    return expose(line_image(c)), c
+
+
+def case_beside(rows=(25, 45), offset=25.0, peak=230.0, sigma=1.0, hole=None):
+    """(1) A narrow highlight brighter than the line, ``offset`` px beside it
+    over a band of rows, at a fixed column (camera-fixed)."""
+    c = line_centres()
+    present = None
+    if hole is not None:
+        present = ~band(*hole)
+    img = line_image(c, present=present)
+    col = c[rows[0]] + offset
+    img[rows[0]:rows[1]] += peak * pixel_gauss(col, sigma)[None, :]
+    return expose(img), c
+
+
+def case_merged(rows=(25, 35), sigma=6.0, peak=255.0):
+    """(2) A broad saturating highlight centred on the line over 10 rows."""
+    c = line_centres()
+    img = line_image(c)
+    x = np.arange(COLS)
+    col = c[(rows[0] + rows[1]) // 2]
+    img[rows[0]:rows[1]] += peak * np.exp(-0.5 * ((x - col) / sigma) ** 2)[None, :]
+    return expose(img), c
+
+
+def case_hole(rows=(25, 33)):
+    """(3) No line over 8 rows (dark: background only)."""
+    c = line_centres()
+    return expose(line_image(c, present=~band(*rows))), c
+
+
+def case_jump(at=35, step=20.0):
+    """(4) A height jump of ``step`` px (outside the +-10 px window) at row ``at``."""
+    c = line_centres()
+    c[at:] += step
+    return expose(line_image(c)), c
+
+
+def case_broad(rows=(22, 37), offset=12.0, sigma=12.0, peak=220.0, line_peak=80.0):
+    """(5) A sharp laser peak beside a broad highlight that is brighter than
+    it (both its amplitude and its brightest pixel), ``offset`` px away."""
+    c = line_centres()
+    img = line_image(c, peak=line_peak)
+    x = np.arange(COLS)
+    col = c[(rows[0] + rows[1]) // 2] + offset
+    img[rows[0]:rows[1]] += peak * np.exp(-0.5 * ((x - col) / sigma) ** 2)[None, :]
+    return expose(img), c
+
+
+def case_double(rows=(20, 40), split=3.0, sigma=SIGMA, peak=100.0):
+    """(6) A diffused line: two peaks ``split`` px apart (each of ``peak``)
+    over a band of rows, centred on the line."""
+    c = line_centres()
+    img = line_image(c)
+    for r in range(*rows):
+        img[r] = BG + peak * (pixel_gauss(c[r] - split / 2, sigma) + pixel_gauss(c[r] + split / 2, sigma))
+    return expose(img), c
+
+
+# -- tests ---------------------------------------------------------------------------------------
+def test_plain_line():
+    img, c = case_plain()
+    det = detect_line(img, PARAMS)
+    assert det.centre.shape == (ROWS,) and det.flags.dtype == np.uint16
+    assert_flags(det, band(0, ROWS), 0)
+    assert_on_line(det, c, band(0, ROWS), 0.05)
+    # The fit's sigma is the line's (a pixel-integrated sigma of 1.4 px is
+    # sqrt(1.4^2 + 1/12) = 1.43 px) and its amplitude about the peak.
+    np.testing.assert_allclose(np.median(det.width), np.hypot(SIGMA, np.sqrt(1 / 12)), atol=0.05)
+    assert abs(np.median(det.peak) - PEAK) < 0.05 * PEAK
+
+
+def test_highlight_beside_the_line_is_ignored():
+    img, c = case_beside()
+    hl = band(25, 45)
+    # The construction: in the band the brightest pixel is the highlight's.
+    assert np.all(np.abs(np.argmax(img[hl], axis=1) - (c[25] + 25)) < 1)
+    det = detect_line(img, PARAMS)
+    assert_flags(det, band(0, ROWS), 0)
+    assert_on_line(det, c, band(0, ROWS), 0.05)
+
+
+def test_hole_beside_a_highlight_stays_a_hole():
+    img, c = case_beside(rows=(22, 40), hole=(28, 34))
+    det = detect_line(img, PARAMS)
+    hole = band(28, 34)
+    assert_flags(det, hole, F.HOLE)
+    assert np.all(np.isnan(det.centre[hole]))
+    assert_on_line(det, c, ~hole, 0.05)
+
+
+def case_clipped_beside_broad(rows=(10, 40), gap=3.5, sigma=8.0, peak=200.0):
+    """A clipped (saturated) line with a broad, unclipped highlight starting
+    ``gap`` px to its right over a band of rows, as on a drum's bright band:
+    half the clip level lies inside the highlight."""
+    c = line_centres()
+    img = line_image(c)
+    x = np.arange(COLS)
+    for r in range(*rows):
+        img[r] += 450.0 * pixel_gauss(c[r], SIGMA)  # clipped at 255 on 8 bits
+        img[r] += peak * np.exp(-0.5 * np.maximum(x - (c[r] + gap + sigma), 0) ** 2
+                                / sigma ** 2) * (x > c[r] + gap)
+    return expose(img), c
+
+
+def test_clipped_line_beside_a_broad_highlight_keeps_the_track():
+    """The clipped centre's flanks stop where the profile rises again; the
+    highlight used to drag the centre (and the track) 5 px toward it, and
+    when it ended the line, now off the track and seen in the rows before,
+    was taken for a camera-fixed highlight and lost for good."""
+    img, c = case_clipped_beside_broad()
+    band_rows = band(10, 40)
+    assert np.all(img[band_rows].max(axis=1) == 255)  # the construction: clipped
+    det = detect_line(img, PARAMS)
+    err = np.abs(det.centre[band_rows] - c[band_rows])
+    assert np.median(err) < 0.2 and np.mean(err < 1.0) >= 0.9, det.centre[band_rows]
+    after = band(40, ROWS)
+    assert_flags(det, after, 0)
+    assert_on_line(det, c, after, 0.05)
+
+
+def test_clipped_centre_stops_at_a_rising_neighbour():
+    row = _clipped(20.0, 255.0)
+    plain = clipped_centre(row, 20.0, BG, 12)
+    beside = row.copy()
+    beside[24:] = np.maximum(beside[24:], 200.0)  # a broad bright neighbour from col 24
+    assert abs(clipped_centre(beside, 20.0, BG, 12) - plain) < 0.3
+    assert abs(plain - 20.0) < 0.05
+
+
+def test_merged_saturated_highlight_is_held():
+    img, c = case_merged()
+    merged = band(25, 35)
+    assert np.all(img[merged].max(axis=1) == 255)   # the construction: clipped
+    det = detect_line(img, PARAMS)
+    # Not reported as a good centre: untrusted (HELD or SATURATED) or none.
+    trusted = ((det.flags[merged] & UNTRUSTED) == 0) & np.isfinite(det.centre[merged])
+    assert not trusted.any(), (f"rows {np.flatnonzero(merged)[trusted].tolist()} reported as good: "
+                               f"centre {det.centre[merged][trusted]}, flags {det.flags[merged][trusted]}")
+    # Re-acquired after it (and unaffected before).
+    assert_flags(det, ~merged, 0)
+    assert_on_line(det, c, ~merged, 0.05)
+
+
+def test_hole_is_flagged_and_tracking_resumes():
+    img, c = case_hole()
+    hole = band(25, 33)
+    det = detect_line(img, PARAMS)
+    assert_flags(det, hole, F.HOLE)
+    assert np.all(np.isnan(det.centre[hole]))
+    assert_flags(det, ~hole, 0)
+    assert_on_line(det, c, ~hole, 0.05)
+
+
+def test_height_jump_widens_the_search_once():
+    img, c = case_jump()
+    assert 20.0 > PARAMS.window_px
+    det = detect_line(img, PARAMS)
+    assert det.flags[35] & F.WIDENED, f"row 35 flags {det.flags[35]}"
+    assert_flags(det, band(0, 35), 0)
+    assert_flags(det, band(36, ROWS), 0)
+    assert_on_line(det, c, band(0, ROWS), 0.05)
+
+
+def _resumed_line(rows=200, cols=200, gap=(80, 130), far=110.0, blob=None):
+    """A line at ~40 px that stops at ``gap`` and resumes ``far`` px off (a
+    second surface); ``blob``: (row0, row1, col) a short narrow spot in the gap."""
+    c = 40.3 + 0.05 * np.arange(rows)
+    c[gap[1]:] += far
+    img = np.full((rows, cols), BG)
+    for r in range(rows):
+        if not gap[0] <= r < gap[1]:
+            img[r] += PEAK * pixel_gauss(c[r], SIGMA, cols)
+    if blob is not None:
+        for r in range(blob[0], blob[1]):
+            img[r] += PEAK * pixel_gauss(blob[2], SIGMA, cols)
+    return expose(img), c
+
+
+def test_line_resuming_beyond_the_widened_search_is_reacquired():
+    img, c = _resumed_line()
+    stride = min(PARAMS.acquire_stride, img.shape[0] // 32)
+    assert 110 > PARAMS.widen_px and 50 > PARAMS.reacquire_rows
+    det = detect_line(img, PARAMS)
+    assert np.all(det.flags[80:130] & F.HOLE)
+    # re-seeded on the first acquisition row of the new segment, tracked on
+    seed = -(-130 // stride) * stride
+    assert det.flags[seed] & F.WIDENED, f"row {seed} flags {det.flags[seed]}"
+    found = np.isfinite(det.centre)
+    assert not found[130:seed].any()
+    rows = np.arange(200)
+    assert np.all(found[seed:]) and np.all(found[:80])
+    assert np.all(np.abs(det.centre[found] - c[found]) < 0.05)
+    assert_flags(det, (rows > seed), 0)
+
+
+def test_short_spot_in_a_gap_does_not_reseed_the_track():
+    # The spot covers one acquisition row only: no two samples agree on it.
+    img, c = _resumed_line(far=0.0, blob=(118, 123, 150.0))
+    det = detect_line(img, PARAMS)
+    assert np.all(np.isnan(det.centre[80:130]))
+    assert np.all(np.abs(det.centre[130:] - c[130:]) < 0.05)
+
+
+def test_wider_fit_window_lowers_the_centre_noise():
+    # 600 rows of a plain line in heavier noise: the default window (1.3
+    # smoothed line widths) against the flanks-only window of 0.3.x.
+    rows = 600
+    c = C0 + 0.013 * np.arange(rows)           # every subpixel phase
+    img = np.full((rows, COLS), BG)
+    for r in range(rows):
+        img[r] += PEAK * pixel_gauss(c[r], SIGMA)
+    noisy = np.clip(np.rint(img + np.random.default_rng(5).normal(0, 3.0, img.shape)), 0, 255)
+    noisy = noisy.astype(np.uint8)
+    wide = detect_line(noisy, PARAMS)
+    narrow = detect_line(noisy, ClassicalParams(fit_span=0.0))
+    e_wide, e_narrow = wide.centre - c, narrow.centre - c
+    assert np.all(np.isfinite(e_wide)) and np.all(np.isfinite(e_narrow))
+    assert abs(e_wide.mean()) < 0.01
+    # white-noise Cramer-Rao bound of the centre alone: sigma_n / A sqrt(2 s / sqrt(pi))
+    crlb = 3.0 / PEAK * np.sqrt(2 * SIGMA / np.sqrt(np.pi))
+    assert e_wide.std() < 0.93 * e_narrow.std(), (e_wide.std(), e_narrow.std())
+    assert e_wide.std() < 1.2 * crlb, (e_wide.std(), crlb)
+
+
+def test_sharp_peak_beside_broad_brighter_highlight_is_chosen():
+    img, c = case_broad()
+    hl = band(22, 37)
+    # The construction: in the band the brightest pixel is the highlight's, not the line's.
+    assert np.all(np.abs(np.argmax(img[hl], axis=1) - c[hl]) > 8)
+    det = detect_line(img, PARAMS)
+    assert_flags(det, band(0, ROWS), 0)
+    assert_on_line(det, c, hl, 0.1)
+    assert_on_line(det, c, ~hl, 0.05)
+
+
+def _double_checks(img, c):
+    dbl = band(20, 40)
+    det = detect_line(img, PARAMS)
+    missing = np.flatnonzero(dbl)[(det.flags[dbl] & F.DOUBLE) == 0]
+    assert missing.size == 0, f"rows {missing.tolist()} not flagged DOUBLE: {det.flags[missing].tolist()}"
+    assert_on_line(det, c, dbl, 0.15)
+    assert_flags(det, ~dbl, 0)
+    assert_on_line(det, c, ~dbl, 0.05)
+
+
+def test_double_peak_is_averaged():
+    """Two components of the line's own sigma 3 px apart (merged by the smoothing)."""
+    _double_checks(*case_double(sigma=SIGMA))
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "detector gap: two peaks 3 px apart resolved in the raw pixels (component sigma 1.0 px) "
+    "merge into one smoothed peak; rows 31 and 32 of the band 20-39 measure a smoothed FWHM "
+    "of 5.19 and 5.08 px, under diffuse_ratio x line_w = 1.25 x 4.16 = 5.20 px, and come out "
+    "with flags 0 instead of DOUBLE (their centres are still the average within 0.04 px); a "
+    "plain line's own smoothed FWHM varies 3.5-4.4 px with the pixel phase"))
+def test_resolved_double_peak_is_flagged():
+    """Two narrower components 3 px apart: two maxima in the raw pixels."""
+    img, c = case_double(sigma=1.0)
+    clean = BG + 100.0 * (pixel_gauss(c[30] - 1.5, 1.0) + pixel_gauss(c[30] + 1.5, 1.0))
+    inner = clean[1:-1]
+    assert np.sum((inner > clean[:-2]) & (inner > clean[2:])) == 2
+    _double_checks(img, c)
+
+
+CASES = {"plain": case_plain, "beside": case_beside, "merged": case_merged, "hole": case_hole,
+         "jump": case_jump, "double": case_double}
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_16bit_gives_the_same_centres(name):
+    img8, c = CASES[name]()
+    det8 = detect_line(img8, PARAMS)
+    # Full scale to full scale (x 257): the same grey levels exactly.
+    det16 = detect_line(img8.astype(np.uint16) * 257, PARAMS)
+    np.testing.assert_array_equal(det16.flags, det8.flags)
+    np.testing.assert_allclose(det16.centre, det8.centre, atol=1e-6, equal_nan=True)
+    # The simulator's convention (x 256, 0.4 % darker): the same to 1e-3 px.
+    det16b = detect_line(img8.astype(np.uint16) * 256, PARAMS)
+    np.testing.assert_array_equal(det16b.flags, det8.flags)
+    np.testing.assert_allclose(det16b.centre, det8.centre, atol=1e-3, equal_nan=True)
+
+
+def test_16bit_precision_input_is_as_accurate():
+    c = line_centres()
+    img = line_image(c) + np.random.default_rng(0).normal(0.0, NOISE, (ROWS, COLS))
+    img16 = np.clip(np.rint(img * 257), 0, 65535).astype(np.uint16)
+    det8 = detect_line(expose(line_image(c)), PARAMS)
+    det16 = detect_line(img16, PARAMS)
+    np.testing.assert_array_equal(det16.flags, det8.flags)
+    assert np.nanmax(np.abs(det16.centre - c)) < 0.05
+    assert np.nanmax(np.abs(det16.centre - det8.centre)) < 0.02
+
+
+def test_rejects_colour_images():
+    with pytest.raises(ValueError):
+        detect_line(np.zeros((4, 5, 3), np.uint8), PARAMS)
+
+
+# -- subpixel -----------------------------------------------------------------------------------
+PHASES = np.arange(20) / 20.0
+
+
+@pytest.mark.parametrize("integrated", [False, True], ids=["sampled", "pixel-integrated"])
+def test_fit_gaussian_recovers_the_centre_at_every_phase(integrated):
+    x = np.arange(40, dtype=np.float64)
+    for phase in PHASES:
+        c = 20.0 + phase
+        shape = pixel_gauss(c, SIGMA, 40) if integrated else np.exp(-0.5 * ((x - c) / SIGMA) ** 2)
+        row = 10.0 + 0.5 * (x - 20.0) + PEAK * shape   # a background slope as well
+        for c0 in (np.floor(c), np.rint(c), c + 0.6):
+            got, amp, sig, bg = fit_gaussian(row, float(c0), PARAMS.fit_half_px, 1.2,
+                                             PARAMS.saturation_grey, PARAMS.fit_iterations)
+            assert abs(got - c) < 0.01, (phase, c0, got)
+            if not integrated:    # the model exactly: everything recovered
+                assert abs(amp - PEAK) < 1e-3 and abs(sig - SIGMA) < 1e-4, (phase, amp, sig)
+
+
+def test_fit_gaussian_ignores_saturated_pixels():
+    x = np.arange(40, dtype=np.float64)
+    for phase in PHASES:
+        c = 20.0 + phase
+        row = np.minimum(10.0 + 300.0 * np.exp(-0.5 * ((x - c) / 2.0) ** 2), 250.0)
+        got, amp, sig, _ = fit_gaussian(row, float(np.rint(c)), 6, 1.5, 250.0, 20)
+        assert abs(got - c) < 0.01 and abs(sig - 2.0) < 0.01, (phase, got, sig)
+
+
+def test_centroid_is_symmetric():
+    n = 40
+    for phase in PHASES:
+        c = 20.0 + phase
+        row = BG + PEAK * pixel_gauss(c, SIGMA, n)
+        got = centroid(row, float(np.rint(c)), PARAMS.fit_half_px, BG)
+        # The mirrored row gives the mirrored centre, exactly.
+        mirrored = centroid(row[::-1].copy(), float(n - 1 - np.rint(c)), PARAMS.fit_half_px, BG)
+        assert abs((n - 1 - mirrored) - got) < 1e-9, (phase, got, mirrored)
+        # A symmetric profile: its centre (to the window's truncation of the tails).
+        assert abs(got - c) < 0.005, (phase, got)
+    # On a pixel centre or a pixel edge the window is symmetric: exact (to the
+    # iteration's 1e-4 px stopping step, which it overshoots by far).
+    for c in (20.0, 20.5):
+        row = BG + PEAK * pixel_gauss(c, SIGMA, n)
+        assert abs(centroid(row, float(np.floor(c)), PARAMS.fit_half_px, BG) - c) < 1e-6
+
+
+def _clipped(c: float, clip: float, n: int = 40) -> np.ndarray:
+    x = np.arange(n, dtype=np.float64)
+    return np.minimum(BG + 400.0 * np.exp(-0.5 * ((x - c) / 2.0) ** 2), clip)
+
+
+def test_clipped_centre_is_symmetric():
+    n = 40
+    for clip in (PARAMS.saturation_grey, 255.0):
+        for phase in PHASES:
+            c = 20.0 + phase
+            row = _clipped(c, clip, n)
+            got = clipped_centre(row, float(np.rint(c)), BG, 12)
+            mirrored = clipped_centre(row[::-1].copy(), float(n - 1 - np.rint(c)), BG, 12)
+            assert abs((n - 1 - mirrored) - got) < 1e-9, (clip, phase, got, mirrored)
+    assert np.isnan(clipped_centre(np.full(n, BG), 20.0, BG, 4))
+
+
+def test_clipped_centre_is_subpixel():
+    for clip in (PARAMS.saturation_grey, 255.0):
+        for phase in PHASES:
+            c = 20.0 + phase
+            got = clipped_centre(_clipped(c, clip), float(np.rint(c)), BG, 12)
+            assert abs(got - c) < 0.05, (clip, phase, got)

@@ -1,0 +1,91 @@
+"""Learned detectors: windows, labels, metrics and the detector wrapper."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from stages.frame.detect import flags as F
+from stages.frame.detect.classical import detect_line
+from stages.frame.detect.learned import (LearnedParams, WindowParams, detect_learned,
+                                   regression_metrics, smooth_rows, training_rows, windows)
+
+
+def line_image(rows=200, cols=120, centre=None, sigma=1.5, peak=150.0, seed=0):
+    rng = np.random.default_rng(seed)
+    r = np.arange(rows)
+    c = 60.0 + 10.0 * np.sin(r / 40.0) if centre is None else np.full(rows, centre)
+    x = np.arange(cols)[None, :]
+    img = 10.0 + peak * np.exp(-0.5 * ((x - c[:, None]) / sigma) ** 2)
+    img += rng.normal(0, 1.0, img.shape)
+    return np.clip(img, 0, 255).astype(np.uint8), c
+
+
+class PeakModel:
+    """A stand-in model: the window's intensity-weighted centre near its max."""
+
+    def predict(self, X):
+        i = np.argmax(X, axis=1)
+        idx = np.clip(i[:, None] + np.arange(-2, 3)[None, :], 0, X.shape[1] - 1)
+        w = np.take_along_axis(X, idx, axis=1) ** 4
+        return (w * idx).sum(axis=1) / w.sum(axis=1)
+
+
+def test_windows_are_normalised_and_stay_inside_the_image():
+    img, c = line_image()
+    sm = smooth_rows(img, 1.2)
+    X, start = windows(sm, np.array([0, 1, 2]), np.array([2.0, 60.0, 118.0]), 32)
+    assert X.shape == (3, 32) and X.min() >= 0 and np.isclose(X.max(axis=1), 1).all()
+    assert list(start) == [0, 44, 120 - 32]
+
+
+def test_training_labels_point_at_the_true_centre_inside_the_window():
+    img, c = line_image()
+    p = WindowParams(window_px=32, jitter_px=8)
+    X, y, rows = training_rows(img, c, p, np.random.default_rng(1))
+    assert rows.size == c.size and (y >= 0).all() and (y <= 31).all()
+    # The brightest smoothed pixel of each window sits at its label.
+    assert np.abs(np.argmax(X, axis=1) - y).max() <= 1.0
+    # A row without a centre gives no training row.
+    c2 = c.copy()
+    c2[5] = np.nan
+    assert training_rows(img, c2, p, np.random.default_rng(1))[2].size == c.size - 1
+
+
+def test_metrics_count_missing_predictions_as_misses():
+    t = np.array([10.0, 20.0, 30.0, 40.0])
+    p = np.array([10.5, 21.5, np.nan, 40.0])
+    m = regression_metrics(t, p)
+    assert m["n"] == 4 and m["within_1px"] == 0.5 and m["within_2px"] == 0.75
+    assert m["mae"] == pytest.approx((0.5 + 1.5 + 0.0) / 3)
+    assert regression_metrics(t, t)["r2"] == 1.0
+
+
+def test_learned_detector_keeps_the_tracks_rows_and_flags():
+    img, c = line_image()
+    img[100:110] = 10  # a hole: no line in these rows
+    params = LearnedParams("unused", "0" * 64, "peak")
+    det = detect_learned(img, PeakModel(), params)
+    ref = detect_line(img)
+    assert np.array_equal(np.isfinite(det.centre), np.isfinite(ref.centre))
+    assert (det.flags[100:110] & F.HOLE).all()
+    ok = np.isfinite(det.centre)
+    assert np.abs(det.centre[ok] - c[ok]).max() < 0.6
+
+
+def test_a_prediction_outside_the_window_is_no_centre():
+    class Wild:
+        def predict(self, X):
+            return np.full(X.shape[0], 99.0)
+
+    img, _ = line_image()
+    det = detect_learned(img, Wild(), LearnedParams("unused", "0" * 64, "wild"))
+    assert not np.isfinite(det.centre).any()
+    found = np.isfinite(detect_line(img).centre)
+    assert (det.flags[found] & F.OUTLIER).all()
+
+
+def test_params_key_ignores_the_path_not_the_model():
+    a = LearnedParams("/a/model", "ab" * 32, "mlp").to_dict()
+    b = LearnedParams("/b/model", "ab" * 32, "mlp").to_dict()
+    c = LearnedParams("/a/model", "cd" * 32, "mlp").to_dict()
+    assert a == b and a != c

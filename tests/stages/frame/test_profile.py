@@ -1,0 +1,183 @@
+"""One stereo frame -> one profile (stages.frame.profile.frame_profile) on renders
+of the simulated demo rig, scored against the drum's truth."""
+from __future__ import annotations
+
+import warnings
+from functools import lru_cache
+
+import numpy as np
+import pytest
+
+from stages.frame.detect import flags as F
+from stages.frame.detect.classical import ClassicalParams, detect_line
+from stages.evaluate import radial_errors
+from stages.geometry import turntable_frame
+from stages.frame.profile import frame_profile
+from stages.frame.rectify import rectify_points, stereo_rectification
+from stages.render.presets import default_ambient, default_drum, preset
+from stages.render.rig import CASE_MERGED, Ambient, make_renderer
+
+FRAMES = 4
+PARAMS = ClassicalParams()
+
+
+def detector(image):
+    return detect_line(image, PARAMS)
+
+
+@lru_cache(maxsize=None)
+def scan(ambient: str, seed: int):
+    amb = Ambient.clean() if ambient == "clean" else default_ambient()
+    ren = make_renderer(preset("demo", frames=FRAMES), default_drum(), amb, seed)
+    return ren, stereo_rectification(ren.calib, ren.windows), turntable_frame(ren.calib)
+
+
+@lru_cache(maxsize=None)
+def frame(ambient: str, seed: int, k: int):
+    """(profile, radial errors (rows,), truth) of frame k."""
+    ren, rect, world = scan(ambient, seed)
+    images, truth = ren.render(k)
+    prof = frame_profile(images["left"], images["right"], rect, world, detector)
+    theta = np.array([2 * np.pi * k / ren.rig.pulses_per_rev])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)   # NaN points off the drum
+        err = radial_errors(prof.xyz[None], theta, ren.vibration[k:k + 1], ren.drum)[0]
+    return prof, err, truth
+
+
+def merged_rows(ambient: str, seed: int, k: int) -> np.ndarray:
+    """Rectified rows whose right-camera stored rows the simulator marks
+    CASE_MERGED (through the true line centre of those rows)."""
+    ren, rect, _ = scan(ambient, seed)
+    _, _, truth = frame(ambient, seed, k)
+    stored = np.flatnonzero(truth["cases_right"] & CASE_MERGED)
+    assert stored.size > 0
+    centre = truth["centre_right"].astype(np.float64)
+    _, v = rectify_points(rect, "right", centre[stored], stored.astype(np.float64))
+    v = v[np.isfinite(v)]
+    assert v.size > 0
+    return np.arange(int(np.ceil(v.min())), int(np.floor(v.max())) + 1)
+
+
+def summary(err: np.ndarray) -> tuple[int, float, float]:
+    ok = np.isfinite(err)
+    return int(ok.sum()), float(np.sqrt(np.mean(err[ok] ** 2))), float(np.abs(err[ok]).max())
+
+
+# -- a clean render -------------------------------------------------------------------------------
+@pytest.mark.parametrize("k", range(FRAMES))
+def test_clean_profile_is_accurate(k):
+    prof, err, _ = frame("clean", 0, k)
+    n, rms, worst = summary(err)
+    assert n > 550, n                      # of 752 rows; the rest off the drum, in holes, at steps
+    assert rms < 0.05, rms
+    assert worst < 0.3, (worst, np.flatnonzero(np.abs(err) >= 0.3))
+    assert np.all(prof.flags[np.isfinite(err)] & F.BLINDED == 0)
+
+
+@pytest.mark.parametrize("ambient", ["clean", "thesis"])
+def test_the_frames_plane_is_the_laser_sheet(ambient):
+    """The simulated sheet is the turntable frame's y = 0 plane: the fitted
+    plane passes through it where the drum is (the points span only a few mm
+    in x, 250 mm from the axis, so the plane's distance from the turntable
+    origin is not the measure)."""
+    _, rect, (r_cw, t_cw) = scan(ambient, 0)
+    x, z = np.meshgrid([240.0, 255.0], [0.0, 250.0])
+    sheet = np.stack([x.ravel(), np.zeros(x.size), z.ravel()], axis=-1)
+    sheet_rect = (sheet @ r_cw.T + t_cw) @ rect.R1.T
+    for k in range(FRAMES):
+        prof, _, _ = frame(ambient, 0, k)
+        assert np.all(np.isfinite(prof.plane))
+        n, d = prof.plane[:3], prof.plane[3]
+        assert abs(np.linalg.norm(n) - 1) < 1e-9
+        assert np.abs(sheet_rect @ n - d).max() < 0.02, (k, sheet_rect @ n - d)
+
+
+def test_clean_profile_is_accurate_for_other_seeds():
+    bad = []
+    for seed in range(1, 6):
+        for k in range(FRAMES):
+            n, rms, worst = summary(frame("clean", seed, k)[1])
+            if not (n > 550 and rms < 0.05 and worst < 0.3):
+                bad.append((seed, k, n, round(rms, 3), round(worst, 3)))
+    assert not bad, bad
+
+
+# -- the thesis's ambient light ----------------------------------------------------------------------
+@pytest.mark.parametrize("k", range(FRAMES))
+def test_merged_highlight_rows_are_repaired_from_the_left_camera(k):
+    """Where a highlight merges with the line in the right camera, the rows
+    come out REPAIRED: the left camera's ray against the frame's laser plane."""
+    prof, err, _ = frame("thesis", 0, k)
+    rows = merged_rows("thesis", 0, k)
+    assert rows.size >= 15
+    not_repaired = rows[(prof.flags[rows] & F.REPAIRED) == 0]
+    assert not_repaired.size == 0, (not_repaired, prof.flags[not_repaired])
+    assert np.all(prof.flags[rows] & (F.HELD | F.SATURATED | F.BLINDED) == 0)
+    assert np.all(np.isfinite(prof.xyz[rows]))
+    assert np.all(np.isfinite(err[rows]))
+    # One camera through the plane: about 2.7 mm per px of the left centre,
+    # so the detector's noise (0.017 px rms) gives some 0.035-0.045 mm rms.
+    assert np.sqrt(np.mean(err[rows] ** 2)) < 0.06
+
+
+def test_merged_highlight_rows_have_no_gross_errors():
+    # A repaired row rests on one camera (about 2.7 mm per px of its centre
+    # through the plane on this rig), so single rows reach 0.1 mm from noise
+    # alone (2.3 sigma); a gross error is several times that.
+    bad = []
+    for k in range(FRAMES):
+        _, err, _ = frame("thesis", 0, k)
+        rows = merged_rows("thesis", 0, k)
+        over = rows[~(np.abs(err[rows]) < 0.2)]
+        bad += [(k, int(r), round(float(err[r]), 3)) for r in over]
+    assert not bad, bad
+
+
+def test_thesis_profile_has_no_gross_errors():
+    bad = []
+    for k in range(FRAMES):
+        n, rms, worst = summary(frame("thesis", 0, k)[1])
+        if not (n > 550 and rms < 0.05 and worst < 0.3):
+            bad.append((k, n, round(rms, 3), round(worst, 3)))
+    assert not bad, bad
+
+
+@pytest.mark.parametrize("ambient", ["clean", "thesis"])
+def test_detector_reports_no_wrong_trusted_rows_on_renders(ambient):
+    """No row the detector trusts (neither HELD nor SATURATED) is more than
+    0.5 px from the simulator's true centre."""
+    ren, _, _ = scan(ambient, 0)
+    bad = []
+    for k in range(FRAMES):
+        images, truth = ren.render(k)
+        for camera in ("left", "right"):
+            det = detector(images[camera])
+            err = det.centre - truth[f"centre_{camera}"]
+            wrong = np.isfinite(err) & (np.abs(err) > 0.5) & ((det.flags & (F.HELD | F.SATURATED)) == 0)
+            bad += [(k, camera, int(r), round(float(err[r]), 2), int(det.flags[r]))
+                    for r in np.flatnonzero(wrong)]
+    assert not bad, bad
+
+
+def test_camera_gap_edges_read_the_partly_lit_rows():
+    """A hole's edge crosses a row part way: that row's line is as much
+    weaker, and the edge is placed below the row step from it."""
+    from stages.frame.detect.classical import LineDetection
+    from stages.frame.profile import camera_gap_edges
+    rows = 120
+    centre = np.full(rows, 200.0)
+    peak = np.full(rows, 100.0)
+    centre[50:71] = np.nan               # no line in rows 50..70
+    peak[50:71] = 0.0
+    peak[49] = 40.0                      # lit over its upper 0.4: the edge at 48.9
+    peak[71] = 70.0                      # lit over its lower 0.7: the edge at 70.8
+    det = LineDetection(centre, peak, np.ones(rows), np.zeros(rows, np.uint16))
+    edges = {d: e for _, d, e in camera_gap_edges(det, 12.0)}
+    floor = 0.5 * 12.0 / 100.0           # half the share an undetected row can have
+    assert edges[1] == pytest.approx(48.9 + floor, abs=1e-9)
+    assert edges[-1] == pytest.approx(70.8 - floor, abs=1e-9)
+    # a line lit in full up to the gap: the edge half a row on
+    peak[49], peak[71] = 100.0, 100.0
+    edges = {d: e for _, d, e in camera_gap_edges(det, 12.0)}
+    assert edges[1] == pytest.approx(49.5 + floor) and edges[-1] == pytest.approx(70.5 - floor)

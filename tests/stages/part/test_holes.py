@@ -1,0 +1,213 @@
+"""Holes from the NaN pattern of a fine synthetic map, and matching to nominal holes."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from stages.part.holes import (HoleParams, MatchParams, NominalHole, find_holes, match_holes,
+                          mm_per_deg)
+
+ARC = 0.05   # mm per frame: a fine grid
+DZ = 0.05    # mm per z bin
+N_FRAMES, N_Z = 1440, 400
+#: (frame centre, z centre mm, diameter mm)
+HOLES = [(200.3, 8.0, 5.0), (700.0, 12.37, 3.0), (1100.6, 6.5, 6.0)]
+
+
+def grid():
+    z = 0.0 + DZ * np.arange(N_Z)
+    ang = np.arange(N_FRAMES) * (360.0 / N_FRAMES)
+    return z, ang
+
+
+def holed_map(holes=HOLES):
+    z, _ = grid()
+    dev = np.random.default_rng(0).normal(0, 0.005, (N_FRAMES, N_Z)).astype(np.float32)
+    x = np.arange(N_FRAMES)[:, None] * ARC
+    for f0, z0, d in holes:
+        dx = (x - f0 * ARC + N_FRAMES * ARC / 2) % (N_FRAMES * ARC) - N_FRAMES * ARC / 2
+        dev[np.hypot(dx, z[None, :] - z0) <= d / 2] = np.nan
+    dev[:, :10] = np.nan   # off the part below
+    dev[:, -10:] = np.nan  # and above
+    return dev
+
+
+def test_holes_are_found_with_centres_and_diameters():
+    z, ang = grid()
+    found, labels = find_holes(holed_map(), z, ang, ARC, DZ)
+    assert len(found) == len(HOLES)
+    for h, (f0, z0, d) in zip(sorted(found, key=lambda h: h.frame), HOLES):
+        assert abs(h.frame - f0) * ARC < 0.1
+        assert abs(h.angle_deg - f0 * 360.0 / N_FRAMES) * ARC * N_FRAMES / 360.0 < 0.1
+        assert abs(h.z_mm - z0) < 0.1
+        assert h.diameter_mm == pytest.approx(d, abs=0.05)
+    assert labels.max() == 3
+
+
+def test_hole_across_the_seam_and_stray_points():
+    z, ang = grid()
+    dev = holed_map([(0.4, 10.0, 4.0)])
+    dev[4, np.searchsorted(z, 10.0)] = 0.0  # a stray point inside the hole
+    found, _ = find_holes(dev, z, ang, ARC, DZ)
+    assert len(found) == 1
+    h = found[0]
+    assert min(h.frame, N_FRAMES - h.frame) == pytest.approx(0.4, abs=0.1 / ARC)
+    assert h.diameter_mm == pytest.approx(4.0, abs=0.05)
+
+
+def test_small_dropouts_and_edges_are_not_holes():
+    z, ang = grid()
+    dev = holed_map([])
+    dev[300:303, 100:103] = np.nan
+    assert find_holes(dev, z, ang, ARC, DZ, HoleParams(min_diameter_mm=1.0))[0] == []
+
+
+def test_match_reports_ok_missing_extra():
+    z, ang = grid()
+    found, _ = find_holes(holed_map(HOLES[:2] + [(1300.0, 15.0, 4.0)]), z, ang, ARC, DZ)
+    k = mm_per_deg(ang, ARC)
+    assert k == pytest.approx(ARC * N_FRAMES / 360.0)
+    nominal = [NominalHole(f * 360.0 / N_FRAMES + 0.5 / k, zz, d) for f, zz, d in HOLES]
+    rows = match_holes(found, nominal, k, MatchParams(position_tol_mm=1.0))
+    assert [r.status for r in rows] == ["ok", "ok", "missing", "extra"]
+    assert [r.hole_id for r in rows] == [0, 1, 2, 3]
+    assert rows[0].offset_mm == pytest.approx(0.5, abs=0.1)
+    assert all(r.diameter_ok for r in rows)
+    assert math.isnan(rows[2].offset_mm) and rows[2].z_mm == HOLES[2][1]
+    assert rows[3].z_mm == pytest.approx(15.0, abs=0.1)
+
+
+def test_wrong_diameter_is_flagged():
+    found, _ = find_holes(holed_map(HOLES[:1]), *grid(), ARC, DZ)
+    rows = match_holes(found, [NominalHole(found[0].angle_deg, found[0].z_mm, 6.0)], 1.0)
+    assert rows[0].status == "ok" and not rows[0].diameter_ok
+
+
+def test_no_holes_at_all():
+    assert match_holes([], [NominalHole(10.0, 5.0)], 1.0)[0].status == "missing"
+    assert match_holes([], [], 1.0) == []
+
+
+# -- edge-circle refinement ---------------------------------------------------------------
+
+ROW = 0.1         # mm between a profile's rows
+STEP = 0.62       # mm of circumference per profile (the thesis rig at 2500 pulses)
+
+
+def profile_heights(s_mm, zc, radius, stored_phase, rect_phase, z_lo=0.0, z_hi=40.0):
+    """A profile's point heights past a hole, made the way the frame flow
+    makes them: stored rows lit outside the hole, then rectified rows kept
+    only where two neighbouring lit stored rows bracket them."""
+    stored = z_lo + (np.arange(int((z_hi - z_lo) / ROW)) + stored_phase) * ROW
+    dz = s_mm ** 2 <= radius ** 2
+    half = np.sqrt(max(radius ** 2 - s_mm ** 2, 0.0)) if dz else 0.0
+    lit = np.abs(stored - zc) > half if dz else np.ones(stored.size, bool)
+    rect = z_lo + (np.arange(int((z_hi - z_lo) / ROW)) + rect_phase) * ROW
+    i = np.clip(np.searchsorted(stored, rect, side="right") - 1, 0, stored.size - 2)
+    inside = (rect >= stored[0]) & (rect < stored[-1])
+    return rect[inside & lit[i] & lit[i + 1]]
+
+
+def test_edge_circle_measures_holes_below_the_row_step():
+    from stages.part.holes import fit_edge_circle, hole_edges
+    rng = np.random.default_rng(3)
+    errors_d, errors_c = [], []
+    for _ in range(40):
+        zc, r = 20.0 + rng.uniform(0, ROW), 2.5
+        s0 = rng.uniform(-0.5, 0.5) * STEP
+        s = np.arange(-6, 7) * STEP + s0
+        zs = [profile_heights(x, zc, r, rng.uniform(), rng.uniform()) for x in s]
+        idx, lo, hi = hole_edges(zs, zc, r + 1.0, 2.5 * ROW)
+        assert idx.size >= 6
+        fit = fit_edge_circle(s[idx], lo, hi, ROW)
+        assert fit is not None
+        errors_d.append(2 * fit[2] - 2 * r)
+        errors_c.append(np.hypot(fit[0], fit[1] - zc))
+    errors_d = np.array(errors_d)
+    # The row step is 0.1 mm; the fit holds the diameter to a few hundredths.
+    assert abs(errors_d.mean()) < 0.01
+    assert np.abs(errors_d).max() < 0.05
+    assert max(errors_c) < 0.05
+
+
+def test_edge_fit_against_last_points_alone_would_read_holes_large():
+    """The row grid hides up to two rows at each edge: the raw gap between the
+    last points is larger than the hole, which the fit's error model undoes."""
+    from stages.part.holes import _kasa, fit_edge_circle, hole_edges
+    rng = np.random.default_rng(5)
+    s = np.arange(-6, 7) * STEP
+    zs = [profile_heights(x, 20.0, 2.5, rng.uniform(), rng.uniform()) for x in s]
+    idx, lo, hi = hole_edges(zs, 20.0, 3.5, 2.5 * ROW)
+    raw = _kasa(np.r_[s[idx], s[idx]], np.r_[lo, hi])[2]
+    fit = fit_edge_circle(s[idx], lo, hi, ROW)[2]
+    assert raw - 2.5 > 0.05
+    assert abs(fit - 2.5) < 0.025
+
+
+def test_refine_holes_on_binned_map():
+    """Holes found on a coarse map (0.62 x 0.2 mm bins) are measured again
+    from the points: closer to the truth than the equal-area diameter."""
+    from stages.part.holes import refine_holes
+    rng = np.random.default_rng(8)
+    n_frames, dzbin = 600, 0.2
+    z_bins = 0.1 + dzbin * np.arange(200)
+    ang = np.arange(n_frames) * (360.0 / n_frames)
+    arc = STEP
+    truth = [(100.3, 10.03, 2.5), (250.0, 20.07, 2.5), (420.6, 30.11, 2.4), (599.5, 15.0, 2.5)]
+    heights, bins = [], []
+    stored_phase, rect_phase = 0.37, 0.81
+    for a in range(n_frames):
+        z = profile_heights(0.0, 0.0, 0.0, stored_phase, rect_phase)  # no hole
+        for f0, zc, r in truth:
+            ds = ((a - f0 + n_frames / 2) % n_frames - n_frames / 2) * arc
+            if abs(ds) < r:
+                cut = profile_heights(ds, zc, r, stored_phase, rect_phase)
+                z = np.intersect1d(z, cut)
+        heights.append(z)
+        bins.append(np.full(z.size, a))
+    point_z = np.concatenate(heights)
+    point_a = np.concatenate(bins)
+    empty = np.ones((n_frames, z_bins.size), bool)
+    j = np.floor((point_z - 0.0) / dzbin).astype(int)
+    keep = (j >= 0) & (j < z_bins.size)
+    empty[point_a[keep], j[keep]] = False
+    empty[:, :2] = empty[:, -2:] = True
+    found, _ = find_holes(empty, z_bins, ang, arc, dzbin, HoleParams(min_diameter_mm=2.0))
+    assert len(found) == len(truth)
+    order = np.argsort(point_a, kind="stable")
+    starts = np.searchsorted(point_a[order], np.arange(n_frames + 1))
+    refined = refine_holes(found, point_z, order, starts, ang, arc, ROW)
+    for before, after in zip(found, refined):
+        f0, zc, r = min(truth, key=lambda t: abs(((before.frame - t[0] + 300) % 600) - 300))
+        assert abs(after.diameter_mm - 2 * r) < 0.04
+        assert abs(after.z_mm - zc) < 0.03
+        assert abs(((after.frame - f0 + 300) % 600 - 300) * arc) < 0.05
+    err_before = np.mean([abs(h.diameter_mm - 2 * min(truth, key=lambda t: abs(((h.frame - t[0] + 300) % 600) - 300))[2]) for h in found])
+    err_after = np.mean([abs(h.diameter_mm - 2 * min(truth, key=lambda t: abs(((h.frame - t[0] + 300) % 600) - 300))[2]) for h in refined])
+    assert err_after < err_before
+
+
+def test_measured_edges_give_the_circle_directly():
+    """With each crossing's distance from its last point to the edge
+    measured (the frame flow's edge_rows), the circle is found to a small
+    fraction of the row step whatever the rows' phase."""
+    from stages.part.holes import fit_edge_circle
+    rng = np.random.default_rng(11)
+    s = np.arange(-6, 7) * STEP + 0.17
+    zc, r = 20.03, 2.5
+    keep = np.abs(s) < r
+    s = s[keep]
+    half = np.sqrt(r * r - s * s)
+    phase = rng.uniform()                                  # one phase for every profile
+    rows = 10.0 + (np.arange(400) + phase) * ROW
+    lo = np.array([rows[rows < zc - h].max() for h in half])
+    hi = np.array([rows[rows > zc + h].min() for h in half])
+    ext_lo = (zc - half - lo) / ROW + rng.normal(0, 0.1, s.size)
+    ext_hi = (hi - (zc + half)) / ROW + rng.normal(0, 0.1, s.size)
+    fit = fit_edge_circle(s, lo, hi, ROW, (ext_lo, ext_hi))
+    assert abs(fit[2] - r) < 0.01 and abs(fit[1] - zc) < 0.01
+    # too few measured: the row grid's model takes over (and still fits)
+    none = np.full(s.size, np.nan)
+    assert fit_edge_circle(s, lo, hi, ROW, (none, none)) is not None

@@ -1,0 +1,60 @@
+"""What the inspection judges: not the rim of the golden's holes."""
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from stages.part.defects import DefectParams, ScratchParams, find_defects
+from stages.part.inspect import InspectParams, inspectable
+from stages.part.register import GoldenReference
+
+
+def _golden_with_hole(n_a: int = 2500, n_z: int = 300, dz: float = 0.2):
+    radius = np.full((n_a, n_z), 247.5, np.float32)
+    a = np.arange(n_a)[:, None] * 247.5 * 2 * np.pi / n_a  # arc mm
+    z = (np.arange(n_z)[None, :] + 0.5) * dz
+    hole = np.hypot(a - 600.0, z - 30.0) < 2.5  # a 5 mm drain hole
+    radius[hole] = np.nan
+    g = GoldenReference(np.zeros((1, 3), np.float32), np.zeros((1, 3), np.float32), radius,
+                        2 * np.pi / n_a, 0.0, dz)
+    return g, a, z, hole
+
+
+def test_a_holes_rim_is_not_judged_so_its_edge_effect_is_no_dent():
+    g, a, z, hole = _golden_with_hole()
+    rng = np.random.default_rng(1)
+    dev = rng.normal(0, 0.004, hole.shape)
+    d = np.hypot(a - 600.0, z - 30.0)
+    rim = (d >= 2.5) & (d < 3.1)
+    dev[rim] -= 0.05  # the rim effect: 0.05 mm low over the first 0.6 mm
+    dev[hole] = np.nan
+    arc = 247.5 * g.angle_step_rad
+    angle_deg = np.degrees(g.angle_rad)
+    for guard, expect in ((0.0, 1), (InspectParams().hole_guard_mm, 0)):
+        judged = inspectable(dev, g, replace(InspectParams(), hole_guard_mm=guard))
+        assert not judged[rim].any() if guard else judged[rim].all()
+        found, _ = find_defects(np.where(judged, dev, np.nan), g.z_mm, angle_deg, arc,
+                                g.z_step_mm, replace(DefectParams(), min_width_mm=0.4),
+                                ScratchParams(), wrap=True)
+        assert len([f for f in found if f.kind == "dent"]) == expect, (guard, found)
+    # away from the hole everything is judged
+    judged = inspectable(dev, g, InspectParams())
+    assert judged[d > 4.5].all()
+
+
+def test_stray_points_far_off_the_golden_are_not_judged():
+    """A bin 20 mm off (a lone mismatch in a nearly empty profile) is no
+    defect; averaged into a line filter it made deep false scratches."""
+    g, a, z, hole = _golden_with_hole()
+    rng = np.random.default_rng(2)
+    dev = rng.normal(0, 0.004, hole.shape)
+    dev[hole] = np.nan
+    dev[1200, 100:102] = -20.0
+    judged = inspectable(dev, g, InspectParams())
+    assert not judged[1200, 100:102].any()
+    assert judged[1200, 110] and judged[1199, 100]
+    arc = 247.5 * g.angle_step_rad
+    found, _ = find_defects(np.where(judged, dev, np.nan), g.z_mm, np.degrees(g.angle_rad), arc,
+                            g.z_step_mm, DefectParams(), ScratchParams(), wrap=True)
+    assert found == []

@@ -1,0 +1,155 @@
+"""The single-image gauge (thesis chapter 7): fits, the a:b:c:d height, the
+three displacement cases, and renders of open cylinders at the thesis's five
+positions on a quarter-size thesis camera (1028x752 px)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from stages.camera import project
+from stages.rig.gauge import (Ellipse, GaugeError, GaugeParams, distance_to_plane, fit_circle,
+                          fit_ellipse, gauge, measure_cylinder, thesis_case, to_top_view)
+from stages.render.boards import pixel_rays
+from stages.render.cylinder import (POSITIONS, THESIS_PIXEL_MM, CylinderLook, CylinderSpec,
+                                    plane_camera, render_cylinder, thesis_positions)
+
+SCALE = 0.25
+SIZE = (1028, 752)
+
+
+def camera(lens_mm=16.0, distance_mm=351.94, scale=SCALE, tilt=(0.0, 0.0)):
+    size = (int(round(4112 * scale)), int(round(3008 * scale)))
+    return plane_camera(size, lens_mm / THESIS_PIXEL_MM * scale, distance_mm, tilt_deg=tilt)
+
+
+def accuracy(measured: float, true: float) -> float:
+    """The thesis's accuracy, %: 100 - |error| / true * 100."""
+    return 100.0 - abs(measured - true) / true * 100.0
+
+
+def circle_points(centre_xy, radius, z, n=720):
+    phi = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    return np.stack([centre_xy[0] + radius * np.cos(phi), centre_xy[1] + radius * np.sin(phi),
+                     np.full(n, z)], axis=-1)
+
+
+def exact_contours(cam, cyl, centre):
+    """The rim and foot circles projected exactly into the image (px)."""
+    out = []
+    for z in (0.0, cyl.height_mm):
+        pts = circle_points(centre, cyl.diameter_mm / 2, z) @ cam.R.T + cam.t
+        out.append(project(pts, cam.K, cam.dist))
+    return out
+
+
+def test_fit_circle_and_ellipse():
+    phi = np.linspace(0, 2 * np.pi, 100, endpoint=False)
+    pts = np.stack([3 + 5 * np.cos(phi), -2 + 5 * np.sin(phi)], axis=-1)
+    centre, radius, rms = fit_circle(pts)
+    np.testing.assert_allclose(centre, [3, -2], atol=1e-9)
+    assert abs(radius - 5) < 1e-9 and rms < 1e-9
+    a, b, th = 40.0, 25.0, np.radians(30)
+    x, y = a * np.cos(phi), b * np.sin(phi)
+    pts = np.stack([100 + x * np.cos(th) - y * np.sin(th), 50 + x * np.sin(th) + y * np.cos(th)], -1)
+    e = fit_ellipse(pts)
+    np.testing.assert_allclose([e.cx, e.cy], [100, 50], atol=1e-3)
+    np.testing.assert_allclose(sorted([e.a, e.b]), [25, 40], atol=1e-3)
+    assert e.distances(pts).max() < 1e-3
+    half_x = np.sqrt((a * np.cos(th)) ** 2 + (b * np.sin(th)) ** 2)
+    half_y = np.sqrt((a * np.sin(th)) ** 2 + (b * np.cos(th)) ** 2)
+    np.testing.assert_allclose(e.extremes(0), [100 - half_x, 100 + half_x], atol=1e-3)
+    np.testing.assert_allclose(e.extremes(1), [50 - half_y, 50 + half_y], atol=1e-3)
+
+
+def test_thesis_cases():
+    pp = (500.0, 400.0)
+    assert thesis_case(Ellipse(501, 400, 100, 100, 0), pp, 0.05) == 1
+    assert thesis_case(Ellipse(700, 410, 100, 100, 0), pp, 0.05) == 2
+    assert thesis_case(Ellipse(490, 150, 100, 100, 0), pp, 0.05) == 3
+
+
+@pytest.mark.parametrize("tilt", [(0.0, 0.0), (2.0, -1.5)])
+def test_abcd_height_is_exact_on_exact_contours(tilt):
+    """Exactly projected contours give the true diameter and both heights of
+    (7.7), in all three cases, also for a camera not quite perpendicular."""
+    cam = camera(tilt=tilt)
+    cyl = CylinderSpec(73.0, 125.0)
+    for name, centre in thesis_positions(cam, cyl).items():
+        bottom_px, top_px = exact_contours(cam, cyl, centre)
+        bottom_tv, top_tv = to_top_view(bottom_px, cam), to_top_view(top_px, cam)
+        m = measure_cylinder(fit_ellipse(bottom_tv), fit_ellipse(top_tv), bottom_tv, cam)
+        assert m["case"] == {"centre": 1, "left": 2, "right": 2, "top": 3, "bottom": 3}[name]
+        assert abs(m["diameter_mm"] - 73.0) < 1e-4
+        for key in ("height_mm", "height_first_mm", "height_second_mm"):
+            assert abs(m[key] - 125.0) < 1e-3, (name, key, m[key])
+        a, b, c, d = m["abcd_px"]
+        assert abs((b + c) * m["scale_mm_per_px"] - 73.0) < 1e-6       # (7.1), (7.5)
+        assert abs(m["distance_mm"] - 351.94) < 1e-6
+
+
+@pytest.mark.parametrize("diameter, height, distance, lens", [
+    (73.0, 125.0, 351.94, 16.0),      # the thesis's can (C2)
+    (495.0, 370.0, 1060.62, 8.0),     # the thesis's drum (C3)
+])
+def test_five_positions_render(diameter, height, distance, lens):
+    cam = camera(lens, distance)
+    cyl = CylinderSpec(diameter, height)
+    rays = pixel_rays(cam.K, cam.dist, cam.image_size)
+    cases = []
+    for n, (name, centre) in enumerate(thesis_positions(cam, cyl).items()):
+        result = gauge(render_cylinder(cam, cyl, centre, seed=n, rays=rays), cam)
+        cases.append(result.case)
+        assert accuracy(result.diameter_mm, diameter) >= 99.9, name
+        assert accuracy(result.height_mm, height) >= 99.5, name
+        assert result.fit_rms_px[0] < 0.3 and result.fit_rms_px[1] < 0.3
+    assert cases == [2, 2, 1, 3, 3]
+
+
+def test_small_cylinder_at_half_size():
+    """The plastic cylinder (C1): its two contours only 9 px apart here."""
+    cam = camera(scale=0.5)
+    cyl = CylinderSpec(30.0, 30.0)
+    rays = pixel_rays(cam.K, cam.dist, cam.image_size)
+    positions = thesis_positions(cam, cyl)
+    for n, name in enumerate(("centre", "bottom")):
+        result = gauge(render_cylinder(cam, cyl, positions[name], seed=n, rays=rays), cam)
+        assert accuracy(result.diameter_mm, 30.0) >= 99.9, name
+        assert accuracy(result.height_mm, 30.0) >= 99.5, name
+
+
+def test_tilted_camera_and_sixteen_bits():
+    cam = camera(tilt=(2.0, 1.0))
+    cyl = CylinderSpec(73.0, 125.0)
+    centre = thesis_positions(cam, cyl)["right"]
+    image = render_cylinder(cam, cyl, centre, look=CylinderLook(bit_depth=16))
+    assert image.dtype == np.uint16
+    result = gauge(image, cam)
+    assert accuracy(result.diameter_mm, 73.0) >= 99.9
+    assert accuracy(result.height_mm, 125.0) >= 99.5
+
+
+def test_positions_and_distance():
+    cam = camera()
+    assert abs(distance_to_plane(cam) - 351.94) < 1e-9
+    pos = thesis_positions(cam, CylinderSpec(73.0, 125.0))
+    assert list(pos) == list(POSITIONS)
+    assert pos["left"][0] < 0 < pos["right"][0] and pos["left"][1] == pytest.approx(0.0)
+    assert pos["top"][1] > 0 > pos["bottom"][1]        # image up is plane +Y here
+    with pytest.raises(ValueError, match="does not fit"):
+        thesis_positions(cam, CylinderSpec(400.0, 100.0))
+
+
+def test_nothing_measurable():
+    cam = camera()
+    with pytest.raises(GaugeError, match="edge points"):
+        gauge(np.full((752, 1028), 60, np.uint8), cam)
+    # One disc is one contour, not a cylinder.
+    yy, xx = np.mgrid[0:752, 0:1028]
+    disc = np.where((xx - 500) ** 2 + (yy - 380) ** 2 < 150 ** 2, 200, 50).astype(np.uint8)
+    with pytest.raises(GaugeError, match="1 elliptical contour"):
+        gauge(disc, cam, GaugeParams())
+
+
+def test_wrong_image_size():
+    with pytest.raises(ValueError, match="sensor"):
+        gauge(np.zeros((100, 100), np.uint8), camera())
