@@ -25,7 +25,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from flows.calibrate import calibrate_folders, simulate_boards  # noqa: E402
-from stages.rig.calibrate import parse_board  # noqa: E402
+from stages.rig.boards import parse_board# noqa: E402
 from stages.rig.gauge import gauge  # noqa: E402
 from stages.render.boards import pixel_rays  # noqa: E402
 from stages.render.cylinder import (THESIS_PIXEL_MM, THESIS_SENSOR_PX, CylinderSpec,  # noqa: E402

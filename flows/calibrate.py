@@ -1,7 +1,7 @@
 """The route of a rig calibration: board folders -> detections -> mono and
 stereo calibration -> turntable axis -> ``stereolaser.calibration/1``.
 
-The work is in ``stages.rig.calibrate``; files are ``storage.boards``'s. The
+The work is in ``stages.rig`` (boards, stereo, turntable); files are ``storage.boards``'s. The
 turntable comes from ``turntable_dir`` (left-camera images of a board lying
 on the table, named by encoder pulse, e.g. ``000625.png``), or is copied
 from an earlier calibration, or, with neither, a placeholder is written and
@@ -18,9 +18,9 @@ from pathlib import Path
 import numpy as np
 
 from schemas.calibration import StereoCalibration, Turntable
-from stages.rig.calibrate import (BoardSpec, CalibrationParams, Detection, DetectParams, StereoResult,
-                              TurntableFit, TurntableParams, calibrate_stereo, common_points,
-                              detect_board, fit_turntable, stereo_calibration)
+from stages.rig.boards import BoardSpec, Detection, DetectParams, common_points, detect_board
+from stages.rig.stereo import CalibrationParams, StereoResult, calibrate_stereo, stereo_calibration
+from stages.rig.turntable import TurntableFit, TurntableParams, fit_turntable
 from stages.render.boards import (pitched, pixel_rays, render_board, stereo_board_poses,
                                   turntable_board_poses)
 from stages.render.presets import preset

@@ -18,8 +18,9 @@ from typing import Optional
 import typer
 
 from schemas.errors import SchemaError
-from stages.rig.calibrate import (THESIS_MAX_RMS_PX, CalibrationParams, TurntableParams,
-                              parse_board)
+from stages.rig.boards import parse_board
+from stages.rig.stereo import THESIS_MAX_RMS_PX, CalibrationParams
+from stages.rig.turntable import TurntableParams
 from stages.rig.gauge import GaugeError
 from storage.boards import BoardFolderError
 from storage.errors import ImageError

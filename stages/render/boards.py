@@ -19,7 +19,7 @@ import cv2
 import numpy as np
 
 from schemas.calibration import StereoCalibration, Turntable
-from stages.rig.calibrate import BoardSpec, board_extent, board_points, charuco_board
+from stages.rig.boards import BoardSpec, board_extent, board_points, charuco_board
 from stages.camera import project
 from stages.geometry import rot_z, turntable_frame
 

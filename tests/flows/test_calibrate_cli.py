@@ -15,7 +15,7 @@ from typer.testing import CliRunner
 from flows.cli_calibrate import (calibrate_command, gauge_command, simulate_boards_command,
                                  simulate_gauge_command)
 from schemas.calibration import StereoCalibration
-from stages.rig.calibrate import parse_board
+from stages.rig.boards import parse_board
 from stages.render.boards import (aim_pitch_deg, pitched, pixel_rays, render_board,
                                   stereo_board_poses, turntable_board_poses)
 from stages.render.cylinder import (THESIS_PIXEL_MM, CylinderSpec, plane_camera, render_cylinder,

@@ -10,9 +10,10 @@ import cv2
 import numpy as np
 import pytest
 
-from stages.rig.calibrate import (BoardSpec, CalibrationParams, TurntableParams, board_points,
-                              calibrate_mono, calibrate_stereo, common_points, detect_board,
-                              epipolar_distances, fit_turntable, parse_board, worst_outlier)
+from stages.rig.boards import BoardSpec, board_points, common_points, detect_board, parse_board
+from stages.rig.stereo import (CalibrationParams, calibrate_mono, calibrate_stereo, epipolar_distances,
+                               worst_outlier)
+from stages.rig.turntable import TurntableParams, fit_turntable
 from stages.camera import project
 from stages.render.boards import (BoardLook, aim_pitch_deg, pitched, pixel_rays, render_board,
                                   stereo_board_poses, turntable_board_poses)
