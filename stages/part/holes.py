@@ -21,7 +21,7 @@ import numpy as np
 from scipy import ndimage
 from scipy.optimize import least_squares, linear_sum_assignment
 
-from stages.part.defects import angle_at, label_periodic
+from stages.part.segmentation import angle_at, label_periodic
 
 STATUSES = ("ok", "missing", "extra")
 

@@ -16,8 +16,9 @@ import numpy as np
 from scipy.ndimage import binary_dilation
 
 from schemas.product import ProductSpec
-from stages.part.defects import (Defect, DefectParams, ScratchParams, find_defects, noise_sigma,
-                            refine_scratch)
+from stages.part.defects import DefectParams, find_defects
+from stages.part.scratches import ScratchParams, refine_scratch
+from stages.part.segmentation import Defect, noise_sigma
 from stages.part.deviation import grid_points, maps_from_points
 from stages.filters import nanmedian_axis
 from stages.part.form import FormParams, FormResult, measure_form

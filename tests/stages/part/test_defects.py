@@ -4,8 +4,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from stages.part.defects import (DefectParams, find_defects, frame_span,
-                            label_periodic, noise_sigma)
+from stages.part.defects import DefectParams, find_defects
+from stages.part.segmentation import frame_span, label_periodic, noise_sigma
 
 ARC = 0.62   # mm per frame
 DZ = 0.2     # mm per z bin
@@ -144,7 +144,7 @@ def test_long_shallow_scratch_needs_the_longer_filters():
     longer ones of the bank; each filter keeps its own false-alarm rate, so
     the clean maps above stay clean with the same bank."""
     from dataclasses import replace as _replace
-    from stages.part.defects import ScratchParams
+    from stages.part.scratches import ScratchParams
     z, ang = grid()
     dev = np.random.default_rng(21).normal(0.0, 0.009, (N_FRAMES, N_Z)).astype(np.float32)
     zc = 20.0
@@ -163,7 +163,7 @@ def test_long_shallow_scratch_needs_the_longer_filters():
 def test_groove_depth_from_points_at_row_step():
     """A 0.3 mm groove in 0.1 mm rows keeps its depth in the points, where
     a 0.2 mm bin's median halves it."""
-    from stages.part.defects import groove_depth
+    from stages.part.scratches import groove_depth
     rng = np.random.default_rng(4)
     n_frames, rows = 40, 120
     z = 10.0 + 0.1 * np.arange(rows) + 0.03
@@ -186,7 +186,8 @@ def test_groove_depth_from_points_at_row_step():
 def test_refine_scratch_measures_the_groove_on_its_points():
     """A map-found scratch whose ends and depth the map blurs is measured
     again on its points: depth at row step, ends within a frame or two."""
-    from stages.part.defects import Defect, ScratchParams, refine_scratch
+    from stages.part.scratches import ScratchParams, refine_scratch
+    from stages.part.segmentation import Defect
     rng = np.random.default_rng(6)
     n_frames, rows, arc = 300, 200, 0.62
     z = 10.0 + 0.1 * np.arange(rows) + 0.04

@@ -5,7 +5,8 @@ from dataclasses import replace
 
 import numpy as np
 
-from stages.part.defects import DefectParams, ScratchParams, find_defects
+from stages.part.defects import DefectParams, find_defects
+from stages.part.scratches import ScratchParams
 from stages.part.inspect import InspectParams, inspectable
 from stages.part.register import GoldenReference
 
