@@ -3,7 +3,7 @@
 PY := .venv/bin/python
 STAMP := .venv/.installed
 
-.PHONY: demo test bench clean-venv sysdeps
+.PHONY: demo test test-fast bench clean-venv sysdeps
 
 sysdeps:
 	@if ! ldconfig -p 2>/dev/null | grep -q libusb-1.0.so.0; then \
@@ -23,6 +23,10 @@ demo: sysdeps $(STAMP)
 
 test: sysdeps $(STAMP)
 	$(PY) -m pytest
+
+# The edit loop: everything but the slow tests (tests/conftest.py marks them).
+test-fast: sysdeps $(STAMP)
+	$(PY) -m pytest -m "not slow"
 
 bench: sysdeps $(STAMP)
 	$(PY) benchmarks/run.py
