@@ -26,7 +26,8 @@ from stages.frame.detect.registry import DetectorSpec
 from storage.golden import golden_attrs, golden_detectors, golden_path
 from storage.scans import open_scans
 
-from flows.part import PartResult, make_golden, part_status, run_part, update_lots
+from flows.lot import ProgressFor, run_lot
+from flows.part import PartResult, make_golden, part_status
 
 
 def parse_since(text: str) -> datetime:
@@ -121,9 +122,9 @@ def _ensure_goldens(results: str | Path, detector: DetectorSpec, readers: list,
 def reprocess(archive: str | Path, results: str | Path, detector: DetectorSpec,
               since: datetime | None = None, wave: int = 8, scheduler: str = "threads",
               say: Callable[[str], None] = print, dry_run: bool = False,
-              progress: Callable[[object], Callable[[int], None] | None] | None = None
-              ) -> ReprocessSummary:
-    """Process the archive's new and stale scans for ``detector``."""
+              progress: ProgressFor | None = None) -> ReprocessSummary:
+    """Process the archive's new and stale scans for ``detector``, in waves of
+    ``wave`` parts through ``flows.lot.run_lot`` (``progress`` as there)."""
     if wave < 1:
         raise ValueError(f"--wave must be at least 1, got {wave}")
     t0 = time.perf_counter()
@@ -147,17 +148,12 @@ def reprocess(archive: str | Path, results: str | Path, detector: DetectorSpec,
     if summary.goldens:
         items = items + [(r, "stale") for r in todo_plan.current
                          if part_status(results, r, detector).status != "current"]
+    statuses = {id(reader): status for reader, status in items}
     for start in range(0, len(items), wave):
-        lots = set()
-        for reader, status in items[start:start + wave]:
-            res = run_part(reader, results, detector, scheduler=scheduler,
-                           progress=progress(reader) if progress else None)
-            summary.results.append(res)
-            lots.add(res.lot_id)
-            detail = res.error if res.error else f"{res.n_defects} defect(s)"
-            say(f"{res.verdict:6s} {res.lot_id}/{res.part_id} ({status}): {detail}")
-        for problem in update_lots(results, detector.key, lots):
-            say(f"error: {problem}")
-            summary.lot_problems.append(problem)
+        done = run_lot([r for r, _ in items[start:start + wave]], results, detector,
+                       scheduler=scheduler, say=say, progress=progress,
+                       label=lambda reader: statuses[id(reader)])
+        summary.results += done.results
+        summary.lot_problems += done.lot_problems
     summary.seconds = time.perf_counter() - t0
     return summary

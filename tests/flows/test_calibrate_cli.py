@@ -12,7 +12,7 @@ import pytest
 import typer
 from typer.testing import CliRunner
 
-from flows.cli_calibrate import (calibrate_command, gauge_command, simulate_boards_command,
+from flows.cli.calibrate import (calibrate_command, gauge_command, simulate_boards_command,
                                  simulate_gauge_command)
 from schemas.calibration import StereoCalibration
 from stages.rig.calibrate import parse_board

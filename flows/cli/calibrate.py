@@ -1,5 +1,5 @@
 """The ``calibrate`` and ``gauge`` commands (and their simulators), as typer
-command functions for the main app to register::
+command functions that ``flows.cli`` registers::
 
     app.command("calibrate")(calibrate_command)
     app.command("gauge")(gauge_command)
@@ -17,19 +17,14 @@ from typing import Optional
 
 import typer
 
+from flows.cli.common import EXIT_FAILED, EXIT_OK, EXIT_USAGE
+from flows.cli.common import fail as _fail
 from schemas.errors import SchemaError
 from stages.rig.calibrate import (THESIS_MAX_RMS_PX, CalibrationParams, TurntableParams,
                               parse_board)
 from stages.rig.gauge import GaugeError
 from storage.boards import BoardFolderError
 from storage.errors import ImageError
-
-EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
-
-
-def _fail(message: str, code: int) -> None:
-    typer.echo(f"error: {message}", err=True)
-    raise typer.Exit(code)
 
 
 def _board(text: str):

@@ -1,0 +1,140 @@
+"""Commands that process parts: ``golden``, ``run``, ``reprocess``, ``demo``.
+
+``run``, ``reprocess`` and ``demo`` hand their parts to the one runner over a
+lot's parts, ``flows.lot.run_lot``.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import List, Optional
+
+import typer
+
+from flows.cli.common import (EXIT_FAILED, PROGRESS_HELP, RESULTS_HELP, SCANS_HELP,
+                              SCHEDULER_HELP, WORKERS_HELP, app, detector_and_scheduler,
+                              exit_with, fail, fail_usage, open_all, progress_for, scheduler_for,
+                              tables_of)
+
+
+@app.command()
+def run(scans: List[str] = typer.Argument(..., help=SCANS_HELP),
+        results: str = typer.Option(..., "--results", help=RESULTS_HELP),
+        detector: str = typer.Option("classical", help="detector name or key (see `detectors`)"),
+        scheduler: str = typer.Option("threads", help=SCHEDULER_HELP),
+        workers: int = typer.Option(0, min=0, help=WORKERS_HELP),
+        force: bool = typer.Option(False, "--force", help="inspect again parts whose results "
+                                   "are current (profiles made from the same inputs are kept)"),
+        progress: bool = typer.Option(True, help=PROGRESS_HELP)) -> None:
+    """Process scans: profiles per part (one Dask task per frame), inspection
+    against the golden, Parquet tables per lot."""
+    from flows.lot import run_lot
+
+    spec = detector_and_scheduler(detector, scheduler)
+    readers = open_all(scans)
+    with scheduler_for(scheduler, workers) as chosen:
+        done = run_lot(readers, results, spec, scheduler=chosen, force=force, say=typer.echo,
+                       progress=progress_for(progress),
+                       say_problem=lambda line: typer.echo(line, err=True))
+    typer.echo(f"{len(done.results)} parts: {done.passed} passed, "
+               f"{len(done.results) - done.passed - done.errors} failed, {done.errors} errors "
+               f"({done.skipped} already current); tables in {tables_of(results)}")
+    exit_with(bool(done.errors or done.lot_problems))
+
+
+@app.command()
+def reprocess(archive: str = typer.Argument(..., help="a scan archive (a folder or an "
+                                           "fsspec URL), or scan folders"),
+              results: str = typer.Option(..., "--results", help=RESULTS_HELP),
+              since: Optional[str] = typer.Option(None, help="only scans captured at or after "
+                                                  "this date (YYYY-MM-DD or ISO 8601)"),
+              detector: str = typer.Option("classical", help="detector name or key"),
+              scheduler: str = typer.Option("threads", help=SCHEDULER_HELP),
+              wave: int = typer.Option(8, help="parts per wave (lots are summarised after each)"),
+              workers: int = typer.Option(0, min=0, help=WORKERS_HELP),
+              dry_run: bool = typer.Option(False, "--dry-run", help="only say what would run"),
+              progress: bool = typer.Option(True, help=PROGRESS_HELP)) -> None:
+    """The nightly job: process what is new or stale in an archive, in waves,
+    and print a summary with the failures."""
+    from flows.reprocess import parse_since
+    from flows.reprocess import reprocess as run_reprocess
+    from storage.errors import ScanError
+
+    spec = detector_and_scheduler(detector, scheduler)
+    try:
+        when = parse_since(since) if since else None
+        if wave < 1:
+            raise ValueError(f"--wave must be at least 1, got {wave}")
+    except ValueError as exc:
+        fail_usage(str(exc))
+    if "://" not in archive and not Path(archive).exists():
+        fail_usage(f"{archive}: no such archive or folder")
+    try:
+        with scheduler_for(scheduler, workers) as chosen:
+            summary = run_reprocess(archive, results, spec, since=when, wave=wave,
+                                    scheduler=chosen, say=typer.echo, dry_run=dry_run,
+                                    progress=progress_for(progress))
+    except ScanError as exc:
+        fail_usage(str(exc))
+    res = summary.results
+    passed = sum(r.verdict == "pass" for r in res)
+    failed = sum(r.verdict == "fail" for r in res)
+    typer.echo(f"processed {len(res)} part(s) in {summary.seconds:.1f} s: {passed} passed, "
+               f"{failed} failed, {len(summary.failures)} errors; "
+               f"{len(summary.plan.current)} already current")
+    for r in summary.failures:
+        typer.echo(f"  FAILED {r.lot_id}/{r.part_id}: {r.error}")
+    exit_with(bool(summary.failures or summary.lot_problems))
+
+
+@app.command()
+def golden(scans: List[str] = typer.Argument(..., help="known-good scans of one product "
+                                              "(folders, archives or archive URLs)"),
+           results: str = typer.Option(..., "--results", help=RESULTS_HELP),
+           detector: str = typer.Option("classical", help="detector name or key"),
+           scheduler: str = typer.Option("threads", help=SCHEDULER_HELP)
+           ) -> None:
+    """Register known-good part(s) as the golden reference for their product."""
+    from flows.part import make_golden
+
+    spec = detector_and_scheduler(detector, scheduler)
+    readers = open_all(scans)
+    try:
+        path = make_golden(readers, results, spec, scheduler=scheduler)
+    except Exception as exc:
+        fail(f"golden not made: {exc}", EXIT_FAILED)
+    typer.echo(f"golden {path}")
+
+
+@app.command()
+def demo(out: Path = typer.Option(Path("demo-output"), help="folder for scans and results"),
+         parts: int = typer.Option(3, min=1), seed: int = typer.Option(0)) -> None:
+    """Simulate a small lot with a golden part, archive it, register the
+    golden, run the lot and print where the tables are."""
+    from flows.ingest import run_ingest
+    from flows.lot import run_lot
+    from flows.part import make_golden
+    from flows.report import write_html_report
+    from flows.simulate import simulate_lot
+    from flows.validate import validate as run_validate
+    from stages.frame.detect.registry import get_detector
+    from storage.scans import open_scans
+
+    scans_dir, archive, results = out / "scans", out / "archive.zarr", out / "results"
+    if scans_dir.exists() and any(scans_dir.iterdir()):
+        typer.echo(f"using the scans already in {scans_dir}")
+    else:
+        typer.echo(f"simulating {parts} parts and a golden part into {scans_dir} ...")
+        simulate_lot(scans_dir, parts=parts, lot_id="L-DEMO", seed=seed, preset_name="demo")
+    reports = run_validate([str(scans_dir)])
+    bad = [r for r in reports if not r.ok]
+    typer.echo(f"validated {len(reports)} scans, {len(bad)} invalid")
+    summary = run_ingest([str(r.source) for r in reports if r.ok], str(archive))
+    typer.echo(f"archive {archive}: written {summary.written}, skipped {summary.skipped}")
+    spec = get_detector("classical")
+    readers = open_scans(archive)
+    goldens = [r for r in readers if r.manifest.part_id.startswith("G-")]
+    typer.echo(f"golden {make_golden(goldens, results, spec)}")
+    done = run_lot(readers, results, spec, say=typer.echo)
+    typer.echo(f"tables in {results / 'tables'}, defect maps in {results / 'maps'}")
+    typer.echo(f"report {write_html_report(results)}")
+    exit_with(bool(bad or done.errors))
