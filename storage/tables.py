@@ -10,7 +10,6 @@ same inputs changes no byte.
 """
 from __future__ import annotations
 
-import io
 import math
 import os
 from pathlib import Path
@@ -44,7 +43,7 @@ def read_partition(results: Results, table: str, detector: str,
     blob = root.read_bytes(*parts)
     if blob is None:
         return to_table(table, [])
-    got = pq.read_table(io.BytesIO(blob))
+    got = parquet_table(blob)
     meta = (got.schema.metadata or {}).get(METADATA_KEY, b"").decode()
     prefix = f"stereolaser.tables.{table}/"
     if not meta.startswith(prefix):
@@ -78,10 +77,22 @@ def read_committed(results: Results, table: str, detector: str,
     return rows if len(keep) == rows.num_rows else to_table(table, keep)
 
 
+def parquet_table(blob: bytes) -> pa.Table:
+    """A Parquet file's table from its bytes.
+
+    Read from an Arrow buffer, never a Python file object: Arrow reads a
+    Python file from its own IO threads (pre-buffering), and one of those
+    still reading when the interpreter exits is killed taking the GIL, which
+    aborts the process (``terminate called without an active exception``,
+    exit 134) after the command has done its work.
+    """
+    return pq.read_table(pa.BufferReader(blob))
+
+
 def _parquet_bytes(table: pa.Table) -> bytes:
-    buf = io.BytesIO()
-    pq.write_table(table, buf, compression="zstd")
-    return buf.getvalue()
+    sink = pa.BufferOutputStream()
+    pq.write_table(table, sink, compression="zstd")
+    return sink.getvalue().to_pybytes()
 
 
 def upsert_part_rows(results: Results, table: str, detector: str, lot_id: str,
@@ -175,7 +186,7 @@ def write_comparison(results: Results, a: str, b: str, parts: list[dict],
             new = to_table(table, [{"detector_a": a, "detector_b": b, **r} for r in rows])
             name = folder + (f"{table.split('_', 1)[1]}.parquet",)
             blob = root.read_bytes(*name)
-            if blob is not None and _same(new, pq.read_table(io.BytesIO(blob)).cast(new.schema)):
+            if blob is not None and _same(new, parquet_table(blob).cast(new.schema)):
                 continue
             root.write_bytes(name, _parquet_bytes(new))
     return root.show(*folder)

@@ -16,7 +16,6 @@ from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
-from scipy.optimize import least_squares
 
 from schemas.calibration import Camera, StereoCalibration, Turntable
 
@@ -1006,6 +1005,8 @@ def fit_turntable(detections: list[Detection], K: np.ndarray, dist: np.ndarray,
             uv, _ = cv2.projectPoints(p, np.zeros(3), np.zeros(3), K, dist)
             res.append((uv.reshape(-1, 2) - d.image_points).ravel())
         return np.concatenate(res)
+
+    from scipy.optimize import least_squares  # here: importing scipy costs a second at start-up
 
     sol = least_squares(residuals, x0, method="lm", x_scale="jac")
     a, c, rb, tb, phis = unpack(sol.x)

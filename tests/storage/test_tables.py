@@ -58,3 +58,35 @@ def test_lot_partition_replaced_whole(tmp_path):
     assert replace_partition(tmp_path, "lots", "d", "L1", [row])
     assert not replace_partition(tmp_path, "lots", "d", "L1", [row])
     assert read_table(tmp_path, "lots").to_pylist()[0]["yield"] == 0.5
+
+
+def test_parquet_is_never_read_through_a_python_file(tmp_path, monkeypatch):
+    """Arrow reads a Python file object from its IO threads; one still reading
+    at interpreter exit aborts the process (exit 134). Every read and write of
+    a partition goes through Arrow buffers instead."""
+    import io
+
+    import storage.tables as tables
+
+    sources = []
+    real_read, real_write = pq.read_table, pq.write_table
+
+    def read(source, *a, **kw):
+        sources.append(source)
+        return real_read(source, *a, **kw)
+
+    def write(table, where, *a, **kw):
+        sources.append(where)
+        return real_write(table, where, *a, **kw)
+
+    monkeypatch.setattr(tables.pq, "read_table", read)
+    monkeypatch.setattr(tables.pq, "write_table", write)
+    upsert_part_rows(tmp_path, "parts", "det-1-abc", "L1", ["P1"], [part_row("P1")])
+    upsert_part_rows(tmp_path, "parts", "det-1-abc", "L1", ["P2"], [part_row("P2")])
+    replace_partition(tmp_path, "lots", "det-1-abc", "L1",
+                      [{"lot_id": "L1", "detector": "det-1-abc", "parts": 2}])
+    assert read_partition(tmp_path, "parts", "det-1-abc", "L1").num_rows == 2
+    assert sources, "no Parquet read or written"
+    import pyarrow as pa
+    assert not [s for s in sources if isinstance(s, io.IOBase)
+                and not isinstance(s, pa.NativeFile)]

@@ -1,0 +1,60 @@
+"""The main commands as a user runs them: each its own process, with the
+default options (the progress bar on), each exiting with its own code every
+time (an abort at interpreter exit would show as 134 after the work is done)."""
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+RUNS_OF_RUN, RUNS_OF_REPORT = 3, 5
+
+
+def cli(*args, timeout: float = 600) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "flows.cli", *map(str, args)],
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def _ok(res: subprocess.CompletedProcess, code: int = 0) -> None:
+    assert res.returncode == code, f"exit {res.returncode}\n{res.stdout}\n{res.stderr}"
+    assert "terminate called" not in res.stderr
+    assert "Traceback" not in res.stderr
+
+
+@pytest.fixture(scope="module")
+def lot(tmp_path_factory):
+    base = tmp_path_factory.mktemp("proc")
+    _ok(cli("simulate", base / "scans", "--parts", "1", "--frames", "4"))
+    return base
+
+
+def test_main_commands_with_defaults_exit_with_their_code_every_time(lot):
+    scans, archive, results = lot / "scans", lot / "a.zarr", lot / "r"
+    _ok(cli("validate", scans))
+    _ok(cli("ingest", scans / "G-000000", scans / "D-000000", "--archive", archive))
+    res = cli("golden", archive / "L-SIM" / "G-000000", "--results", results)
+    _ok(res)
+    assert "golden " in res.stdout
+    for i in range(RUNS_OF_RUN):
+        res = cli("run", archive, "--results", results, *(["--force"] if i == 1 else []))
+        _ok(res)
+        assert "2 parts:" in res.stdout and "0 errors" in res.stdout
+        if i != 2:  # a rerun of current parts reads no frame: no bar to see
+            # tqdm's bar: "D-000000: 50%|...| 2/4 [00:00<...frame/s]"
+            assert "/4 [" in res.stderr and "frame" in res.stderr, res.stderr
+    res = cli("reprocess", archive, "--results", results)
+    _ok(res)
+    assert "processed 0 part(s)" in res.stdout
+    for _ in range(RUNS_OF_REPORT):
+        res = cli("report", "--results", results)
+        _ok(res)
+        assert res.stdout.strip().endswith("report.html")
+
+
+def test_reprocess_shows_the_progress_bar(lot, tmp_path):
+    res = cli("reprocess", lot / "scans", "--results", tmp_path / "r")
+    # No golden in these results: the parts are errors that say what to do.
+    _ok(res, 1)
+    assert "/4 [" in res.stderr and "frame" in res.stderr, res.stderr
+    assert "stereolaser golden" in res.stdout
