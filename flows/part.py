@@ -30,6 +30,7 @@ from stages.part.unwrap import golden_z_step, row_spacing_mm
 from storage.golden import golden_attrs, read_golden, write_golden
 from storage.maps import map_exists, write_map
 from storage.profiles import open_profiles, read_whole
+from storage.scans import FrameCheck, check_frames
 from storage.tables import read_committed, read_partition, replace_partition, upsert_part_rows
 
 from flows.frames import code_version, process_part
@@ -56,9 +57,61 @@ def _profiles(store: Path, edges: bool = False
             dict(root.attrs), edge_rows)
 
 
+#: Problems of an invalid scan quoted in its error row (the rest are counted).
+SHOWN_PROBLEMS = 3
+
+
+class InvalidScan(ValueError):
+    """A scan that ``stereolaser validate`` calls INVALID, with validate's
+    messages (each names the file and the frame)."""
+
+    def __init__(self, source: str, problems: list):
+        self.source, self.problems = source, problems
+        shown = "; ".join(str(p) for p in problems[:SHOWN_PROBLEMS])
+        more = len(problems) - SHOWN_PROBLEMS
+        super().__init__(shown + (f" (and {more} more: `stereolaser validate {source}` lists "
+                                  "them)" if more > 0 else ""))
+
+
+def checked(reader) -> FrameCheck:
+    """``storage.scans.check_frames`` of a scan about to be processed;
+    raises ``InvalidScan`` where validate would call it invalid."""
+    check = check_frames(reader)
+    if check.problems:
+        raise InvalidScan(str(reader.source), check.problems)
+    return check
+
+
+def _frame_sizes(check: FrameCheck) -> dict[str, list[int]]:
+    """Each camera's usual frame as [rows, cols, bits] (kept with a golden)."""
+    return {cam: [*shape, 8 * dtype.itemsize] for cam, (shape, dtype) in check.sizes.items()}
+
+
+def _size_unlike_golden(reader, check: FrameCheck, attrs: dict) -> str | None:
+    """Where a scan's frames are not the size of those its golden was made
+    from (None if alike, or the golden predates ``frame_sizes``).
+
+    A smaller window sees less of the part than the golden does, so its
+    form and registration would be judged on what was never scanned; the
+    bit depth may differ (the detector works in 8-bit units).
+    """
+    theirs = attrs.get("frame_sizes") or {}
+    for cam, (rows, cols, _) in sorted(_frame_sizes(check).items()):
+        if cam in theirs and [rows, cols] != list(theirs[cam][:2]):
+            g_rows, g_cols, g_bits = theirs[cam]
+            return (f"{reader.frame_path(cam, 0)}: {cam} frames are {check.describe(cam)}; "
+                    f"the golden was made from {g_cols}x{g_rows} px {g_bits}-bit frames")
+    return None
+
+
 def make_golden(readers: list, results: str | Path, detector: DetectorSpec,
                 scheduler: str = "threads") -> Path:
-    """Register known-good scans (one product) as the golden for ``detector``."""
+    """Register known-good scans (one product) as the golden for ``detector``.
+
+    Each scan is first checked as ``stereolaser validate`` does (headers,
+    names, count): an invalid one raises ``InvalidScan`` and no golden is made.
+    """
+    checks = [checked(r) for r in readers]
     products = {r.manifest.product for r in readers}
     if len(products) != 1:
         raise ValueError(f"golden scans must be of one product, got {sorted(products)}")
@@ -76,7 +129,8 @@ def make_golden(readers: list, results: str | Path, detector: DetectorSpec,
     # Its holes measured on its first scan's points, as a part's are.
     golden = replace(golden, holes=measure_holes(first[0], first[1], golden, first[2]))
     return write_golden(results, products.pop(), detector.key, golden.to_arrays(),
-                        {"sources": sources, "code_version": code_version()})
+                        {"sources": sources, "code_version": code_version(),
+                         "frame_sizes": _frame_sizes(checks[0])})
 
 
 def _error_row(manifest, reader, detector: str, message: str) -> dict:
@@ -147,7 +201,9 @@ def run_part(reader, results: str | Path, detector: DetectorSpec, scheduler: str
     is read or written. Rows are written defects, holes, then parts: the
     parts row, with its ``run_key``, is the commit point, and defect and hole
     rows count only where their ``run_key`` matches it
-    (``storage.tables.read_committed``).
+    (``storage.tables.read_committed``). A scan is first checked as
+    ``stereolaser validate`` does (``checked``); an invalid one is an error
+    row with validate's messages.
     """
     key = detector.key
     manifest = None
@@ -163,6 +219,11 @@ def run_part(reader, results: str | Path, detector: DetectorSpec, scheduler: str
                           int(row.get("n_defects") or 0), skipped=True)
     try:
         manifest = reader.manifest
+        check = checked(reader)
+        unlike = _size_unlike_golden(reader, check, golden_attrs(results, manifest.product, key)
+                                     or {})
+        if unlike:
+            raise InvalidScan(str(reader.source), [unlike])
         store = process_part(reader, results, detector, scheduler=scheduler, progress=progress,
                              fingerprint=state.fingerprint)
         xyz, angles, attrs, edge_rows = _profiles(store, edges=True)

@@ -126,6 +126,21 @@ def image_header(path: str | os.PathLike) -> tuple[int, int, int, int]:
         raise ImageError(path, f"unreadable TIFF header: {exc}") from exc
 
 
+def frame_header(path: str | os.PathLike) -> tuple[tuple[int, int], np.dtype]:
+    """A frame's shape (rows, cols) and sample type from its header alone.
+
+    Raises
+    ------
+    ImageError
+        As ``read_image`` would for the header: missing, unreadable, empty,
+        colour, or a bit depth other than 8 or 16.
+    """
+    path = os.fspath(path)
+    width, height, depth, channels = image_header(path)
+    _check_header(width, height, depth, channels, path)
+    return (height, width), np.dtype(np.uint8 if depth == 8 else np.uint16)
+
+
 def read_image(path: str | os.PathLike) -> np.ndarray:
     """Read a single-channel 8- or 16-bit PNG or TIFF.
 

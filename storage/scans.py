@@ -26,7 +26,7 @@ from schemas.scan import CAMERAS, ScanManifest, check_window, parse_manifest
 from storage.errors import FrameError, ImageError, ScanError
 from storage.chunks import FrameChunks
 from storage.fs import Root
-from storage.images import FRAME_DTYPES, read_image
+from storage.images import FRAME_DTYPES, frame_header, read_image
 
 ARCHIVE_FORMAT = "stereolaser.archive/1"
 #: Folder inside an archive where scans are built before they are renamed in.
@@ -180,6 +180,53 @@ def scan_frames(reader: ScanReader, consume: Consumer | None = None,
                 progress(reader.source, done, len(jobs))
     failed.sort(key=lambda p: (CAMERAS.index(p.camera), p.frame))
     return failed + _consistency(reader, seen)
+
+
+@dataclass(frozen=True)
+class FrameCheck:
+    """What ``check_frames`` found: ``problems`` (validate's, for what a
+    header shows), and each camera's usual frame shape (rows, cols) and
+    sample type."""
+
+    problems: list[Problem]
+    sizes: dict[str, tuple[tuple[int, int], np.dtype]]
+
+    def describe(self, camera: str) -> str:
+        return _describe(*self.sizes[camera])
+
+
+def check_frames(reader: ScanReader, threads: int = DEFAULT_THREADS) -> FrameCheck:
+    """The checks of ``stereolaser validate`` that need no pixel decoded:
+    the structure (manifest, names, missing and extra frames), then each
+    frame's size and bit depth from its header (an archive's from its
+    arrays) against its camera's usual ones and the sensor, with the same
+    messages. Processing reads and verifies the pixels itself."""
+    structure = reader.check_structure()
+    try:
+        reader.manifest
+    except ScanError:
+        return FrameCheck(structure, {})
+    seen: dict[str, dict[int, tuple]] = {cam: {} for cam in CAMERAS}
+    failed: list[Problem] = []
+    if isinstance(reader, ArchivedScan):
+        for cam in CAMERAS:
+            array = reader._array(cam)
+            if array is not None and array.ndim == 3:
+                seen[cam] = dict.fromkeys(reader.available(cam), (array.shape[1:], array.dtype))
+    else:
+        def one(cam: str, k: int) -> None:
+            try:
+                seen[cam][k] = frame_header(reader.frame_path(cam, k))
+            except ImageError as exc:
+                failed.append(Problem(reader.source, cam, k, exc.path, exc.message))
+
+        with ThreadPoolExecutor(max(1, threads)) as pool:
+            list(pool.map(lambda job: one(*job),
+                          [(cam, k) for cam in CAMERAS for k in reader.available(cam)]))
+        failed.sort(key=lambda p: (CAMERAS.index(p.camera), p.frame))
+    sizes = {cam: Counter(seen[cam].values()).most_common(1)[0][0]
+             for cam in CAMERAS if seen[cam]}
+    return FrameCheck(structure + failed + _consistency(reader, seen), sizes)
 
 
 def _read_json(path: str, scan: str, what: str) -> object:
