@@ -133,9 +133,15 @@ def make_golden(readers: list, results: str | Path, detector: DetectorSpec,
                          "frame_sizes": _frame_sizes(checks[0])})
 
 
+#: The lot of an error row whose scan names no readable lot.
+UNKNOWN_LOT = "unknown"
+
+
 def _error_row(manifest, reader, detector: str, message: str) -> dict:
-    return {"lot_id": manifest.lot_id if manifest else "unknown",
-            "part_id": manifest.part_id if manifest else Path(str(reader.source)).name,
+    ids = getattr(reader, "ids", dict)() if manifest is None else {}
+    return {"lot_id": manifest.lot_id if manifest else ids.get("lot_id", UNKNOWN_LOT),
+            "part_id": manifest.part_id if manifest else ids.get(
+                "part_id", Path(str(reader.source)).name),
             "product": manifest.product if manifest else None, "detector": detector,
             "frames": manifest.frames if manifest else None, "verdict": "error",
             "error": message, "source": str(reader.source), "code_version": code_version()}

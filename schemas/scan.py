@@ -92,6 +92,16 @@ def _count(value: Any, source: str, path: str, minimum: int = 1) -> int:
     return int(value)
 
 
+def readable_ids(obj: Any) -> dict[str, str]:
+    """The ``part_id`` and ``lot_id`` of a manifest that may be invalid
+    elsewhere, where each is a valid identifier (left out otherwise): an
+    error row stays in its own lot."""
+    if not isinstance(obj, dict):
+        return {}
+    return {key: obj[key] for key in ("part_id", "lot_id")
+            if isinstance(obj.get(key), str) and _ID.fullmatch(obj[key])}
+
+
 def parse_manifest(obj: Any, source: str = "<scan.json>",
                    calibration: StereoCalibration | None = None) -> ScanManifest:
     """Validate a ``stereolaser.scan/1`` object.

@@ -28,9 +28,10 @@ import zarr
 from zarr.codecs import ZstdCodec
 
 from storage.atomic import replace_tree
-from storage.errors import ScanError
+from storage.errors import DamagedArchive, ScanError
 from storage.scans import (ARCHIVE_FORMAT, DEFAULT_THREADS, STAGING, Problem, Progress,
-                           ScanReader, frame_checksum, open_scans, scan_frames)
+                           ScanReader, damaged_archive, frame_checksum, open_scans,
+                           scan_frames)
 
 __all__ = ["ARCHIVE_FORMAT", "IngestSummary", "ScanOutcome", "ingest", "open_archive"]
 
@@ -94,7 +95,14 @@ def open_archive(path: str | os.PathLike, create: bool = True) -> zarr.Group:
     """
     path = os.path.normpath(os.fspath(path))
     if os.path.isfile(os.path.join(path, "zarr.json")):
-        root = zarr.open_group(path, mode="r+")
+        damage = damaged_archive(path)
+        if damage is not None:
+            raise DamagedArchive(path, damage, os.path.join(path, "zarr.json"))
+        try:
+            root = zarr.open_group(path, mode="r+")
+        except Exception as exc:  # zarr raises several types for a bad node
+            raise ScanError(path, f"not a readable Zarr group: {exc}",
+                            os.path.join(path, "zarr.json")) from exc
         if root.attrs.get("format") != ARCHIVE_FORMAT:
             raise ScanError(path, f"not a stereolaser archive (format "
                                   f"{root.attrs.get('format')!r}, expected {ARCHIVE_FORMAT!r})")

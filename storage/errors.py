@@ -65,3 +65,8 @@ class ScanError(Exception):
         self.path = str(path) if path is not None else self.scan
         self.message = message
         super().__init__(f"{self.path}: {message}")
+
+
+class DamagedArchive(ScanError):
+    """A Zarr archive whose root ``zarr.json`` cannot be read (cut short or
+    garbled): none of its scans can be found."""

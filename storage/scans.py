@@ -22,8 +22,8 @@ import zarr
 
 from schemas.calibration import StereoCalibration
 from schemas.errors import SchemaError
-from schemas.scan import CAMERAS, ScanManifest, check_window, parse_manifest
-from storage.errors import FrameError, ImageError, ScanError
+from schemas.scan import CAMERAS, ScanManifest, check_window, parse_manifest, readable_ids
+from storage.errors import DamagedArchive, FrameError, ImageError, ScanError
 from storage.chunks import FrameChunks
 from storage.fs import Root
 from storage.images import FRAME_DTYPES, frame_header, read_image
@@ -293,6 +293,11 @@ class _Reader:
             raise FrameError(self.source, camera, k, self.frame_path(camera, k),  # type: ignore
                              f"no such frame: the scan has {n} frames (0..{n - 1})")
 
+    def ids(self) -> dict[str, str]:
+        """``part_id`` and ``lot_id`` as far as they can be read, even from a
+        manifest that is invalid elsewhere (empty where nothing is readable)."""
+        return {}
+
     def problems(self, threads: int = DEFAULT_THREADS) -> list[Problem]:
         """Every problem found reading every frame header and pixel block; a
         problem with the manifest stops there (nothing else can be judged)."""
@@ -326,6 +331,17 @@ class ScanFolder(_Reader):
         if self._manifest is None:
             self._manifest = load_manifest(self.path)
         return self._manifest
+
+    def ids(self) -> dict[str, str]:
+        try:
+            return {"part_id": self.manifest.part_id, "lot_id": self.manifest.lot_id}
+        except ScanError:
+            pass
+        try:
+            return readable_ids(_read_json(os.path.join(self.path, "scan.json"), self.path,
+                                           "scan.json"))
+        except ScanError:
+            return {}
 
     def _files(self, camera: str) -> tuple[dict[int, list[str]], list[str]] | None:
         """Frame files by index and misnamed image files, or None without a folder."""
@@ -430,7 +446,8 @@ class ArchivedScan(_Reader):
     """
 
     def __init__(self, archive: str | os.PathLike, lot_id: str, part_id: str,
-                 group: zarr.Group | None = None):
+                 group: zarr.Group | None = None, damage: str | None = None):
+        self.damage = damage  # why its zarr.json cannot be read, if it cannot
         self.archive = _norm(archive)
         self.lot_id, self.part_id = lot_id, part_id
         self.source = _join(self.archive, lot_id, part_id)
@@ -448,8 +465,13 @@ class ArchivedScan(_Reader):
     def __repr__(self) -> str:
         return f"ArchivedScan({self.archive!r}, {self.lot_id!r}, {self.part_id!r})"
 
+    def ids(self) -> dict[str, str]:
+        return {"part_id": self.part_id, "lot_id": self.lot_id}
+
     @property
     def group(self) -> zarr.Group:
+        if self.damage is not None:
+            raise ScanError(self.source, self.damage, _join(self.source, "zarr.json"))
         if self._group is None:
             try:
                 self._group = zarr.open_group(
@@ -583,20 +605,42 @@ def _join(base: str, *parts: str) -> str:
     return "/".join((base,) + parts) if _is_url(base) else os.path.join(base, *parts)
 
 
+#: What a ``zarr.json`` that is not valid JSON is called in a problem.
+DAMAGED_JSON = "zarr.json is damaged: not valid JSON (cut short or garbled)"
+
+
+def _group_meta(root: Root, *parts: str) -> tuple[dict | None, str | None]:
+    """A Zarr group's attributes read from its ``zarr.json``, and what is
+    wrong with that file if it is there but cannot be read as JSON: (None,
+    None) where there is no ``zarr.json`` or it is another kind of node."""
+    blob = root.read_bytes(*parts, "zarr.json")
+    if blob is None:
+        return None, None
+    try:
+        meta = json.loads(blob)
+    except ValueError:  # also UnicodeDecodeError
+        return None, DAMAGED_JSON
+    if not isinstance(meta, dict):
+        return None, "zarr.json is damaged: not a JSON object"
+    if meta.get("node_type") != "group":
+        return None, None
+    attrs = meta.get("attributes")
+    return (attrs if isinstance(attrs, dict) else {}), None
+
+
 def _group_attrs(root: Root, *parts: str) -> dict | None:
     """A Zarr group's attributes read from its ``zarr.json`` (None if it is
     not a readable group)."""
-    blob = root.read_bytes(*parts, "zarr.json")
-    if blob is None:
-        return None
+    return _group_meta(root, *parts)[0]
+
+
+def damaged_archive(path: str | os.PathLike) -> str | None:
+    """Why the ``zarr.json`` at the root of ``path`` cannot be read (cut
+    short or garbled), or None if it is absent or reads."""
     try:
-        meta = json.loads(blob)
-    except ValueError:
+        return _group_meta(Root(path))[1]
+    except Exception:  # an unreachable location is no damaged archive
         return None
-    if not isinstance(meta, dict) or meta.get("node_type") != "group":
-        return None
-    attrs = meta.get("attributes")
-    return attrs if isinstance(attrs, dict) else {}
 
 
 def is_archive(path: str | os.PathLike) -> bool:
@@ -618,8 +662,10 @@ def archived_scans(archive: str | os.PathLike) -> list[ArchivedScan]:
         if lot.startswith(".") or lot == "zarr.json":
             continue
         for part in root.children(lot):
-            attrs = _group_attrs(root, lot, part)
-            if attrs is not None and attrs.get("complete") is True:
+            attrs, damage = _group_meta(root, lot, part)
+            if damage is not None:  # renamed in whole, damaged since: an invalid scan
+                scans.append(ArchivedScan(archive, lot, part, damage=damage))
+            elif attrs is not None and attrs.get("complete") is True:
                 scans.append(ArchivedScan(archive, lot, part))
     return scans
 
@@ -629,6 +675,12 @@ def _discover(path: str, depth: int) -> list[ScanReader]:
         return [ScanFolder(path)]
     if is_archive(path):
         return list(archived_scans(path))
+    zarr_node = os.path.isfile(os.path.join(path, "zarr.json"))
+    damage = damaged_archive(path) if zarr_node else None
+    if damage is not None:
+        raise DamagedArchive(path, damage, os.path.join(path, "zarr.json"))
+    if not zarr_node and any(os.path.isdir(os.path.join(path, cam)) for cam in CAMERAS):
+        return [ScanFolder(path)]  # frames without scan.json: an invalid scan, not nothing
     if depth >= MAX_DEPTH:
         return []
     found: list[ScanReader] = []
@@ -652,7 +704,8 @@ def open_scans(path: str | os.PathLike) -> list[ScanReader]:
     Raises
     ------
     ScanError
-        ``path`` does not exist or holds no scan.
+        ``path`` does not exist or holds no scan; ``DamagedArchive`` where
+        the root ``zarr.json`` of an archive under it cannot be read.
     """
     if _is_url(path):
         return _open_remote(_norm(path))
@@ -661,11 +714,13 @@ def open_scans(path: str | os.PathLike) -> list[ScanReader]:
         path = os.path.dirname(path) or "."
     if not os.path.isdir(path):
         raise ScanError(path, "no such scan folder or archive")
-    found = _discover(path, 0)
+    found = []
     for archive in (os.path.dirname(path), os.path.dirname(os.path.dirname(path))):
         if not found and is_archive(archive):  # a lot or a scan inside an archive
             found = [s for s in archived_scans(archive)
                      if s.source == path or s.source.startswith(path + os.sep)]
+    if not found:
+        found = _discover(path, 0)
     if not found:
         what = ("the archive holds no complete scan" if is_archive(path) else
                 "no scan found (expected a scan folder with scan.json, a stereolaser Zarr "

@@ -68,19 +68,30 @@ def progress_for(enabled: bool) -> Callable[[object], "contextmanager"]:
     return bar
 
 
-def open_all(paths: List[str]) -> list:
+def open_all(paths: List[str], invalid: Optional[list] = None) -> list:
     """Readers for every scan under ``paths``; a path that holds none is a
-    usage error."""
-    from storage.errors import ScanError
+    usage error. With ``invalid``, a damaged archive is printed as validate
+    prints an invalid scan and its path added there, and the others open."""
+    from storage.errors import DamagedArchive, ScanError
     from storage.scans import open_scans
 
     readers = []
     for path in paths:
         try:
             readers.extend(open_scans(path))
+        except DamagedArchive as exc:
+            if invalid is None:
+                fail_usage(str(exc))
+            say_invalid(exc)
+            invalid.append(path)
         except (ScanError, FileNotFoundError, NotADirectoryError) as exc:
             fail_usage(str(exc))
     return readers
+
+
+def say_invalid(exc) -> None:
+    """A scan or archive that cannot be used, as ``validate`` prints it."""
+    typer.echo(f"INVALID  {exc.scan}: 1 problem(s)\n  {exc}")
 
 
 def register_models() -> None:

@@ -12,8 +12,8 @@ import typer
 
 from flows.cli.common import (EXIT_FAILED, PROGRESS_HELP, RESULTS_HELP, SCANS_HELP,
                               SCHEDULER_HELP, WORKERS_HELP, app, detector_and_scheduler,
-                              exit_with, fail, fail_usage, open_all, progress_for, scheduler_for,
-                              tables_of)
+                              exit_with, fail, fail_usage, open_all, progress_for, say_invalid,
+                              scheduler_for, tables_of)
 
 
 @app.command()
@@ -30,15 +30,17 @@ def run(scans: List[str] = typer.Argument(..., help=SCANS_HELP),
     from flows.lot import run_lot
 
     spec = detector_and_scheduler(detector, scheduler)
-    readers = open_all(scans)
+    invalid: list[str] = []
+    readers = open_all(scans, invalid)
     with scheduler_for(scheduler, workers) as chosen:
         done = run_lot(readers, results, spec, scheduler=chosen, force=force, say=typer.echo,
                        progress=progress_for(progress),
                        say_problem=lambda line: typer.echo(line, err=True))
     typer.echo(f"{len(done.results)} parts: {done.passed} passed, "
                f"{len(done.results) - done.passed - done.errors} failed, {done.errors} errors "
-               f"({done.skipped} already current); tables in {tables_of(results)}")
-    exit_with(bool(done.errors or done.lot_problems))
+               f"({done.skipped} already current); tables in {tables_of(results)}"
+               + (f"; {len(invalid)} damaged archive(s)" if invalid else ""))
+    exit_with(bool(done.errors or done.lot_problems or invalid))
 
 
 @app.command()
@@ -57,7 +59,7 @@ def reprocess(archive: str = typer.Argument(..., help="a scan archive (a folder 
     and print a summary with the failures."""
     from flows.reprocess import parse_since
     from flows.reprocess import reprocess as run_reprocess
-    from storage.errors import ScanError
+    from storage.errors import DamagedArchive, ScanError
 
     spec = detector_and_scheduler(detector, scheduler)
     try:
@@ -73,6 +75,9 @@ def reprocess(archive: str = typer.Argument(..., help="a scan archive (a folder 
             summary = run_reprocess(archive, results, spec, since=when, wave=wave,
                                     scheduler=chosen, say=typer.echo, dry_run=dry_run,
                                     progress=progress_for(progress))
+    except DamagedArchive as exc:
+        say_invalid(exc)
+        exit_with(True)
     except ScanError as exc:
         fail_usage(str(exc))
     res = summary.results

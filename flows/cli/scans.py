@@ -65,13 +65,17 @@ def ingest(scan_dirs: List[Path] = typer.Argument(..., help="scan folders to con
            workers: int = typer.Option(2, min=1, help="scans converted at once")) -> None:
     """Convert image folders into a Zarr scan archive (atomic per scan, resumable)."""
     from flows.ingest import run_ingest
+    from storage.errors import ScanError
 
     dirs = []
     for path in scan_dirs:
         if not path.is_dir():
             fail_usage(f"{path}: not a folder")
         dirs.append(str(path))
-    summary = run_ingest(dirs, str(archive), workers=workers)
+    try:
+        summary = run_ingest(dirs, str(archive), workers=workers)
+    except ScanError as exc:  # the archive itself cannot be used
+        fail_usage(str(exc))
     for outcome in summary.outcomes:
         typer.echo(f"{outcome.status:8s} {outcome.source}")
         for problem in outcome.problems:
