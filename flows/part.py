@@ -237,7 +237,7 @@ def run_part(reader, results: str | Path, detector: DetectorSpec, scheduler: str
         if found is None:
             raise LookupError(f"no golden reference for product {manifest.product!r} and "
                               f"detector {key}: run `stereolaser golden SCAN --results "
-                              f"{results}` first")
+                              f"{results} --detector {key}` first")
         golden = GoldenReference.from_arrays(found[0])
         golden_id = found[1].get("golden_id", "unknown")
         spec = product_spec(manifest.product)

@@ -92,6 +92,12 @@ def _count(value: Any, source: str, path: str, minimum: int = 1) -> int:
     return int(value)
 
 
+def check_identifier(value: str, name: str) -> str:
+    """``value`` if it can be a part, lot or product id (it names folders and
+    partitions); ``SchemaError`` naming ``name`` otherwise."""
+    return _string({name: value}, name, name, identifier=True)
+
+
 def readable_ids(obj: Any) -> dict[str, str]:
     """The ``part_id`` and ``lot_id`` of a manifest that may be invalid
     elsewhere, where each is a valid identifier (left out otherwise): an

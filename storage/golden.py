@@ -39,17 +39,25 @@ def write_golden(results: Results, product: str, detector: str,
     base = as_root(results)
     final = _golden_parts(product, detector)
     base.makedirs(*final[:-1])
+    # One golden per folder: a staged one there is left by a killed run.
+    for name in base.children(*final[:-1]):
+        if name.startswith(".staging-"):
+            base.remove_tree(*final[:-1], name)
     staging = final[:-1] + (f".staging-{uuid.uuid4().hex[:8]}.zarr",)
-    root = zarr.open_group(base.zarr_store(*staging), mode="w")
-    digest = hashlib.sha256()
-    for name in sorted(arrays):
-        value = np.ascontiguousarray(arrays[name])
-        digest.update(f"{name}:{value.dtype}:{value.shape}".encode() + value.tobytes())
-    for name, value in arrays.items():
-        root.create_array(name, data=np.asarray(value))
-    root.attrs.update({"format": GOLDEN_FORMAT, "product": product, "detector": detector,
-                       "golden_id": digest.hexdigest()[:16], **attrs, "complete": True})
-    base.replace_tree(staging, final)
+    try:
+        root = zarr.open_group(base.zarr_store(*staging), mode="w")
+        digest = hashlib.sha256()
+        for name in sorted(arrays):
+            value = np.ascontiguousarray(arrays[name])
+            digest.update(f"{name}:{value.dtype}:{value.shape}".encode() + value.tobytes())
+        for name, value in arrays.items():
+            root.create_array(name, data=np.asarray(value))
+        root.attrs.update({"format": GOLDEN_FORMAT, "product": product, "detector": detector,
+                           "golden_id": digest.hexdigest()[:16], **attrs, "complete": True})
+        base.replace_tree(staging, final)
+    except BaseException:
+        base.remove_tree(*staging)
+        raise
     return base.show(*final)
 
 

@@ -9,8 +9,12 @@ store without ``complete`` treats it as absent.
 from __future__ import annotations
 
 import os
+import re
+import threading
 import uuid
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
+from typing import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -49,6 +53,52 @@ def profile_path(results: str | os.PathLike | Root, detector: str, lot_id: str,
     return as_root(results).show(*_profile_parts(detector, lot_id, part_id))
 
 
+#: Seconds ``abort`` waits for frame writes already under way to finish.
+ABORT_WAIT_S = 60.0
+
+
+def _staging_name(part_id: str) -> str:
+    return f".staging-{part_id}-{uuid.uuid4().hex[:8]}.zarr"
+
+
+def _is_staging_of(name: str, part_id: str) -> bool:
+    return re.fullmatch(rf"\.staging-{re.escape(part_id)}-[0-9a-f]{{8}}\.zarr", name) is not None
+
+
+class WriterClosed(RuntimeError):
+    """A write to a store that was aborted (the run was stopped)."""
+
+
+class _WriteGate:
+    """Counts writes under way, so that ``abort`` removes a staged store only
+    after them, and refuses any write that starts later: frame tasks still
+    running on other threads when a run is interrupted would otherwise make
+    the staging folder again after it was removed."""
+
+    def __init__(self) -> None:
+        self._cond = threading.Condition()
+        self._busy = 0
+        self.closed = False
+
+    @contextmanager
+    def writing(self) -> Iterator[None]:
+        with self._cond:
+            if self.closed:
+                raise WriterClosed("the profile store was aborted")
+            self._busy += 1
+        try:
+            yield
+        finally:
+            with self._cond:
+                self._busy -= 1
+                self._cond.notify_all()
+
+    def close(self, timeout_s: float) -> None:
+        with self._cond:
+            self.closed = True
+            self._cond.wait_for(lambda: self._busy == 0, timeout_s)
+
+
 def _compressor() -> BloscCodec:
     return BloscCodec(cname="zstd", clevel=3, shuffle="shuffle")
 
@@ -61,19 +111,34 @@ class ProfileWriter:
         self.root = as_root(results)
         self.final_parts = _profile_parts(detector, lot_id, part_id)
         self.final = self.root.show(*self.final_parts)
-        self.staging_parts = self.final_parts[:-1] + (
-            f".staging-{part_id}-{uuid.uuid4().hex[:8]}.zarr",)
+        self.part_id = part_id
+        self.staging_parts = self.final_parts[:-1] + (_staging_name(part_id),)
         self.staging = self.root.show(*self.staging_parts)
         self.frames, self.rows = frames, rows
         self._arrays: dict | None = None
         self._chunks: dict = {}
+        self._gate = _WriteGate()
 
     def __getstate__(self) -> dict:
-        # Open arrays stay in the process that opened them.
-        return {**self.__dict__, "_arrays": None, "_chunks": {}}
+        # Open arrays and the gate stay in the process that made them.
+        return {**self.__dict__, "_arrays": None, "_chunks": {}, "_gate": None}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._gate = _WriteGate()
+
+    def remove_stale(self) -> list[str]:
+        """Remove staged stores of this part left by runs that were killed."""
+        folder = self.final_parts[:-1]
+        stale = [name for name in self.root.children(*folder)
+                 if _is_staging_of(name, self.part_id) and name != self.staging_parts[-1]]
+        for name in stale:
+            self.root.remove_tree(*folder, name)
+        return stale
 
     def open(self, attrs: dict) -> "ProfileWriter":
         self.root.makedirs(*self.final_parts[:-1])
+        self.remove_stale()
         root = zarr.open_group(self.root.zarr_store(*self.staging_parts), mode="w")
         for name, (shape, dtype, fill) in _ARRAYS.items():
             tail = shape(self.rows)
@@ -90,6 +155,10 @@ class ProfileWriter:
     def write_frame(self, k: int, values: dict[str, np.ndarray]) -> None:
         """Frame ``k``'s chunk of each array (a chunk is one frame; the frame
         task that owns it writes it whole, see ``storage.chunks``)."""
+        with self._gate.writing():
+            self._write_frame(k, values)
+
+    def _write_frame(self, k: int, values: dict[str, np.ndarray]) -> None:
         if self._arrays is None:
             root = self._root()
             self._arrays = {name: root[name] for name in _ARRAYS}
@@ -107,11 +176,13 @@ class ProfileWriter:
         return self._root("r")[name][sel]
 
     def write(self, name: str, sel, value: np.ndarray) -> None:
-        self._root()[name][sel] = value
+        with self._gate.writing():
+            self._root()[name][sel] = value
 
     def add_array(self, name: str, value: np.ndarray) -> None:
-        self._root().create_array(name, data=value, chunks=value.shape,
-                                  compressors=[_compressor()])
+        with self._gate.writing():
+            self._root().create_array(name, data=value, chunks=value.shape,
+                                      compressors=[_compressor()])
 
     def commit(self, attrs: dict) -> Path | str:
         root = self._root()
@@ -120,6 +191,9 @@ class ProfileWriter:
         return self.final
 
     def abort(self) -> None:
+        """Remove the staged store, after the writes under way (no later
+        write is taken)."""
+        self._gate.close(ABORT_WAIT_S)
         self.root.remove_tree(*self.staging_parts)
 
 

@@ -15,7 +15,9 @@ configuration, 130 interrupted.
 """
 from __future__ import annotations
 
-from flows.cli.common import EXIT_FAILED, EXIT_OK, EXIT_USAGE, app
+import typer
+
+from flows.cli.common import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, app
 from flows.cli import scans, parts, results, detectors  # noqa: F401  (their commands)
 from flows.cli.calibrate import (calibrate_command, gauge_command, simulate_boards_command,
                                  simulate_gauge_command)
@@ -28,6 +30,17 @@ app.command("simulate-gauge")(simulate_gauge_command)
 __all__ = ["app", "main", "EXIT_OK", "EXIT_FAILED", "EXIT_USAGE"]
 
 
+#: Said on stderr when a command is stopped with SIGINT (Ctrl-C).
+INTERRUPTED = ("interrupted: the part under way was not kept (nothing half-written is left); "
+               "parts already finished keep their results; run the same command again to "
+               "finish")
+
+
 def main() -> None:
     """The console entry point ``stereolaser``."""
-    app()
+    try:
+        app()
+    except SystemExit as exc:  # typer turns KeyboardInterrupt into exit 130
+        if exc.code == EXIT_INTERRUPTED:
+            typer.echo(INTERRUPTED, err=True)
+        raise

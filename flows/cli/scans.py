@@ -27,8 +27,14 @@ def simulate(
 ) -> None:
     """Render a simulated lot of drums as recorded scans with ground truth."""
     from flows.simulate import simulate_lot
+    from schemas.errors import SchemaError
+    from schemas.scan import check_identifier
     from stages.render.presets import PRESETS
 
+    try:
+        check_identifier(lot, "--lot")
+    except SchemaError as exc:
+        fail_usage(f"--lot: {exc.message}")
     if preset not in PRESETS:
         fail_usage(f"unknown preset {preset!r}; choose one of {', '.join(sorted(PRESETS))}")
     if bit_depth not in (None, 8, 16):
@@ -45,6 +51,9 @@ def validate(scans: List[str] = typer.Argument(..., help=SCANS_HELP)) -> None:
     """Check scans without processing them: every frame's header and pixels."""
     from flows.validate import validate as run_validate
 
+    for path in scans:
+        if "://" not in path and not Path(path).exists():
+            fail_usage(f"{path}: no such scan folder or archive")
     reports = run_validate([str(p) for p in scans])
     bad = 0
     for rep in reports:

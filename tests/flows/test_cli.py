@@ -1,6 +1,7 @@
 """The command line through typer's CliRunner."""
 from __future__ import annotations
 
+import pytest
 from typer.testing import CliRunner
 
 from flows.cli import app
@@ -86,3 +87,42 @@ def test_ingest_then_validate_archive(tmp_path):
     assert res.exit_code == 0, res.output
     res = runner.invoke(app, ["validate", str(arch)])
     assert res.exit_code == 0, res.output
+
+
+def test_missing_golden_hint_names_the_detector(tmp_path):
+    scans = tmp_path / "scans"
+    runner.invoke(app, ["simulate", str(scans), "--parts", "0", "--frames", "3"])
+    res = runner.invoke(app, ["run", str(scans), "--results", str(tmp_path / "r"),
+                              "--scheduler", "synchronous", "--no-progress",
+                              "--detector", "centroid"])
+    from stages.frame.detect.registry import get_detector
+    key = get_detector("centroid").key
+    assert f"stereolaser golden SCAN --results {tmp_path / 'r'} --detector {key}" in res.output
+
+
+def test_validate_exits_2_on_a_missing_path_like_the_others(tmp_path):
+    res = runner.invoke(app, ["validate", str(tmp_path / "nothing")])
+    assert res.exit_code == 2
+    assert "nothing" in res.output
+
+
+@pytest.mark.parametrize("lot", ["L 1/2=x", "../up", "", "-L"])
+def test_simulate_refuses_a_lot_id_that_cannot_name_a_folder(tmp_path, lot):
+    res = runner.invoke(app, ["simulate", str(tmp_path / "s"), "--lot", lot, "--parts", "0",
+                              "--frames", "2"])
+    assert res.exit_code == 2, res.output
+    assert res.exception is None or isinstance(res.exception, SystemExit)
+    assert "--lot" in res.output
+    assert not (tmp_path / "s").exists() or not any((tmp_path / "s").iterdir())
+
+
+def test_a_rerun_removes_the_staged_golden_a_killed_run_left(tmp_path):
+    scans = tmp_path / "scans"
+    runner.invoke(app, ["simulate", str(scans), "--parts", "0", "--frames", "3"])
+    from stages.frame.detect.registry import get_detector
+    folder = tmp_path / "r" / "golden" / "drum" / get_detector("classical").key
+    (folder / ".staging-0badf00d.zarr").mkdir(parents=True)
+    res = runner.invoke(app, ["golden", str(scans / "G-000000"), "--results",
+                              str(tmp_path / "r"), "--scheduler", "synchronous"])
+    assert res.exit_code == 0, res.output
+    assert sorted(p.name for p in folder.iterdir()) == ["golden.zarr"]

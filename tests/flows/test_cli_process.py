@@ -58,3 +58,25 @@ def test_reprocess_shows_the_progress_bar(lot, tmp_path):
     _ok(res, 1)
     assert "/4 [" in res.stderr and "frame" in res.stderr, res.stderr
     assert "stereolaser golden" in res.stdout
+
+
+def test_sigint_exits_130_with_a_message_and_leaves_nothing_staged(tmp_path):
+    import signal
+    import time
+
+    scans, results = tmp_path / "scans", tmp_path / "r"
+    _ok(cli("simulate", scans, "--parts", "0", "--frames", "120"))
+    proc = subprocess.Popen([sys.executable, "-m", "flows.cli", "run", str(scans), "--results",
+                             str(results)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    # Interrupt once frames are being written into the staged store.
+    deadline = time.monotonic() + 300
+    while not list(results.glob("profiles/*/*/.staging-*/xyz/c/*")):
+        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=300)
+    assert proc.returncode == 130, (out, err)
+    assert "interrupted" in err
+    assert "Traceback" not in err
+    assert not list(results.rglob(".staging-*"))

@@ -1,0 +1,58 @@
+"""A staged profile store is gone after an abort, whatever other threads were
+writing, and a killed run's staged store is removed by the next one."""
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from storage.profiles import ProfileWriter, WriterClosed
+
+
+def _writer(tmp_path, part="P-1"):
+    return ProfileWriter(tmp_path, "det-1", "L-1", part, frames=4, rows=5).open({})
+
+
+def test_no_write_lands_after_an_abort(tmp_path):
+    writer = _writer(tmp_path)
+    writer.write_frame(0, {"xyz": np.zeros((5, 3), np.float32)})
+    writer.abort()
+    assert not writer.staging.exists()
+    with pytest.raises(WriterClosed):
+        writer.write_frame(1, {"xyz": np.ones((5, 3), np.float32)})
+    assert not writer.staging.exists()
+
+
+def test_an_abort_waits_for_the_write_under_way(tmp_path):
+    writer = _writer(tmp_path)
+    started, finished = threading.Event(), threading.Event()
+    real = writer._write_frame
+
+    def slow(k, values):
+        started.set()
+        time.sleep(0.5)
+        real(k, values)
+        finished.set()
+
+    writer._write_frame = slow
+    thread = threading.Thread(target=writer.write_frame,
+                              args=(2, {"xyz": np.ones((5, 3), np.float32)}))
+    thread.start()
+    assert started.wait(10)
+    writer.abort()
+    assert finished.is_set()  # the abort waited for it ...
+    thread.join()
+    assert not writer.staging.exists()  # ... and then removed what it wrote
+
+
+def test_a_run_removes_the_staged_stores_a_killed_run_left_of_its_part(tmp_path):
+    lot = tmp_path / "profiles" / "det-1" / "L-1"
+    stale = [lot / ".staging-P-1-0123abcd.zarr", lot / ".staging-P-1-deadbeef.zarr"]
+    other = lot / ".staging-P-1-x-0123abcd.zarr"  # part P-1-x, maybe running now
+    for path in stale + [other]:
+        (path / "xyz").mkdir(parents=True)
+    writer = _writer(tmp_path)
+    assert not any(p.exists() for p in stale)
+    assert other.exists() and writer.staging.exists()
