@@ -28,11 +28,8 @@ from stages.frame.detect.classical import detect_line
 from stages.frame.detect.learned import (LearnedFactory, LearnedParams, WindowParams,
                                    detect_learned, regression_metrics, training_rows)
 from stages.frame.detect.registry import DetectorSpec, get_detector, register
-from stages.render.rig import CASE_NAMES
 from storage.models import (find_artifacts, load_model, read_model_meta, write_model,
                             write_trainset)
-from storage.scan_writer import read_truth
-from storage.scans import open_scans
 
 #: Rows a label from a detector may not come from: untrusted centres.
 _UNTRUSTED = F.HELD | F.OUTLIER | F.HOLE | F.BLINDED
@@ -69,6 +66,8 @@ def _labels(cam: str, k: int, image: np.ndarray, truth, labeller):
 
 def _truth_of(reader):
     try:
+        from storage.scan_writer import read_truth
+
         return read_truth(reader.source)[1]
     except (FileNotFoundError, OSError, ValueError):
         return None
@@ -84,6 +83,8 @@ def build_training_set(scans: list[str | Path], frames_per_scan: int = 6,
     rng = np.random.default_rng(seed)
     labeller = None if labels == "truth" else get_detector(labels).build()
     Xs, ys, imgs, cases, sources = [], [], [], [], []
+    from storage.scans import open_scans
+
     readers = [r for s in scans for r in open_scans(s)]
     for si, reader in enumerate(readers):
         truth = _truth_of(reader) if labeller is None else None
@@ -237,6 +238,8 @@ def register_models(say: Callable[[str], None] | None = None) -> list[DetectorSp
 # --- evaluation -------------------------------------------------------------
 
 def _case_rows(case_bits: np.ndarray) -> dict[str, np.ndarray]:
+    from stages.render.rig import CASE_NAMES  # the simulator's: imported when evaluating
+
     out = {"all": np.ones(case_bits.size, bool), "plain": case_bits == 0}
     for bit, name in CASE_NAMES.items():
         out[name] = (case_bits & bit) != 0
@@ -271,6 +274,8 @@ def evaluate_detectors(artifacts: dict[str, Path], scans: list[str | Path],
     models = {name: (load_model(a), spec_for(Path(a)).params) for name, a in artifacts.items()}
     truth_all, preds = [], {n: [] for n in ["classical", *models]}
     cases_all = []
+    from storage.scans import open_scans
+
     for reader in [r for s in scans for r in open_scans(s)]:
         truth = _truth_of(reader)
         if truth is None:

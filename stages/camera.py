@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from stages.jit import njit  # numba's, compiled on first call
 
 
 def project(points_cam: np.ndarray, K: np.ndarray, dist: np.ndarray) -> np.ndarray:

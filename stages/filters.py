@@ -3,7 +3,7 @@ window is the slowest step of a frame otherwise)."""
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from stages.jit import njit  # numba's, compiled on first call
 
 
 @njit(cache=True, nogil=True)

@@ -23,9 +23,7 @@ import uuid
 from pathlib import Path
 from typing import Any
 
-import joblib
 import numpy as np
-import zarr
 
 from storage.atomic import replace_tree
 
@@ -47,6 +45,8 @@ def write_model(folder: str | os.PathLike, name: str, model: Any, meta: dict) ->
     root.mkdir(parents=True, exist_ok=True)
     staging = root / f".staging-{name}-{uuid.uuid4().hex[:8]}"
     staging.mkdir()
+    import joblib  # here, as zarr below: finding and listing models stays quick
+
     joblib.dump(model, staging / "model.joblib", compress=3)
     sha = _sha256(staging / "model.joblib")
     doc = {"format": MODEL_FORMAT, "name": name, "model_sha256": sha, **meta}
@@ -75,6 +75,8 @@ def load_model(artifact: str | os.PathLike) -> Any:
     if sha != meta["model_sha256"]:
         raise ValueError(f"{path}: sha256 {sha[:12]} does not match model.json "
                          f"({meta['model_sha256'][:12]}); the artifact was altered")
+    import joblib
+
     return joblib.load(path)
 
 
@@ -99,6 +101,8 @@ def write_trainset(path: str | os.PathLike, arrays: dict[str, np.ndarray], attrs
     final = Path(path)
     final.parent.mkdir(parents=True, exist_ok=True)
     staging = final.parent / f".staging-{final.name}-{uuid.uuid4().hex[:8]}"
+    import zarr
+
     root = zarr.open_group(str(staging), mode="w")
     for name, value in arrays.items():
         root.create_array(name, data=np.asarray(value))
@@ -107,6 +111,8 @@ def write_trainset(path: str | os.PathLike, arrays: dict[str, np.ndarray], attrs
 
 
 def read_trainset(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict]:
+    import zarr
+
     root = zarr.open_group(str(path), mode="r")
     if root.attrs.get("format") != TRAINSET_FORMAT:
         raise ValueError(f"{path}: not a {TRAINSET_FORMAT} training set")

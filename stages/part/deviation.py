@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
+from stages.jit import njit  # numba's, compiled on first call
 from scipy.spatial import cKDTree
 
 from stages.part.register import GoldenReference, apply_transform

@@ -7,7 +7,7 @@ frame ``k`` (contract section 3), so frame ``k``'s points are brought back by
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from stages.jit import njit  # numba's, compiled on first call
 
 
 def _check_profiles(xyz: np.ndarray, angles_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

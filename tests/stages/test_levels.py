@@ -10,7 +10,8 @@ import stages
 ROOT = Path(stages.__file__).resolve().parent
 
 # level of each top-level entry under stages/; peers share a rank.
-RANK = {"camera": 0, "geometry": 0, "filters": 0,
+RANK = {"jit": -1,  # numba's njit, compiled on first call: beneath every kernel
+        "camera": 0, "geometry": 0, "filters": 0,
         "frame": 1, "rig": 1, "part": 2, "lot": 3,
         "render": 4, "evaluate": 4}
 

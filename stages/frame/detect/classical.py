@@ -33,7 +33,7 @@ from dataclasses import asdict, dataclass
 
 import cv2
 import numpy as np
-from numba import njit
+from stages.jit import njit  # numba's, compiled on first call
 
 # Reassociation and contraction only: NaN and infinity checks stay valid.
 _FAST = {"reassoc", "contract", "arcp"}

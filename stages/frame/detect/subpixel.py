@@ -11,7 +11,7 @@ pixel phase. Saturated pixels carry no shape and are left out of the fit.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from stages.jit import njit  # numba's, compiled on first call
 
 # Reassociation and contraction only: NaN and infinity checks stay valid.
 _FAST = {"reassoc", "contract", "arcp"}
