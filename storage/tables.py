@@ -80,13 +80,17 @@ def read_committed(results: Results, table: str, detector: str,
 def parquet_table(blob: bytes) -> pa.Table:
     """A Parquet file's table from its bytes.
 
-    Read from an Arrow buffer, never a Python file object: Arrow reads a
-    Python file from its own IO threads (pre-buffering), and one of those
-    still reading when the interpreter exits is killed taking the GIL, which
-    aborts the process (``terminate called without an active exception``,
-    exit 134) after the command has done its work.
+    Arrow reads from a buffer it owns, a copy: neither a Python file object
+    nor a view of the Python bytes. Arrow reads a file on its own IO threads
+    (pre-buffering) and frees a buffer on whichever thread drops it last;
+    either, on a Python object, takes the GIL from an Arrow thread, and one
+    doing so while the interpreter exits is killed there, which aborts the
+    process (``terminate called without an active exception``, exit 134)
+    after the command has done its work.
     """
-    return pq.read_table(pa.BufferReader(blob))
+    owned = pa.allocate_buffer(len(blob))
+    memoryview(owned).cast("B")[:] = blob
+    return pq.read_table(pa.BufferReader(owned))
 
 
 def _parquet_bytes(table: pa.Table) -> bytes:

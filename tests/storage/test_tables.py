@@ -90,3 +90,23 @@ def test_parquet_is_never_read_through_a_python_file(tmp_path, monkeypatch):
     import pyarrow as pa
     assert not [s for s in sources if isinstance(s, io.IOBase)
                 and not isinstance(s, pa.NativeFile)]
+
+
+def test_parquet_is_read_from_a_buffer_arrow_owns(tmp_path, monkeypatch):
+    """No Arrow object keeps the Python bytes alive: Arrow would free them
+    from its own threads, taking the GIL there (an abort at exit)."""
+    import sys
+
+    import pyarrow as pa
+
+    import storage.tables as tables
+
+    upsert_part_rows(tmp_path, "parts", "det-1-abc", "L1", ["P1"], [part_row("P1")])
+    blob = (partition_dir(tmp_path, "parts", "det-1-abc", "L1") / DATA_FILE).read_bytes()
+    given = []
+    real = pa.BufferReader
+    monkeypatch.setattr(tables.pa, "BufferReader", lambda src: given.append(src) or real(src))
+    before = sys.getrefcount(blob)
+    table = tables.parquet_table(blob)
+    assert table.num_rows == 1 and given
+    assert sys.getrefcount(blob) == before  # what Arrow holds is not the bytes
