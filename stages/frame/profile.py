@@ -6,6 +6,11 @@ good points -> cross-camera repair: rows that one camera does not see well
 (a merged highlight, a clipped peak) are triangulated from the other camera's
 ray and the plane; rows off the plane with no flag to blame either camera
 are dropped as outliers -> turntable frame.
+
+After the two detector calls, the whole route is one compiled kernel
+(``_frame_kernel``, numba, without the GIL): two frames run truly at once
+on two threads. The numpy functions of ``rectify``, ``triangulate`` and
+``laserplane`` are the reference it is held to (``tests/stages/frame``).
 """
 from __future__ import annotations
 
@@ -14,13 +19,13 @@ from typing import Callable
 
 
 import numpy as np
+from numba import njit
 
 from stages.frame.detect import flags as F
 from stages.frame.detect.classical import LineDetection
-from stages.frame.laserplane import fit_plane, plane_residual
-from stages.frame.rectify import Rectification, rectified_rows, rectify_points
-from stages.frame.triangulate import ray_plane_points, stereo_points, to_world
-from stages.filters import running_nanmedian
+from stages.frame.rectify import (Rectification, RectificationMap, rectification_map,
+                                  rectify_mapped)
+from stages.filters import _running_nanmedian
 from stages.frame.vibration import edge_row
 
 Detector = Callable[[np.ndarray], LineDetection]
@@ -61,6 +66,7 @@ class FrameProfile:
     edge: np.ndarray | None = None  # (rows,) float32: see ``gap_edges``; NaN elsewhere
 
 
+
 def camera_gap_edges(det: LineDetection, min_peak_grey: float, full: float = 0.9,
                      max_partial_rows: int = 3, ref_rows: tuple[int, int] = (3, 12)
                      ) -> list[tuple[int, int, float]]:
@@ -79,105 +85,19 @@ def camera_gap_edges(det: LineDetection, min_peak_grey: float, full: float = 0.9
         The detected stored row bounding each gap, the direction (+1 or -1)
         into the gap, and the edge (fractional stored row).
     """
-    found = np.isfinite(det.centre)
-    n = found.size
-    out: list[tuple[int, int, float]] = []
-    if found.sum() < 2 * ref_rows[1]:
-        return out
-    idx = np.flatnonzero(found)
-    steps = np.flatnonzero(np.diff(idx) > 1)
-    bounds = [(int(idx[i]), 1) for i in steps] + [(int(idx[i + 1]), -1) for i in steps]
-    for r_b, direction in bounds:
-        ref = [r_b - direction * k for k in range(ref_rows[0], ref_rows[1] + 1)]
-        ref = [r for r in ref if 0 <= r < n and found[r]]
-        if len(ref) < 3:
-            continue
-        a_ref = float(np.median(det.peak[ref]))
-        if not a_ref > 0:
-            continue
-        shares = []
-        r = r_b
-        for _ in range(max_partial_rows + 1):
-            if not (0 <= r < n and found[r]):
-                break
-            f = min(max(float(det.peak[r]) / a_ref, 0.0), 1.0)
-            if f >= full:
-                break
-            shares.append(f)
-            r -= direction
-        else:
-            continue  # no fully lit row near the gap: no edge to measure from
-        if not (0 <= r < n and found[r]):
-            continue
-        floor = min(1.0, min_peak_grey / a_ref)
-        edge = r + direction * (0.5 + sum(shares) + 0.5 * floor)
-        out.append((r_b, direction, float(edge)))
-    return out
-
-
-def gap_edges(rect: Rectification, camera_edges: dict[str, list[tuple[int, int, float]]],
-              centres: dict[str, np.ndarray], valid: np.ndarray, max_rows: float = 3.0
-              ) -> np.ndarray:
-    """Each profile point that ends a run before a gap: how far (rectified
-    rows, >= 0) the surface goes on past it into the gap, from the cameras'
-    ``camera_gap_edges`` (mapped into rectified rows; the two cameras'
-    estimates averaged). NaN for every other row.
-    """
-    n = valid.size
-    out = np.full(n, np.nan, np.float32)
-    idx = np.flatnonzero(valid)
-    if idx.size < 2:
-        return out
-    steps = np.flatnonzero(np.diff(idx) > 1)
-    before, after = idx[steps], idx[steps + 1]   # last point before a gap, first after
-    # a lone point between two gaps ends neither
-    ends = {1: np.setdiff1d(before, after), -1: np.setdiff1d(after, before)}  # sorted
-    marks: dict[int, list[float]] = {}
-    for camera, edges in camera_edges.items():
-        if not edges:
-            continue
-        rows = np.array([e[0] for e in edges], np.float64)
-        cols = centres[camera][rows.astype(int)]
-        # the camera's last rows and its edges, in rectified rows, at once
-        _, v = rectify_points(rect, camera, np.concatenate([cols, cols]),
-                              np.concatenate([rows, [e[2] for e in edges]]))
-        for (r_b, direction, _), vb, ve in zip(edges, v[:rows.size], v[rows.size:]):
-            if not (np.isfinite(vb) and np.isfinite(ve)):
-                continue
-            # the profile's end point on this side nearest the camera's last
-            # row (the lower one of two as near), within max_rows
-            cand = ends[direction]
-            j = int(np.searchsorted(cand, vb))
-            near = [int(q) for q in cand[max(j - 1, 0):j + 1] if abs(q - vb) <= max_rows]
-            if not near:
-                continue
-            r = min(near, key=lambda q: abs(q - vb))
-            ext = direction * (ve - r)
-            if 0.0 <= ext <= max_rows:
-                marks.setdefault(r, []).append(float(ext))
-    for r, exts in marks.items():
-        out[r] = np.float32(np.mean(exts))
-    return out
-
-
-def _depth_deviation(depth: np.ndarray, good: np.ndarray, half: int) -> np.ndarray:
-    """|depth - running median of the good depths| (mm), NaN-aware."""
-    return np.abs(depth - running_nanmedian(np.where(good, depth, np.nan), half))
-
-
-def _depth_near(depth: np.ndarray, good: np.ndarray, half: int) -> np.ndarray:
-    """The depth the good points around each row suggest (mm): their running
-    median, interpolated across gaps (a highlight band has none inside)."""
-    med = running_nanmedian(np.where(good, depth, np.nan), half)
-    ok = np.flatnonzero(np.isfinite(med) & good)
-    if ok.size < 2:
-        return np.full(depth.shape, np.nan)
-    return np.interp(np.arange(depth.size), ok, med[ok])
+    centre = np.ascontiguousarray(det.centre, np.float64)
+    n = centre.size
+    rb, dr, edge = np.zeros(n, np.int64), np.zeros(n, np.int64), np.zeros(n)
+    count = _camera_gap_edges(centre, np.ascontiguousarray(det.peak, np.float64),
+                              float(min_peak_grey), float(full), int(max_partial_rows),
+                              int(ref_rows[0]), int(ref_rows[1]), rb, dr, edge)
+    return [(int(rb[i]), int(dr[i]), float(edge[i])) for i in range(count)]
 
 
 def frame_profile(left: np.ndarray, right: np.ndarray, rect: Rectification,
                   world: tuple[np.ndarray, np.ndarray], detector: Detector,
-                  params: ProfileParams = ProfileParams()) -> FrameProfile:
+                  params: ProfileParams = ProfileParams(),
+                  geometry: "FrameGeometry | None" = None) -> FrameProfile:
     """Triangulate one stereo frame.
 
     Parameters
@@ -190,80 +110,497 @@ def frame_profile(left: np.ndarray, right: np.ndarray, rect: Rectification,
         ``(R_cw, t_cw)`` of the turntable frame in the left camera frame.
     detector:
         A function image -> :class:`LineDetection`.
+    geometry:
+        ``frame_geometry(rect, world)``, made once per part by the caller
+        (made here when absent).
     """
-    n = rect.rows
-    cols_rect, flags_rect = {}, {}
-    camera_edges: dict[str, list] = {}
-    centres: dict[str, np.ndarray] = {}
-    for camera, image in (("left", left), ("right", right)):
-        det = detector(image)
-        camera_edges[camera] = camera_gap_edges(det, params.edge_floor_grey)
-        centres[camera] = det.centre
-        if camera == "left":
-            edge = edge_row(image, det.centre) + rect.windows["left"][1]
-        raw_rows = np.arange(det.centre.size, dtype=np.float64)
-        u, v = rectify_points(rect, camera, det.centre, raw_rows)
-        cols_rect[camera], flags_rect[camera] = rectified_rows(u, v, det.flags, n)
-    ul, ur = cols_rect["left"], cols_rect["right"]
-    fl, fr = flags_rect["left"], flags_rect["right"]
-    stereo = stereo_points(rect, ul, ur)
-    both = np.isfinite(stereo[:, 0]) & ((fl | fr) & UNTRUSTED == 0)
-    plane = fit_plane(stereo[both], min_points=params.min_plane_points)
-    xyz = np.where(both[:, None], stereo, np.nan)
-    out_flags = (fl | fr).astype(np.uint16) & ~np.uint16(F.HELD | F.SATURATED)
-    if plane is not None:
-        resid = np.abs(plane_residual(stereo, plane))
-        off = both & (resid > params.plane_tolerance_mm)
-        # A row off the plane with no flag to say which camera is wrong is
-        # dropped (OUTLIER), not guessed; a flagged camera is replaced.
-        left_ok = np.isfinite(ul) & (fl & UNTRUSTED == 0) & ~off
-        right_ok = np.isfinite(ur) & (fr & UNTRUSTED == 0) & ~off
-        good = left_ok & right_ok & both
-        # An isolated stereo point far from its neighbours' depth is a
-        # mismatch (a stray peak in one camera), not the surface.
-        spike = good & (_depth_deviation(stereo[:, 2], good, params.spike_half_rows)
-                        > params.spike_tolerance_mm)
-        good &= ~spike
-        off |= spike
-        xyz = np.where(good[:, None], stereo, np.nan)
-        from_left = ray_plane_points(rect, "left", ul, plane)
-        from_right = ray_plane_points(rect, "right", ur, plane)
-        # Repair only where the other camera is blinded (its line is there but
-        # hidden by a highlight); where it sees no line at all the row is at
-        # a hole's edge, and a lone point there is not to be trusted.
-        only_l = left_ok & ~good & ~right_ok & (fr & UNTRUSTED > 0)
-        only_r = right_ok & ~good & ~left_ok & (fl & UNTRUSTED > 0)
-        # The plane is poorly held about the line itself (the points are
-        # nearly collinear): a repaired point must stay near the depth of
-        # the good points around it, or it is not kept.
-        for cand, pts_c in ((only_l, from_left), (only_r, from_right)):
-            near = _depth_near(stereo[:, 2], good, params.repair_half_rows)
-            cand &= np.abs(pts_c[:, 2] - near) <= params.repair_tolerance_mm
-        xyz[only_l] = from_left[only_l]
-        xyz[only_r] = from_right[only_r]
-        out_flags[only_l | only_r] |= F.REPAIRED
-        out_flags[off] |= F.OUTLIER
-        lit = np.isfinite(ul) | np.isfinite(ur) | ((fl | fr) & UNTRUSTED > 0)
-        blind = lit & ~(good | only_l | only_r)
-        out_flags[blind] |= F.BLINDED
-        plane_arr = np.array([*plane[0], plane[1]])
+    geo = geometry if geometry is not None else frame_geometry(rect, world)
+    det_l, det_r = detector(left), detector(right)
+    edge = edge_row(left, det_l.centre) + rect.windows["left"][1]
+    sizes = np.array([det_l.centre.size, det_r.centre.size], np.int64)
+    size = int(sizes.max())
+    centres = np.full((2, size), np.nan)
+    peaks = np.zeros((2, size))
+    flags = np.zeros((2, size), np.uint16)
+    for cam, det in enumerate((det_l, det_r)):
+        centres[cam, :det.centre.size] = det.centre
+        peaks[cam, :det.centre.size] = det.peak
+        flags[cam, :det.centre.size] = det.flags
+    n = geo.rows
+    pts = np.empty((n, 3), np.float32)
+    out_flags = np.empty(n, np.uint16)
+    u_rect = np.empty((n, 2), np.float32)
+    plane = np.empty(4)
+    ref = np.empty(3)
+    edges = np.empty(n, np.float32)
+    m, p = geo.rmap, params
+    _frame_kernel(centres, peaks, flags, sizes, n, m.step_px, m.K, m.dist, m.rot, m.proj,
+                  m.window, m.grid, geo.Q, geo.proj, geo.R1, geo.R_cw, geo.t_cw, float(edge),
+                  float(p.plane_tolerance_mm), int(p.min_plane_points), int(p.spike_half_rows),
+                  float(p.spike_tolerance_mm), int(p.repair_half_rows),
+                  float(p.repair_tolerance_mm), float(p.reference_band_mm),
+                  float(p.edge_floor_grey), MAX_STEP_PX, pts, out_flags, u_rect, plane, ref,
+                  edges)
+    return FrameProfile(pts, out_flags, u_rect[:, 0], u_rect[:, 1], plane, ref, edges)
+
+
+#: ``rectified_rows``' default: two stored rows farther apart in column
+#: straddle a height jump.
+MAX_STEP_PX = 1.5
+
+
+# -- the compiled per-frame kernel ------------------------------------------
+# Everything after the detector, for one frame, in one nopython call that
+# releases the GIL: the same steps and arithmetic as the numpy functions
+# named in each comment (``rectify_points``, ``rectified_rows``,
+# ``stereo_points``, ``fit_plane``, ``ray_plane_points``, ``to_world``,
+# ``camera_gap_edges``, ``gap_edges``), which stay the reference.
+
+_HELD_SAT = F.HELD | F.SATURATED
+
+
+@dataclass(frozen=True, eq=False)
+class FrameGeometry:
+    """What the kernel needs of a rig and a scan, as arrays: the
+    rectification map, ``Q``, the rectified left camera's projection
+    (focal, principal point, right camera's principal column, baseline),
+    ``R1`` and the turntable frame ``(R_cw, t_cw)``."""
+
+    rmap: RectificationMap
+    Q: np.ndarray
+    proj: np.ndarray       # f, cx, cy, cx_right, baseline (px, px, px, px, mm)
+    R1: np.ndarray
+    R_cw: np.ndarray
+    t_cw: np.ndarray
+    rows: int
+    window_y: float        # the left window's top row on the sensor (px)
+
+
+def frame_geometry(rect: Rectification, world: tuple[np.ndarray, np.ndarray]) -> FrameGeometry:
+    """Precompute a rig's and a scan's geometry for ``frame_profile``
+    (tens of ms; done once per part)."""
+    proj = np.array([rect.P1[0, 0], rect.P1[0, 2], rect.P1[1, 2], rect.P2[0, 2],
+                     rect.baseline_mm], np.float64)
+    return FrameGeometry(rectification_map(rect), np.ascontiguousarray(rect.Q, np.float64),
+                         proj, np.ascontiguousarray(rect.R1, np.float64),
+                         np.ascontiguousarray(world[0], np.float64),
+                         np.ascontiguousarray(world[1], np.float64).reshape(3),
+                         rect.rows, float(rect.windows["left"][1]))
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _median_sorted(buf, m):
+    if m % 2 == 1:
+        return buf[m // 2]
+    return 0.5 * (buf[m // 2 - 1] + buf[m // 2])
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _camera_gap_edges(centre, peak, min_peak_grey, full, max_partial_rows, ref0, ref1,
+                      out_rb, out_dir, out_edge):
+    """``camera_gap_edges`` into preallocated arrays; returns the count."""
+    n = centre.shape[0]
+    nfound = 0
+    for r in range(n):
+        if np.isfinite(centre[r]):
+            nfound += 1
+    if nfound < 2 * ref1:
+        return 0
+    idx = np.empty(nfound, np.int64)
+    m = 0
+    for r in range(n):
+        if np.isfinite(centre[r]):
+            idx[m] = r
+            m += 1
+    steps = 0
+    for i in range(nfound - 1):
+        if idx[i + 1] - idx[i] > 1:
+            steps += 1
+    bounds_r = np.empty(2 * steps, np.int64)
+    bounds_d = np.empty(2 * steps, np.int64)
+    s = 0
+    for i in range(nfound - 1):
+        if idx[i + 1] - idx[i] > 1:
+            bounds_r[s], bounds_d[s] = idx[i], 1
+            bounds_r[steps + s], bounds_d[steps + s] = idx[i + 1], -1
+            s += 1
+    refs = np.empty(ref1 - ref0 + 1)
+    count = 0
+    for b in range(2 * steps):
+        r_b, direction = bounds_r[b], bounds_d[b]
+        m = 0
+        for k in range(ref0, ref1 + 1):
+            r = r_b - direction * k
+            if 0 <= r < n and np.isfinite(centre[r]):
+                refs[m] = peak[r]
+                m += 1
+        if m < 3:
+            continue
+        a_ref = np.median(refs[:m])
+        if not a_ref > 0:
+            continue
+        shares = 0.0
+        r = r_b
+        ran_out = True
+        for _ in range(max_partial_rows + 1):
+            if not (0 <= r < n and np.isfinite(centre[r])):
+                ran_out = False
+                break
+            f = min(max(peak[r] / a_ref, 0.0), 1.0)
+            if f >= full:
+                ran_out = False
+                break
+            shares += f
+            r -= direction
+        if ran_out:
+            continue  # no fully lit row near the gap: no edge to measure from
+        if not (0 <= r < n and np.isfinite(centre[r])):
+            continue
+        floor = min(1.0, min_peak_grey / a_ref)
+        out_rb[count] = r_b
+        out_dir[count] = direction
+        out_edge[count] = r + direction * (0.5 + shares + 0.5 * floor)
+        count += 1
+    return count
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _rectified_rows(u, v, flags, n_rows, max_step_px, out_u, out_f):
+    """``rectified_rows`` into ``out_u``, ``out_f``."""
+    size = u.shape[0]
+    m = 0
+    for r in range(size):
+        if np.isfinite(u[r]):
+            m += 1
+    out_u[:] = np.nan
+    if m < 2:
+        fmax = 0
+        for r in range(size):
+            fmax = max(fmax, flags[r])
+        out_f[:] = fmax
+        return
+    idx0 = np.empty(m, np.int64)
+    m = 0
+    for r in range(size):
+        if np.isfinite(u[r]):
+            idx0[m] = r
+            m += 1
+    order = np.argsort(v[idx0], kind="mergesort")
+    idx = idx0[order]
+    vv = v[idx]
+    target = np.arange(n_rows).astype(np.float64)
+    pos = np.searchsorted(vv, target, side="right") - 1
+    near = np.rint(np.interp(target, vv, idx.astype(np.float64)))
+    for t_i in range(n_rows):
+        tv = target[t_i]
+        p = min(max(min(pos[t_i], m - 2), 0), m - 2)
+        a, b = idx[p], idx[p + 1]
+        use = (tv >= vv[0] and tv <= vv[m - 1] and abs(b - a) == 1
+               and abs(u[b] - u[a]) <= max_step_px)
+        q = int(near[t_i])
+        q = min(max(q, 0), size - 1)
+        if use:
+            t = (tv - vv[p]) / max(vv[p + 1] - vv[p], 1e-9)
+            out_u[t_i] = u[a] * (1 - t) + u[b] * t
+            out_f[t_i] = flags[a] | flags[b]
+        else:
+            out_f[t_i] = flags[q]
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _fit_plane(pts, m, iterations, clip_sigma, min_points, plane):
+    """``fit_plane`` of the first ``m`` rows of ``pts``; the plane into
+    ``plane`` (nx, ny, nz, d); returns False where there is none."""
+    if m < min_points:
+        return False
+    keep = np.ones(m, np.bool_)
+    resid = np.empty(m)
+    buf = np.empty(m)
+    nx, ny, nz, dist = 1.0, 0.0, 0.0, 0.0
+    for _ in range(iterations + 1):
+        k = 0
+        c0 = c1 = c2 = 0.0
+        for i in range(m):
+            if keep[i]:
+                c0 += pts[i, 0]
+                c1 += pts[i, 1]
+                c2 += pts[i, 2]
+                k += 1
+        if k < min_points:
+            return False
+        c0, c1, c2 = c0 / k, c1 / k, c2 / k
+        sel = np.empty((k, 3))
+        k = 0
+        for i in range(m):
+            if keep[i]:
+                sel[k, 0] = pts[i, 0] - c0
+                sel[k, 1] = pts[i, 1] - c1
+                sel[k, 2] = pts[i, 2] - c2
+                k += 1
+        _, _, vt = np.linalg.svd(sel, full_matrices=False)
+        nx, ny, nz = vt[2, 0], vt[2, 1], vt[2, 2]
+        dist = nx * c0 + ny * c1 + nz * c2
+        k = 0
+        for i in range(m):
+            resid[i] = abs(pts[i, 0] * nx + pts[i, 1] * ny + pts[i, 2] * nz - dist)
+            if keep[i]:
+                buf[k] = resid[i]
+                k += 1
+        mad = np.median(buf[:k]) * 1.4826 + 1e-6
+        for i in range(m):
+            keep[i] = resid[i] <= clip_sigma * mad
+    plane[0], plane[1], plane[2], plane[3] = nx, ny, nz, dist
+    return True
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _running_median_of(values, good, half):
+    masked = np.empty(values.shape[0])
+    for i in range(values.shape[0]):
+        masked[i] = values[i] if good[i] else np.nan
+    out = np.empty(values.shape[0])
+    _running_nanmedian(masked, half, out)
+    return out
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _ray_plane(u, cam, f, cx, cy, cx_right, baseline, plane, out):
+    """``ray_plane_points`` of one camera into ``out`` (rows, 3)."""
+    nx, ny, nz, dist = plane[0], plane[1], plane[2], plane[3]
+    ox = 0.0 if cam == 0 else baseline
+    num = dist - (nx * ox)
+    for r in range(u.shape[0]):
+        rx = (u[r] - (cx if cam == 0 else cx_right)) / f
+        ry = (r - cy) / f
+        den = rx * nx + ry * ny + nz
+        t = num / den
+        out[r, 0] = ox + rx * t
+        out[r, 1] = ry * t
+        out[r, 2] = t
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _gap_edges(valid, n_cams, e_rb, e_dir, e_edge, e_count, centres, step, K, dist, rot,
+               proj, window, grid, max_rows, out):
+    """``gap_edges`` into ``out`` (rows,) float32."""
+    n = valid.shape[0]
+    out[:] = np.nan
+    m = 0
+    for r in range(n):
+        if valid[r]:
+            m += 1
+    if m < 2:
+        return
+    idx = np.empty(m, np.int64)
+    m = 0
+    for r in range(n):
+        if valid[r]:
+            idx[m] = r
+            m += 1
+    # last point before a gap / first after; a lone point between two gaps ends neither
+    is_before = np.zeros(n, np.bool_)
+    is_after = np.zeros(n, np.bool_)
+    for i in range(m - 1):
+        if idx[i + 1] - idx[i] > 1:
+            is_before[idx[i]] = True
+            is_after[idx[i + 1]] = True
+    n_down = n_up = 0
+    for r in range(n):
+        if is_before[r] and not is_after[r]:
+            n_down += 1
+        if is_after[r] and not is_before[r]:
+            n_up += 1
+    ends_down = np.empty(n_down, np.int64)   # direction +1
+    ends_up = np.empty(n_up, np.int64)       # direction -1
+    a = b = 0
+    for r in range(n):
+        if is_before[r] and not is_after[r]:
+            ends_down[a] = r
+            a += 1
+        if is_after[r] and not is_before[r]:
+            ends_up[b] = r
+            b += 1
+    total = np.zeros(n)
+    count = np.zeros(n, np.int64)
+    for cam in range(n_cams):
+        for e in range(e_count[cam]):
+            r_b, direction = e_rb[cam, e], e_dir[cam, e]
+            col = centres[cam, r_b]
+            _, vb = rectify_mapped(cam, col, float(r_b), step, K, dist, rot, proj, window, grid)
+            _, ve = rectify_mapped(cam, col, e_edge[cam, e], step, K, dist, rot, proj, window,
+                                   grid)
+            if not (np.isfinite(vb) and np.isfinite(ve)):
+                continue
+            cand = ends_down if direction == 1 else ends_up
+            j = np.searchsorted(cand, vb)
+            best = -1
+            for q_i in range(max(j - 1, 0), min(j + 1, cand.shape[0])):
+                q = cand[q_i]
+                if abs(q - vb) <= max_rows and (best < 0 or abs(q - vb) < abs(best - vb)):
+                    best = q
+            if best < 0:
+                continue
+            ext = direction * (ve - best)
+            if 0.0 <= ext <= max_rows:
+                total[best] += ext
+                count[best] += 1
+    for r in range(n):
+        if count[r] > 0:
+            out[r] = np.float32(total[r] / count[r])
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _frame_kernel(centres, peaks, det_flags, sizes, n, step, K, dist, rot, proj, window, grid,
+                  Q, pp, R1, R_cw, t_cw, edge, plane_tol, min_plane_points, spike_half,
+                  spike_tol, repair_half, repair_tol, band_mm, edge_floor, max_step_px,
+                  pts, out_flags, u_rect, plane, ref, edges):
+    size = centres.shape[1]   # the longer camera's stored rows (the other NaN-padded)
+    # -- each camera's gap edges, rectified points, resampled rows
+    e_rb = np.zeros((2, size), np.int64)
+    e_dir = np.zeros((2, size), np.int64)
+    e_edge = np.zeros((2, size))
+    e_count = np.zeros(2, np.int64)
+    cols = np.empty((2, n))
+    fl2 = np.empty((2, n), np.uint16)
+    u = np.empty(size)
+    v = np.empty(size)
+    for cam in range(2):
+        rows = sizes[cam]
+        e_count[cam] = _camera_gap_edges(centres[cam, :rows], peaks[cam, :rows], edge_floor,
+                                         0.9, 3, 3, 12, e_rb[cam], e_dir[cam], e_edge[cam])
+        for r in range(rows):
+            u[r], v[r] = rectify_mapped(cam, centres[cam, r], float(r), step, K, dist, rot,
+                                        proj, window, grid)
+        _rectified_rows(u[:rows], v[:rows], det_flags[cam, :rows], n, max_step_px, cols[cam],
+                        fl2[cam])
+    ul, ur = cols[0], cols[1]
+    fl, fr = fl2[0], fl2[1]
+    # -- stereo (stereo_points), trusted pairs
+    stereo = np.empty((n, 3))
+    both = np.empty(n, np.bool_)
+    good_pts = np.empty((n, 3))
+    m = 0
+    for r in range(n):
+        d = ul[r] - ur[r]
+        h0 = Q[0, 0] * ul[r] + Q[0, 1] * r + Q[0, 2] * d + Q[0, 3]
+        h1 = Q[1, 0] * ul[r] + Q[1, 1] * r + Q[1, 2] * d + Q[1, 3]
+        h2 = Q[2, 0] * ul[r] + Q[2, 1] * r + Q[2, 2] * d + Q[2, 3]
+        h3 = Q[3, 0] * ul[r] + Q[3, 1] * r + Q[3, 2] * d + Q[3, 3]
+        if d > 0:
+            stereo[r, 0], stereo[r, 1], stereo[r, 2] = h0 / h3, h1 / h3, h2 / h3
+        else:
+            stereo[r, 0] = stereo[r, 1] = stereo[r, 2] = np.nan
+        both[r] = np.isfinite(stereo[r, 0]) and ((fl[r] | fr[r]) & _HELD_SAT) == 0
+        if (both[r] and np.isfinite(stereo[r, 1]) and np.isfinite(stereo[r, 2])):
+            good_pts[m] = stereo[r]
+            m += 1
+    has_plane = _fit_plane(good_pts, m, 3, 3.0, min_plane_points, plane)
+    xyz = np.empty((n, 3))
+    for r in range(n):
+        out_flags[r] = (fl[r] | fr[r]) & ~np.uint16(_HELD_SAT)
+        for c in range(3):
+            xyz[r, c] = stereo[r, c] if both[r] else np.nan
+    if has_plane:
+        nx, ny, nz, pd = plane[0], plane[1], plane[2], plane[3]
+        off = np.empty(n, np.bool_)
+        left_ok = np.empty(n, np.bool_)
+        right_ok = np.empty(n, np.bool_)
+        good = np.empty(n, np.bool_)
+        depth = stereo[:, 2].copy()
+        for r in range(n):
+            resid = abs(stereo[r, 0] * nx + stereo[r, 1] * ny + stereo[r, 2] * nz - pd)
+            off[r] = both[r] and resid > plane_tol
+            left_ok[r] = np.isfinite(ul[r]) and (fl[r] & _HELD_SAT) == 0 and not off[r]
+            right_ok[r] = np.isfinite(ur[r]) and (fr[r] & _HELD_SAT) == 0 and not off[r]
+            good[r] = left_ok[r] and right_ok[r] and both[r]
+        # an isolated stereo point far from its neighbours' depth is a mismatch
+        med = _running_median_of(depth, good, spike_half)
+        for r in range(n):
+            if good[r] and abs(depth[r] - med[r]) > spike_tol:
+                good[r] = False
+                off[r] = True
+        for r in range(n):
+            for c in range(3):
+                xyz[r, c] = stereo[r, c] if good[r] else np.nan
+        from_left = np.empty((n, 3))
+        from_right = np.empty((n, 3))
+        _ray_plane(ul, 0, pp[0], pp[1], pp[2], pp[3], pp[4], plane, from_left)
+        _ray_plane(ur, 1, pp[0], pp[1], pp[2], pp[3], pp[4], plane, from_right)
+        # the depth the good points around each row suggest (_depth_near)
+        med = _running_median_of(depth, good, repair_half)
+        k = 0
+        for r in range(n):
+            if np.isfinite(med[r]) and good[r]:
+                k += 1
+        near = np.full(n, np.nan)
+        if k >= 2:
+            ok_r = np.empty(k)
+            ok_v = np.empty(k)
+            k = 0
+            for r in range(n):
+                if np.isfinite(med[r]) and good[r]:
+                    ok_r[k], ok_v[k] = r, med[r]
+                    k += 1
+            near = np.interp(np.arange(n).astype(np.float64), ok_r, ok_v)
+        for r in range(n):
+            only_l = (left_ok[r] and not good[r] and not right_ok[r]
+                      and (fr[r] & _HELD_SAT) > 0
+                      and abs(from_left[r, 2] - near[r]) <= repair_tol)
+            only_r = (right_ok[r] and not good[r] and not left_ok[r]
+                      and (fl[r] & _HELD_SAT) > 0
+                      and abs(from_right[r, 2] - near[r]) <= repair_tol)
+            if only_l:
+                xyz[r, 0], xyz[r, 1], xyz[r, 2] = from_left[r, 0], from_left[r, 1], from_left[r, 2]
+            if only_r:
+                xyz[r, 0], xyz[r, 1], xyz[r, 2] = (from_right[r, 0], from_right[r, 1],
+                                                   from_right[r, 2])
+            if only_l or only_r:
+                out_flags[r] |= F.REPAIRED
+            if off[r]:
+                out_flags[r] |= F.OUTLIER
+            lit = np.isfinite(ul[r]) or np.isfinite(ur[r]) or ((fl[r] | fr[r]) & _HELD_SAT) > 0
+            if lit and not (good[r] or only_l or only_r):
+                out_flags[r] |= F.BLINDED
     else:
-        plane_arr = np.full(4, np.nan)
-    pts = to_world(rect, xyz, *world).astype(np.float32)
-    ref = _reference(pts, xyz, params.reference_band_mm, edge)
-    edges = gap_edges(rect, camera_edges, centres, np.isfinite(pts[:, 0]))
-    return FrameProfile(pts, out_flags, ul.astype(np.float32), ur.astype(np.float32), plane_arr,
-                        ref, edges)
-
-
-def _reference(xyz: np.ndarray, xyz_rect: np.ndarray, band_mm: float, edge: float) -> np.ndarray:
-    """The part's top outer edge, what vibration cancellation compares with
-    its steady state: the median radial x (mm) of the points within
-    ``band_mm`` below the topmost one, the edge's image row (px) and the
-    depth of those points from the left camera (mm)."""
-    z = xyz[:, 2]
-    ok = np.isfinite(z)
-    if not ok.any():
-        return np.array([np.nan, edge, np.nan])
-    near = ok & (z > float(np.max(z[ok])) - band_mm)
-    return np.array([float(np.median(xyz[near, 0])), edge, float(np.median(xyz_rect[near, 2]))])
+        plane[:] = np.nan
+    # -- turntable frame (to_world), float32
+    valid = np.empty(n, np.bool_)
+    cam_pt = np.empty(3)
+    for r in range(n):
+        for i in range(3):
+            cam_pt[i] = (xyz[r, 0] * R1[0, i] + xyz[r, 1] * R1[1, i] + xyz[r, 2] * R1[2, i]
+                         - t_cw[i])
+        for c in range(3):
+            pts[r, c] = np.float32(cam_pt[0] * R_cw[0, c] + cam_pt[1] * R_cw[1, c]
+                                   + cam_pt[2] * R_cw[2, c])
+        valid[r] = np.isfinite(pts[r, 0])
+        u_rect[r, 0] = np.float32(ul[r])
+        u_rect[r, 1] = np.float32(ur[r])
+    # -- the top outer edge reference (_reference)
+    ref[1] = edge
+    zmax = -np.inf
+    anyz = False
+    for r in range(n):
+        if np.isfinite(pts[r, 2]):
+            anyz = True
+            zmax = max(zmax, pts[r, 2])
+    if not anyz:
+        ref[0] = ref[2] = np.nan
+    else:
+        thr = np.float32(np.float64(zmax) - band_mm)
+        bx = np.empty(n, np.float32)
+        bd = np.empty(n)
+        k = 0
+        for r in range(n):
+            if np.isfinite(pts[r, 2]) and pts[r, 2] > thr:
+                bx[k] = pts[r, 0]
+                bd[k] = xyz[r, 2]
+                k += 1
+        sx = np.sort(bx[:k])
+        if k % 2 == 1:
+            ref[0] = sx[k // 2]
+        else:
+            ref[0] = np.float32((sx[k // 2 - 1] + sx[k // 2]) * np.float32(0.5))
+        ref[2] = np.median(bd[:k])
+    _gap_edges(valid, 2, e_rb, e_dir, e_edge, e_count, centres, step, K, dist, rot, proj,
+               window, grid, 3.0, edges)

@@ -13,9 +13,10 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from numba import njit
 
 from schemas.calibration import StereoCalibration
-from stages.camera import undistort_normalised
+from stages.camera import _distort_one, undistort_normalised
 
 
 @dataclass(frozen=True, eq=False)
@@ -123,3 +124,112 @@ def rectified_rows(u: np.ndarray, v: np.ndarray, flags: np.ndarray, n_rows: int,
     out_f[:] = flags[near]
     out_f[use] = (flags[idx[p]] | flags[idx[p + 1]])[use]
     return out_u, out_f
+
+
+#: Grid spacing (px on the full sensor) of the precomputed undistortion map.
+MAP_STEP_PX = 16
+#: Newton steps that polish a mapped point to the exact inverse distortion:
+#: the map's bilinear guess is good to ~1e-7 of a normalised unit, and one
+#: step leaves ~1e-11 px against ``rectify_points``' eight from scratch.
+MAP_NEWTON_STEPS = 1
+_NEWTON_H = 1e-7
+
+
+@dataclass(frozen=True, eq=False)
+class RectificationMap:
+    """A rig's rectification as arrays for the compiled per-frame kernel:
+    per camera (0 left, 1 right) its intrinsics, distortion (8 terms), the
+    rectifying rotation and projection, the stored window's corner, and the
+    ideal normalised coordinates (x, y) of the undistorted sensor on a grid
+    of ``step_px`` (nodes at -step, 0, step, ... past the sensor's far edge).
+    """
+
+    step_px: float
+    K: np.ndarray        # (2, 3, 3)
+    dist: np.ndarray     # (2, 8)
+    rot: np.ndarray      # (2, 3, 3)
+    proj: np.ndarray     # (2, 3, 4)
+    window: np.ndarray   # (2, 2) x0, y0 (px, full sensor)
+    grid: np.ndarray     # (2, 2, rows, cols): x, y at the nodes
+
+
+def rectification_map(rect: Rectification, step_px: int = MAP_STEP_PX) -> RectificationMap:
+    """Precompute ``rect`` for ``rectify_mapped`` (a few ms per rig)."""
+    w, h = (int(s) for s in rect.calib.image_size)
+    gx = np.arange(-1, int(np.ceil(w / step_px)) + 2) * float(step_px)
+    gy = np.arange(-1, int(np.ceil(h / step_px)) + 2) * float(step_px)
+    X, Y = np.meshgrid(gx, gy)
+    K, dist, grid = [], [], []
+    for cam in (rect.calib.left, rect.calib.right):
+        d = np.zeros(8)
+        d[:len(cam.dist)] = cam.dist
+        xy = undistort_normalised(np.stack([X.ravel(), Y.ravel()], axis=-1), cam.K, cam.dist)
+        grid.append(xy.T.reshape(2, *X.shape))
+        K.append(np.asarray(cam.K, np.float64))
+        dist.append(d)
+    win = np.array([rect.windows["left"], rect.windows["right"]], np.float64)
+    return RectificationMap(float(step_px), np.stack(K), np.stack(dist),
+                            np.stack([rect.R1, rect.R2]).astype(np.float64),
+                            np.stack([rect.P1, rect.P2]).astype(np.float64), win,
+                            np.ascontiguousarray(np.stack(grid)))
+
+
+@njit(cache=True, nogil=True)
+def rectify_mapped(cam, col, row, step, K, dist, rot, proj, window, grid):
+    """One stored-image point (px) of camera ``cam`` -> rectified (u, v) px:
+    the map's bilinear guess, polished by Newton steps on the distortion
+    model (the same fixed point ``rectify_points`` reaches). NaN in, NaN out."""
+    if not (col == col and row == row):
+        return np.nan, np.nan
+    X = col + window[cam, 0]
+    Y = row + window[cam, 1]
+    fy = (Y - K[cam, 1, 2]) / K[cam, 1, 1]
+    fx = (X - K[cam, 0, 2] - K[cam, 0, 1] * fy) / K[cam, 0, 0]
+    gr, gc = grid.shape[2], grid.shape[3]
+    a = X / step + 1.0
+    b = Y / step + 1.0
+    i = min(max(int(np.floor(a)), 0), gc - 2)
+    j = min(max(int(np.floor(b)), 0), gr - 2)
+    s, t = a - i, b - j
+    x = ((1 - s) * (1 - t) * grid[cam, 0, j, i] + s * (1 - t) * grid[cam, 0, j, i + 1]
+         + (1 - s) * t * grid[cam, 0, j + 1, i] + s * t * grid[cam, 0, j + 1, i + 1])
+    y = ((1 - s) * (1 - t) * grid[cam, 1, j, i] + s * (1 - t) * grid[cam, 1, j, i + 1]
+         + (1 - s) * t * grid[cam, 1, j + 1, i] + s * t * grid[cam, 1, j + 1, i + 1])
+    k1, k2, p1, p2 = dist[cam, 0], dist[cam, 1], dist[cam, 2], dist[cam, 3]
+    k3, k4, k5, k6 = dist[cam, 4], dist[cam, 5], dist[cam, 6], dist[cam, 7]
+    h = _NEWTON_H
+    for _ in range(MAP_NEWTON_STEPS):
+        gx, gy = _distort_one(x, y, k1, k2, p1, p2, k3, k4, k5, k6)
+        ex, ey = gx - fx, gy - fy
+        ax, ay = _distort_one(x + h, y, k1, k2, p1, p2, k3, k4, k5, k6)
+        bx, by = _distort_one(x, y + h, k1, k2, p1, p2, k3, k4, k5, k6)
+        j11, j21 = (ax - gx) / h, (ay - gy) / h
+        j12, j22 = (bx - gx) / h, (by - gy) / h
+        det = j11 * j22 - j12 * j21
+        x, y = x - (j22 * ex - j12 * ey) / det, y - (-j21 * ex + j11 * ey) / det
+    r0 = rot[cam, 0, 0] * x + rot[cam, 0, 1] * y + rot[cam, 0, 2]
+    r1 = rot[cam, 1, 0] * x + rot[cam, 1, 1] * y + rot[cam, 1, 2]
+    r2 = rot[cam, 2, 0] * x + rot[cam, 2, 1] * y + rot[cam, 2, 2]
+    i0 = proj[cam, 0, 0] * r0 + proj[cam, 0, 1] * r1 + proj[cam, 0, 2] * r2
+    i1 = proj[cam, 1, 0] * r0 + proj[cam, 1, 1] * r1 + proj[cam, 1, 2] * r2
+    i2 = proj[cam, 2, 0] * r0 + proj[cam, 2, 1] * r1 + proj[cam, 2, 2] * r2
+    return i0 / i2, i1 / i2
+
+
+def rectify_points_mapped(rmap: RectificationMap, camera: str, cols: np.ndarray,
+                          rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``rectify_points`` through the precomputed map (same result to
+    rounding)."""
+    cam = 0 if camera == "left" else 1
+    u = np.empty(np.shape(cols))
+    v = np.empty(np.shape(cols))
+    _rectify_many(cam, np.asarray(cols, np.float64).ravel(), np.asarray(rows, np.float64).ravel(),
+                  rmap.step_px, rmap.K, rmap.dist, rmap.rot, rmap.proj, rmap.window, rmap.grid,
+                  u.reshape(-1), v.reshape(-1))
+    return u, v
+
+
+@njit(cache=True, nogil=True)
+def _rectify_many(cam, cols, rows, step, K, dist, rot, proj, window, grid, u, v):
+    for k in range(cols.shape[0]):
+        u[k], v[k] = rectify_mapped(cam, cols[k], rows[k], step, K, dist, rot, proj, window, grid)

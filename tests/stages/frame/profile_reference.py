@@ -1,0 +1,263 @@
+"""The per-frame profile as it was before the compiled kernel (numpy, one
+step at a time): the reference ``stages.frame.profile.frame_profile`` is held
+to (``test_profile_kernel.py``). Only the tests use it."""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Callable
+
+
+import numpy as np
+
+from stages.frame.detect import flags as F
+from stages.frame.detect.classical import LineDetection
+from stages.frame.laserplane import fit_plane, plane_residual
+from stages.frame.rectify import Rectification, rectified_rows, rectify_points
+from stages.frame.triangulate import ray_plane_points, stereo_points, to_world
+from stages.filters import running_nanmedian
+from stages.frame.vibration import edge_row
+
+Detector = Callable[[np.ndarray], LineDetection]
+
+#: Flags that make one camera's row untrustworthy for stereo.
+UNTRUSTED = F.HELD | F.SATURATED
+
+
+@dataclass(frozen=True)
+class ProfileParams:
+    """Parameters of the per-frame profile (mm, px)."""
+
+    plane_tolerance_mm: float = 0.15
+    min_plane_points: int = 50
+    spike_half_rows: int = 5
+    spike_tolerance_mm: float = 0.5
+    repair_half_rows: int = 10
+    repair_tolerance_mm: float = 1.5
+    reference_band_mm: float = 8.0
+    #: The detector's floor (grey) below which a partly lit row at a hole's
+    #: edge goes undetected (``ClassicalParams.min_peak_grey``).
+    edge_floor_grey: float = 12.0
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class FrameProfile:
+    """A frame's profile, one entry per rectified row."""
+
+    xyz: np.ndarray          # (rows, 3) float32, turntable frame (mm), NaN none
+    flags: np.ndarray        # (rows,) uint16
+    u_left: np.ndarray       # (rows,) float32 rectified column (px)
+    u_right: np.ndarray      # (rows,) float32
+    plane: np.ndarray        # (4,) float64: n (rectified left frame), d (mm); NaN if none
+    reference: np.ndarray    # (3,) radial x (mm) below the top edge, edge row (px, sensor), depth (mm)
+    edge: np.ndarray | None = None  # (rows,) float32: see ``gap_edges``; NaN elsewhere
+
+
+def camera_gap_edges(det: LineDetection, min_peak_grey: float, full: float = 0.9,
+                     max_partial_rows: int = 3, ref_rows: tuple[int, int] = (3, 12)
+                     ) -> list[tuple[int, int, float]]:
+    """Where one camera's line stops at a gap (a hole), below the row step.
+
+    A row the edge of a hole crosses is lit over part of its height, and its
+    line's amplitude is that share of the full line's (the rows just before,
+    ``ref_rows`` away). From the last row lit in full, the edge lies half a
+    row on plus the shares of the partly lit rows after it, plus half the
+    share the first undetected row can have (below the detection floor,
+    ``min_peak_grey`` against the full amplitude).
+
+    Returns
+    -------
+    list of (row, direction, edge)
+        The detected stored row bounding each gap, the direction (+1 or -1)
+        into the gap, and the edge (fractional stored row).
+    """
+    found = np.isfinite(det.centre)
+    n = found.size
+    out: list[tuple[int, int, float]] = []
+    if found.sum() < 2 * ref_rows[1]:
+        return out
+    idx = np.flatnonzero(found)
+    steps = np.flatnonzero(np.diff(idx) > 1)
+    bounds = [(int(idx[i]), 1) for i in steps] + [(int(idx[i + 1]), -1) for i in steps]
+    for r_b, direction in bounds:
+        ref = [r_b - direction * k for k in range(ref_rows[0], ref_rows[1] + 1)]
+        ref = [r for r in ref if 0 <= r < n and found[r]]
+        if len(ref) < 3:
+            continue
+        a_ref = float(np.median(det.peak[ref]))
+        if not a_ref > 0:
+            continue
+        shares = []
+        r = r_b
+        for _ in range(max_partial_rows + 1):
+            if not (0 <= r < n and found[r]):
+                break
+            f = min(max(float(det.peak[r]) / a_ref, 0.0), 1.0)
+            if f >= full:
+                break
+            shares.append(f)
+            r -= direction
+        else:
+            continue  # no fully lit row near the gap: no edge to measure from
+        if not (0 <= r < n and found[r]):
+            continue
+        floor = min(1.0, min_peak_grey / a_ref)
+        edge = r + direction * (0.5 + sum(shares) + 0.5 * floor)
+        out.append((r_b, direction, float(edge)))
+    return out
+
+
+def gap_edges(rect: Rectification, camera_edges: dict[str, list[tuple[int, int, float]]],
+              centres: dict[str, np.ndarray], valid: np.ndarray, max_rows: float = 3.0
+              ) -> np.ndarray:
+    """Each profile point that ends a run before a gap: how far (rectified
+    rows, >= 0) the surface goes on past it into the gap, from the cameras'
+    ``camera_gap_edges`` (mapped into rectified rows; the two cameras'
+    estimates averaged). NaN for every other row.
+    """
+    n = valid.size
+    out = np.full(n, np.nan, np.float32)
+    idx = np.flatnonzero(valid)
+    if idx.size < 2:
+        return out
+    steps = np.flatnonzero(np.diff(idx) > 1)
+    before, after = idx[steps], idx[steps + 1]   # last point before a gap, first after
+    # a lone point between two gaps ends neither
+    ends = {1: np.setdiff1d(before, after), -1: np.setdiff1d(after, before)}  # sorted
+    marks: dict[int, list[float]] = {}
+    for camera, edges in camera_edges.items():
+        if not edges:
+            continue
+        rows = np.array([e[0] for e in edges], np.float64)
+        cols = centres[camera][rows.astype(int)]
+        # the camera's last rows and its edges, in rectified rows, at once
+        _, v = rectify_points(rect, camera, np.concatenate([cols, cols]),
+                              np.concatenate([rows, [e[2] for e in edges]]))
+        for (r_b, direction, _), vb, ve in zip(edges, v[:rows.size], v[rows.size:]):
+            if not (np.isfinite(vb) and np.isfinite(ve)):
+                continue
+            # the profile's end point on this side nearest the camera's last
+            # row (the lower one of two as near), within max_rows
+            cand = ends[direction]
+            j = int(np.searchsorted(cand, vb))
+            near = [int(q) for q in cand[max(j - 1, 0):j + 1] if abs(q - vb) <= max_rows]
+            if not near:
+                continue
+            r = min(near, key=lambda q: abs(q - vb))
+            ext = direction * (ve - r)
+            if 0.0 <= ext <= max_rows:
+                marks.setdefault(r, []).append(float(ext))
+    for r, exts in marks.items():
+        out[r] = np.float32(np.mean(exts))
+    return out
+
+
+def _depth_deviation(depth: np.ndarray, good: np.ndarray, half: int) -> np.ndarray:
+    """|depth - running median of the good depths| (mm), NaN-aware."""
+    return np.abs(depth - running_nanmedian(np.where(good, depth, np.nan), half))
+
+
+def _depth_near(depth: np.ndarray, good: np.ndarray, half: int) -> np.ndarray:
+    """The depth the good points around each row suggest (mm): their running
+    median, interpolated across gaps (a highlight band has none inside)."""
+    med = running_nanmedian(np.where(good, depth, np.nan), half)
+    ok = np.flatnonzero(np.isfinite(med) & good)
+    if ok.size < 2:
+        return np.full(depth.shape, np.nan)
+    return np.interp(np.arange(depth.size), ok, med[ok])
+
+
+def frame_profile(left: np.ndarray, right: np.ndarray, rect: Rectification,
+                  world: tuple[np.ndarray, np.ndarray], detector: Detector,
+                  params: ProfileParams = ProfileParams()) -> FrameProfile:
+    """Triangulate one stereo frame.
+
+    Parameters
+    ----------
+    left, right:
+        Stored images (rows, cols), uint8 or uint16.
+    rect:
+        The rig's rectification with the scan's windows.
+    world:
+        ``(R_cw, t_cw)`` of the turntable frame in the left camera frame.
+    detector:
+        A function image -> :class:`LineDetection`.
+    """
+    n = rect.rows
+    cols_rect, flags_rect = {}, {}
+    camera_edges: dict[str, list] = {}
+    centres: dict[str, np.ndarray] = {}
+    for camera, image in (("left", left), ("right", right)):
+        det = detector(image)
+        camera_edges[camera] = camera_gap_edges(det, params.edge_floor_grey)
+        centres[camera] = det.centre
+        if camera == "left":
+            edge = edge_row(image, det.centre) + rect.windows["left"][1]
+        raw_rows = np.arange(det.centre.size, dtype=np.float64)
+        u, v = rectify_points(rect, camera, det.centre, raw_rows)
+        cols_rect[camera], flags_rect[camera] = rectified_rows(u, v, det.flags, n)
+    ul, ur = cols_rect["left"], cols_rect["right"]
+    fl, fr = flags_rect["left"], flags_rect["right"]
+    stereo = stereo_points(rect, ul, ur)
+    both = np.isfinite(stereo[:, 0]) & ((fl | fr) & UNTRUSTED == 0)
+    plane = fit_plane(stereo[both], min_points=params.min_plane_points)
+    xyz = np.where(both[:, None], stereo, np.nan)
+    out_flags = (fl | fr).astype(np.uint16) & ~np.uint16(F.HELD | F.SATURATED)
+    if plane is not None:
+        resid = np.abs(plane_residual(stereo, plane))
+        off = both & (resid > params.plane_tolerance_mm)
+        # A row off the plane with no flag to say which camera is wrong is
+        # dropped (OUTLIER), not guessed; a flagged camera is replaced.
+        left_ok = np.isfinite(ul) & (fl & UNTRUSTED == 0) & ~off
+        right_ok = np.isfinite(ur) & (fr & UNTRUSTED == 0) & ~off
+        good = left_ok & right_ok & both
+        # An isolated stereo point far from its neighbours' depth is a
+        # mismatch (a stray peak in one camera), not the surface.
+        spike = good & (_depth_deviation(stereo[:, 2], good, params.spike_half_rows)
+                        > params.spike_tolerance_mm)
+        good &= ~spike
+        off |= spike
+        xyz = np.where(good[:, None], stereo, np.nan)
+        from_left = ray_plane_points(rect, "left", ul, plane)
+        from_right = ray_plane_points(rect, "right", ur, plane)
+        # Repair only where the other camera is blinded (its line is there but
+        # hidden by a highlight); where it sees no line at all the row is at
+        # a hole's edge, and a lone point there is not to be trusted.
+        only_l = left_ok & ~good & ~right_ok & (fr & UNTRUSTED > 0)
+        only_r = right_ok & ~good & ~left_ok & (fl & UNTRUSTED > 0)
+        # The plane is poorly held about the line itself (the points are
+        # nearly collinear): a repaired point must stay near the depth of
+        # the good points around it, or it is not kept.
+        for cand, pts_c in ((only_l, from_left), (only_r, from_right)):
+            near = _depth_near(stereo[:, 2], good, params.repair_half_rows)
+            cand &= np.abs(pts_c[:, 2] - near) <= params.repair_tolerance_mm
+        xyz[only_l] = from_left[only_l]
+        xyz[only_r] = from_right[only_r]
+        out_flags[only_l | only_r] |= F.REPAIRED
+        out_flags[off] |= F.OUTLIER
+        lit = np.isfinite(ul) | np.isfinite(ur) | ((fl | fr) & UNTRUSTED > 0)
+        blind = lit & ~(good | only_l | only_r)
+        out_flags[blind] |= F.BLINDED
+        plane_arr = np.array([*plane[0], plane[1]])
+    else:
+        plane_arr = np.full(4, np.nan)
+    pts = to_world(rect, xyz, *world).astype(np.float32)
+    ref = _reference(pts, xyz, params.reference_band_mm, edge)
+    edges = gap_edges(rect, camera_edges, centres, np.isfinite(pts[:, 0]))
+    return FrameProfile(pts, out_flags, ul.astype(np.float32), ur.astype(np.float32), plane_arr,
+                        ref, edges)
+
+
+def _reference(xyz: np.ndarray, xyz_rect: np.ndarray, band_mm: float, edge: float) -> np.ndarray:
+    """The part's top outer edge, what vibration cancellation compares with
+    its steady state: the median radial x (mm) of the points within
+    ``band_mm`` below the topmost one, the edge's image row (px) and the
+    depth of those points from the left camera (mm)."""
+    z = xyz[:, 2]
+    ok = np.isfinite(z)
+    if not ok.any():
+        return np.array([np.nan, edge, np.nan])
+    near = ok & (z > float(np.max(z[ok])) - band_mm)
+    return np.array([float(np.median(xyz[near, 0])), edge, float(np.median(xyz_rect[near, 2]))])

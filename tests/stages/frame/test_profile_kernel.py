@@ -1,0 +1,91 @@
+"""The compiled per-frame kernel (``stages.frame.profile.frame_profile``)
+against the numpy route it replaced (``profile_reference``), frame by frame
+with the same detections: thesis and demo renders with highlights and
+holes, seeds and frames drawn over fixed ranges."""
+from __future__ import annotations
+
+import sys
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from stages.frame.detect.classical import ClassicalParams, detect_line
+from stages.frame.profile import camera_gap_edges, frame_geometry, frame_profile
+from stages.frame.rectify import (rectification_map, rectify_points, rectify_points_mapped,
+                                  stereo_rectification)
+from stages.geometry import turntable_frame
+from stages.render.presets import default_ambient, default_drum, preset
+from stages.render.rig import make_renderer
+
+sys.path.insert(0, str(Path(__file__).parent))
+import profile_reference as ref  # noqa: E402
+
+#: Frames drawn at random per (preset, seed): over a turn, holes and
+#: highlights come and go.
+CASES = [("thesis", s) for s in (1, 2)] + [("demo", s) for s in (3, 4, 5)]
+FRAMES_PER_CASE = 3
+PARAMS = ClassicalParams()
+
+
+def detector(image):
+    return detect_line(image, PARAMS)
+
+
+@lru_cache(maxsize=None)
+def rig(name: str, seed: int):
+    pulses = 2500 if name == "thesis" else 400
+    ren = make_renderer(preset(name, frames=pulses), default_drum(), default_ambient(), seed)
+    rect = stereo_rectification(ren.calib, ren.windows)
+    world = turntable_frame(ren.calib)
+    return ren, rect, world, frame_geometry(rect, world), pulses
+
+
+@pytest.mark.parametrize("name,seed", CASES)
+def test_kernel_equals_the_numpy_route(name, seed):
+    ren, rect, world, geo, pulses = rig(name, seed)
+    frames = np.random.default_rng(seed).choice(pulses, FRAMES_PER_CASE, replace=False)
+    for k in frames:
+        images, _ = ren.render(int(k))
+        new = frame_profile(images["left"], images["right"], rect, world, detector,
+                            geometry=geo)
+        old = ref.frame_profile(images["left"], images["right"], rect, world, detector)
+        where = f"{name} seed {seed} frame {k}"
+        np.testing.assert_array_equal(np.isnan(new.xyz), np.isnan(old.xyz), err_msg=where)
+        np.testing.assert_allclose(new.xyz, old.xyz, atol=1e-6, rtol=0, err_msg=where)
+        np.testing.assert_array_equal(new.flags, old.flags, err_msg=where)
+        np.testing.assert_allclose(new.u_left, old.u_left, atol=1e-4, rtol=0, err_msg=where)
+        np.testing.assert_allclose(new.u_right, old.u_right, atol=1e-4, rtol=0, err_msg=where)
+        np.testing.assert_allclose(new.plane, old.plane, atol=1e-9, rtol=0, err_msg=where)
+        np.testing.assert_allclose(new.reference, old.reference, atol=1e-6, rtol=0,
+                                   err_msg=where)
+        np.testing.assert_allclose(new.edge, old.edge, atol=1e-6, rtol=0, err_msg=where)
+        assert np.isfinite(new.xyz[:, 0]).sum() > 100, where
+
+
+def test_camera_gap_edges_equal_the_numpy_route():
+    rng = np.random.default_rng(17)
+    for _ in range(200):
+        rows = int(rng.integers(30, 300))
+        centre = rng.uniform(0, 400, rows)
+        peak = rng.uniform(0, 120, rows)
+        for _ in range(int(rng.integers(0, 6))):      # gaps of random place and length
+            a = int(rng.integers(0, rows))
+            centre[a:a + int(rng.integers(1, 30))] = np.nan
+        peak[rng.random(rows) < 0.3] = 100.0           # rows lit in full
+        det = ref.LineDetection(centre, peak, np.ones(rows), np.zeros(rows, np.uint16))
+        assert camera_gap_edges(det, 12.0) == ref.camera_gap_edges(det, 12.0)
+
+
+def test_mapped_rectification_equals_rectify_points():
+    _, rect, _, _, _ = rig("thesis", 1)
+    rmap = rectification_map(rect)
+    rng = np.random.default_rng(3)
+    for camera in ("left", "right"):
+        cols, rows = rng.uniform(-3, 483, 5000), rng.uniform(-3, 3011, 5000)
+        cols[::50] = np.nan
+        u0, v0 = rectify_points(rect, camera, cols, rows)
+        u1, v1 = rectify_points_mapped(rmap, camera, cols, rows)
+        np.testing.assert_allclose(u1, u0, atol=1e-9, rtol=0)
+        np.testing.assert_allclose(v1, v0, atol=1e-9, rtol=0)
