@@ -1,10 +1,14 @@
-"""A part's frames as a Dask graph: one task per frame.
+"""A part's frames as a Dask graph: one task per frame, one per block.
 
-Each task reads its own frame from the scan (no pixels in the graph), runs
-``stages.frame.profile.frame_profile`` and writes its own chunk of the part's
-profile store. After the frames, the vibration correction (a part-level
-stage on the per-frame references) moves each frame's points back, in blocks
-of frames that again own their chunks; then the store is committed.
+Each frame task reads its own frame from the scan (no pixels in the graph;
+the frame's checksum is the one its reader verified), runs
+``stages.frame.profile.frame_profile`` and returns the frame's small
+profile. A block task per ``FRAMES_PER_CHUNK`` frames gathers them and
+writes that block's chunk of each per-frame array of the part's profile
+store (one writer per chunk), and hands back the points and the per-frame
+scalars. The vibration correction (a part-level stage on the per-frame
+references) then moves each frame's points back, and each block's points
+are written once, corrected; then the store is committed.
 """
 from __future__ import annotations
 
@@ -20,17 +24,16 @@ import numpy as np
 from schemas.scan import ScanManifest
 from stages.frame.detect.registry import DetectorSpec, canonical_json
 from stages.geometry import turntable_frame
-from stages.frame.profile import ProfileParams, frame_profile
+from stages.frame.profile import FrameGeometry, ProfileParams, frame_geometry, frame_profile
 from stages.frame.rectify import Rectification, stereo_rectification
 from stages.frame.vibration import estimate_shifts, steady_window_frames
-from storage.profiles import ProfileWriter, open_profiles, profile_path
-from storage.scans import frame_checksum
+from storage.profiles import FRAMES_PER_CHUNK, ProfileWriter, open_profiles, profile_path
 
 from flows.schedulers import compute, scheduler_context
 
-#: Frames per wave: bounds the graph and moves the progress bar.
-WAVE = 256
-CORRECTION_BLOCK = 64
+#: Blocks per wave: bounds the graph and the profiles held, moves the
+#: progress bar, and lets one block's write overlap the next one's frames.
+WAVE_BLOCKS = 2
 
 
 def code_version() -> str:
@@ -48,39 +51,47 @@ class FrameSetup:
     world: tuple[np.ndarray, np.ndarray]
     detector: DetectorSpec
     params: ProfileParams
+    geometry: FrameGeometry
 
 
 def frame_setup(manifest: ScanManifest, detector: DetectorSpec,
                 params: ProfileParams = ProfileParams()) -> FrameSetup:
     rect = stereo_rectification(manifest.calibration, manifest.window)
-    return FrameSetup(rect, turntable_frame(manifest.calibration), detector, params)
+    world = turntable_frame(manifest.calibration)
+    return FrameSetup(rect, world, detector, params, frame_geometry(rect, world))
 
 
-def frame_arrays(prof, left: np.ndarray, right: np.ndarray) -> dict[str, np.ndarray]:
-    """A frame's profile as the store's per-frame arrays."""
+def frame_arrays(prof, crc_left: int, crc_right: int) -> dict[str, np.ndarray]:
+    """A frame's profile as the store's per-frame arrays (the two frame
+    checksums are those the reader verified or computed)."""
     return {
         "xyz": prof.xyz, "flags": prof.flags,
         "u_rect": np.stack([prof.u_left, prof.u_right], axis=-1),
-        "frame_info": np.concatenate([prof.plane, prof.reference,
-                                      [frame_checksum(left), frame_checksum(right)]]),
+        "frame_info": np.concatenate([prof.plane, prof.reference, [crc_left, crc_right]]),
         "edge_rows": prof.edge,
     }
 
 
-def _frame_task(reader, writer: ProfileWriter, setup: FrameSetup, k: int) -> int:
-    left = reader.read("left", k)
-    right = reader.read("right", k)
+def _frame_task(reader, setup: FrameSetup, k: int) -> dict[str, np.ndarray]:
+    left, crc_left, _ = reader.read_checked("left", k)
+    right, crc_right, _ = reader.read_checked("right", k)
     prof = frame_profile(left, right, setup.rect, setup.world, setup.detector.build(),
-                         setup.params)
-    writer.write_frame(k, frame_arrays(prof, left, right))
-    return 1
+                         setup.params, setup.geometry)
+    return frame_arrays(prof, crc_left, crc_right)
 
 
-def _correct_block(writer: ProfileWriter, start: int, shifts: np.ndarray) -> int:
-    sel = slice(start, start + shifts.shape[0])
-    xyz = writer.read("xyz", sel)
-    writer.write("xyz", sel, (xyz - shifts[:, None, :]).astype(np.float32))
-    return shifts.shape[0]
+def _block_task(writer: ProfileWriter, start: int, frames: list[dict]) -> dict[str, np.ndarray]:
+    """Write one block's chunk of every per-frame array but the points
+    (which wait for the vibration correction); hand back the points and
+    the per-frame scalars."""
+    block = {name: np.stack([f[name] for f in frames]) for name in frames[0]}
+    writer.write_block(start, {name: v for name, v in block.items() if name != "xyz"})
+    return {"xyz": block["xyz"], "frame_info": block["frame_info"]}
+
+
+def _points_task(writer: ProfileWriter, start: int, xyz: np.ndarray) -> int:
+    writer.write_block(start, {"xyz": xyz})
+    return xyz.shape[0]
 
 
 def current_profiles(results: str | Path, manifest: ScanManifest, detector: DetectorSpec,
@@ -131,6 +142,7 @@ def process_part(reader, results: str | Path, detector: DetectorSpec,
         "code_version": code_version(),
         "source": reader.source,
         "scan_fingerprint": fingerprint,
+        "frame_checksum": reader.checksum,
         "manifest_sha256": hashlib.sha256(
             canonical_json(manifest.to_dict()).encode()).hexdigest(),
         "angles_rad": [manifest.angle_rad(k) for k in range(manifest.frames)],
@@ -138,26 +150,37 @@ def process_part(reader, results: str | Path, detector: DetectorSpec,
     try:
         with scheduler_context(scheduler) as kw:
             r, w, s = dask.delayed(reader), dask.delayed(writer), dask.delayed(setup)
-            for start in range(0, len(frames), WAVE):
-                wave = [dask.delayed(_frame_task)(r, w, s, k)
-                        for k in frames[start:start + WAVE]]
-                done = compute(wave, **kw)
+            starts = list(range(0, len(frames), writer.block))
+            done: list[dict] = []
+            for i in range(0, len(starts), WAVE_BLOCKS):
+                wave = [dask.delayed(_block_task)(
+                            w, b, [dask.delayed(_frame_task)(r, s, k)
+                                   for k in frames[b:b + writer.block]])
+                        for b in starts[i:i + WAVE_BLOCKS]]
+                got = compute(wave, **kw)
+                done += got
                 if progress:
-                    progress(int(sum(done)))
-            refs = writer.read("frame_info")[:, 4:7]
+                    progress(int(sum(g["xyz"].shape[0] for g in got)))
+            info = np.concatenate([g["frame_info"] for g in done])
             full_turn = manifest.frames == manifest.encoder.pulses_per_rev
             k_left = manifest.calibration.left.K
             shifts = estimate_shifts(
-                refs, k_left[0, 0], k_left[1, 2], circular=full_turn,
+                info[:, 4:7], k_left[0, 0], k_left[1, 2], circular=full_turn,
                 half_window=steady_window_frames(manifest.encoder.pulses_per_rev))
-            blocks = [dask.delayed(_correct_block)(w, b, shifts[b:b + CORRECTION_BLOCK])
-                      for b in range(0, manifest.frames, CORRECTION_BLOCK)]
-            compute(blocks, **kw)
+            points = []
+            for b, g in zip(starts, done):
+                n = g["xyz"].shape[0]
+                xyz = (g["xyz"] - shifts[b:b + n, None, :]).astype(np.float32)
+                points.append(xyz)
+                g.clear()  # the uncorrected points are not needed any more
+            compute([dask.delayed(_points_task)(w, b, xyz) for b, xyz in zip(starts, points)],
+                    **kw)
         writer.add_array("vibration_mm", shifts.astype(np.float64))
-        checks = writer.read("frame_info")[:, 7:9].astype(np.uint32)
+        checks = info[:, 7:9].astype(np.uint32)
+        valid = sum(int(np.isfinite(p[..., 0]).any(axis=1).sum()) for p in points) / len(frames)
         return writer.commit({
             "inputs_sha256": hashlib.sha256(checks.tobytes()).hexdigest(),
-            "valid_fraction": float(np.isfinite(writer.read("xyz")[..., 0]).any(axis=1).mean()),
+            "valid_fraction": float(valid),
         })
     except BaseException:
         writer.abort()

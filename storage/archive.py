@@ -1,11 +1,14 @@
-"""The Zarr v3 scan archive (``stereolaser.archive/1``) and ``ingest`` into it.
+"""The Zarr v3 scan archive (``stereolaser.archive/2``) and ``ingest`` into it.
 
 Layout::
 
-    ARCHIVE/                     group, attrs {"format": "stereolaser.archive/1"}
-      <lot_id>/<part_id>/        group per scan, attrs manifest, checksums, source,
-        left   (frames, H, W)      complete (written last)
+    ARCHIVE/                     group, attrs {"format": "stereolaser.archive/2"}
+      <lot_id>/<part_id>/        group per scan, attrs manifest, checksums, checksum,
+        left   (frames, H, W)      source, complete (written last)
         right  (frames, H, W)    uint8 or uint16, one zstd chunk per frame
+
+``schemas.formats`` says what each version means; an archive of version 1
+is read, and scans added to it keep its checksum (crc32).
       .staging/<uuid>/           scans being written; renamed into place when done
 
 A scan is built under ``.staging`` and renamed into place, so a reader never
@@ -27,6 +30,7 @@ import numpy as np
 import zarr
 from zarr.codecs import ZstdCodec
 
+from schemas.formats import ARCHIVE_CHECKSUM, ARCHIVE_FORMATS_READ
 from storage.atomic import replace_tree
 from storage.errors import ScanError
 from storage.scans import (ARCHIVE_FORMAT, DEFAULT_THREADS, STAGING, Problem, Progress,
@@ -34,8 +38,11 @@ from storage.scans import (ARCHIVE_FORMAT, DEFAULT_THREADS, STAGING, Problem, Pr
 
 __all__ = ["ARCHIVE_FORMAT", "IngestSummary", "ScanOutcome", "ingest", "open_archive"]
 
-#: zstd level: 3 compresses camera frames about as well as 9 at several times the speed.
-ZSTD_LEVEL = 3
+#: zstd level. On thesis frames (2 x 3008 x 480 px, 8-bit; benchmarks/frames.py
+#: measures all of these in one run) level 1 stores 5 % more bytes than 3 and
+#: encodes several times faster; lz4 and blosc save only 5-30 % of the raw
+#: bytes (the sensor noise does not compress), and raw doubles the archive.
+ZSTD_LEVEL = 1
 _LOT_LOCK = threading.Lock()
 
 
@@ -95,9 +102,10 @@ def open_archive(path: str | os.PathLike, create: bool = True) -> zarr.Group:
     path = os.path.normpath(os.fspath(path))
     if os.path.isfile(os.path.join(path, "zarr.json")):
         root = zarr.open_group(path, mode="r+")
-        if root.attrs.get("format") != ARCHIVE_FORMAT:
+        if root.attrs.get("format") not in ARCHIVE_FORMATS_READ:
             raise ScanError(path, f"not a stereolaser archive (format "
-                                  f"{root.attrs.get('format')!r}, expected {ARCHIVE_FORMAT!r})")
+                                  f"{root.attrs.get('format')!r}, expected one of "
+                                  f"{', '.join(map(repr, ARCHIVE_FORMATS_READ))})")
         return root
     if not create:
         raise ScanError(path, "no archive here")
@@ -135,16 +143,17 @@ class _Staged:
     """A scan being built under ``.staging``: arrays made on the first frame
     of each camera, frames written and checksummed as they are read."""
 
-    def __init__(self, path: str | None, frames: int):
+    def __init__(self, path: str | None, frames: int, checksum: str):
         self.group = zarr.open_group(path, mode="w") if path else None
         self.frames = frames
+        self.checksum = checksum
         self.arrays: dict[str, zarr.Array] = {}
         self.sums: dict[str, list[int | None]] = {"left": [None] * frames,
                                                    "right": [None] * frames}
         self._lock = threading.Lock()
 
     def add(self, camera: str, k: int, image: np.ndarray) -> None:
-        self.sums[camera][k] = frame_checksum(image)
+        self.sums[camera][k] = frame_checksum(image, self.checksum)
         if self.group is None:
             return
         with self._lock:
@@ -188,9 +197,10 @@ def _ingest_one(reader: ScanReader, root: zarr.Group, archive: str, claims: dict
                            problems=structure + scan_frames(reader, threads=threads))
     dest = os.path.join(archive, *key)
     meta = _json(manifest.to_dict(inline_calibration=True))
+    checksum = ARCHIVE_CHECKSUM[root.attrs["format"]]
     stored = _stored(dest)
     if stored is not None:
-        sums = _Staged(None, manifest.frames)
+        sums = _Staged(None, manifest.frames, str(stored.get("checksum") or "crc32"))
         problems = scan_frames(reader, sums.add, threads, progress)
         if problems:
             return ScanOutcome(reader.source, "failed", problems=problems)
@@ -199,11 +209,12 @@ def _ingest_one(reader: ScanReader, root: zarr.Group, archive: str, claims: dict
     staging = os.path.join(archive, STAGING, uuid.uuid4().hex)
     os.makedirs(staging)
     try:
-        staged = _Staged(staging, manifest.frames)
+        staged = _Staged(staging, manifest.frames, checksum)
         problems = scan_frames(reader, staged.add, threads, progress)
         if problems:
             return ScanOutcome(reader.source, "failed", problems=problems)
         staged.group.attrs.update({"manifest": meta, "checksums": staged.sums,
+                                   "checksum": checksum,
                                    "source": os.path.abspath(reader.source)})
         staged.group.attrs["complete"] = True  # last: its presence means the rest is there
         return ScanOutcome(reader.source, "written",

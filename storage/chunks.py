@@ -1,13 +1,14 @@
-"""Whole-chunk reads and writes of one-frame chunks, past Zarr's machinery.
+"""Whole-chunk reads and writes of frame-block chunks, past Zarr's machinery.
 
-The frame flow reads two image chunks and writes four small profile chunks
-per frame. Through Zarr 3's synchronous API each of those goes through one
-event-loop thread shared by every thread of the process, which serialises
-the frame tasks of the threaded scheduler and costs a few milliseconds a
-chunk. For arrays whose chunks are single frames (``(1, *shape[1:])``), a
-frame's chunk is one object at a known key: ``FrameChunks`` reads and writes
-those objects itself, with the array's own codecs (numcodecs' zstd and blosc,
-which release the GIL). The stored bytes stay a valid Zarr v3 array: Zarr
+The frame flow reads two image chunks per frame and writes the profile
+store a block of frames at a time. Through Zarr 3's synchronous API each
+chunk goes through one event-loop thread shared by every thread of the
+process, which serialises the frame tasks of the threaded scheduler and
+costs a few milliseconds a chunk. For arrays chunked along the frame axis
+only (``(block, *shape[1:])``: one frame per chunk in a scan archive, a block
+of frames in a profile store), a chunk is one object at a known key:
+``FrameChunks`` reads and writes those objects itself, with the array's own
+codecs (numcodecs' zstd and blosc, which release the GIL). The stored bytes stay a valid Zarr v3 array: Zarr
 reads what is written here and the other way round (tests hold both ways).
 
 Arrays of any other layout (sharded, filtered, other codecs or key encodings)
@@ -43,6 +44,9 @@ class FrameChunks:
         The array's folder below ``root``.
     shape, dtype:
         The array's shape ``(frames, ...)`` and data type.
+    block:
+        Frames per chunk (the last chunk is stored whole, padded with
+        ``fill`` past the last frame, as Zarr does).
     codec:
         A numcodecs codec (``Zstd`` or ``Blosc``) equal to the array's.
     fill:
@@ -50,7 +54,7 @@ class FrameChunks:
     """
 
     def __init__(self, root: Root, parts: tuple[str, ...], shape: tuple[int, ...],
-                 dtype: np.dtype, codec, fill):
+                 dtype: np.dtype, codec, fill, block: int = 1):
         self.root = root
         self.parts = tuple(parts)
         self.frame_shape = tuple(int(n) for n in shape[1:])
@@ -58,6 +62,7 @@ class FrameChunks:
         self.dtype = np.dtype(dtype).newbyteorder("<")
         self.codec = codec
         self.fill = fill
+        self.block = int(block)
         self._tail = ("0",) * len(self.frame_shape)
         self._dirs: set[str] = set()
 
@@ -73,7 +78,7 @@ class FrameChunks:
             if type(enc).__name__ != "DefaultChunkKeyEncoding" or enc.separator != "/":
                 return None
             chunks = tuple(meta.chunk_grid.chunk_shape)
-            if chunks != (1,) + tuple(array.shape[1:]):
+            if chunks[1:] != tuple(array.shape[1:]) or chunks[0] < 1:
                 return None
             codecs = list(meta.codecs)
             if len(codecs) != 2 or type(codecs[0]).__name__ != "BytesCodec":
@@ -91,33 +96,60 @@ class FrameChunks:
                               blocksize=comp.blocksize or 0)
             else:
                 return None
-            return cls(root, parts, array.shape, array.dtype, codec, meta.fill_value)
+            return cls(root, parts, array.shape, array.dtype, codec, meta.fill_value,
+                       block=chunks[0])
         except (AttributeError, KeyError, TypeError, ValueError):
             return None
 
-    def key(self, k: int) -> tuple[str, ...]:
-        """The object of frame ``k``, below ``root``."""
-        return self.parts + ("c", str(int(k))) + self._tail
+    @property
+    def chunks(self) -> int:
+        """How many chunks the array has."""
+        return -(-self.frames // self.block)
 
-    def read(self, k: int) -> np.ndarray | None:
-        """Frame ``k``, or ``None`` when its chunk is not there. Raises
-        ``ValueError`` for a chunk that does not decode to the frame's size."""
-        data = self._get(self.key(k))
+    def key(self, j: int) -> tuple[str, ...]:
+        """The object of chunk ``j`` (frames ``j * block`` on), below ``root``."""
+        return self.parts + ("c", str(int(j))) + self._tail
+
+    def read_chunk(self, j: int) -> np.ndarray | None:
+        """Chunk ``j`` (``(block, ...)``, padding included), or ``None`` when
+        it is not there. Raises ``ValueError`` for a chunk that does not
+        decode to the chunk's size."""
+        data = self._get(self.key(j))
         if data is None:
             return None
         raw = self.codec.decode(data)
         flat = np.frombuffer(raw, dtype=self.dtype)
-        n = int(np.prod(self.frame_shape))
+        shape = (self.block,) + self.frame_shape
+        n = int(np.prod(shape))
         if flat.size != n:
-            raise ValueError(f"chunk holds {flat.size} samples, a frame has {n}")
-        return flat.reshape(self.frame_shape).astype(self.dtype.newbyteorder("="), copy=False)
+            raise ValueError(f"chunk holds {flat.size} samples, a chunk has {n}")
+        return flat.reshape(shape).astype(self.dtype.newbyteorder("="), copy=False)
+
+    def read(self, k: int) -> np.ndarray | None:
+        """Frame ``k`` (one-frame chunks), or ``None`` when its chunk is not
+        there; see ``read_chunk``."""
+        if self.block != 1:
+            raise ValueError(f"read(k) needs one-frame chunks; these hold {self.block}")
+        chunk = self.read_chunk(k)
+        return None if chunk is None else chunk[0]
+
+    def write_chunk(self, j: int, value: np.ndarray) -> None:
+        """Chunk ``j``, whole: ``value`` holds its frames (the last chunk's
+        may be fewer: it is padded with ``fill``). No partial write is ever
+        visible: a staged store is committed as a whole (``storage.fs``)."""
+        n = min(self.block, self.frames - j * self.block)
+        value = np.asarray(value)
+        arr = np.empty((self.block,) + self.frame_shape, dtype=self.dtype)
+        arr[:n] = np.broadcast_to(value, (n,) + self.frame_shape)
+        if n < self.block:
+            arr[n:] = self.fill
+        self._put(self.key(j), self.codec.encode(arr))
 
     def write(self, k: int, value: np.ndarray) -> None:
-        """Frame ``k``'s chunk, whole (no partial write is ever visible: a
-        staged store is committed as a whole, see ``storage.fs``)."""
-        arr = np.ascontiguousarray(np.broadcast_to(np.asarray(value), self.frame_shape),
-                                   dtype=self.dtype)
-        self._put(self.key(k), self.codec.encode(arr))
+        """Frame ``k``'s chunk (one-frame chunks), whole; see ``write_chunk``."""
+        if self.block != 1:
+            raise ValueError(f"write(k) needs one-frame chunks; these hold {self.block}")
+        self.write_chunk(k, np.asarray(value)[None])
 
     # -- bytes ----------------------------------------------------------------
     def _get(self, parts: tuple[str, ...]) -> bytes | None:

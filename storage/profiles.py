@@ -1,10 +1,12 @@
 """Profile stores: ``RESULTS/profiles/<detector>/<lot_id>/<part_id>.zarr``.
 
-A part's store is built under a staging name beside its final one; every
-frame task writes only its own chunks (one frame along axis 0), and the store
-is renamed into place, with ``complete: true`` in its attributes, only when
-every frame and the vibration correction are written. A reader that finds a
-store without ``complete`` treats it as absent.
+A part's store is built under a staging name beside its final one. Arrays
+are chunked ``frames_per_chunk`` frames along axis 0 (``stereolaser.profiles/2``;
+``/1`` stores, one frame per chunk, still read): one block task writes each
+chunk whole, so a part is tens of objects. The store is renamed into place,
+with ``complete: true`` in its attributes, only when every block and the
+vibration correction are written. A reader that finds a store without
+``complete`` treats it as absent.
 """
 from __future__ import annotations
 
@@ -17,10 +19,14 @@ import numpy as np
 import zarr
 from zarr.codecs import BloscCodec
 
+from schemas.formats import PROFILES_FORMAT, PROFILES_FORMATS_READ
 from storage.chunks import FrameChunks
 from storage.fs import Root, as_root
 
-PROFILES_FORMAT = "stereolaser.profiles/1"
+#: Frames per chunk of a new store: a 2500-frame part is 10 chunks an array
+#: (50 objects), each about 9 MB of ``xyz`` before compression at the
+#: thesis's 3008 rows.
+FRAMES_PER_CHUNK = 256
 
 #: The per-frame scalars, packed in one array (each array written costs a
 #: chunk write per frame; four arrays instead of seven is most of the gain).
@@ -54,10 +60,10 @@ def _compressor() -> BloscCodec:
 
 
 class ProfileWriter:
-    """Stage one part's profile store; frame tasks call :meth:`write_frame`."""
+    """Stage one part's profile store; block tasks call :meth:`write_block`."""
 
     def __init__(self, results: str | os.PathLike | Root, detector: str, lot_id: str,
-                 part_id: str, frames: int, rows: int):
+                 part_id: str, frames: int, rows: int, block: int | None = None):
         self.root = as_root(results)
         self.final_parts = _profile_parts(detector, lot_id, part_id)
         self.final = self.root.show(*self.final_parts)
@@ -65,6 +71,7 @@ class ProfileWriter:
             f".staging-{part_id}-{uuid.uuid4().hex[:8]}.zarr",)
         self.staging = self.root.show(*self.staging_parts)
         self.frames, self.rows = frames, rows
+        self.block = max(1, min(int(block or FRAMES_PER_CHUNK), int(frames)))
         self._arrays: dict | None = None
         self._chunks: dict = {}
 
@@ -77,9 +84,10 @@ class ProfileWriter:
         root = zarr.open_group(self.root.zarr_store(*self.staging_parts), mode="w")
         for name, (shape, dtype, fill) in _ARRAYS.items():
             tail = shape(self.rows)
-            root.create_array(name, shape=(self.frames,) + tail, chunks=(1,) + tail,
+            root.create_array(name, shape=(self.frames,) + tail, chunks=(self.block,) + tail,
                               dtype=dtype, fill_value=fill, compressors=[_compressor()])
         root.attrs.update({"format": PROFILES_FORMAT, "complete": False,
+                           "frames_per_chunk": self.block,
                            "frame_info_fields": list(FRAME_INFO_FIELDS), **attrs})
         return self
 
@@ -87,9 +95,13 @@ class ProfileWriter:
         return zarr.open_group(self.root.zarr_store(*self.staging_parts,
                                                     read_only=mode == "r"), mode=mode)
 
-    def write_frame(self, k: int, values: dict[str, np.ndarray]) -> None:
-        """Frame ``k``'s chunk of each array (a chunk is one frame; the frame
-        task that owns it writes it whole, see ``storage.chunks``)."""
+    def write_block(self, start: int, values: dict[str, np.ndarray]) -> None:
+        """The chunk of each array named in ``values`` that begins at frame
+        ``start`` (a multiple of ``block``), whole: ``values[name]`` holds
+        its frames (the last chunk's may be fewer). Each chunk has one
+        writer, the block task that owns it (see ``storage.chunks``)."""
+        if start % self.block:
+            raise ValueError(f"a block starts at a multiple of {self.block}, not {start}")
         if self._arrays is None:
             root = self._root()
             self._arrays = {name: root[name] for name in _ARRAYS}
@@ -99,9 +111,9 @@ class ProfileWriter:
         for name, value in values.items():
             chunks = self._chunks.get(name)
             if chunks is not None:
-                chunks.write(k, value)
+                chunks.write_chunk(start // self.block, value)
             else:
-                self._arrays[name][k] = value
+                self._arrays[name][start:start + len(value)] = value
 
     def read(self, name: str, sel=slice(None)) -> np.ndarray:
         return self._root("r")[name][sel]
@@ -135,7 +147,7 @@ def open_profiles(path: str | os.PathLike) -> zarr.Group:
         root = zarr.open_group(open_store(path), mode="r")
     except Exception as exc:  # zarr raises several types for a missing node
         raise FileNotFoundError(f"{path}: no {PROFILES_FORMAT} store ({exc})") from exc
-    if root.attrs.get("format") != PROFILES_FORMAT or not root.attrs.get("complete"):
+    if root.attrs.get("format") not in PROFILES_FORMATS_READ or not root.attrs.get("complete"):
         raise FileNotFoundError(f"{path}: not a complete {PROFILES_FORMAT} store")
     return root
 
@@ -149,9 +161,9 @@ def read_whole(root: zarr.Group, name: str, path: str | os.PathLike | None = Non
                threads: int = 4) -> np.ndarray:
     """All of one array of an open store.
 
-    With the store's ``path``, one-frame chunks are read and decoded as
-    objects on ``threads`` threads (``storage.chunks``; numcodecs releases
-    the GIL): a 2500-frame part's ``xyz`` in a third of Zarr's time.
+    With the store's ``path``, chunks (blocks of frames, or single frames
+    in a ``/1`` store) are read and decoded as objects on ``threads``
+    threads (``storage.chunks``; numcodecs releases the GIL).
     """
     array = root[name]
     chunks = (FrameChunks.for_array(as_root(str(path)), (name,), array)
@@ -160,11 +172,13 @@ def read_whole(root: zarr.Group, name: str, path: str | os.PathLike | None = Non
         with zarr.config.set(_BULK_READ):
             return array[...]
     out = np.empty(array.shape, array.dtype)
+    b = chunks.block
 
-    def one(k: int) -> None:
-        value = chunks.read(k)
-        out[k] = chunks.fill if value is None else value
+    def one(j: int) -> None:
+        value = chunks.read_chunk(j)
+        n = min(b, array.shape[0] - j * b)
+        out[j * b:j * b + n] = chunks.fill if value is None else value[:n]
 
     with ThreadPoolExecutor(max(1, threads)) as pool:
-        list(pool.map(one, range(array.shape[0])))
+        list(pool.map(one, range(chunks.chunks)))
     return out

@@ -17,10 +17,12 @@ from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass
 from typing import Callable, Protocol
 
+import google_crc32c
 import numpy as np
 import zarr
 
 from schemas.calibration import StereoCalibration
+from schemas.formats import ARCHIVE_FORMAT, ARCHIVE_FORMATS_READ, FRAME_CHECKSUM
 from schemas.errors import SchemaError
 from schemas.scan import CAMERAS, ScanManifest, check_window, parse_manifest
 from storage.errors import FrameError, ImageError, ScanError
@@ -28,7 +30,6 @@ from storage.chunks import FrameChunks
 from storage.fs import Root
 from storage.images import FRAME_DTYPES, read_image
 
-ARCHIVE_FORMAT = "stereolaser.archive/1"
 #: Folder inside an archive where scans are built before they are renamed in.
 STAGING = ".staging"
 #: Threads reading one scan's frames (decoders release the GIL).
@@ -75,6 +76,9 @@ class ScanReader(Protocol):
     @property
     def frames(self) -> list[int]: ...
     def read(self, camera: str, k: int) -> np.ndarray: ...
+    def read_checked(self, camera: str, k: int) -> tuple[np.ndarray, int, str]: ...
+    @property
+    def checksum(self) -> str: ...
     def frame_path(self, camera: str, k: int) -> str: ...
     def available(self, camera: str) -> list[int]: ...
     def check_structure(self) -> list[Problem]: ...
@@ -82,9 +86,16 @@ class ScanReader(Protocol):
     def fingerprint(self) -> str: ...
 
 
-def frame_checksum(image: np.ndarray) -> int:
-    """crc32 of a frame's samples as little-endian bytes (the archive's order)."""
-    return zlib.crc32(np.ascontiguousarray(image, dtype=image.dtype.newbyteorder("<")))
+def frame_checksum(image: np.ndarray, algorithm: str = FRAME_CHECKSUM) -> int:
+    """The checksum of a frame's samples as little-endian bytes (the
+    archive's order): ``"crc32c"`` (hardware CRC-32C) or ``"crc32"`` (zlib,
+    what ``stereolaser.archive/1`` recorded)."""
+    data = np.ascontiguousarray(image, dtype=image.dtype.newbyteorder("<"))
+    if algorithm == "crc32c":
+        return int(google_crc32c.value(data.reshape(-1).view(np.uint8)))
+    if algorithm == "crc32":
+        return zlib.crc32(data)
+    raise ValueError(f"unknown frame checksum {algorithm!r} (crc32c or crc32)")
 
 
 def _runs(indices: list[int]) -> list[tuple[int, int]]:
@@ -246,6 +257,18 @@ class _Reader:
             raise FrameError(self.source, camera, k, self.frame_path(camera, k),  # type: ignore
                              f"no such frame: the scan has {n} frames (0..{n - 1})")
 
+    @property
+    def checksum(self) -> str:
+        """The frame checksum ``read_checked`` gives (``frame_checksum``)."""
+        return FRAME_CHECKSUM
+
+    def read_checked(self, camera: str, k: int) -> tuple[np.ndarray, int, str]:
+        """Frame ``k`` of ``camera``, its checksum and the checksum's name:
+        a frame whose reader verified it against a recorded checksum gives
+        that one, else it is computed here, once."""
+        image = self.read(camera, k)  # type: ignore[attr-defined]
+        return image, frame_checksum(image), FRAME_CHECKSUM
+
     def problems(self, threads: int = DEFAULT_THREADS) -> list[Problem]:
         """Every problem found reading every frame header and pixel block; a
         problem with the manifest stops there (nothing else can be judged)."""
@@ -379,7 +402,8 @@ class ScanFolder(_Reader):
 class ArchivedScan(_Reader):
     """One complete scan of a Zarr scan archive, at ``ARCHIVE/<lot_id>/<part_id>``.
 
-    Every frame read is checked against the crc32 recorded at ingest.
+    Every frame read is checked against the checksum recorded at ingest
+    (``checksum``).
     """
 
     def __init__(self, archive: str | os.PathLike, lot_id: str, part_id: str,
@@ -429,7 +453,7 @@ class ArchivedScan(_Reader):
         return self._manifest
 
     def fingerprint(self) -> str:
-        """What the scan is: a hash of its manifest and the crc32 of every
+        """What the scan is: a hash of its manifest and the checksum of every
         frame recorded at ingest (no pixel is read)."""
         doc = {"manifest": self.attrs.get("manifest"), "checksums": self.attrs.get("checksums")}
         return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
@@ -450,9 +474,20 @@ class ArchivedScan(_Reader):
     def available(self, camera: str) -> list[int]:
         return self.frames if self._array(camera) is not None else []
 
+    @property
+    def checksum(self) -> str:
+        """The scan's recorded frame checksum: named in its attributes, else
+        that of its archive's version (``stereolaser.archive/1``: crc32)."""
+        return str(self.attrs.get("checksum") or "crc32")
+
     def read(self, camera: str, k: int) -> np.ndarray:
         """Frame ``k`` of ``camera``; ``FrameError`` names the chunk when it is
         missing, cannot be decoded or fails its checksum."""
+        return self.read_checked(camera, k)[0]
+
+    def read_checked(self, camera: str, k: int) -> tuple[np.ndarray, int, str]:
+        """``read``, and the recorded checksum the frame was verified
+        against (and its name): the frame's one checksum computation."""
         self._check_index(camera, k)
         path = self.frame_path(camera, k)
         array = self._array(camera)
@@ -485,12 +520,17 @@ class ArchivedScan(_Reader):
             expected = int(self.attrs["checksums"][camera][k])
         except (KeyError, IndexError, TypeError, ValueError):
             raise FrameError(self.source, camera, k, path, "no checksum recorded") from None
-        actual = frame_checksum(image)
+        algorithm = self.checksum
+        try:
+            actual = frame_checksum(image, algorithm)
+        except ValueError as exc:
+            raise FrameError(self.source, camera, k, path, str(exc)) from None
         if actual != expected:
             self._raise_if_missing(camera, k, path)
             raise FrameError(self.source, camera, k, path,
-                             f"checksum mismatch (crc32 {actual:08x}, recorded {expected:08x})")
-        return image
+                             f"checksum mismatch ({algorithm} {actual:08x}, recorded "
+                             f"{expected:08x})")
+        return image, expected, algorithm
 
     def _raise_if_missing(self, camera: str, k: int, path: str) -> None:
         if not self._root.exists(self.lot_id, self.part_id, camera, "c", str(k), "0", "0"):
@@ -559,7 +599,7 @@ def is_archive(path: str | os.PathLike) -> bool:
         attrs = _group_attrs(Root(path))
     except Exception:  # an unreachable location is no archive
         return False
-    return attrs is not None and attrs.get("format") == ARCHIVE_FORMAT
+    return attrs is not None and attrs.get("format") in ARCHIVE_FORMATS_READ
 
 
 def archived_scans(archive: str | os.PathLike) -> list[ArchivedScan]:

@@ -34,7 +34,7 @@ def test_profiles_match_truth_and_contract(scan, tmp_path):
     root = open_profiles(store)
     xyz = root["xyz"][:]
     assert xyz.dtype == np.float32 and xyz.shape == (FRAMES, 752, 3)
-    assert root["xyz"].chunks[0] == 1  # one chunk per frame: one writer per chunk
+    assert root["xyz"].chunks[0] == FRAMES  # blocks of frames (all of them here): one writer per chunk
     truth, _ = read_truth(scan)
     drum = DrumSpec.from_dict(truth["drum"])
     theta = 2 * np.pi * np.arange(FRAMES) / truth["rig"]["pulses_per_rev"]
@@ -78,3 +78,67 @@ def test_bad_frame_leaves_no_store(scan, tmp_path):
     assert "000003.png" in str(info.value)
     lot = tmp_path / "res" / "profiles" / get_detector("classical").key / "L-SIM"
     assert not any(lot.iterdir())
+
+
+def test_each_frame_is_checksummed_once(scan, tmp_path, monkeypatch):
+    """Read from an archive, a frame's checksum is the one verified at read:
+    the images are not checksummed again for the profile store."""
+    import flows.frames as frames_flow
+    import storage.scans as scans
+    from flows.ingest import run_ingest
+    run_ingest([str(scan)], str(tmp_path / "arch.zarr"))
+    reader = open_scans(tmp_path / "arch.zarr")[0]
+    calls = []
+    real = scans.frame_checksum
+
+    def counted(image, *a, **k):
+        calls.append(image.shape)
+        return real(image, *a, **k)
+
+    monkeypatch.setattr(scans, "frame_checksum", counted)
+    monkeypatch.setattr(frames_flow, "frame_checksum", counted, raising=False)
+    store = process_part(reader, tmp_path / "res", get_detector("classical"),
+                         scheduler="synchronous")
+    assert len(calls) == 2 * FRAMES
+    info = open_profiles(store)["frame_info"][:]
+    sums = reader.attrs["checksums"]
+    np.testing.assert_array_equal(info[:, 7], sums["left"])
+    np.testing.assert_array_equal(info[:, 8], sums["right"])
+    assert open_profiles(store).attrs["frame_checksum"] == "crc32c"
+
+
+def test_version_1_profile_stores_still_read(scan, tmp_path):
+    """A ``stereolaser.profiles/1`` store (one frame per chunk) reads as before."""
+    from flows.part import _profiles
+    from storage.profiles import read_whole
+    store = _run(scan, tmp_path / "new", "synchronous")
+    new = zarr.open_group(str(store), mode="r")
+    old_path = tmp_path / "old.zarr"
+    old = zarr.open_group(str(old_path), mode="w")
+    for name in new.array_keys():
+        a = new[name]
+        old.create_array(name, data=a[...], chunks=(1,) + a.shape[1:] if a.ndim > 1 else a.shape)
+    old.attrs.update({**new.attrs.asdict(), "format": "stereolaser.profiles/1"})
+    del old.attrs["frames_per_chunk"]
+    root = open_profiles(old_path)
+    assert root["xyz"].chunks[0] == 1
+    np.testing.assert_array_equal(read_whole(root, "xyz", old_path), new["xyz"][...])
+    xyz, angles, _, edges = _profiles(old_path, edges=True)
+    np.testing.assert_array_equal(xyz, new["xyz"][...])
+    np.testing.assert_array_equal(edges, new["edge_rows"][...])
+
+
+def test_frames_are_written_in_blocks(scan, tmp_path, monkeypatch):
+    """The store holds a chunk per block of frames an array (the last one
+    short), not one per frame, and equals a store written in one block."""
+    import storage.profiles as profiles
+    whole = zarr.open_group(str(_run(scan, tmp_path / "whole", "synchronous")), mode="r")
+    monkeypatch.setattr(profiles, "FRAMES_PER_CHUNK", 4)     # 6 frames: blocks of 4 and 2
+    store = _run(scan, tmp_path / "blocks", "threads")
+    root = open_profiles(store)
+    assert root["xyz"].chunks[0] == 4 and root.attrs["frames_per_chunk"] == 4
+    for name in ("xyz", "flags", "u_rect", "frame_info", "edge_rows", "vibration_mm"):
+        np.testing.assert_array_equal(root[name][...], whole[name][...])
+    files = [p for p in store.rglob("*") if p.is_file()]
+    chunks = [p for p in files if "/c/" in str(p) and "vibration_mm" not in str(p)]
+    assert len(chunks) == 5 * 2, sorted(str(p) for p in chunks)   # 5 arrays x 2 blocks

@@ -162,3 +162,54 @@ def test_open_one_lot_or_scan_of_an_archive(archived):
     archive, _ = archived
     for path in (archive / "L-1", archive / "L-1" / "D-p1"):
         assert [s.source for s in open_scans(path)] == [str(archive / "L-1" / "D-p1")]
+
+
+def _as_version_1(archive: Path) -> None:
+    """Turn an archive into what ``stereolaser.archive/1`` wrote: zlib crc32
+    checksums, no ``checksum`` attribute, the old root format."""
+    import zlib
+    root = zarr.open_group(archive, mode="r+")
+    root.attrs["format"] = "stereolaser.archive/1"
+    for lot in root.group_keys():
+        for part in root[lot].group_keys():
+            group = root[lot][part]
+            attrs = group.attrs.asdict()
+            attrs["checksums"] = {cam: [zlib.crc32(np.ascontiguousarray(group[cam][k]))
+                                        for k in range(group[cam].shape[0])]
+                                  for cam in ("left", "right")}
+            del attrs["checksum"]
+            group.attrs.put(attrs)
+
+
+def test_new_archives_record_crc32c(archived):
+    import google_crc32c
+    archive, folder = archived
+    assert ARCHIVE_FORMAT == "stereolaser.archive/2"
+    [scan] = open_scans(archive)
+    assert scan.checksum == "crc32c" and scan.attrs["checksum"] == "crc32c"
+    image, crc, name = scan.read_checked("left", 2)
+    assert name == "crc32c" and crc == google_crc32c.value(image.tobytes())
+    assert crc == scan.attrs["checksums"]["left"][2]
+
+
+def test_version_1_archives_still_read_and_grow_with_crc32(archived, tmp_path):
+    import zlib
+    archive, folder = archived
+    _as_version_1(archive)
+    [scan] = open_scans(archive)
+    assert scan.checksum == "crc32" and scan.problems() == []
+    _same_pixels(scan, ScanFolder(folder))
+    image, crc, name = scan.read_checked("right", 4)
+    assert (name, crc) == ("crc32", zlib.crc32(image.tobytes()))
+    # a damaged frame still fails its (old) checksum
+    group = zarr.open_group(archive / "L-1" / "D-p1", mode="r+")
+    group["left"][1] = group["left"][1] ^ 1
+    with pytest.raises(FrameError, match="checksum mismatch"):
+        open_scans(archive)[0].read("left", 1)
+    # a scan added to it keeps the archive's checksum; the first is skipped as current
+    other = kit.make_scan(tmp_path / "in2", "p2")
+    summary = ingest([other], archive)
+    assert summary.written == 1, summary.messages
+    added = [s for s in open_scans(archive) if s.part_id == "D-p2"][0]
+    assert added.checksum == "crc32" and added.problems() == []
+    assert zarr.open_group(archive, mode="r").attrs["format"] == "stereolaser.archive/1"

@@ -1,4 +1,5 @@
-"""Direct one-frame chunk I/O (storage.chunks) against Zarr itself, both ways."""
+"""Direct frame-chunk I/O (storage.chunks) against Zarr itself, both ways:
+one frame per chunk (a scan archive) and blocks of frames (a profile store)."""
 from __future__ import annotations
 
 import numpy as np
@@ -70,11 +71,35 @@ def test_frame_chunks_read_what_zarr_writes(tmp_path, name, shape, dtype, comp, 
 
 def test_other_layouts_are_left_to_zarr(tmp_path):
     root = Root(str(tmp_path))
-    two = _array(root, "two", (6, 10), "uint8", ZstdCodec(level=3), chunks=(2, 10))
     split = _array(root, "split", (6, 10), "uint8", ZstdCodec(level=3), chunks=(1, 5))
     gzip = _array(root, "gzip", (6, 10), "uint8", zarr.codecs.GzipCodec())
-    for a, name in ((two, "two"), (split, "split"), (gzip, "gzip")):
+    for a, name in ((split, "split"), (gzip, "gzip")):
         assert FrameChunks.for_array(root, ("store", name), a) is None
+
+
+@pytest.mark.parametrize("block", [2, 3, 7, 16])
+@pytest.mark.parametrize("name,shape,dtype,comp,fill", CASES)
+def test_blocks_of_frames_both_ways(tmp_path, name, shape, dtype, comp, fill, block):
+    """Chunks of ``block`` frames (the last one short and padded): Zarr
+    reads what ``write_chunk`` writes, and ``read_chunk`` what Zarr writes."""
+    shape = (11,) + shape[1:]
+    root = Root(str(tmp_path))
+    arr = _array(root, name, shape, dtype, comp, fill, chunks=(block,) + shape[1:])
+    chunks = FrameChunks.for_array(root, ("store", name), arr)
+    assert chunks is not None and chunks.block == block
+    data = _values(shape, dtype, block)
+    for j in reversed(range(chunks.chunks)):
+        chunks.write_chunk(j, data[j * block:(j + 1) * block])
+    back = zarr.open_group(root.zarr_store("store"), mode="r")[name][:]
+    np.testing.assert_array_equal(back, data)
+    other = _array(root, name + "-z", shape, dtype, comp, fill, chunks=(block,) + shape[1:])
+    other[:] = data
+    theirs = FrameChunks.for_array(root, ("store", name + "-z"), other)
+    for j in range(theirs.chunks):
+        got = theirs.read_chunk(j)
+        n = min(block, shape[0] - j * block)
+        assert got.shape == (block,) + shape[1:]
+        np.testing.assert_array_equal(got[:n], data[j * block:j * block + n])
 
 
 def test_a_damaged_chunk_raises(tmp_path):
@@ -115,3 +140,17 @@ def test_read_whole_by_chunks_equals_zarr(tmp_path):
     by_chunks = read_whole(group, "xyz", root.path("store"))
     np.testing.assert_array_equal(by_zarr, by_chunks)
     assert np.isnan(by_chunks[5:]).all()
+
+
+def test_read_whole_of_blocks_equals_zarr(tmp_path):
+    from storage.profiles import read_whole
+    root = Root(str(tmp_path))
+    arr = _array(root, "xyz", (23, 20, 3), "float32",
+                 BloscCodec(cname="zstd", clevel=3, shuffle="shuffle"), np.nan, chunks=(8, 20, 3))
+    data = _values((12, 20, 3), "float32", 4)
+    arr[:12] = data                                  # the third chunk never written
+    group = zarr.open_group(root.zarr_store("store"), mode="r")
+    by_chunks = read_whole(group, "xyz", root.path("store"))
+    np.testing.assert_array_equal(read_whole(group, "xyz"), by_chunks)
+    np.testing.assert_array_equal(by_chunks[:12], data)
+    assert np.isnan(by_chunks[12:]).all()

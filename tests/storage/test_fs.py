@@ -64,15 +64,18 @@ def test_replace_tree_swaps_a_whole_store_and_drops_stale_objects(root):
 
 
 def test_profile_store_commits_on_any_root_and_a_staged_one_is_refused(root):
-    writer = ProfileWriter(root, "det-1", "L-1", "P-1", frames=4, rows=5).open({"x": 1})
-    for k in range(4):
-        writer.write_frame(k, {"xyz": np.full((5, 3), k, np.float32)})
+    writer = ProfileWriter(root, "det-1", "L-1", "P-1", frames=5, rows=5, block=2).open({"x": 1})
+    for start in (0, 2, 4):                      # the last block is one frame
+        n = min(2, 5 - start)
+        writer.write_block(start, {"xyz": np.arange(start, start + n, dtype=np.float32)
+                                   [:, None, None] * np.ones((n, 5, 3), np.float32)})
     with pytest.raises(FileNotFoundError):
         open_profiles(writer.staging)  # staged: not complete
     path = writer.commit({"done": True})
     got = open_profiles(path)
     assert got.attrs["done"] is True
-    assert got["xyz"][3, 0, 0] == 3
+    assert got["xyz"][3, 0, 0] == 3 and got["xyz"][4, 4, 2] == 4
+    assert got["xyz"].chunks == (2, 5, 3)
     clone = pickle.loads(pickle.dumps(writer))
     assert clone.root == writer.root
 
