@@ -1,28 +1,43 @@
 """Frame-flow accuracy against the simulator's truth, and speed.
 
-    .venv/bin/python benchmarks/frames.py [--frames 40] [--speed-frames 200]
+    .venv/bin/python benchmarks/frames.py [--frames 40] [--speed-frames 1000]
+        [--speed-only] [--speed-scan SCAN_DIR] [--work DIR] [--repeats 2]
 
 Accuracy (thesis preset, with the default ambient highlights): RMS radial
 error of profile points, share of points with |error| >= 0.1 mm, coverage
 (profile points / truth rows of the visible line); with vibration; and the
-thesis's step test. Speed: frames/s of the whole frame flow from a Zarr
-archive, and of only reading and decompressing the same frames.
+thesis's step test.
+
+Speed, in one run on the same thesis frames (``speed``): a fixed floor --
+the frames stored as zstd-3 files, one per image, decoded on 2 threads --,
+the read-only rate of the archive as the current ``ingest`` stores it, the
+frame flow alone on 1 and on 2 threads, and the whole-process ``stereolaser
+run`` (a fresh process: start-up, frames, part stages and tables, against a
+golden made from the same scan) with its peak memory; repeated, then one
+thread's time per frame by step and the codecs' bytes against decode time.
 """
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import platform
+import shutil
+import subprocess
+import sys
 import tempfile
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import zarr
+from numcodecs import Zstd
 
 from flows.frames import process_part
 from flows.ingest import run_ingest
+from flows.part import make_golden
 from flows.simulate import simulate_part
 from stages.frame.detect.registry import get_detector
 from stages.evaluate import radial_errors
@@ -56,7 +71,13 @@ def accuracy(tmp: Path, name: str, frames: int, ambient, drum=None, seed=7) -> d
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--frames", type=int, default=40)
-    ap.add_argument("--speed-frames", type=int, default=200)
+    ap.add_argument("--speed-frames", type=int, default=1000)
+    ap.add_argument("--speed-scan", type=Path, default=None,
+                    help="a thesis-preset scan folder whose first --speed-frames frames are "
+                         "timed (else they are simulated)")
+    ap.add_argument("--work", type=Path, default=None,
+                    help="keep the scans, archive, floor files and golden here for a rerun")
+    ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--vibration-frames", type=int, default=240)
     ap.add_argument("--speed-only", action="store_true",
                     help="only the speed figures (and where the time goes)")
@@ -66,7 +87,9 @@ def main() -> None:
         tmp = Path(tmp)
         if not args.speed_only:
             accuracy_figures(tmp, args)
-        speed(tmp, args.speed_frames)
+        work = args.work or tmp
+        work.mkdir(parents=True, exist_ok=True)
+        speed(work, args.speed_frames, args.speed_scan, args.repeats)
 
 
 def accuracy_figures(tmp: Path, args) -> None:
@@ -93,63 +116,204 @@ def accuracy_figures(tmp: Path, args) -> None:
 
 
 
-def speed(tmp: Path, n: int) -> None:
-    """Frames/s of the whole frame flow and of reading alone, then where one
-    thread's time goes per frame."""
-    # Speed from an archive.
-    rig = preset("thesis", frames=n)
-    scan = simulate_part(tmp / "scans-speed", PartPlan("SPEED", default_drum(),
+#: Runs the CLI in a fresh process and reports its own peak resident set
+#: size when it exits (start-up, imports and all).
+_CLI = ("import atexit, resource, sys\n"
+        "atexit.register(lambda: print('PEAK_KB', resource.getrusage(resource.RUSAGE_SELF)"
+        ".ru_maxrss, file=sys.stderr))\n"
+        "from flows.cli import app\napp(sys.argv[1:])")
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _cli(args: list[str]) -> tuple[float, float, str]:
+    """Wall seconds of a whole ``stereolaser`` process, its peak RSS (GiB)
+    and its summary line."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    t0 = time.perf_counter()
+    done = subprocess.run([sys.executable, "-c", _CLI, *args], env=env, capture_output=True,
+                          text=True)
+    wall = time.perf_counter() - t0
+    peak = [int(line.split()[1]) for line in done.stderr.splitlines() if line.startswith("PEAK_KB")]
+    summary = [line for line in done.stdout.splitlines() if "parts:" in line]
+    if done.returncode not in (0, 1):
+        raise RuntimeError(f"stereolaser {' '.join(args)} failed:\n{done.stderr[-3000:]}")
+    return wall, (peak[-1] / 2 ** 20 if peak else float("nan")), (summary or ["?"])[-1]
+
+
+def _thesis_scan(work: Path, n: int, source: Path | None) -> Path:
+    """An ``n``-frame thesis-preset scan folder: simulated, or the first ``n``
+    frames of ``source`` (hard links and a shortened ``scan.json``)."""
+    scan = work / "scans" / f"SPEED-{n}"
+    if (scan / "scan.json").exists():
+        return scan
+    if source is None:
+        rig = preset("thesis", frames=n)
+        return simulate_part(work / "scans", PartPlan(f"SPEED-{n}", default_drum(),
                                                        default_ambient(), 11), rig, "L-B")
-    run_ingest([str(scan)], str(tmp / "arch.zarr"))
-    reader = open_scans(tmp / "arch.zarr")[0]
+    meta = json.loads((source / "scan.json").read_text())
+    if meta["frames"] < n:
+        raise SystemExit(f"{source} has {meta['frames']} frames, fewer than {n}")
+    meta.update(frames=n, part_id=f"SPEED-{n}")
+    for cam in ("left", "right"):
+        (scan / cam).mkdir(parents=True)
+        for k in range(n):
+            os.link(source / cam / f"{k:06d}.png", scan / cam / f"{k:06d}.png")
+    (scan / "scan.json").write_text(json.dumps(meta))
+    return scan
+
+
+def _floor_files(work: Path, reader) -> list[Path]:
+    """The scan's frames as zstd-3 files (the archive's codec until 0.4.0),
+    one per image: the fixed floor's input."""
+    folder = work / "zstd3-files"
+    files = [folder / f"{cam}-{k:06d}.zst" for k in reader.frames for cam in ("left", "right")]
+    if not all(f.exists() for f in files):
+        folder.mkdir(exist_ok=True)
+        codec = Zstd(level=3)
+        for k in reader.frames:
+            for cam in ("left", "right"):
+                (folder / f"{cam}-{k:06d}.zst").write_bytes(codec.encode(reader.read(cam, k)))
+    return files
+
+
+def _rate(frames: int, fn, items, threads: int) -> float:
+    """frames/s of ``fn`` over ``items`` on ``threads`` threads."""
     t0 = time.perf_counter()
+    with ThreadPoolExecutor(threads) as pool:
+        list(pool.map(fn, items))
+    return frames / (time.perf_counter() - t0)
+
+
+def speed(work: Path, n: int, source: Path | None = None, repeats: int = 2) -> None:
+    """In one run, on the same ``n`` thesis frames: the fixed floor (the
+    frames as zstd-3 files decoded on 2 threads), the read-only rate of the
+    archive as stored (decode and checksum verify, 2 threads), the frame
+    flow alone on 1 and 2 threads, the whole-process ``stereolaser run``
+    (start-up, frames, part stages, tables; peak memory), then where one
+    thread's time goes per frame and the codecs on these frames."""
     import dask
-    tasks = [dask.delayed(lambda k: (reader.read("left", k), reader.read("right", k)) and 1)(k)
-             for k in reader.frames]
-    dask.compute(*tasks, scheduler="threads")
-    t_read = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    process_part(reader, tmp / "res-speed", get_detector("classical"))
-    t_run = time.perf_counter() - t0
-    print(f"speed ({n} frames, 2 x 3008x480, threads): read+decompress {n / t_read:.1f} "
-          f"frames/s, whole frame flow {n / t_run:.1f} frames/s "
-          f"({t_run / t_read:.2f}x the read-only time)")
+
+    scan = _thesis_scan(work, n, source)
+    archive = work / f"arch-{n}.zarr"
+    if not archive.exists():
+        t0 = time.perf_counter()
+        run_ingest([str(scan)], str(archive))
+        print(f"ingested {n} frames in {time.perf_counter() - t0:.1f} s")
+    reader = open_scans(archive)[0]
+    files = _floor_files(work, reader)
+    codec = Zstd(level=3)
+
+    def floor_one(path: Path) -> None:
+        codec.decode(path.read_bytes())
+
+    def read_one(k: int) -> None:
+        reader.read_checked("left", k)
+        reader.read_checked("right", k)
+
+    golden = work / f"golden-{n}"
+    if not (golden / "golden").exists():
+        t0 = time.perf_counter()
+        make_golden(open_scans(scan), golden, get_detector("classical"))
+        print(f"golden made in {time.perf_counter() - t0:.1f} s")
+    rows = []
+    for rep in range(repeats):
+        floor = _rate(n, floor_one, files, 2)       # two files (images) a frame
+        read2 = _rate(n, read_one, reader.frames, 2)
+        flow = {}
+        for threads in (1, 2):
+            out = work / f"flow-{threads}"
+            shutil.rmtree(out, ignore_errors=True)
+            with dask.config.set(num_workers=threads):
+                t0 = time.perf_counter()
+                process_part(reader, out, get_detector("classical"), scheduler="threads")
+                flow[threads] = n / (time.perf_counter() - t0)
+        fresh = work / "run-fresh"
+        shutil.rmtree(fresh, ignore_errors=True)
+        shutil.copytree(golden / "golden", fresh / "golden")
+        wall, peak, tail = _cli(["run", str(archive), "--results", str(fresh), "--no-progress"])
+        floor_after = _rate(n, floor_one, files, 2)
+        rows.append((floor, floor_after, read2, flow, n / wall, wall, peak, tail))
+        print(f"[{rep + 1}/{repeats}] {n} thesis frames (2 x 3008x480 px): "
+              f"floor (zstd-3 files, 2 threads) {floor:.0f} frames/s (after: {floor_after:.0f}); "
+              f"archive read-only (as stored, with checksum) {read2:.0f}; "
+              f"frame flow {flow[1]:.1f} on 1 thread, {flow[2]:.1f} on 2 "
+              f"(x{flow[2] / flow[1]:.2f}); whole-process run {n / wall:.1f} frames/s "
+              f"({wall:.1f} s, peak RSS {peak:.2f} GiB) = "
+              f"{n / wall / (0.5 * (floor + floor_after)):.3f} x the floor; {tail}")
     breakdown(reader, min(n, 40))
+    codecs(reader, min(n, 40))
 
 
 def breakdown(reader, n: int) -> None:
-    """One thread, per frame: read, detect (both cameras), the rest of the
-    profile, and the store write (ms)."""
-    from flows.frames import frame_arrays, frame_setup
+    """One thread, per frame (CPU ms of this thread): read (decode and
+    checksum), detect (both cameras), edge row, the compiled kernel, and the
+    store write of a block (per frame)."""
+    from flows.frames import _block_task, frame_arrays, frame_setup
     from stages.frame.profile import frame_profile
+    from stages.frame.vibration import edge_row
     from storage.profiles import ProfileWriter
     setup = frame_setup(reader.manifest, get_detector("classical"))
     det = setup.detector.build()
     frames = reader.frames[:n]
-    t = time.perf_counter()
-    images = [(reader.read("left", k), reader.read("right", k)) for k in frames]
-    t_read = time.perf_counter() - t
-    t = time.perf_counter()
-    for left, right in images:
-        det(left)
-        det(right)
-    t_det = time.perf_counter() - t
-    t = time.perf_counter()
-    profs = [frame_profile(left, right, setup.rect, setup.world, det, setup.params)
-             for left, right in images]
-    t_prof = time.perf_counter() - t
+    clock = time.thread_time
+    t = clock()
+    images = [(reader.read_checked("left", k), reader.read_checked("right", k)) for k in frames]
+    t_read = clock() - t
+    t = clock()
+    dets = [(det(left[0]), det(right[0])) for left, right in images]
+    t_det = clock() - t
+    t = clock()
+    for (left, _), (dl, _) in zip(images, dets):
+        edge_row(left[0], dl.centre)
+    t_edge = clock() - t
+    profs = []
+    t = clock()
+    for (left, right), (dl, dr) in zip(images, dets):
+        known = {id(left[0]): dl, id(right[0]): dr}
+        profs.append(frame_profile(left[0], right[0], setup.rect, setup.world,
+                                   lambda image: known[id(image)], setup.params, setup.geometry))
+    t_prof = clock() - t - t_edge
     with tempfile.TemporaryDirectory() as out:
-        writer = ProfileWriter(out, "bench", "L", "P", reader.manifest.frames,
-                               setup.rect.rows).open({})
-        t = time.perf_counter()
-        for k, (prof, (left, right)) in zip(frames, zip(profs, images)):
-            writer.write_frame(k, frame_arrays(prof, left, right))
-        t_write = time.perf_counter() - t
+        writer = ProfileWriter(out, "bench", "L", "P", len(frames), setup.rect.rows,
+                               block=len(frames)).open({})
+        arrays = [frame_arrays(p, l[1], r[1]) for p, (l, r) in zip(profs, images)]
+        t = clock()
+        _block_task(writer, 0, arrays)
+        writer.write_block(0, {"xyz": np.stack([a["xyz"] for a in arrays])})
+        t_write = clock() - t
     ms = 1e3 / len(frames)
-    print(f"one thread, per frame ({len(frames)} frames): read {t_read * ms:.1f} ms, "
-          f"detect both cameras {t_det * ms:.1f} ms, rest of the profile "
-          f"{(t_prof - t_det) * ms:.1f} ms, write {t_write * ms:.1f} ms; "
-          f"total {(t_read + t_prof + t_write) * ms:.1f} ms")
+    print(f"one thread, per frame ({len(frames)} frames, CPU ms): read {t_read * ms:.2f} "
+          f"(decode + one checksum, {reader.checksum}), detect both cameras {t_det * ms:.2f} "
+          f"(the detector, not this issue's), edge row {t_edge * ms:.2f}, compiled kernel "
+          f"{t_prof * ms:.2f}, block write {t_write * ms:.2f}; total "
+          f"{(t_read + t_det + t_edge + t_prof + t_write) * ms:.2f}, of which not the detector "
+          f"{(t_read + t_edge + t_prof + t_write) * ms:.2f}")
+
+
+def codecs(reader, n: int) -> None:
+    """Bytes per frame against one thread's decode time (CPU ms a frame),
+    on ``n`` of the scan's frames."""
+    from numcodecs import LZ4, Blosc
+    Blosc.use_threads = False
+    images = [reader.read(cam, k) for k in reader.frames[:n] for cam in ("left", "right")]
+    raw = sum(i.nbytes for i in images) / n
+    table = {"raw": None, "zstd-1": Zstd(1), "zstd-3": Zstd(3), "lz4": LZ4(1),
+             "blosc-lz4": Blosc("lz4", 5, Blosc.NOSHUFFLE),
+             "blosc-lz4-bitshuffle": Blosc("lz4", 5, Blosc.BITSHUFFLE),
+             "blosc-zstd1-bitshuffle": Blosc("zstd", 1, Blosc.BITSHUFFLE)}
+    print(f"codecs on {n} thesis frames (raw {raw / 1e6:.2f} MB a frame; decode CPU ms a "
+          "frame, best of 3):")
+    for name, c in table.items():
+        enc = [c.encode(i) if c else i.tobytes() for i in images]
+        best = float("inf")
+        for _ in range(3):
+            t = time.thread_time()
+            for e in enc:
+                c.decode(e) if c else np.frombuffer(e, np.uint8).copy()
+            best = min(best, time.thread_time() - t)
+        size = sum(len(e) for e in enc) / n
+        print(f"  {name:24s} {size / 1e6:5.2f} MB ({size / raw * 100:5.1f} %)  "
+              f"decode {best / n * 1e3:5.2f} ms")
 
 
 if __name__ == "__main__":

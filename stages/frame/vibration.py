@@ -15,6 +15,7 @@ from __future__ import annotations
 import warnings
 
 import numpy as np
+from numba import njit
 
 
 #: Share of each window's samples left out at either end of the steady
@@ -53,23 +54,113 @@ def steady_state(signal: np.ndarray, half_window: int, circular: bool,
     return out
 
 
-def _step_row(prof: np.ndarray, smooth_rows: int) -> float:
-    """Subpixel row of the strongest dark-to-bright step of a row profile."""
-    k = np.ones(2 * smooth_rows + 1, np.float32) / (2 * smooth_rows + 1)
-    sm = np.convolve(prof, k, mode="same")
-    grad = np.diff(sm)
-    i = int(np.argmax(grad[smooth_rows:-smooth_rows])) + smooth_rows
-    if i + 9 > prof.size:  # the step is at the profile's end: no bright side to measure
-        return float("nan")
-    lo = float(np.mean(prof[max(i - 8, 0): max(i - 3, 1)]))
-    hi = float(np.mean(prof[i + 4: i + 9]))
+@njit(cache=True, nogil=True, error_model="numpy")
+def _step_row(prof, smooth_rows):
+    """Subpixel row of the strongest dark-to-bright step of a row profile
+    (float32): a box-smoothed gradient's first maximum, then where the
+    profile crosses halfway between its dark and bright sides."""
+    n = prof.shape[0]
+    w = 2 * smooth_rows + 1
+    kval = np.float32(1.0) / np.float32(w)
+    sm = np.empty(n, np.float32)
+    for i in range(n):   # np.convolve(prof, box, "same")
+        acc = np.float32(0.0)
+        for j in range(i - smooth_rows, i + smooth_rows + 1):
+            if 0 <= j < n:
+                acc += prof[j] * kval
+        sm[i] = acc
+    best, i = -np.inf, -1
+    for q in range(smooth_rows, n - 1 - smooth_rows):
+        g = sm[q + 1] - sm[q]
+        if g > best:
+            best, i = g, q
+    if i < 0 or i + 9 > n:  # the step is at the profile's end: no bright side to measure
+        return np.nan
+    a0, a1 = max(i - 8, 0), max(i - 3, 1)
+    lo_s = np.float32(0.0)
+    for j in range(a0, a1):
+        lo_s += prof[j]
+    hi_s = np.float32(0.0)
+    for j in range(i + 4, i + 9):
+        hi_s += prof[j]
+    lo = np.float64(lo_s / np.float32(a1 - a0))
+    hi = np.float64(hi_s / np.float32(5))
     if not hi > lo:
-        return float("nan")
-    mid = 0.5 * (lo + hi)
-    for j in range(max(i - 4, 0), min(i + 5, prof.size - 1)):
+        return np.nan
+    # The crossing in float32, the profile's type (as numpy computes it).
+    mid = np.float32(0.5 * (lo + hi))
+    for j in range(max(i - 4, 0), min(i + 5, n - 1)):
         if prof[j] < mid <= prof[j + 1]:
-            return j + (mid - prof[j]) / (prof[j + 1] - prof[j])
-    return float("nan")
+            return np.float64(np.float32(j) + (mid - prof[j]) / (prof[j + 1] - prof[j]))
+    return np.nan
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _quadratic_fit(x, y):
+    """``np.polyfit(x, y, 2)``: least squares on the column-scaled
+    Vandermonde matrix."""
+    m = x.shape[0]
+    lhs = np.empty((m, 3))
+    for i in range(m):
+        lhs[i, 0], lhs[i, 1], lhs[i, 2] = x[i] * x[i], x[i], 1.0
+    scale = np.sqrt((lhs * lhs).sum(axis=0))
+    for c in range(3):
+        lhs[:, c] /= scale[c]
+    coef = np.linalg.lstsq(lhs, y.copy(), m * 2.220446049250313e-16)[0]
+    return coef / scale
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _edge_row(image, line, group_px, exclude_px, smooth_rows, search_rows):
+    n_line = line.shape[0]
+    first, count = -1, 0
+    top = np.empty(10)
+    for r in range(n_line):
+        if np.isfinite(line[r]):
+            if first < 0:
+                first = r
+            if count < 10:
+                top[count] = line[r]
+            count += 1
+    if count < 10:
+        return np.nan
+    u_top = np.median(top)
+    # The edge is where the line begins: look only in rows around there.
+    r0 = max(first - search_rows, 0)
+    r1 = min(first + search_rows, image.shape[0])
+    rows, cols = r1 - r0, image.shape[1]
+    prof = np.empty(max(rows, 0), np.float32)
+    us = np.empty(cols // group_px + 1)
+    vs = np.empty(cols // group_px + 1)
+    m = 0
+    for c0 in range(0, cols - group_px + 1, group_px):
+        centre = c0 + 0.5 * (group_px - 1)
+        if abs(centre - u_top) <= exclude_px + 0.5 * group_px:
+            continue
+        for r in range(rows):   # the group's mean row profile (exact: sums of integers)
+            acc = np.float32(0.0)
+            for c in range(c0, c0 + group_px):
+                acc += np.float32(image[r0 + r, c])
+            prof[r] = acc / np.float32(group_px)
+        v = _step_row(prof, smooth_rows)
+        if np.isfinite(v):
+            us[m], vs[m] = centre, v
+            m += 1
+    if m < 4:
+        return np.nan
+    u, v = us[:m] - u_top, vs[:m]
+    keep = np.ones(m, np.bool_)
+    coef = _quadratic_fit(u, v)
+    for it in range(3):
+        if it > 0:
+            coef = _quadratic_fit(u[keep], v[keep])
+        resid = np.abs((coef[0] * u + coef[1]) * u + coef[2] - v)   # np.polyval
+        med = np.median(resid[keep])
+        new = resid <= max(3.0 * med * 1.4826, 0.05)
+        if new.sum() < 4 or np.all(new == keep):
+            break
+        keep = new
+    return coef[2] + r0
 
 
 def edge_row(image: np.ndarray, line: np.ndarray, group_px: int = 16,
@@ -86,35 +177,8 @@ def edge_row(image: np.ndarray, line: np.ndarray, group_px: int = 16,
     the rim's slope in the image would. Only ``search_rows`` rows either
     side of the line's first row are searched. NaN if it cannot be found.
     """
-    ok = np.flatnonzero(np.isfinite(line))
-    if ok.size < 10:
-        return float("nan")
-    u_top = float(np.median(line[ok[:10]]))
-    # The edge is where the line begins: look only in rows around there.
-    r0 = max(int(ok[0]) - search_rows, 0)
-    image = image[r0:int(ok[0]) + search_rows]
-    rows, cols = image.shape
-    us, vs = [], []
-    for c0 in range(0, cols - group_px + 1, group_px):
-        centre = c0 + 0.5 * (group_px - 1)
-        if abs(centre - u_top) <= exclude_px + 0.5 * group_px:
-            continue
-        v = _step_row(image[:, c0:c0 + group_px].astype(np.float32).mean(axis=1), smooth_rows)
-        if np.isfinite(v):
-            us.append(centre)
-            vs.append(v)
-    if len(us) < 4:
-        return float("nan")
-    u, v = np.asarray(us), np.asarray(vs)
-    keep = np.ones(u.size, bool)
-    for _ in range(3):
-        coef = np.polyfit(u[keep] - u_top, v[keep], 2)
-        resid = np.abs(np.polyval(coef, u - u_top) - v)
-        new = resid <= max(3.0 * np.median(resid[keep]) * 1.4826, 0.05)
-        if new.sum() < 4 or np.array_equal(new, keep):
-            break
-        keep = new
-    return float(np.polyval(coef, 0.0)) + r0
+    return float(_edge_row(np.ascontiguousarray(image), np.ascontiguousarray(line, np.float64),
+                           int(group_px), float(exclude_px), int(smooth_rows), int(search_rows)))
 
 
 #: Half width of the steady-state median as a turn angle (deg): 100 frames

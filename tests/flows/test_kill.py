@@ -26,7 +26,7 @@ runner = CliRunner()
 ROOT = Path(__file__).resolve().parents[2]
 KILLER = Path(__file__).with_name("killer.py")
 PULSES = 120
-#: Kill points spread over the frame chunk writes, plus the last renames
+#: Kill points spread over the run's renames, plus the last renames
 #: (profile store commit, maps, tables, lots) before and after each.
 SPREAD, TAIL = 6, 6
 
@@ -91,7 +91,9 @@ def _assert_nothing_looks_complete_that_is_not(results: Path) -> None:
 
 def test_kill_points_cover_the_run(prepared):
     _, _, reference, total = prepared
-    assert total > 100  # the frame chunks are renamed into place one by one
+    # Frames are written in blocks inside the staged store (no rename each);
+    # the renames are the stores' metadata, the commits, maps and tables.
+    assert total > 20
     assert len(_kill_points(total)) >= 20
     assert any(k.startswith("tables/lots") for k in reference)
 

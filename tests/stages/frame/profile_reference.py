@@ -15,9 +15,72 @@ from stages.frame.laserplane import fit_plane, plane_residual
 from stages.frame.rectify import Rectification, rectified_rows, rectify_points
 from stages.frame.triangulate import ray_plane_points, stereo_points, to_world
 from stages.filters import running_nanmedian
-from stages.frame.vibration import edge_row
 
 Detector = Callable[[np.ndarray], LineDetection]
+
+
+def _step_row(prof: np.ndarray, smooth_rows: int) -> float:
+    """Subpixel row of the strongest dark-to-bright step of a row profile."""
+    k = np.ones(2 * smooth_rows + 1, np.float32) / (2 * smooth_rows + 1)
+    sm = np.convolve(prof, k, mode="same")
+    grad = np.diff(sm)
+    i = int(np.argmax(grad[smooth_rows:-smooth_rows])) + smooth_rows
+    if i + 9 > prof.size:  # the step is at the profile's end: no bright side to measure
+        return float("nan")
+    lo = float(np.mean(prof[max(i - 8, 0): max(i - 3, 1)]))
+    hi = float(np.mean(prof[i + 4: i + 9]))
+    if not hi > lo:
+        return float("nan")
+    mid = 0.5 * (lo + hi)
+    for j in range(max(i - 4, 0), min(i + 5, prof.size - 1)):
+        if prof[j] < mid <= prof[j + 1]:
+            return j + (mid - prof[j]) / (prof[j + 1] - prof[j])
+    return float("nan")
+
+
+def edge_row(image: np.ndarray, line: np.ndarray, group_px: int = 16,
+             exclude_px: float = 15.0, smooth_rows: int = 2, search_rows: int = 60) -> float:
+    """Subpixel image row (px, stored image) of the part's top outer edge
+    where the laser sheet meets it.
+
+    The edge is found in groups of ``group_px`` columns (the strongest
+    dark-to-bright step of each group's mean row profile, leaving out columns
+    within ``exclude_px`` of the laser), a parabola ``v(u)`` is fitted to the
+    groups, and it is read at the laser's column at the top of the line
+    (``line``: the detected centre per row). There the edge point lies in the
+    laser sheet, so a sideways shake of the part does not move it; elsewhere
+    the rim's slope in the image would. Only ``search_rows`` rows either
+    side of the line's first row are searched. NaN if it cannot be found.
+    """
+    ok = np.flatnonzero(np.isfinite(line))
+    if ok.size < 10:
+        return float("nan")
+    u_top = float(np.median(line[ok[:10]]))
+    # The edge is where the line begins: look only in rows around there.
+    r0 = max(int(ok[0]) - search_rows, 0)
+    image = image[r0:int(ok[0]) + search_rows]
+    rows, cols = image.shape
+    us, vs = [], []
+    for c0 in range(0, cols - group_px + 1, group_px):
+        centre = c0 + 0.5 * (group_px - 1)
+        if abs(centre - u_top) <= exclude_px + 0.5 * group_px:
+            continue
+        v = _step_row(image[:, c0:c0 + group_px].astype(np.float32).mean(axis=1), smooth_rows)
+        if np.isfinite(v):
+            us.append(centre)
+            vs.append(v)
+    if len(us) < 4:
+        return float("nan")
+    u, v = np.asarray(us), np.asarray(vs)
+    keep = np.ones(u.size, bool)
+    for _ in range(3):
+        coef = np.polyfit(u[keep] - u_top, v[keep], 2)
+        resid = np.abs(np.polyval(coef, u - u_top) - v)
+        new = resid <= max(3.0 * np.median(resid[keep]) * 1.4826, 0.05)
+        if new.sum() < 4 or np.array_equal(new, keep):
+            break
+        keep = new
+    return float(np.polyval(coef, 0.0)) + r0
 
 #: Flags that make one camera's row untrustworthy for stereo.
 UNTRUSTED = F.HELD | F.SATURATED

@@ -89,3 +89,16 @@ def test_mapped_rectification_equals_rectify_points():
         u1, v1 = rectify_points_mapped(rmap, camera, cols, rows)
         np.testing.assert_allclose(u1, u0, atol=1e-9, rtol=0)
         np.testing.assert_allclose(v1, v0, atol=1e-9, rtol=0)
+
+
+@pytest.mark.parametrize("name,seed", CASES)
+def test_edge_row_equals_the_numpy_route(name, seed):
+    from stages.frame.vibration import edge_row
+    ren, _, _, _, pulses = rig(name, seed)
+    frames = np.random.default_rng(100 + seed).choice(pulses, 2 * FRAMES_PER_CASE, replace=False)
+    for k in frames:
+        images, _ = ren.render(int(k))
+        line = detector(images["left"]).centre
+        new, old = edge_row(images["left"], line), ref.edge_row(images["left"], line)
+        assert np.isfinite(old)
+        assert new == pytest.approx(old, abs=1e-9), (name, seed, k)
