@@ -78,6 +78,8 @@ def main() -> None:
     ap.add_argument("--work", type=Path, default=None,
                     help="keep the scans, archive, floor files and golden here for a rerun")
     ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--scaling-frames", type=int, default=200,
+                    help="frames (the scan's first) of the 1- against 2-thread frame flow")
     ap.add_argument("--vibration-frames", type=int, default=240)
     ap.add_argument("--speed-only", action="store_true",
                     help="only the speed figures (and where the time goes)")
@@ -89,7 +91,7 @@ def main() -> None:
             accuracy_figures(tmp, args)
         work = args.work or tmp
         work.mkdir(parents=True, exist_ok=True)
-        speed(work, args.speed_frames, args.speed_scan, args.repeats)
+        speed(work, args.speed_frames, args.speed_scan, args.repeats, args.scaling_frames)
 
 
 def accuracy_figures(tmp: Path, args) -> None:
@@ -184,22 +186,38 @@ def _rate(frames: int, fn, items, threads: int) -> float:
     return frames / (time.perf_counter() - t0)
 
 
-def speed(work: Path, n: int, source: Path | None = None, repeats: int = 2) -> None:
+def _archived(work: Path, scan: Path, n: int):
+    archive = work / f"arch-{n}.zarr"
+    if not archive.exists():
+        t0 = time.perf_counter()
+        run_ingest([str(scan)], str(archive))
+        print(f"ingested {n} frames in {time.perf_counter() - t0:.1f} s")
+    return archive, open_scans(archive)[0]
+
+
+def _flow_rate(reader, out: Path, threads: int) -> float:
+    """frames/s of the frame flow alone (``process_part``) on ``threads``
+    threads of the threaded scheduler, into fresh results."""
+    import dask
+    shutil.rmtree(out, ignore_errors=True)
+    with dask.config.set(num_workers=threads):
+        t0 = time.perf_counter()
+        process_part(reader, out, get_detector("classical"), scheduler="threads")
+        return len(reader.frames) / (time.perf_counter() - t0)
+
+
+def speed(work: Path, n: int, source: Path | None = None, repeats: int = 2,
+          scaling_frames: int = 200) -> None:
     """In one run, on the same ``n`` thesis frames: the fixed floor (the
     frames as zstd-3 files decoded on 2 threads), the read-only rate of the
     archive as stored (decode and checksum verify, 2 threads), the frame
     flow alone on 1 and 2 threads, the whole-process ``stereolaser run``
     (start-up, frames, part stages, tables; peak memory), then where one
     thread's time goes per frame and the codecs on these frames."""
-    import dask
-
     scan = _thesis_scan(work, n, source)
-    archive = work / f"arch-{n}.zarr"
-    if not archive.exists():
-        t0 = time.perf_counter()
-        run_ingest([str(scan)], str(archive))
-        print(f"ingested {n} frames in {time.perf_counter() - t0:.1f} s")
-    reader = open_scans(archive)[0]
+    archive, reader = _archived(work, scan, n)
+    m = min(n, scaling_frames)
+    small = reader if m == n else _archived(work, _thesis_scan(work, m, scan), m)[1]
     files = _floor_files(work, reader)
     codec = Zstd(level=3)
 
@@ -215,30 +233,25 @@ def speed(work: Path, n: int, source: Path | None = None, repeats: int = 2) -> N
         t0 = time.perf_counter()
         make_golden(open_scans(scan), golden, get_detector("classical"))
         print(f"golden made in {time.perf_counter() - t0:.1f} s")
-    rows = []
+    _flow_rate(small, work / "warm-up", 2)   # compiled kernels loaded, caches warm: untimed
     for rep in range(repeats):
         floor = _rate(n, floor_one, files, 2)       # two files (images) a frame
         read2 = _rate(n, read_one, reader.frames, 2)
-        flow = {}
-        for threads in (1, 2):
-            out = work / f"flow-{threads}"
-            shutil.rmtree(out, ignore_errors=True)
-            with dask.config.set(num_workers=threads):
-                t0 = time.perf_counter()
-                process_part(reader, out, get_detector("classical"), scheduler="threads")
-                flow[threads] = n / (time.perf_counter() - t0)
+        flow = {t: _flow_rate(small, work / f"flow-{t}", t) for t in (1, 2)}
+        flow_all = _flow_rate(reader, work / "flow-all", 2)
         fresh = work / "run-fresh"
         shutil.rmtree(fresh, ignore_errors=True)
         shutil.copytree(golden / "golden", fresh / "golden")
         wall, peak, tail = _cli(["run", str(archive), "--results", str(fresh), "--no-progress"])
         floor_after = _rate(n, floor_one, files, 2)
-        rows.append((floor, floor_after, read2, flow, n / wall, wall, peak, tail))
         print(f"[{rep + 1}/{repeats}] {n} thesis frames (2 x 3008x480 px): "
               f"floor (zstd-3 files, 2 threads) {floor:.0f} frames/s (after: {floor_after:.0f}); "
               f"archive read-only (as stored, with checksum) {read2:.0f}; "
-              f"frame flow {flow[1]:.1f} on 1 thread, {flow[2]:.1f} on 2 "
-              f"(x{flow[2] / flow[1]:.2f}); whole-process run {n / wall:.1f} frames/s "
-              f"({wall:.1f} s, peak RSS {peak:.2f} GiB) = "
+              f"frame flow alone {flow_all:.1f} on 2 threads; on {m} frames {flow[1]:.1f} on "
+              f"1 thread, {flow[2]:.1f} on 2 (x{flow[2] / flow[1]:.2f}); "
+              f"whole-process run {n / wall:.1f} frames/s "
+              f"({wall:.1f} s, peak RSS {peak:.2f} GiB; the frame flow alone would take "
+              f"{n / flow_all:.1f} s of it) = "
               f"{n / wall / (0.5 * (floor + floor_after)):.3f} x the floor; {tail}")
     breakdown(reader, min(n, 40))
     codecs(reader, min(n, 40))
