@@ -5,7 +5,7 @@ For each scan in the archive (optionally only those captured since a date)
 current, stale (inputs, detector, code, golden or limits changed), new, or
 an earlier error (retried). Only the scans that are not current are run, in
 waves of a bounded number of parts; each part's frames are themselves a
-bounded graph (``flows.frames.WAVE``), so no graph ever holds more than one
+bounded graph (``flows.frames.WAVE_BLOCKS``), so no graph ever holds more than one
 part's wave of frame tasks however large the archive is. After each wave
 the lots it touched are summarised again, so a run that is stopped leaves
 consistent lot rows for what it finished.

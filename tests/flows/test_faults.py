@@ -141,12 +141,14 @@ def test_disk_fills_up_mid_run(lot, tmp_path):
     try:
         results = mnt / "results"
         shutil.copytree(golden, results)
-        # Leave about 1 MiB: enough to start, not enough for a profile store.
+        # Leave 128 KiB: enough to start, not enough for a profile store
+        # (written in blocks of frames, a 120-frame part's store is a few
+        # hundred KiB in a dozen files, where one file a frame took several MiB).
         stat = os.statvfs(mnt)
         free = stat.f_bavail * stat.f_frsize
         with open(mnt / "filler", "wb") as fh:
             fh.truncate(0)
-            fh.write(b"\0" * max(free - (1 << 20), 0))
+            fh.write(b"\0" * max(free - (128 << 10), 0))
         res = _run(base / "scans", results)
         assert res.exit_code == 1, res.output
         assert "No space left on device" in res.output
