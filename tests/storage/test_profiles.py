@@ -12,23 +12,23 @@ from storage.profiles import ProfileWriter, WriterClosed
 
 
 def _writer(tmp_path, part="P-1"):
-    return ProfileWriter(tmp_path, "det-1", "L-1", part, frames=4, rows=5).open({})
+    return ProfileWriter(tmp_path, "det-1", "L-1", part, frames=4, rows=5, block=1).open({})
 
 
 def test_no_write_lands_after_an_abort(tmp_path):
     writer = _writer(tmp_path)
-    writer.write_frame(0, {"xyz": np.zeros((5, 3), np.float32)})
+    writer.write_block(0, {"xyz": np.zeros((1, 5, 3), np.float32)})
     writer.abort()
     assert not writer.staging.exists()
     with pytest.raises(WriterClosed):
-        writer.write_frame(1, {"xyz": np.ones((5, 3), np.float32)})
+        writer.write_block(1, {"xyz": np.ones((1, 5, 3), np.float32)})
     assert not writer.staging.exists()
 
 
 def test_an_abort_waits_for_the_write_under_way(tmp_path):
     writer = _writer(tmp_path)
     started, finished = threading.Event(), threading.Event()
-    real = writer._write_frame
+    real = writer._write_block
 
     def slow(k, values):
         started.set()
@@ -36,9 +36,9 @@ def test_an_abort_waits_for_the_write_under_way(tmp_path):
         real(k, values)
         finished.set()
 
-    writer._write_frame = slow
-    thread = threading.Thread(target=writer.write_frame,
-                              args=(2, {"xyz": np.ones((5, 3), np.float32)}))
+    writer._write_block = slow
+    thread = threading.Thread(target=writer.write_block,
+                              args=(2, {"xyz": np.ones((1, 5, 3), np.float32)}))
     thread.start()
     assert started.wait(10)
     writer.abort()
