@@ -69,9 +69,11 @@ def test_sigint_exits_130_with_a_message_and_leaves_nothing_staged(tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "flows.cli", "run", str(scans), "--results",
                              str(results)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)
-    # Interrupt once frames are being written into the staged store.
+    # Interrupt once frames are being written into the staged store: blocks
+    # of flags land while frames are processed (the points wait for the
+    # vibration correction, just before the commit).
     deadline = time.monotonic() + 300
-    while not list(results.glob("profiles/*/*/.staging-*/xyz/c/*")):
+    while not list(results.glob("profiles/*/*/.staging-*/flags/c/*")):
         assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
         time.sleep(0.05)
     proc.send_signal(signal.SIGINT)
