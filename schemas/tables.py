@@ -3,8 +3,15 @@
 Each table has a pyarrow schema; the named contract columns come first with
 their meanings and units, extra columns after. Every file carries its
 table's format and version in the Parquet key-value metadata under
-``stereolaser.table``. Partition columns (``detector``, ``lot_id``) are
-columns of the data too, so a single file reads whole.
+``stereolaser.table``.
+
+The hive-partitioned tables (``parts``, ``defects``, ``holes``, ``lots``)
+keep their partition columns (``detector``, ``lot_id``) in the folder names
+only, as Spark, pyarrow's ``write_to_dataset``, DuckDB and polars write
+them: a file that also held them would clash with the partition field that
+pandas and pyarrow infer from the path ("incompatible types: string vs
+dictionary", or "string vs int32" for a lot named ``0042``). Readers that
+know the layout (``storage.tables``) add them back as strings from the path.
 """
 from __future__ import annotations
 
@@ -15,7 +22,8 @@ CHARACTERISTICS = ("diameter_mm", "height_mm", "roundness_mm")
 #: Defect kinds and hole findings counted in the lots Pareto.
 PARETO_KINDS = ("dent", "bump", "scratch", "hole_missing", "hole_extra")
 
-TABLE_VERSION = 2
+#: 3: the partition columns are in the path only (2 also held them in the file).
+TABLE_VERSION = 3
 METADATA_KEY = b"stereolaser.table"
 
 _STR, _F64, _I64 = pa.string(), pa.float64(), pa.int64()
@@ -86,6 +94,9 @@ SCHEMAS["model_eval"] = pa.schema([
 
 #: Rows of a part, by table: the key that a rerun of the same part replaces.
 PART_KEY = ("lot_id", "part_id", "detector")
+#: The hive partition columns, outermost first, and the tables partitioned by them.
+PARTITION_COLUMNS = ("detector", "lot_id")
+PARTITIONED = ("parts", "defects", "holes", "lots")
 VERDICTS = ("pass", "fail", "error")
 
 
@@ -108,3 +119,21 @@ def to_table(table: str, rows: list[dict]) -> pa.Table:
                 raise ValueError(f"verdict must be one of {VERDICTS}, got {row.get('verdict')!r}")
     cols = {name: [row.get(name) for row in rows] for name in schema.names}
     return pa.table(cols, schema=schema.with_metadata(table_metadata(table)))
+
+
+def file_schema(table: str) -> pa.Schema:
+    """The schema of a partitioned table's files: its columns without the
+    partition columns, with its metadata. Every file of the table has it,
+    an empty one too."""
+    schema = SCHEMAS[table]
+    if table in PARTITIONED:
+        schema = pa.schema([f for f in schema if f.name not in PARTITION_COLUMNS])
+    return schema.with_metadata(table_metadata(table))
+
+
+def hive_schema() -> pa.Schema:
+    """The partition fields, both strings: pass it as
+    ``pyarrow.dataset.partitioning(hive_schema(), flavor="hive")`` (or
+    polars' ``hive_schema``) where every lot id looks like a number, which
+    those readers would otherwise infer as integers."""
+    return pa.schema([(name, _STR) for name in PARTITION_COLUMNS])

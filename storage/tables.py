@@ -7,6 +7,13 @@ exclusive lock so that two runs writing the same lot serialise instead of
 losing rows. A reader therefore sees the partition before or after, never
 half of it; an unchanged partition is not rewritten at all, so rerunning the
 same inputs changes no byte.
+
+A partition always has its file, with the table's whole file schema even
+when it has no row (a lot without defects), so that readers that take the
+schema from the files find every column in every file. The files hold no
+partition column (``schemas.tables``); the locks live under
+``RESULTS/locks/``, outside the datasets, where no glob over a table meets
+them.
 """
 from __future__ import annotations
 
@@ -18,17 +25,23 @@ from pathlib import Path
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from schemas.tables import (METADATA_KEY, PART_KEY, SCHEMAS, TABLE_VERSION, table_metadata,
-                            to_table)
+from schemas.tables import (METADATA_KEY, PART_KEY, PARTITION_COLUMNS, PARTITIONED, SCHEMAS,
+                            TABLE_VERSION, file_schema, table_metadata, to_table)
 from storage.fs import Root, as_root
 
 DATA_FILE = "data.parquet"
+#: Where the partitions' locks live, outside ``tables/``.
+LOCKS = "locks"
 
 Results = str | os.PathLike | Root
 
 
 def _partition(table: str, detector: str, lot_id: str) -> tuple[str, ...]:
     return ("tables", table, f"detector={detector}", f"lot_id={lot_id}")
+
+
+def _lock_name(folder: tuple[str, ...]) -> tuple[str, ...]:
+    return (LOCKS,) + folder
 
 
 def partition_dir(results: Results, table: str, detector: str, lot_id: str) -> Path | str:
@@ -54,6 +67,12 @@ def read_partition(results: Results, table: str, detector: str,
         raise ValueError(f"{path}: {table} table version {version!r} is newer than this "
                          f"stereolaser reads ({TABLE_VERSION}); upgrade stereolaser")
     schema = SCHEMAS[table]
+    if table in PARTITIONED:
+        # The path's values, as strings (version 2 files held them too).
+        values = dict(zip(PARTITION_COLUMNS, (detector, lot_id)))
+        got = got.drop_columns([c for c in PARTITION_COLUMNS if c in got.column_names])
+        for name, value in values.items():
+            got = got.append_column(name, pa.array([value] * got.num_rows, pa.string()))
     # An older version lacks only extra columns: they read as null.
     for name in schema.names:
         if name not in got.column_names:
@@ -84,6 +103,17 @@ def _parquet_bytes(table: pa.Table) -> bytes:
     return buf.getvalue()
 
 
+def _write_partition(root: Root, table: str, folder: tuple[str, ...], rows: list[dict],
+                     old: pa.Table) -> bool:
+    """Write a partition's rows (sorted) unless the file already holds them."""
+    new = to_table(table, sorted(rows, key=_sort_key(table)))
+    if _same(new, old) and root.exists(*folder, DATA_FILE):
+        return False
+    schema = file_schema(table)
+    root.write_bytes(folder + (DATA_FILE,), _parquet_bytes(new.select(schema.names).cast(schema)))
+    return True
+
+
 def upsert_part_rows(results: Results, table: str, detector: str, lot_id: str,
                      part_ids: list[str], rows: list[dict]) -> bool:
     """Replace the rows of ``part_ids`` in a partition by ``rows``.
@@ -92,15 +122,10 @@ def upsert_part_rows(results: Results, table: str, detector: str, lot_id: str,
     """
     root = as_root(results)
     folder = _partition(table, detector, lot_id)
-    with root.lock(*folder):
+    with root.lock(*_lock_name(folder)):
         old = read_partition(root, table, detector, lot_id)
         keep = [r for r in old.to_pylist() if r["part_id"] not in set(part_ids)]
-        merged = sorted(keep + rows, key=_sort_key(table))
-        new = to_table(table, merged)
-        if _same(new, old):
-            return False
-        root.write_bytes(folder + (DATA_FILE,), _parquet_bytes(new))
-        return True
+        return _write_partition(root, table, folder, keep + rows, old)
 
 
 def _same(a: pa.Table, b: pa.Table) -> bool:
@@ -116,13 +141,9 @@ def replace_partition(results: Results, table: str, detector: str, lot_id: str,
     """Write a whole partition (e.g. a lot's summary row); False if unchanged."""
     root = as_root(results)
     folder = _partition(table, detector, lot_id)
-    with root.lock(*folder):
+    with root.lock(*_lock_name(folder)):
         old = read_partition(root, table, detector, lot_id)
-        new = to_table(table, sorted(rows, key=_sort_key(table)))
-        if _same(new, old):
-            return False
-        root.write_bytes(folder + (DATA_FILE,), _parquet_bytes(new))
-        return True
+        return _write_partition(root, table, folder, rows, old)
 
 
 def _sort_key(table: str):
@@ -170,7 +191,7 @@ def write_comparison(results: Results, a: str, b: str, parts: list[dict],
     atomically; an unchanged file is left alone)."""
     root = as_root(results)
     folder = ("compare", f"{a}__{b}")
-    with root.lock(*folder):
+    with root.lock(*_lock_name(folder)):
         for table, rows in (("compare_parts", parts), ("compare_lots", lots)):
             new = to_table(table, [{"detector_a": a, "detector_b": b, **r} for r in rows])
             name = folder + (f"{table.split('_', 1)[1]}.parquet",)

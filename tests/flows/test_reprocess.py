@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
+from schemas.tables import TABLE_VERSION
 from typer.testing import CliRunner
 
 from flows.cli import app
@@ -83,7 +84,7 @@ def test_lots_row_has_pareto_and_capability(nightly):
     assert lot["diameter_mm_n"] == 2 and np.isfinite(lot["diameter_mm_mean"])
     assert abs(lot["diameter_mm_mean"] - 495.0) < 0.2
     meta = pq.read_schema(next((results / "tables" / "lots").rglob("data.parquet"))).metadata
-    assert meta[b"stereolaser.table"] == b"stereolaser.tables.lots/2"
+    assert meta[b"stereolaser.table"] == f"stereolaser.tables.lots/{TABLE_VERSION}".encode()
 
 
 @pytest.fixture(scope="module")

@@ -104,11 +104,12 @@ def test_concurrent_upserts_of_one_partition_lose_no_row(root):
 
 def test_a_dead_runs_lock_object_is_broken_after_its_lease(s3_store, monkeypatch):
     root = Root(s3_store() + "/results")
-    root.write_bytes(("tables", "parts", "detector=d", "lot_id=L-1", ".lock"), b"dead run")
+    root.write_bytes(("locks", "tables", "parts", "detector=d", "lot_id=L-1", ".lock"),
+                     b"dead run")
     monkeypatch.setattr(fsmod, "LEASE_S", 0.0)
     upsert_part_rows(root, "parts", "d", "L-1", ["P-1"], [_row("P-1")])
     assert read_partition(root, "parts", "d", "L-1").num_rows == 1
-    assert not root.exists("tables", "parts", "detector=d", "lot_id=L-1", ".lock")
+    assert not root.exists("locks", "tables", "parts", "detector=d", "lot_id=L-1", ".lock")
 
 
 def test_a_held_lock_object_makes_the_second_writer_wait(s3_store):

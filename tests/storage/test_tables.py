@@ -4,7 +4,7 @@ from __future__ import annotations
 import pyarrow.parquet as pq
 import pytest
 
-from schemas.tables import METADATA_KEY
+from schemas.tables import METADATA_KEY, TABLE_VERSION
 from storage.tables import (DATA_FILE, partition_dir, read_partition, read_table,
                             replace_partition, upsert_part_rows)
 
@@ -39,7 +39,7 @@ def test_files_carry_their_version_and_partitions_stay_apart(tmp_path):
     upsert_part_rows(tmp_path, "parts", "det-2-def", "L1", ["P1"],
                      [part_row("P1", detector="det-2-def")])
     path = partition_dir(tmp_path, "parts", "det-1-abc", "L1") / DATA_FILE
-    assert pq.read_schema(path).metadata[METADATA_KEY] == b"stereolaser.tables.parts/2"
+    assert pq.read_schema(path).metadata[METADATA_KEY] == f"stereolaser.tables.parts/{TABLE_VERSION}".encode()
     assert read_table(tmp_path, "parts").num_rows == 2
     assert not list(partition_dir(tmp_path, "parts", "det-1-abc", "L1").glob("*.tmp"))
 
