@@ -191,10 +191,7 @@ def _run_parts(readers, results: str, spec, scheduler: str, progress: bool,
             if bar is not None:
                 bar.close()
         outcomes.append(res)
-        detail = res.error if res.error else f"{res.n_defects} defect(s)"
-        if res.skipped:
-            detail += " (current, skipped)"
-        typer.echo(f"{res.verdict:6s} {res.lot_id}/{res.part_id}: {detail}")
+        typer.echo(f"{res.verdict:6s} {res.lot_id}/{res.part_id}: {res.detail}")
     lot_problems = update_lots(results, spec.key, {o.lot_id for o in outcomes})
     for problem in lot_problems:
         typer.echo(f"error: {problem}", err=True)
@@ -462,39 +459,11 @@ def demo(out: Path = typer.Option(Path("demo-output"), help="folder for scans an
          parts: int = typer.Option(3, min=1), seed: int = typer.Option(0)) -> None:
     """Simulate a small lot with a golden part, archive it, register the
     golden, run the lot and print where the tables are."""
-    from flows.ingest import run_ingest
-    from flows.part import make_golden, run_part, update_lots
-    from flows.simulate import simulate_lot
-    from flows.validate import validate as run_validate
-    from stages.frame.detect.registry import get_detector
-    from storage.scans import open_scans
+    from flows.demo import run_demo  # the route lives in flows/demo.py
 
-    scans_dir, archive, results = out / "scans", out / "archive.zarr", out / "results"
-    if scans_dir.exists() and any(scans_dir.iterdir()):
-        typer.echo(f"using the scans already in {scans_dir}")
-    else:
-        typer.echo(f"simulating {parts} parts and a golden part into {scans_dir} ...")
-        simulate_lot(scans_dir, parts=parts, lot_id="L-DEMO", seed=seed, preset_name="demo")
-    reports = run_validate([str(scans_dir)])
-    bad = [r for r in reports if not r.ok]
-    typer.echo(f"validated {len(reports)} scans, {len(bad)} invalid")
-    summary = run_ingest([str(r.source) for r in reports if r.ok], str(archive))
-    typer.echo(f"archive {archive}: written {summary.written}, skipped {summary.skipped}")
-    spec = get_detector("classical")
-    readers = open_scans(archive)
-    goldens = [r for r in readers if r.manifest.part_id.startswith("G-")]
-    typer.echo(f"golden {make_golden(goldens, results, spec)}")
-    outcomes = []
-    for reader in readers:
-        res = run_part(reader, results, spec)
-        outcomes.append(res)
-        typer.echo(f"{res.verdict:6s} {res.lot_id}/{res.part_id}: "
-                   f"{res.error or str(res.n_defects) + ' defect(s)'}")
-    update_lots(results, spec.key, {o.lot_id for o in outcomes})
-    from flows.report import write_html_report
-    typer.echo(f"tables in {results / 'tables'}, defect maps in {results / 'maps'}")
-    typer.echo(f"report {write_html_report(results)}")
-    raise typer.Exit(EXIT_FAILED if bad or any(o.verdict == "error" for o in outcomes) else EXIT_OK)
+    outcome = run_demo(out, parts=parts, seed=seed, echo=typer.echo)
+    raise typer.Exit(EXIT_OK if outcome.ok else EXIT_FAILED)
+
 
 def _register_calibration() -> None:
     from flows.cli_calibrate import (calibrate_command, gauge_command,

@@ -56,7 +56,8 @@ def compare(results: str | Path, a: str, b: str, lot: str | None = None) -> Comp
         return [r for l in lots for r in read_committed(results, table, key, l).to_pylist()]
 
     parts = compare_parts(rows(ka, "parts"), rows(kb, "parts"), rows(ka, "defects"),
-                          rows(kb, "defects"))
+                          rows(kb, "defects"), holes_a=rows(ka, "holes"),
+                          holes_b=rows(kb, "holes"))
     lot_rows = compare_lots(parts)
     folder = write_comparison(results, ka, kb, parts, lot_rows)
     return Comparison(ka, kb, parts, lot_rows, folder)

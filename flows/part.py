@@ -30,7 +30,8 @@ from stages.part.unwrap import golden_z_step, row_spacing_mm
 from storage.golden import golden_attrs, read_golden, write_golden
 from storage.maps import map_exists, write_map
 from storage.profiles import open_profiles, read_whole
-from storage.tables import read_committed, read_partition, replace_partition, upsert_part_rows
+from storage.tables import (prune_part_rows, read_committed, read_partition, replace_partition,
+                            upsert_part_rows)
 
 from flows.frames import code_version, process_part
 
@@ -43,6 +44,21 @@ class PartResult:
     error: str | None
     n_defects: int
     skipped: bool = False
+    #: The first reason a failed part failed (of its parts row's ``reasons``).
+    reason: str | None = None
+    #: Warnings for the console (a golden registered from a partial turn).
+    warnings: tuple[str, ...] = ()
+
+    @property
+    def detail(self) -> str:
+        """What the console says after the verdict: the error, or the
+        defect count and the first reason of a fail."""
+        if self.error:
+            return self.error
+        text = f"{self.n_defects} defect(s)"
+        if self.reason:
+            text += f"; {self.reason}"
+        return text + (" (current, skipped)" if self.skipped else "")
 
 
 def _profiles(store: Path, edges: bool = False
@@ -76,7 +92,8 @@ def make_golden(readers: list, results: str | Path, detector: DetectorSpec,
     # Its holes measured on its first scan's points, as a part's are.
     golden = replace(golden, holes=measure_holes(first[0], first[1], golden, first[2]))
     return write_golden(results, products.pop(), detector.key, golden.to_arrays(),
-                        {"sources": sources, "code_version": code_version()})
+                        {"sources": sources, "code_version": code_version(),
+                         "fingerprints": [r.fingerprint() for r in readers]})
 
 
 def _error_row(manifest, reader, detector: str, message: str) -> dict:
@@ -160,7 +177,8 @@ def run_part(reader, results: str | Path, detector: DetectorSpec, scheduler: str
         if progress:
             progress(len(reader.frames))
         return PartResult(m.lot_id, m.part_id, row["verdict"], None,
-                          int(row.get("n_defects") or 0), skipped=True)
+                          int(row.get("n_defects") or 0), skipped=True,
+                          reason=_first_reason(row))
     try:
         manifest = reader.manifest
         store = process_part(reader, results, detector, scheduler=scheduler, progress=progress,
@@ -192,7 +210,9 @@ def run_part(reader, results: str | Path, detector: DetectorSpec, scheduler: str
                "noise_mm": insp.noise_mm, "inspected_fraction": insp.inspected_fraction,
                "source": str(reader.source),
                "inputs_sha256": attrs.get("inputs_sha256"), "code_version": code_version(),
-               "run_key": rkey, "golden_id": golden_id}
+               "run_key": rkey, "golden_id": golden_id,
+               "golden": (attrs["scan_fingerprint"] in found[1].get("fingerprints", ())
+                          or str(reader.source) in found[1].get("sources", ()))}
         image = render_defect_map(insp.dev_mm, insp.labels, insp.defects, insp.arc_mm_per_frame,
                                   insp.z_step_mm)
         write_map(results, key, manifest.lot_id, manifest.part_id, image)
@@ -201,14 +221,27 @@ def run_part(reader, results: str | Path, detector: DetectorSpec, scheduler: str
                "run_key": rkey}
         defect_rows, hole_rows = [], []
     lot, part = row["lot_id"], row["part_id"]
+    # The old run's rows stay until the new parts row (the commit point)
+    # lands, then go: a kill between any two writes leaves the committed
+    # view whole, the old run's or the new one's.
+    old_key = state.row.get("run_key") if state.row else None
+    keep = old_key if old_key != rkey else None
     try:
-        upsert_part_rows(results, "defects", key, lot, [part], defect_rows)
-        upsert_part_rows(results, "holes", key, lot, [part], hole_rows)
+        upsert_part_rows(results, "defects", key, lot, [part], defect_rows, keep_run_key=keep)
+        upsert_part_rows(results, "holes", key, lot, [part], hole_rows, keep_run_key=keep)
         upsert_part_rows(results, "parts", key, lot, [part], [row])
+        for table in ("defects", "holes"):
+            prune_part_rows(results, table, key, lot, part, rkey)
     except OSError as exc:  # a full or failing disk: this part's rows are not written
         first = f"; before that: {row['error']}" if row.get("error") else ""
         return PartResult(lot, part, "error", f"results not written: {exc}{first}", 0)
-    return PartResult(lot, part, row["verdict"], row["error"], int(row.get("n_defects") or 0))
+    return PartResult(lot, part, row["verdict"], row["error"], int(row.get("n_defects") or 0),
+                      reason=_first_reason(row))
+
+
+def _first_reason(row: dict) -> str | None:
+    reasons = row.get("reasons") if row.get("verdict") == "fail" else None
+    return reasons.split("; ")[0] if reasons else None
 
 
 def lot_limits(parts: list[dict]):

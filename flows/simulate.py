@@ -51,11 +51,12 @@ def _truth_description(plan: PartPlan, rig: RigSpec, ren: Renderer) -> dict:
 
 def simulate_part(out_dir: Path, plan: PartPlan, rig: RigSpec, lot_id: str,
                   index: int = 0, scheduler: str = "threads",
-                  progress: Callable[[int], None] | None = None) -> Path:
+                  progress: Callable[[int], None] | None = None,
+                  product: str = "drum") -> Path:
     """Render one part into ``out_dir/<part_id>/`` and return that folder."""
     ren = make_renderer(rig, plan.drum, plan.ambient, plan.seed)
     manifest = ScanManifest(
-        part_id=plan.part_id, lot_id=lot_id, product="drum", rig_id=f"sim-{rig.name}",
+        part_id=plan.part_id, lot_id=lot_id, product=product, rig_id=f"sim-{rig.name}",
         captured_at=f"2026-12-13T08:{index // 60 % 60:02d}:{index % 60:02d}Z",
         encoder=Encoder(rig.pulses_per_rev, "ccw"), frames=rig.frames,
         window=dict(ren.windows), calibration=ren.calib,
@@ -96,14 +97,17 @@ def simulate_lot(out_dir: str | Path, parts: int = 3, lot_id: str = "L-SIM", see
                  bit_depth: int | None = None, scheduler: str = "threads",
                  progress: Callable[[int], None] | None = None,
                  pulses_per_rev: int | None = None,
-                 layout_seed: int | None = None) -> list[Path]:
+                 layout_seed: int | None = None, rates: DefectRates | None = None,
+                 product: str = "drum") -> list[Path]:
     """Simulate a lot of drums; return the scan folders written.
 
     ``vibration_mm`` is the 1-sigma per-frame shake of the part along each
     axis; ``frames`` shortens the scan (a partial revolution);
     ``pulses_per_rev`` changes the encoder (a coarse full turn for tests);
     ``layout_seed`` moves and reshapes the highlight bands
-    (``stages.render.rig.varied_highlights``), e.g. for a held-back test set.
+    (``stages.render.rig.varied_highlights``), e.g. for a held-back test set;
+    ``rates`` draws the defects (default ``DefectRates()``); ``product`` is
+    the manifests' product (the spec the parts are judged by).
     """
     overrides = {}
     if frames is not None:
@@ -119,9 +123,11 @@ def simulate_lot(out_dir: str | Path, parts: int = 3, lot_id: str = "L-SIM", see
         hs, es = varied_highlights(layout_seed)
         ambient = replace(ambient, highlights=hs, effects=es)
     ambient = replace(ambient, vibration_mm=(vibration_mm,) * 3)
-    rates = DefectRates() if defects else DefectRates(dents=0, bumps=0, scratches=0)
+    rates = rates or DefectRates()
+    if not defects:
+        rates = replace(rates, dents=0, bumps=0, scratches=0)
     plans = plan_lot(parts, seed, default_drum(), ambient, rates, golden=golden)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    return [simulate_part(out, plan, rig, lot_id, i, scheduler, progress)
+    return [simulate_part(out, plan, rig, lot_id, i, scheduler, progress, product)
             for i, plan in enumerate(plans)]

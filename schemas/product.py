@@ -65,6 +65,9 @@ class HoleRules:
     max_missing: int = 0
     max_extra: int = 0
     nominal: tuple[NominalHoleSpec, ...] = ()
+    #: False where the rig cannot resolve ``diameter_tol_mm`` (the demo
+    #: rig's pixel is 0.39 mm): hole diameters are then not judged.
+    judge_diameter: bool = True
 
 
 @dataclass(frozen=True)
@@ -87,6 +90,8 @@ class ProductSpec:
         Hole tolerances and the golden part's holes.
     source:
         Where the spec was read from.
+    description:
+        What the spec is for and what it leaves unjudged (shown by ``demo``).
     """
 
     name: str
@@ -98,6 +103,7 @@ class ProductSpec:
     defects: dict[str, DefectRule]
     holes: HoleRules = HoleRules()
     source: str = field(default="", compare=False)
+    description: str = ""
 
 
 def _table(obj: dict, key: str, source: str, path: str, required: bool = True) -> dict:
@@ -158,8 +164,8 @@ def parse_product(doc: dict, source: str) -> ProductSpec:
     """
     if not isinstance(doc, dict):
         raise SchemaError(source, "", "expected a table")
-    _unknown(doc, {"format", "name", "diameter", "height", "roundness", "form", "defects",
-                   "holes"}, source, "")
+    _unknown(doc, {"format", "name", "description", "diameter", "height", "roundness", "form",
+                   "defects", "holes"}, source, "")
     if doc.get("format") != PRODUCT_FORMAT:
         raise SchemaError(source, "format", f"expected {PRODUCT_FORMAT!r}, "
                                             f"got {doc.get('format')!r}")
@@ -195,7 +201,14 @@ def parse_product(doc: dict, source: str) -> ProductSpec:
                                  _number(t, "min_width_mm", source, path, default=0.0))
     htab = _table(doc, "holes", source, "", required=False)
     _unknown(htab, {"position_tol_mm", "diameter_tol_mm", "max_missing", "max_extra",
-                    "nominal"}, source, "holes")
+                    "nominal", "judge_diameter"}, source, "holes")
+    judge_diameter = htab.get("judge_diameter", True)
+    if not isinstance(judge_diameter, bool):
+        raise SchemaError(source, "holes.judge_diameter", f"expected true or false, "
+                                                          f"got {judge_diameter!r}")
+    description = doc.get("description", "")
+    if not isinstance(description, str):
+        raise SchemaError(source, "description", f"expected a string, got {description!r}")
     nominal_list = htab.get("nominal", [])
     if not isinstance(nominal_list, list):
         raise SchemaError(source, "holes.nominal", "expected an array of tables")
@@ -215,10 +228,11 @@ def parse_product(doc: dict, source: str) -> ProductSpec:
         diameter_tol_mm=_number(htab, "diameter_tol_mm", source, "holes", default=0.3),
         max_missing=_integer(htab, "max_missing", source, "holes", 0),
         max_extra=_integer(htab, "max_extra", source, "holes", 0),
-        nominal=tuple(nominal))
+        nominal=tuple(nominal), judge_diameter=judge_diameter)
     return ProductSpec(name=name, diameter=limits["diameter"], height=limits["height"],
                        roundness_max_mm=roundness, band_z_mm=band_z, band_width_mm=band_width,
-                       defects=rules, holes=holes, source=str(source))
+                       defects=rules, holes=holes, source=str(source),
+                       description=" ".join(description.split()))
 
 
 def loads_product(text: str, source: str) -> ProductSpec:

@@ -38,6 +38,9 @@ SCHEMAS: dict[str, pa.Schema] = {
         ("reasons", _STR), ("notes", _STR), ("registration_fitness", _F64), ("registration_rmse_mm", _F64),
         ("noise_mm", _F64), ("inspected_fraction", _F64), ("source", _STR), ("inputs_sha256", _STR), ("code_version", _STR),
         ("run_key", _STR), ("golden_id", _STR),
+        # the part is (one of the scans of) its product's golden: listed,
+        # but not counted in its lot's yield and statistics
+        ("golden", pa.bool_()),
     ]),
     "defects": pa.schema([
         ("lot_id", _STR), ("part_id", _STR), ("detector", _STR), ("defect_id", _I64),
@@ -74,13 +77,16 @@ SCHEMAS["compare_parts"] = pa.schema([
     ("verdict_a", _STR), ("verdict_b", _STR), ("verdict_changed", pa.bool_()),
     ("n_defects_a", _I64), ("n_defects_b", _I64), ("defects_matched", _I64),
     ("defects_found", _I64), ("defects_lost", _I64), ("found", _STR), ("lost", _STR),
-    ("depth_shift_mm_max", _F64), *[(f"{n}_shift", _F64) for n in _SHIFTED],
+    ("depth_shift_mm_max", _F64),
+    *[(f"holes_{s}_{side}", _I64) for s in ("missing", "extra") for side in "ab"],
+    ("holes_changed", _I64), ("hole_diameter_shift_mm_max", _F64),
+    *[(f"{n}_shift", _F64) for n in _SHIFTED],
 ])
 SCHEMAS["compare_lots"] = pa.schema([
     ("detector_a", _STR), ("detector_b", _STR), ("lot_id", _STR), ("parts_a", _I64),
     ("parts_b", _I64), ("parts_both", _I64), ("verdicts_changed", _I64), ("pass_to_fail", _I64),
     ("fail_to_pass", _I64), ("to_error", _I64), ("from_error", _I64), ("defects_found", _I64),
-    ("defects_lost", _I64), ("yield_a", _F64), ("yield_b", _F64),
+    ("defects_lost", _I64), ("holes_changed", _I64), ("yield_a", _F64), ("yield_b", _F64),
     *[(f"{n}_shift_mean", _F64) for n in _SHIFTED],
 ])
 

@@ -115,17 +115,37 @@ def _write_partition(root: Root, table: str, folder: tuple[str, ...], rows: list
 
 
 def upsert_part_rows(results: Results, table: str, detector: str, lot_id: str,
-                     part_ids: list[str], rows: list[dict]) -> bool:
+                     part_ids: list[str], rows: list[dict],
+                     keep_run_key: str | None = None) -> bool:
     """Replace the rows of ``part_ids`` in a partition by ``rows``.
 
+    With ``keep_run_key``, those parts' rows of that run (the committed one)
+    stay beside the new rows, so that the committed view is the old run's
+    until the new parts row lands; ``prune_part_rows`` drops them after.
     Returns whether the partition changed (False: nothing was written).
     """
     root = as_root(results)
     folder = _partition(table, detector, lot_id)
     with root.lock(*_lock_name(folder)):
         old = read_partition(root, table, detector, lot_id)
-        keep = [r for r in old.to_pylist() if r["part_id"] not in set(part_ids)]
+        keep = [r for r in old.to_pylist() if r["part_id"] not in set(part_ids)
+                or (keep_run_key is not None and r.get("run_key") == keep_run_key)]
         return _write_partition(root, table, folder, keep + rows, old)
+
+
+def prune_part_rows(results: Results, table: str, detector: str, lot_id: str,
+                    part_id: str, run_key: str | None) -> bool:
+    """Drop a part's rows of any run but ``run_key`` (its committed one);
+    False, and nothing written, where there are none."""
+    root = as_root(results)
+    folder = _partition(table, detector, lot_id)
+    with root.lock(*_lock_name(folder)):
+        old = read_partition(root, table, detector, lot_id)
+        rows = old.to_pylist()
+        keep = [r for r in rows if r["part_id"] != part_id or r.get("run_key") == run_key]
+        if len(keep) == len(rows):
+            return False
+        return _write_partition(root, table, folder, keep, old)
 
 
 def _same(a: pa.Table, b: pa.Table) -> bool:

@@ -3,7 +3,9 @@
 Pure functions of table rows (dicts). A defect of detector B is the same as
 one of detector A when both are of the same kind and lie within
 ``angle_tol_deg`` and ``z_tol_mm`` of each other (matched greedily, nearest
-first); B's unmatched defects are *found*, A's unmatched ones *lost*.
+first); B's unmatched defects are *found*, A's unmatched ones *lost*. Holes are
+matched the same way by place, whatever their status: a hole whose status
+differs between A and B, or that only one of them lists, has *changed*.
 Measurement shifts are B minus A.
 """
 from __future__ import annotations
@@ -24,13 +26,16 @@ def _angle_diff(a: float, b: float) -> float:
     return abs((a - b + 180.0) % 360.0 - 180.0)
 
 
-def match_defects(a: list[dict], b: list[dict], rule: MatchRule = MatchRule()
+def match_defects(a: list[dict], b: list[dict], rule: MatchRule = MatchRule(),
+                  same_kind: bool = True
                   ) -> tuple[list[tuple[dict, dict]], list[dict], list[dict]]:
-    """(matched pairs, lost = only in A, found = only in B)."""
+    """(matched pairs, lost = only in A, found = only in B); rows with
+    ``angle_deg`` and ``z_mm`` (and ``kind``, matched alike unless not
+    ``same_kind``)."""
     cands = []
     for i, da in enumerate(a):
         for j, db in enumerate(b):
-            if da["kind"] != db["kind"]:
+            if same_kind and da["kind"] != db["kind"]:
                 continue
             dang = _angle_diff(da["angle_deg"], db["angle_deg"])
             dz = abs(da["z_mm"] - db["z_mm"])
@@ -54,17 +59,40 @@ def _shift(ra: dict | None, rb: dict | None, name: str) -> float:
     return float(vb - va)
 
 
+def _by_part(a: list[dict], b: list[dict]) -> dict[tuple, tuple[list, list]]:
+    out: dict[tuple, tuple[list, list]] = {}
+    for side, rows in enumerate((a, b)):
+        for r in rows:
+            out.setdefault((r["lot_id"], r["part_id"]), ([], []))[side].append(r)
+    return out
+
+
+def compare_holes(a: list[dict], b: list[dict], rule: MatchRule = MatchRule()) -> dict:
+    """A part's holes of A and B: counts by status on each side, how many
+    changed (status differs at the same place, or listed by one side only)
+    and the largest diameter shift of holes ``ok`` in both (mm)."""
+    pairs, lost, found = match_defects(a, b, rule, same_kind=False)
+    out = {f"holes_{s}_{side}": sum(h["status"] == s for h in rows)
+           for s in ("missing", "extra") for side, rows in (("a", a), ("b", b))}
+    out["holes_changed"] = (sum(p["status"] != q["status"] for p, q in pairs)
+                            + len(lost) + len(found))
+    shifts = [abs(q["diameter_mm"] - p["diameter_mm"]) for p, q in pairs
+              if p["status"] == q["status"] == "ok" and p["diameter_mm"] is not None
+              and q["diameter_mm"] is not None]
+    out["hole_diameter_shift_mm_max"] = max(shifts, default=float("nan"))
+    return out
+
+
 def compare_parts(parts_a: list[dict], parts_b: list[dict], defects_a: list[dict],
-                  defects_b: list[dict], rule: MatchRule = MatchRule()) -> list[dict]:
+                  defects_b: list[dict], rule: MatchRule = MatchRule(),
+                  holes_a: list[dict] = (), holes_b: list[dict] = ()) -> list[dict]:
     """One row per (lot, part) in either result: verdicts, defect counts,
-    defects found and lost (as ``kind@angle/z`` lists) and shifts."""
+    defects found and lost (as ``kind@angle/z`` lists), holes by status and
+    those that changed (``compare_holes``), and shifts."""
     key = lambda r: (r["lot_id"], r["part_id"])  # noqa: E731
     pa_, pb_ = {key(r): r for r in parts_a}, {key(r): r for r in parts_b}
-    by_part: dict[tuple, tuple[list, list]] = {}
-    for d in defects_a:
-        by_part.setdefault(key(d), ([], []))[0].append(d)
-    for d in defects_b:
-        by_part.setdefault(key(d), ([], []))[1].append(d)
+    by_part = _by_part(list(defects_a), list(defects_b))
+    holes_by_part = _by_part(list(holes_a), list(holes_b))
     rows = []
     for k in sorted(set(pa_) | set(pb_)):
         ra, rb = pa_.get(k), pb_.get(k)
@@ -79,6 +107,7 @@ def compare_parts(parts_a: list[dict], parts_b: list[dict], defects_a: list[dict
                "lost": "; ".join(_describe(d) for d in lost) or None,
                "depth_shift_mm_max": max((abs(q["depth_mm"] - p["depth_mm"]) for p, q in pairs),
                                          default=float("nan"))}
+        row.update(compare_holes(*holes_by_part.get(k, ([], [])), rule))
         row.update({f"{n}_shift": _shift(ra, rb, n) for n in SHIFTED})
         rows.append(row)
     return rows
@@ -111,6 +140,7 @@ def compare_lots(rows: list[dict]) -> list[dict]:
                     "from_error": sum(r["verdict_a"] == "error" != r["verdict_b"] for r in both),
                     "defects_found": sum(r["defects_found"] for r in both),
                     "defects_lost": sum(r["defects_lost"] for r in both),
+                    "holes_changed": sum(r["holes_changed"] for r in both),
                     "yield_a": (sum(r["verdict_a"] == "pass" for r in both) / len(both)
                                 if both else float("nan")),
                     "yield_b": (sum(r["verdict_b"] == "pass" for r in both) / len(both)

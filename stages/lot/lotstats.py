@@ -109,10 +109,17 @@ def lot_row(lot_id: str, detector: str, parts: list[dict], defects: list[dict] =
     """The ``lots`` row of a lot.
 
     Yield is passed / parts: an unmeasured (error) part is not a good part.
-    Defects per unit are over the measured parts. ``limits`` (from
-    ``product_limits``) enables the capability columns; without limits they
-    are NaN.
+    The golden part (parts rows with ``golden`` true) is a reference, not a
+    product of the lot: it is left out of every count and statistic (the
+    digest still covers every row). Defects per unit are over the measured
+    parts. ``limits`` (from ``product_limits``) enables the capability
+    columns; without limits they are NaN.
     """
+    digest = parts_digest(parts)
+    golden = {p["part_id"] for p in parts if p.get("golden")}
+    parts = [p for p in parts if p["part_id"] not in golden]
+    defects = [d for d in defects if d.get("part_id") not in golden]
+    holes = [h for h in holes if h.get("part_id") not in golden]
     n = len(parts)
     passed = sum(p["verdict"] == "pass" for p in parts)
     failed = sum(p["verdict"] == "fail" for p in parts)
@@ -133,7 +140,7 @@ def lot_row(lot_id: str, detector: str, parts: list[dict], defects: list[dict] =
         row.update({f"{name}_n": cap.n, f"{name}_mean": cap.mean, f"{name}_sigma": cap.sigma,
                     f"{name}_cp": cap.cp, f"{name}_cpk": cap.cpk})
     row["small_sample"] = len(measured) < MIN_CAPABILITY_PARTS
-    row["parts_digest"] = parts_digest(parts)
+    row["parts_digest"] = digest
     return row
 
 

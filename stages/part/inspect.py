@@ -224,6 +224,13 @@ def inspect_part(xyz: np.ndarray, angles_rad: np.ndarray, golden: GoldenReferenc
              for d in defects]
     if any(short):
         defects, labels = _drop(defects, labels, short)
+    # The product spec says what size of feature is a defect: one smaller
+    # than its rule (the demo's 40 mm over 10 profiles) is not reported.
+    small = [d.kind in spec.defects and (d.length_mm < spec.defects[d.kind].min_length_mm
+                                          or d.width_mm < spec.defects[d.kind].min_width_mm)
+             for d in defects]
+    if any(small):
+        defects, labels = _drop(defects, labels, small)
     # A hole is where the part has no data, on the frames the scan covered
     # (regions that reach the map's top or bottom are off the part).
     covered = np.isfinite(radius).any(axis=1)

@@ -101,7 +101,9 @@ def judge(spec: ProductSpec, diameter_mm: float, height_mm: float, roundness_mm:
         reasons.append(f"{extra} extra holes (at most {spec.holes.max_extra})")
     notes: list[str] = []
     tol = spec.holes.diameter_tol_mm
-    if math.isfinite(hole_spread_mm) and CAPABLE_SIGMAS * hole_spread_mm > tol:
+    if not spec.holes.judge_diameter:
+        notes.append("hole diameters not judged: the product spec leaves them out")
+    elif math.isfinite(hole_spread_mm) and CAPABLE_SIGMAS * hole_spread_mm > tol:
         notes.append(f"hole diameters not judged: their measured spread (3 sigma "
                      f"{CAPABLE_SIGMAS * hole_spread_mm:.2f} mm) exceeds the {tol:g} mm "
                      f"tolerance{sampling_note}")

@@ -31,6 +31,8 @@ class DefectRates:
     scratch_depth_mm: tuple[float, float] = (-0.06, -0.03)
     scratch_length_mm: tuple[float, float] = (15.0, 35.0)
     scratch_width_mm: float = 0.3
+    #: Scratches turn up to this far from circumferential (deg).
+    scratch_turn_deg: float = 20.0
 
 
 def random_defects(rng: np.random.Generator, drum: DrumSpec,
@@ -47,7 +49,9 @@ def random_defects(rng: np.random.Generator, drum: DrumSpec,
             if kind == "scratch":
                 out.append(Defect("scratch", angle, z, float(rng.uniform(*rates.scratch_depth_mm)),
                                   float(rng.uniform(*rates.scratch_length_mm)),
-                                  rates.scratch_width_mm, float(rng.uniform(-20, 20))))
+                                  rates.scratch_width_mm,
+                                  float(rng.uniform(-rates.scratch_turn_deg,
+                                                    rates.scratch_turn_deg))))
             else:
                 depth = rates.dent_depth_mm if kind == "dent" else rates.bump_height_mm
                 size = float(rng.uniform(*rates.size_mm))

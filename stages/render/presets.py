@@ -4,6 +4,7 @@ from __future__ import annotations
 from dataclasses import replace
 
 from stages.render.drum import DrumSpec
+from stages.render.lot import DefectRates
 from stages.render.rig import Ambient, RigSpec
 
 #: The thesis rig: Genie Nano M4020 (4112x3008, 3.45 um pixels), 16 mm lens,
@@ -17,6 +18,20 @@ DEMO = RigSpec(name="demo", image_size=(1024, 752), focal_px=16.0 / 3.45e-3 * 10
                principal_offset_px=(1.0, -0.5))
 
 PRESETS = {"thesis": THESIS, "demo": DEMO}
+
+#: The demo lot's defects, drawn at sizes the demo rig resolves (its product
+#: spec, schemas/products/drum-demo.toml, judges defects deeper than 0.1 mm
+#: over 10 profiles, 40 mm): 0.15 to 0.3 mm deep, 50 to 80 mm along the turn;
+#: scratches 1 mm wide (the scratch detector's widest) and nearly
+#: circumferential, so that they stay in their height bins from profile to
+#: profile. One part in three or so is drawn without any.
+DEMO_DEFECTS = DefectRates(dents=0.5, bumps=0.3, scratches=0.4,
+                           dent_depth_mm=(-0.3, -0.15), bump_height_mm=(0.15, 0.3),
+                           size_mm=(50.0, 80.0), scratch_depth_mm=(-0.3, -0.15),
+                           scratch_length_mm=(60.0, 100.0), scratch_width_mm=1.0,
+                           scratch_turn_deg=2.0)
+#: The product the demo lot is judged as.
+DEMO_PRODUCT = "drum-demo"
 
 
 def preset(name: str, **overrides) -> RigSpec:

@@ -104,3 +104,18 @@ def test_hole_diameters_judged_only_when_the_measurement_resolves_the_tolerance(
     v = judge(spec, 495.0, 250.0, 0.05, (), holes, hole_spread_mm=loose, sampling_note=" (x)")
     assert v.verdict == "pass" and "not judged" in v.notes[0] and v.notes[0].endswith("(x)")
     assert diameter_spread_mm([0.1, 0.2]) != diameter_spread_mm([0.1, 0.2])  # NaN: too few
+
+
+def test_the_demo_spec_says_what_it_judges_and_leaves_hole_diameters_out():
+    from schemas.product import default_product
+    from stages.part.verdict import judge
+
+    spec = default_product("drum-demo")
+    assert spec.name == "drum-demo" and "400 pulses" in spec.description
+    assert not spec.holes.judge_diameter and default_product("drum").holes.judge_diameter
+
+    class H:
+        status, diameter_ok = "ok", False
+    v = judge(spec, 495.0, 250.0, 0.01, holes=[H()] * 30)
+    assert v.verdict == "pass" and any("hole diameters not judged" in n for n in v.notes)
+    assert judge(default_product("drum"), 495.0, 250.0, 0.01, holes=[H()] * 30).verdict == "fail"

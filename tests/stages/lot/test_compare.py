@@ -38,3 +38,25 @@ def test_compare_parts_and_lots():
     assert (lot["pass_to_fail"], lot["fail_to_pass"], lot["from_error"]) == (1, 0, 1)
     assert lot["verdicts_changed"] == 2 and lot["defects_found"] == 1
     assert lot["yield_a"] == 1 / 3 and lot["yield_b"] == 1 / 3
+
+
+def h(angle, z, status="ok", dia=5.0, pid="p1"):
+    return {"lot_id": "L", "part_id": pid, "angle_deg": angle, "z_mm": z, "status": status,
+            "diameter_mm": dia if status != "missing" else None}
+
+
+def test_compare_counts_holes_that_changed():
+    """A hole missing in B where A found it, an extra hole only B lists and
+    a diameter shift of a hole both found: compare sees all three."""
+    parts = [p("p1", "pass")]
+    holes_a = [h(10, 28), h(20, 44, dia=5.0), h(30, 60)]
+    holes_b = [h(10, 28), h(20.1, 44, dia=5.2), h(30, 60, "missing"), h(200, 90, "extra")]
+    (row,) = compare_parts(parts, parts, [], [], holes_a=holes_a, holes_b=holes_b)
+    assert row["holes_changed"] == 2
+    assert (row["holes_missing_a"], row["holes_missing_b"]) == (0, 1)
+    assert (row["holes_extra_a"], row["holes_extra_b"]) == (0, 1)
+    assert math.isclose(row["hole_diameter_shift_mm_max"], 0.2)
+    (lot,) = compare_lots([row])
+    assert lot["holes_changed"] == 2
+    same = compare_parts(parts, parts, [], [], holes_a=holes_a, holes_b=holes_a)[0]
+    assert same["holes_changed"] == 0 and same["hole_diameter_shift_mm_max"] == 0.0

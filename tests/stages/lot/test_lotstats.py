@@ -74,3 +74,15 @@ def test_p_chart_limits_follow_each_lot_size():
     assert pts[1]["ucl"] > pts[0]["ucl"]  # the smaller lot has wider limits
     assert [p["out_of_control"] for p in pts] == [False, False, True]
     assert pts[0]["lcl"] >= 0.0
+
+
+def test_the_golden_part_is_not_counted_in_its_lot():
+    """The golden is a reference: its row is listed but neither its pass nor
+    its defects and holes count toward the lot's yield and Pareto."""
+    parts = [part("P1", "fail", n=1), {**part("G", "pass"), "golden": True}]
+    defects = [{"part_id": "P1", "kind": "dent"}, {"part_id": "G", "kind": "bump"}]
+    holes = [{"part_id": "G", "status": "extra"}]
+    row = lot_row("L", "d", parts, defects, holes)
+    assert (row["parts"], row["passed"], row["failed"], row["yield"]) == (1, 0, 1, 0.0)
+    assert row["n_bump"] == 0 and row["n_hole_extra"] == 0 and row["n_dent"] == 1
+    assert row["parts_digest"] == parts_digest(parts)
