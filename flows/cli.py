@@ -404,7 +404,8 @@ def golden(scans: List[str] = typer.Argument(..., help="known-good scans of one 
     spec = _detector_and_scheduler(detector, scheduler)
     readers = _open_all(scans)
     try:
-        path = make_golden(readers, results, spec, scheduler=scheduler)
+        path = make_golden(readers, results, spec, scheduler=scheduler,
+                           warn=lambda m: typer.echo(f"warning: {m}", err=True))
     except Exception as exc:
         typer.echo(f"error: golden not made: {exc}", err=True)
         raise typer.Exit(EXIT_FAILED)

@@ -62,7 +62,7 @@ def run_demo(out: Path, parts: int = 3, seed: int = 0,
             echo(f"judged as {product}: {spec.description}")
     goldens = [r for r in readers if r.manifest.extra.get("golden")
                or r.manifest.part_id.startswith("G-")]
-    echo(f"golden {make_golden(goldens, results, detector)}")
+    echo(f"golden {make_golden(goldens, results, detector, warn=lambda m: echo(f'warning: {m}'))}")
     for reader in readers:
         res = run_part(reader, results, detector)
         outcome.parts.append(res)

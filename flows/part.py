@@ -22,7 +22,7 @@ import numpy as np
 from schemas.product import default_product
 from stages.part.defect_map import render_defect_map
 from stages.frame.detect.registry import DetectorSpec, canonical_json
-from stages.part.inspect import inspect_part, measure_holes
+from stages.part.inspect import inspect_part, measure_holes, scan_sector_deg
 from stages.lot.lotstats import lot_row, product_limits
 from stages.part.merge import to_part_frame
 from stages.part.register import GoldenParams, GoldenReference, build_golden
@@ -73,8 +73,13 @@ def _profiles(store: Path, edges: bool = False
 
 
 def make_golden(readers: list, results: str | Path, detector: DetectorSpec,
-                scheduler: str = "threads") -> Path:
-    """Register known-good scans (one product) as the golden for ``detector``."""
+                scheduler: str = "threads",
+                warn: Callable[[str], None] | None = None) -> Path:
+    """Register known-good scans (one product) as the golden for ``detector``.
+
+    ``warn`` is told of each scan that covers only part of the turn: the
+    golden then has no surface elsewhere, so parts are inspected only there
+    and their form (a property of the whole turn) cannot be judged."""
     products = {r.manifest.product for r in readers}
     if len(products) != 1:
         raise ValueError(f"golden scans must be of one product, got {sorted(products)}")
@@ -82,6 +87,11 @@ def make_golden(readers: list, results: str | Path, detector: DetectorSpec,
     for reader in readers:
         store = process_part(reader, results, detector, scheduler=scheduler)
         xyz, angles, attrs, edge_rows = _profiles(store, edges=first is None)
+        sector = scan_sector_deg(angles)
+        if warn is not None and sector < 360.0 - 180.0 / reader.manifest.encoder.pulses_per_rev:
+            warn(f"{reader.source}: a partial turn ({sector:.0f} deg of 360, "
+                 f"{len(angles)} of {reader.manifest.encoder.pulses_per_rev} pulses): the "
+                 f"golden covers only that sector")
         if first is None:
             first = (xyz, angles, edge_rows)
         clouds.append(to_part_frame(xyz, angles))  # (frames, rows, 3): binned by profile
@@ -214,7 +224,9 @@ def run_part(reader, results: str | Path, detector: DetectorSpec, scheduler: str
                "golden": (attrs["scan_fingerprint"] in found[1].get("fingerprints", ())
                           or str(reader.source) in found[1].get("sources", ()))}
         image = render_defect_map(insp.dev_mm, insp.labels, insp.defects, insp.arc_mm_per_frame,
-                                  insp.z_step_mm)
+                                  insp.z_step_mm, angle_deg=np.degrees(golden.angle_rad),
+                                  z_mm=golden.z_mm, tolerance_mm=min(
+                                      r.max_depth_mm for r in spec.defects.values()))
         write_map(results, key, manifest.lot_id, manifest.part_id, image)
     except Exception as exc:  # the part is a row with its reason; the lot goes on
         row = {**_error_row(manifest, reader, key, f"{type(exc).__name__}: {exc}"),

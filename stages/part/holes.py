@@ -15,7 +15,7 @@ frame N-1.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy import ndimage
@@ -277,6 +277,33 @@ def match_holes(found: list[Hole], nominal: list[NominalHole], mm_per_degree: fl
             rows.append(HoleMatch(len(rows), h.angle_deg, h.z_mm, h.diameter_mm,
                                   float("nan"), "extra"))
     return rows
+
+
+def drop_cut_holes(rows: list[HoleMatch], covered: np.ndarray, angle_step_deg: float,
+                   mm_per_degree: float, hole_diameter_mm: float, margin_mm: float
+                   ) -> list[HoleMatch]:
+    """A partial turn's hole rows without the holes its first or last frame
+    cuts: a ``missing`` or ``extra`` hole within ``margin_mm`` plus its
+    radius of an angle bin the scan did not cover is neither (half a hole
+    at the sector's end is no finding); ``ok`` rows stay, ids renumbered.
+
+    ``covered`` is the (n_angle,) mask of bins the scan covered, bin ``i``
+    at ``i * angle_step_deg``; ``hole_diameter_mm`` stands for a missing
+    hole's (NaN) diameter.
+    """
+    outside = np.flatnonzero(~np.asarray(covered, bool)) * angle_step_deg
+    if outside.size == 0:
+        return rows
+    kept: list[HoleMatch] = []
+    for r in rows:
+        if r.status != "ok":
+            gap_mm = float(np.abs((r.angle_deg - outside + 180.0) % 360.0 - 180.0).min()
+                           ) * mm_per_degree
+            d = r.diameter_mm if np.isfinite(r.diameter_mm) else hole_diameter_mm
+            if gap_mm < d / 2 + margin_mm:
+                continue
+        kept.append(replace(r, hole_id=len(kept)))
+    return kept
 
 
 def _kasa(x: np.ndarray, y: np.ndarray) -> tuple[float, float, float]:

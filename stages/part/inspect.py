@@ -21,8 +21,9 @@ from stages.part.defects import (Defect, DefectParams, ScratchParams, find_defec
 from stages.part.deviation import grid_points, maps_from_points
 from stages.filters import nanmedian_axis
 from stages.part.form import FormParams, FormResult, measure_form
-from stages.part.holes import (Hole, HoleMatch, HoleParams, MatchParams, NominalHole, find_holes,
-                          match_holes, mm_per_deg, refine_holes)
+from stages.part.holes import (Hole, HoleMatch, HoleParams, MatchParams, NominalHole,
+                               drop_cut_holes, find_holes, match_holes, mm_per_deg,
+                               refine_holes)
 from stages.part.merge import part_points
 from stages.part.register import GoldenReference, Registration, RegisterParams, register
 from stages.part.unwrap import row_spacing_mm
@@ -156,6 +157,17 @@ def measure_holes(xyz: np.ndarray, angles_rad: np.ndarray, golden: GoldenReferen
                     np.float64).reshape(-1, 3)
 
 
+def scan_sector_deg(angles_rad: np.ndarray) -> float:
+    """The turn a scan's frames cover (deg): its frames times their step, 360
+    for a full turn (a scan may hold fewer frames than pulses, contract
+    section 1)."""
+    a = np.asarray(angles_rad, dtype=np.float64)
+    if a.size < 2:
+        return 0.0
+    step = float(np.median(np.abs(np.diff(a))))
+    return float(min(np.degrees(step) * a.size, 360.0))
+
+
 def _drop(defects: list[Defect], labels: np.ndarray, drop: list[bool]
           ) -> tuple[list[Defect], np.ndarray]:
     """The defects without those flagged in ``drop``, labels renumbered 1..n."""
@@ -206,7 +218,9 @@ def inspect_part(xyz: np.ndarray, angles_rad: np.ndarray, golden: GoldenReferenc
     dev = dev_map.dev_mm
     angle_deg = np.degrees(golden.angle_rad)
     arc = golden.arc_mm
-    full = np.isfinite(radius).any(axis=1).mean() > 0.98
+    sector_deg = scan_sector_deg(angles_rad)
+    partial = sector_deg < 360.0 - 0.5 * np.degrees(golden.angle_step_rad)
+    full = not partial and np.isfinite(radius).any(axis=1).mean() > 0.98
     judged = inspectable(dev, golden, params)
     dev_judged = np.where(judged, dev, np.nan)
     defects, labels = find_defects(dev_judged, golden.z_mm, angle_deg, arc, golden.z_step_mm,
@@ -255,16 +269,24 @@ def inspect_part(xyz: np.ndarray, angles_rad: np.ndarray, golden: GoldenReferenc
                        ).astype(int) % covered.size if nominal else np.zeros(0, int)
     expected = [h for h, f in zip(nominal, frame_of) if covered[f]]
     holes = match_holes(found, expected, mm_per_deg(angle_deg, arc), params.match)
+    if partial:
+        holes = drop_cut_holes(holes, covered, np.degrees(golden.angle_step_rad),
+                               mm_per_deg(angle_deg, arc),
+                               float(np.median(sizes)) if sizes else 0.0,
+                               arc + params.match.position_tol_mm)
     form_params = replace(params.form, band_z_mm=tuple(spec.band_z_mm),
                           band_width_mm=spec.band_width_mm) if spec.band_z_mm else params.form
-    form = measure_form(radius, angle_deg, golden.z_mm, form_params)
+    # Diameter, height and roundness are properties of the whole turn.
+    form = (FormResult(*(float("nan"),) * 5, ()) if partial
+            else measure_form(radius, angle_deg, golden.z_mm, form_params))
     devs = [h.diameter_mm - expected[h.nominal].diameter_mm for h in holes
             if h.status == "ok" and h.nominal is not None
             and expected[h.nominal].diameter_mm is not None]
     verdict = judge(spec, form.diameter_mm, form.height_mm, form.roundness_mm, defects, holes,
                     hole_spread_mm=diameter_spread_mm(devs),
                     sampling_note=f" at this sampling ({arc:.2f} mm per frame along the "
-                                  f"circumference, {golden.z_step_mm:.2f} mm in height)")
+                                  f"circumference, {golden.z_step_mm:.2f} mm in height)",
+                    partial_turn_deg=sector_deg if partial else None)
     covered_bins = np.isfinite(dev)
     share = float((judged & covered_bins).sum() / max(covered_bins.sum(), 1))
     return PartInspection(reg, dev, radius, labels, defects, holes, form, verdict,

@@ -50,7 +50,8 @@ def diameter_spread_mm(deviations_mm: Iterable[float]) -> float:
 
 def judge(spec: ProductSpec, diameter_mm: float, height_mm: float, roundness_mm: float,
           defects: Iterable[Any] = (), holes: Iterable[Any] = (),
-          hole_spread_mm: float = float("nan"), sampling_note: str = "") -> Verdict:
+          hole_spread_mm: float = float("nan"), sampling_note: str = "",
+          partial_turn_deg: float | None = None) -> Verdict:
     """Judge a part.
 
     Parameters
@@ -68,6 +69,9 @@ def judge(spec: ProductSpec, diameter_mm: float, height_mm: float, roundness_mm:
         diameter tolerance, hole diameters are not judged (a note says so).
     sampling_note:
         Added to that note (e.g. the map's sampling steps).
+    partial_turn_deg:
+        The sector a partial scan covered (deg), None for a full turn: form
+        needs the whole turn, so it is not judged (a note says so).
 
     Returns
     -------
@@ -75,13 +79,18 @@ def judge(spec: ProductSpec, diameter_mm: float, height_mm: float, roundness_mm:
         ``"fail"`` with one reason per broken limit, else ``"pass"``.
     """
     reasons: list[str] = []
-    for what, value, limit in (("diameter", diameter_mm, spec.diameter),
-                               ("height", height_mm, spec.height)):
-        if not limit.holds(value):
-            reasons.append(f"{what} {value:.3f} mm outside {limit.nominal_mm:g} "
-                           f"± {limit.tolerance_mm:g} mm")
-    if not (math.isfinite(roundness_mm) and roundness_mm <= spec.roundness_max_mm):
-        reasons.append(f"roundness {roundness_mm:.4f} mm over {spec.roundness_max_mm:g} mm")
+    notes: list[str] = []
+    if partial_turn_deg is not None:
+        notes.append(f"diameter, height, roundness not measured: partial turn "
+                     f"({partial_turn_deg:.0f} deg)")
+    else:
+        for what, value, limit in (("diameter", diameter_mm, spec.diameter),
+                                   ("height", height_mm, spec.height)):
+            if not limit.holds(value):
+                reasons.append(f"{what} {value:.3f} mm outside {limit.nominal_mm:g} "
+                               f"± {limit.tolerance_mm:g} mm")
+        if not (math.isfinite(roundness_mm) and roundness_mm <= spec.roundness_max_mm):
+            reasons.append(f"roundness {roundness_mm:.4f} mm over {spec.roundness_max_mm:g} mm")
     for i, d in enumerate(defects):
         rule = spec.defects.get(d.kind)
         if rule is None:
@@ -99,7 +108,6 @@ def judge(spec: ProductSpec, diameter_mm: float, height_mm: float, roundness_mm:
         reasons.append(f"{missing} holes missing (at most {spec.holes.max_missing})")
     if extra > spec.holes.max_extra:
         reasons.append(f"{extra} extra holes (at most {spec.holes.max_extra})")
-    notes: list[str] = []
     tol = spec.holes.diameter_tol_mm
     if not spec.holes.judge_diameter:
         notes.append("hole diameters not judged: the product spec leaves them out")
