@@ -306,3 +306,42 @@ def measure_form(radius: np.ndarray, angle_deg: np.ndarray, z_mm: np.ndarray,
                       height_mm=height,
                       roundness_mm=float(max(b.roundness_mm for b in bands)),
                       z_min_mm=z_lo, z_max_mm=z_hi, bands=tuple(bands))
+
+
+def profile_height_mm(z_mm: np.ndarray, frame_ids: np.ndarray, row_mm: float,
+                      min_frames: int = 8) -> float:
+    """A part's height from its profiles (mm), not from its map's bins.
+
+    Per profile the highest and the lowest point; the height is the median
+    of the highest minus the median of the lowest, plus one row spacing:
+    each end's outermost row lies on average half a row inside the part's
+    edge. Measured on the map's bins instead, the height is a whole number
+    of bins (0.8 mm at the demo's sampling) that registration to the same
+    golden makes identical for every part.
+
+    Parameters
+    ----------
+    z_mm:
+        (n,) heights of the part's points in the golden's frame (mm).
+    frame_ids:
+        (n,) the profile each point belongs to.
+    row_mm:
+        The profiles' row spacing along z (mm).
+    min_frames:
+        Fewest profiles with points for a height (NaN otherwise).
+    """
+    z = np.asarray(z_mm, np.float64)
+    ids = np.asarray(frame_ids, np.int64)
+    ok = np.isfinite(z)
+    z, ids = z[ok], ids[ok]
+    if z.size == 0:
+        return float("nan")
+    n = int(ids.max()) + 1
+    top = np.full(n, -np.inf)
+    bottom = np.full(n, np.inf)
+    np.maximum.at(top, ids, z)
+    np.minimum.at(bottom, ids, z)
+    has = np.isfinite(top)
+    if has.sum() < min_frames or not np.isfinite(row_mm):
+        return float("nan")
+    return float(np.median(top[has]) - np.median(bottom[has]) + row_mm)

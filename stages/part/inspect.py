@@ -20,7 +20,7 @@ from stages.part.defects import (Defect, DefectParams, ScratchParams, find_defec
                             refine_scratch)
 from stages.part.deviation import grid_points, maps_from_points
 from stages.filters import nanmedian_axis
-from stages.part.form import FormParams, FormResult, measure_form
+from stages.part.form import FormParams, FormResult, measure_form, profile_height_mm
 from stages.part.holes import (Hole, HoleMatch, HoleParams, MatchParams, NominalHole,
                                drop_cut_holes, find_holes, match_holes, mm_per_deg,
                                refine_holes)
@@ -213,6 +213,9 @@ def inspect_part(xyz: np.ndarray, angles_rad: np.ndarray, golden: GoldenReferenc
     pts, frame_ids = part_points(xyz, angles_rad)
     reg = register(pts, golden, params.register)
     gp = grid_points(pts, golden, reg.transform, frame_ids, _per_point(edge_rows, xyz))
+    # the height from the points themselves (only z of the registered part)
+    height_mm = profile_height_mm(pts @ reg.transform[2, :3] + reg.transform[2, 3], frame_ids,
+                                  row_spacing_mm(xyz))
     del pts, frame_ids
     dev_map, radius = maps_from_points(gp, golden)
     dev = dev_map.dev_mm
@@ -278,7 +281,8 @@ def inspect_part(xyz: np.ndarray, angles_rad: np.ndarray, golden: GoldenReferenc
                           band_width_mm=spec.band_width_mm) if spec.band_z_mm else params.form
     # Diameter, height and roundness are properties of the whole turn.
     form = (FormResult(*(float("nan"),) * 5, ()) if partial
-            else measure_form(radius, angle_deg, golden.z_mm, form_params))
+            else replace(measure_form(radius, angle_deg, golden.z_mm, form_params),
+                         height_mm=height_mm))
     devs = [h.diameter_mm - expected[h.nominal].diameter_mm for h in holes
             if h.status == "ok" and h.nominal is not None
             and expected[h.nominal].diameter_mm is not None]

@@ -116,3 +116,24 @@ def test_roundness_of_a_finely_sampled_noisy_oval_is_its_ovality():
     assert abs(filtered.roundness_mm - ovality) < 0.002, filtered.roundness_mm
     assert raw.roundness_mm - ovality > 0.005, raw.roundness_mm
     assert abs(filtered.diameter_mm - 495.0) < 0.002
+
+
+def test_height_from_the_profiles_resolves_below_a_bin():
+    """Rows every 0.39 mm over parts 249.7, 250.0 and 250.3 mm high, the row
+    grid at a random offset: each height is read to within a row, and
+    on average to 0.05 mm, so parts 0.3 mm apart read apart (the map's bins
+    gave 250.4 mm, sigma 0, for every demo part)."""
+    from stages.part.form import profile_height_mm
+
+    rng = np.random.default_rng(7)
+    row, frames = 0.39, 50
+    for height in (249.7, 250.0, 250.3):
+        got = []
+        for _ in range(40):
+            z_rows = np.arange(-5.0 + rng.uniform(0, row), 260.0, row)
+            z_part = z_rows[(z_rows >= 0.0) & (z_rows <= height)]
+            z = np.tile(z_part, frames) + rng.normal(0, 0.005, z_part.size * frames)
+            got.append(profile_height_mm(z, np.repeat(np.arange(frames), z_part.size), row))
+        got = np.array(got)
+        assert abs(got.mean() - height) < 0.05, (height, got.mean())
+        assert np.abs(got - height).max() < row, height  # one row at most
