@@ -80,8 +80,9 @@ def test_since_leaves_older_scans_alone(nightly):
 def test_lots_row_has_pareto_and_capability(nightly):
     _, results = nightly
     (lot,) = read_table(results, "lots").to_pylist()
-    assert lot["parts"] == 2 and lot["small_sample"] is True
-    assert lot["diameter_mm_n"] == 2 and np.isfinite(lot["diameter_mm_mean"])
+    # the golden G-000007 is listed in parts but is no part of the lot
+    assert lot["parts"] == 1 and lot["small_sample"] is True
+    assert lot["diameter_mm_n"] == 1 and np.isfinite(lot["diameter_mm_mean"])
     assert abs(lot["diameter_mm_mean"] - 495.0) < 0.2
     meta = pq.read_schema(next((results / "tables" / "lots").rglob("data.parquet"))).metadata
     assert meta[b"stereolaser.table"] == f"stereolaser.tables.lots/{TABLE_VERSION}".encode()
