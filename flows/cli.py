@@ -289,12 +289,16 @@ def compare(results: str = typer.Option(..., "--results", help=RESULTS_HELP),
                    f"{r['defects_lost']:5d} {r['yield_a']:8.3f} {r['yield_b']:8.3f} "
                    f"{r['diameter_mm_shift_mean'] * 1000:10.1f}")
     changed = [r for r in cmp.parts if r["verdict_changed"] or r["defects_found"]
-               or r["defects_lost"]]
+               or r["defects_lost"] or r["holes_changed"]]
     for r in changed[:limit] if limit else changed:
         what = [f"{r['verdict_a']} -> {r['verdict_b']}",
                 f"defects {r['n_defects_a']} -> {r['n_defects_b']} ({r['defects_matched']} "
                 f"matched, {r['defects_found']} found: {_kinds(r['found'])}, "
                 f"{r['defects_lost']} lost: {_kinds(r['lost'])})"]
+        if r["holes_changed"]:
+            what.append(f"holes {r['holes_changed']} changed (missing {r['holes_missing_a']} -> "
+                        f"{r['holes_missing_b']}, extra {r['holes_extra_a']} -> "
+                        f"{r['holes_extra_b']})")
         typer.echo(f"  {r['lot_id']}/{r['part_id']}: " + "; ".join(what))
     if limit and len(changed) > limit:
         typer.echo(f"  ... {len(changed) - limit} more changed part(s) in the Parquet table")

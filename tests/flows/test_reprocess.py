@@ -119,6 +119,8 @@ def test_compare_prints_and_writes_parquet(two_detectors):
     parts = pq.read_table(folder / "parts.parquet").to_pylist()
     assert {p["part_id"] for p in parts} == {"D-007000", "G-000007"}
     assert all(p["detector_a"].startswith("classical-") for p in parts)
+    # holes are compared too: both detectors list the same drum's holes
+    assert all(p["holes_changed"] is not None and p["holes_missing_b"] is not None for p in parts)
     lots = pq.read_table(folder / "lots.parquet").to_pylist()
     assert lots[0]["parts_both"] == 2
     res = runner.invoke(app, ["compare", "--results", str(results), "--detector", "classical"])
