@@ -46,8 +46,6 @@ class PartResult:
     skipped: bool = False
     #: The first reason a failed part failed (of its parts row's ``reasons``).
     reason: str | None = None
-    #: Warnings for the console (a golden registered from a partial turn).
-    warnings: tuple[str, ...] = ()
 
     @property
     def detail(self) -> str:
