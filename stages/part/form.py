@@ -96,7 +96,9 @@ class FormResult:
     ``diameter_mm`` is the mean of the bands' LSCI diameters,
     ``roundness_mm`` the largest MZCI roundness of a band, ``height_mm``
     the extent in z of the bins with data (from the lowest bin's centre
-    minus half a bin to the highest's plus half). NaN where unmeasured.
+    minus half a bin to the highest's plus half: a whole number of bins;
+    ``inspect_part`` reports ``profile_height_mm`` instead). NaN where
+    unmeasured.
     """
 
     diameter_mm: float
