@@ -46,7 +46,7 @@ def test_a_partial_turn_is_not_failed_for_its_form(partial):
 
 
 def test_holes_cut_by_the_first_or_last_frame_are_neither_extra_nor_missing(partial):
-    _, results, det, _, _, _ = partial
+    _, results, det, cut, _, _ = partial
     holes = read_committed(results, "holes", det.key, "L-SIM").to_pylist()
     assert holes, "the sector holds holes"
     by_part = {}
