@@ -51,9 +51,7 @@ class LotRun:
 
 def part_line(res: PartResult, label: str | None = None) -> str:
     """``fail   L-1/D-000001: 2 defect(s)`` (with ``(label)`` after the part)."""
-    detail = res.error if res.error else f"{res.n_defects} defect(s)"
-    if res.skipped:
-        detail += " (current, skipped)"
+    detail = res.detail
     where = f"{res.lot_id}/{res.part_id}" + (f" ({label})" if label else "")
     return f"{res.verdict:6s} {where}: {detail}"
 

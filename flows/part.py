@@ -22,7 +22,7 @@ import numpy as np
 from schemas.product import default_product
 from stages.part.defect_map import render_defect_map
 from stages.frame.detect.registry import DetectorSpec, canonical_json
-from stages.part.inspect import inspect_part, measure_holes
+from stages.part.inspect import inspect_part, measure_holes, scan_sector_deg
 from stages.lot.lotstats import lot_row, product_limits
 from stages.part.merge import to_part_frame
 from stages.part.register import GoldenParams, GoldenReference, build_golden
@@ -31,7 +31,8 @@ from storage.golden import golden_attrs, read_golden, write_golden
 from storage.maps import map_exists, write_map
 from storage.profiles import open_profiles, read_whole
 from storage.scans import FrameCheck, check_frames
-from storage.tables import read_committed, read_partition, replace_partition, upsert_part_rows
+from storage.tables import (prune_part_rows, read_committed, read_partition, replace_partition,
+                            upsert_part_rows)
 
 from flows.frames import code_version, process_part
 
@@ -44,6 +45,19 @@ class PartResult:
     error: str | None
     n_defects: int
     skipped: bool = False
+    #: The first reason a failed part failed (of its parts row's ``reasons``).
+    reason: str | None = None
+
+    @property
+    def detail(self) -> str:
+        """What the console says after the verdict: the error, or the
+        defect count and the first reason of a fail."""
+        if self.error:
+            return self.error
+        text = f"{self.n_defects} defect(s)"
+        if self.reason:
+            text += f"; {self.reason}"
+        return text + (" (current, skipped)" if self.skipped else "")
 
 
 def _profiles(store: Path, edges: bool = False
@@ -105,12 +119,15 @@ def _size_unlike_golden(reader, check: FrameCheck, attrs: dict) -> str | None:
 
 
 def make_golden(readers: list, results: str | Path, detector: DetectorSpec,
-                scheduler: str = "threads") -> Path:
+                scheduler: str = "threads",
+                warn: Callable[[str], None] | None = None) -> Path:
     """Register known-good scans (one product) as the golden for ``detector``.
 
     Each scan is first checked as ``stereolaser validate`` does (headers,
     names, count): an invalid one raises ``InvalidScan`` and no golden is made.
-    """
+    ``warn`` is told of each scan that covers only part of the turn: the
+    golden then has no surface elsewhere, so parts are inspected only there
+    and their form (a property of the whole turn) cannot be judged."""
     checks = [checked(r) for r in readers]
     products = {r.manifest.product for r in readers}
     if len(products) != 1:
@@ -119,6 +136,11 @@ def make_golden(readers: list, results: str | Path, detector: DetectorSpec,
     for reader in readers:
         store = process_part(reader, results, detector, scheduler=scheduler)
         xyz, angles, attrs, edge_rows = _profiles(store, edges=first is None)
+        sector = scan_sector_deg(angles)
+        if warn is not None and sector < 360.0 - 180.0 / reader.manifest.encoder.pulses_per_rev:
+            warn(f"{reader.source}: a partial turn ({sector:.0f} deg of 360, "
+                 f"{len(angles)} of {reader.manifest.encoder.pulses_per_rev} pulses): the "
+                 f"golden covers only that sector")
         if first is None:
             first = (xyz, angles, edge_rows)
         clouds.append(to_part_frame(xyz, angles))  # (frames, rows, 3): binned by profile
@@ -130,7 +152,8 @@ def make_golden(readers: list, results: str | Path, detector: DetectorSpec,
     golden = replace(golden, holes=measure_holes(first[0], first[1], golden, first[2]))
     return write_golden(results, products.pop(), detector.key, golden.to_arrays(),
                         {"sources": sources, "code_version": code_version(),
-                         "frame_sizes": _frame_sizes(checks[0])})
+                         "frame_sizes": _frame_sizes(checks[0]),
+                         "fingerprints": [r.fingerprint() for r in readers]})
 
 
 #: The lot of an error row whose scan names no readable lot.
@@ -222,7 +245,8 @@ def run_part(reader, results: str | Path, detector: DetectorSpec, scheduler: str
         if progress:
             progress(len(reader.frames))
         return PartResult(m.lot_id, m.part_id, row["verdict"], None,
-                          int(row.get("n_defects") or 0), skipped=True)
+                          int(row.get("n_defects") or 0), skipped=True,
+                          reason=_first_reason(row))
     try:
         manifest = reader.manifest
         check = checked(reader)
@@ -259,23 +283,40 @@ def run_part(reader, results: str | Path, detector: DetectorSpec, scheduler: str
                "noise_mm": insp.noise_mm, "inspected_fraction": insp.inspected_fraction,
                "source": str(reader.source),
                "inputs_sha256": attrs.get("inputs_sha256"), "code_version": code_version(),
-               "run_key": rkey, "golden_id": golden_id}
+               "run_key": rkey, "golden_id": golden_id,
+               "golden": (attrs["scan_fingerprint"] in found[1].get("fingerprints", ())
+                          or str(reader.source) in found[1].get("sources", ()))}
         image = render_defect_map(insp.dev_mm, insp.labels, insp.defects, insp.arc_mm_per_frame,
-                                  insp.z_step_mm)
+                                  insp.z_step_mm, angle_deg=np.degrees(golden.angle_rad),
+                                  z_mm=golden.z_mm, tolerance_mm=min(
+                                      r.max_depth_mm for r in spec.defects.values()))
         write_map(results, key, manifest.lot_id, manifest.part_id, image)
     except Exception as exc:  # the part is a row with its reason; the lot goes on
         row = {**_error_row(manifest, reader, key, f"{type(exc).__name__}: {exc}"),
                "run_key": rkey}
         defect_rows, hole_rows = [], []
     lot, part = row["lot_id"], row["part_id"]
+    # The old run's rows stay until the new parts row (the commit point)
+    # lands, then go: a kill between any two writes leaves the committed
+    # view whole, the old run's or the new one's.
+    old_key = state.row.get("run_key") if state.row else None
+    keep = old_key if old_key != rkey else None
     try:
-        upsert_part_rows(results, "defects", key, lot, [part], defect_rows)
-        upsert_part_rows(results, "holes", key, lot, [part], hole_rows)
+        upsert_part_rows(results, "defects", key, lot, [part], defect_rows, keep_run_key=keep)
+        upsert_part_rows(results, "holes", key, lot, [part], hole_rows, keep_run_key=keep)
         upsert_part_rows(results, "parts", key, lot, [part], [row])
+        for table in ("defects", "holes"):
+            prune_part_rows(results, table, key, lot, part, rkey)
     except OSError as exc:  # a full or failing disk: this part's rows are not written
         first = f"; before that: {row['error']}" if row.get("error") else ""
         return PartResult(lot, part, "error", f"results not written: {exc}{first}", 0)
-    return PartResult(lot, part, row["verdict"], row["error"], int(row.get("n_defects") or 0))
+    return PartResult(lot, part, row["verdict"], row["error"], int(row.get("n_defects") or 0),
+                      reason=_first_reason(row))
+
+
+def _first_reason(row: dict) -> str | None:
+    reasons = row.get("reasons") if row.get("verdict") == "fail" else None
+    return reasons.split("; ")[0] if reasons else None
 
 
 def lot_limits(parts: list[dict]):

@@ -104,7 +104,8 @@ def golden(scans: List[str] = typer.Argument(..., help="known-good scans of one 
     spec = detector_and_scheduler(detector, scheduler)
     readers = open_all(scans)
     try:
-        path = make_golden(readers, results, spec, scheduler=scheduler)
+        path = make_golden(readers, results, spec, scheduler=scheduler,
+                           warn=lambda m: typer.echo(f"warning: {m}", err=True))
     except Exception as exc:
         fail(f"golden not made: {exc}", EXIT_FAILED)
     typer.echo(f"golden {path}")
@@ -115,31 +116,7 @@ def demo(out: Path = typer.Option(Path("demo-output"), help="folder for scans an
          parts: int = typer.Option(3, min=1), seed: int = typer.Option(0)) -> None:
     """Simulate a small lot with a golden part, archive it, register the
     golden, run the lot and print where the tables are."""
-    from flows.ingest import run_ingest
-    from flows.lot import run_lot
-    from flows.part import make_golden
-    from flows.report import write_html_report
-    from flows.simulate import simulate_lot
-    from flows.validate import validate as run_validate
-    from stages.frame.detect.registry import get_detector
-    from storage.scans import open_scans
+    from flows.demo import run_demo  # the route lives in flows/demo.py
 
-    scans_dir, archive, results = out / "scans", out / "archive.zarr", out / "results"
-    if scans_dir.exists() and any(scans_dir.iterdir()):
-        typer.echo(f"using the scans already in {scans_dir}")
-    else:
-        typer.echo(f"simulating {parts} parts and a golden part into {scans_dir} ...")
-        simulate_lot(scans_dir, parts=parts, lot_id="L-DEMO", seed=seed, preset_name="demo")
-    reports = run_validate([str(scans_dir)])
-    bad = [r for r in reports if not r.ok]
-    typer.echo(f"validated {len(reports)} scans, {len(bad)} invalid")
-    summary = run_ingest([str(r.source) for r in reports if r.ok], str(archive))
-    typer.echo(f"archive {archive}: written {summary.written}, skipped {summary.skipped}")
-    spec = get_detector("classical")
-    readers = open_scans(archive)
-    goldens = [r for r in readers if r.manifest.part_id.startswith("G-")]
-    typer.echo(f"golden {make_golden(goldens, results, spec)}")
-    done = run_lot(readers, results, spec, say=typer.echo)
-    typer.echo(f"tables in {results / 'tables'}, defect maps in {results / 'maps'}")
-    typer.echo(f"report {write_html_report(results)}")
-    exit_with(bool(bad or done.errors))
+    outcome = run_demo(out, parts=parts, seed=seed, echo=typer.echo)
+    exit_with(not outcome.ok)

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
+from schemas.tables import TABLE_VERSION
 from typer.testing import CliRunner
 
 from flows.cli import app
@@ -79,11 +80,12 @@ def test_since_leaves_older_scans_alone(nightly):
 def test_lots_row_has_pareto_and_capability(nightly):
     _, results = nightly
     (lot,) = read_table(results, "lots").to_pylist()
-    assert lot["parts"] == 2 and lot["small_sample"] is True
-    assert lot["diameter_mm_n"] == 2 and np.isfinite(lot["diameter_mm_mean"])
+    # the golden G-000007 is listed in parts but is no part of the lot
+    assert lot["parts"] == 1 and lot["small_sample"] is True
+    assert lot["diameter_mm_n"] == 1 and np.isfinite(lot["diameter_mm_mean"])
     assert abs(lot["diameter_mm_mean"] - 495.0) < 0.2
     meta = pq.read_schema(next((results / "tables" / "lots").rglob("data.parquet"))).metadata
-    assert meta[b"stereolaser.table"] == b"stereolaser.tables.lots/2"
+    assert meta[b"stereolaser.table"] == f"stereolaser.tables.lots/{TABLE_VERSION}".encode()
 
 
 @pytest.fixture(scope="module")
@@ -117,6 +119,8 @@ def test_compare_prints_and_writes_parquet(two_detectors):
     parts = pq.read_table(folder / "parts.parquet").to_pylist()
     assert {p["part_id"] for p in parts} == {"D-007000", "G-000007"}
     assert all(p["detector_a"].startswith("classical-") for p in parts)
+    # holes are compared too: both detectors list the same drum's holes
+    assert all(p["holes_changed"] is not None and p["holes_missing_b"] is not None for p in parts)
     lots = pq.read_table(folder / "lots.parquet").to_pylist()
     assert lots[0]["parts_both"] == 2
     res = runner.invoke(app, ["compare", "--results", str(results), "--detector", "classical"])
