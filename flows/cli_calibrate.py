@@ -99,12 +99,15 @@ def gauge_command(
     calibration: Path = typer.Option(..., "--calibration",
                                      help="the camera over the plane (stereolaser.camera/1)"),
     json_output: bool = typer.Option(False, "--json", help="print one JSON object"),
+    overlay: Path = typer.Option(None, "--overlay",
+                                 help="write the image with the contours used and the figures "
+                                      "drawn on it (PNG)"),
 ) -> None:
     """Diameter and height of a cylinder from one calibrated top view."""
     from flows.gauge import gauge_file, gauge_lines
 
     try:
-        result = gauge_file(image, calibration)
+        result = gauge_file(image, calibration, overlay_path=overlay)
     except (ImageError, SchemaError) as exc:
         _fail(str(exc), EXIT_USAGE)
     except GaugeError as exc:

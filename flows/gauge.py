@@ -5,17 +5,19 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from stages.rig.gauge import GaugeParams, GaugeResult, gauge
+from stages.rig.gauge import GaugeParams, GaugeResult, gauge, overlay
 from stages.render.boards import pixel_rays
 from stages.render.cylinder import CylinderSpec, plane_camera, render_cylinder, thesis_positions
 from storage.boards import (read_board_image, read_plane_camera, write_board_image, write_json,
-                            write_plane_camera)
+                            write_overlay_image, write_plane_camera)
 from storage.errors import ImageError
 
 
 def gauge_file(image_path: str | os.PathLike, camera_path: str | os.PathLike,
-               params: GaugeParams = GaugeParams()) -> GaugeResult:
-    """Measure the cylinder in one image file.
+               params: GaugeParams = GaugeParams(),
+               overlay_path: str | os.PathLike | None = None) -> GaugeResult:
+    """Measure the cylinder in one image file; with ``overlay_path``, also
+    write the image with the chosen contours and the figures drawn on it.
 
     Raises
     ------
@@ -33,12 +35,16 @@ def gauge_file(image_path: str | os.PathLike, camera_path: str | os.PathLike,
         raise ImageError(os.fspath(image_path),
                          f"is {image.shape[1]}x{image.shape[0]} px, the camera in {camera_path} "
                          f"{w}x{h} px")
-    return gauge(image, camera, params)
+    result = gauge(image, camera, params)
+    if overlay_path is not None:
+        write_overlay_image(overlay_path, overlay(image, camera, result))
+    return result
 
 
 def gauge_lines(result: GaugeResult) -> list[str]:
     """A short text report of one measurement."""
     a, b, c, d = result.abcd_px
+    top, bottom = result.top, result.bottom
     return [
         f"diameter {result.diameter_mm:.3f} mm (inner contour in the plane, circle RMS "
         f"{result.circle_rms_mm:.4f} mm)",
@@ -48,6 +54,9 @@ def gauge_lines(result: GaugeResult) -> list[str]:
         f"x = {result.scale_mm_per_px:.5f} mm/px; Z = {result.distance_mm:.3f} mm",
         f"contours: {result.points[0]} and {result.points[1]} edge points, ellipse RMS "
         f"{result.fit_rms_px[0]:.3f} / {result.fit_rms_px[1]:.3f} px",
+        f"top: contour {result.top_index} of {len(result.contours)} (r {top.radius:.2f} px at "
+        f"{top.cx:.1f}, {top.cy:.1f}); bottom: contour {result.bottom_index} (r "
+        f"{bottom.radius:.2f} px at {bottom.cx:.1f}, {bottom.cy:.1f}), top-view px",
     ]
 
 

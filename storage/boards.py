@@ -131,6 +131,20 @@ def write_board_image(path: str | os.PathLike, image: np.ndarray) -> None:
     write_image(path, image)
 
 
+def write_overlay_image(path: str | os.PathLike, image: np.ndarray) -> None:
+    """Write a colour (rows, cols, 3) uint8 BGR picture as a PNG atomically,
+    creating its folder: a drawing for people to look at, not a frame."""
+    path = os.fspath(path)
+    image = np.asarray(image)
+    if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+        raise ImageError(path, f"an overlay is (rows, cols, 3) uint8, got {image.shape} {image.dtype}")
+    ok, encoded = cv2.imencode(".png", image)
+    if not ok:
+        raise ImageError(path, "png encoding failed")
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    write_bytes_atomic(path, encoded.tobytes())
+
+
 def write_json(path: str | os.PathLike, obj: dict) -> None:
     """Write a JSON document atomically (temporary file beside it, then rename)."""
     path = Path(path)

@@ -6,9 +6,21 @@ maximum refined along the gradient); lens distortion undone; the points
 turned into the view of a virtual camera at the same centre looking straight
 down on the measurement plane (for a camera perpendicular to the plane, as
 in the thesis, this is the undistorted image itself, and for a slightly
-tilted one it makes the thesis's geometry hold exactly); the two elliptical
-contours grouped by RANSAC and fitted with Fitzgibbon's direct least squares
-(``cv2.fitEllipseDirect``).
+tilted one it makes the thesis's geometry hold exactly); every closed elliptical
+contour in the view enumerated (centres voted for along the edge normals,
+radii from the points around each centre) and fitted with Fitzgibbon's
+direct least squares (``cv2.fitEllipseDirect``).
+
+Which two contours are the top and the bottom is decided by geometry, not
+by edge strength: in the virtual top view the image of a circle at height z
+is a circle with centre pp + f P / (Z - z) and radius f r / (Z - z) (pp the
+principal point, P the axis's offset from the nadir), so the bottom is the
+top scaled about the principal point by s = (Z - h) / Z, 0 < s < 1. The top
+is the outermost contour that has such a partner; the bottom is the
+innermost partner. A pair that is concentric and only a rim's width apart
+is what a rolled or polished top edge looks like (its two edges), not a top
+and a bottom, and is rejected; where no pair fits the model the gauge says
+so rather than measuring the wrong contours.
 
 Diameter (section 7.3): the inner (bottom) contour's points are projected
 onto the plane Z = 0 and an algebraic circle fitted, giving D1.
@@ -25,16 +37,18 @@ is conditioned.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
 
 from schemas.calibration import PlaneCamera
+from stages.camera import project
 
 
 class GaugeError(ValueError):
-    """Nothing measurable in the image: fewer than two elliptical contours."""
+    """Nothing measurable in the image: no pair of elliptical contours that
+    fits a cylinder's top and bottom."""
 
 
 @dataclass(frozen=True)
@@ -52,10 +66,6 @@ class GaugeParams:
         Percentile of the gradient magnitude taken as "the strongest".
     edge_noise_factor:
         ... but at least this many times the median gradient (noise).
-    ransac_iterations:
-        Circle hypotheses tried per contour.
-    ransac_inlier_px:
-        Distance (px) within which an edge point supports a hypothesis.
     refine_inlier_px:
         Distance (px) from the fitted ellipse within which points are kept
         for the final fit.
@@ -73,17 +83,55 @@ class GaugeParams:
         Case 1 (concentric) when the inner contour's centre lies within this
         fraction of its radius from the principal point.
     seed:
-        RANSAC's random seed.
+        Seed of the subsample of edge points that vote for centres.
     undistort_iterations, undistort_epsilon_px:
         Stopping rule of point undistortion.
+    vote_bin_px:
+        Cell size of the centre accumulator and step along the normals (px).
+    vote_points:
+        Most edge points that vote for centres (a random subsample).
+    max_centres:
+        Most accumulator peaks examined as contour centres.
+    centre_peak_fraction:
+        Peaks weaker than this fraction of the strongest are not examined.
+    min_radius_px:
+        Smallest contour radius considered (px).
+    peak_error_px:
+        How far (px) an accumulator peak may lie from a contour's centre.
+    align_cos:
+        An edge point belongs to a circle around a centre only where its
+        normal is within arccos(align_cos) of the radial direction.
+    seed_band_px:
+        Half width of the band of points around a seed radius that a first
+        circle is fitted to (px).
+    min_circularity:
+        Smallest minor/major axis ratio of a contour: in the top view every
+        circle of the cylinder is a circle.
+    max_fit_rms_px:
+        Largest RMS distance of a contour's points to its ellipse (px).
+    min_density:
+        Fewest edge points per px of a contour's circumference.
+    sibling_reach_px:
+        How far (px) beside each contour further concentric edges are looked
+        for (the two edges of a rim).
+    model_tolerance_px, model_tolerance_fraction:
+        A bottom candidate fits the model when its centre lies within
+        ``model_tolerance_px + model_tolerance_fraction * radius`` of the
+        top's centre scaled toward the principal point by the radius ratio.
+    concentric_px:
+        Two contours whose centres are closer than this (px) are concentric.
+    rim_max_px:
+        Concentric contours at most this far apart (px, in radius) are the
+        two edges of a rim, not a top and a bottom.
+    min_ratio, max_ratio:
+        Bottom/top radius ratio s = (Z - h) / Z allowed: heights from
+        (1 - max_ratio) Z to (1 - min_ratio) Z.
     """
 
     smooth_sigma_px: float = 1.0
-    edge_fraction: float = 0.25
+    edge_fraction: float = 0.1
     edge_percentile: float = 99.99
     edge_noise_factor: float = 6.0
-    ransac_iterations: int = 600
-    ransac_inlier_px: float = 1.5
     refine_inlier_px: float = 0.8
     refine_iterations: int = 3
     crossing_exclusion_px: float = 4.0
@@ -93,6 +141,24 @@ class GaugeParams:
     seed: int = 0
     undistort_iterations: int = 50
     undistort_epsilon_px: float = 1e-10
+    vote_bin_px: float = 2.0
+    vote_points: int = 40000
+    max_centres: int = 16
+    centre_peak_fraction: float = 0.05
+    min_radius_px: float = 8.0
+    peak_error_px: float = 3.0
+    align_cos: float = 0.9
+    seed_band_px: float = 0.75
+    min_circularity: float = 0.97
+    max_fit_rms_px: float = 0.6
+    min_density: float = 0.4
+    sibling_reach_px: float = 12.0
+    model_tolerance_px: float = 1.5
+    model_tolerance_fraction: float = 0.004
+    concentric_px: float = 1.5
+    rim_max_px: float = 10.0
+    min_ratio: float = 0.02
+    max_ratio: float = 0.995
 
 
 @dataclass(frozen=True)
@@ -160,6 +226,10 @@ class GaugeResult:
         RMS distance of the used points to their ellipse, (bottom, top).
     circle_rms_mm:
         RMS residual of the circle fitted in the plane.
+    contours:
+        Every closed elliptical contour found, largest first.
+    top_index, bottom_index:
+        Which of ``contours`` were taken as the top and the bottom.
     """
 
     diameter_mm: float
@@ -175,6 +245,9 @@ class GaugeResult:
     points: tuple[int, int]
     fit_rms_px: tuple[float, float]
     circle_rms_mm: float
+    contours: tuple[Contour, ...] = ()
+    top_index: int = -1
+    bottom_index: int = -1
 
     def to_dict(self) -> dict:
         return {
@@ -185,14 +258,26 @@ class GaugeResult:
             "bottom_ellipse": self.bottom.to_dict(), "top_ellipse": self.top.to_dict(),
             "points": list(self.points), "fit_rms_px": list(self.fit_rms_px),
             "circle_rms_mm": self.circle_rms_mm,
+            "contours_used": {"top": self.top_index, "bottom": self.bottom_index},
+            "contours": [dict(c.to_dict(), role=self.role(c.index)) for c in self.contours],
         }
+
+    def role(self, index: int) -> str:
+        """What contour ``index`` was taken for: top, bottom or unused."""
+        return {self.top_index: "top", self.bottom_index: "bottom"}.get(index, "unused")
 
 
 # -- edges ------------------------------------------------------------------------------------
 
-def _bilinear(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    return cv2.remap(img, x.astype(np.float32).reshape(-1, 1), y.astype(np.float32).reshape(-1, 1),
-                     cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).ravel()
+def _bilinear(img: np.ndarray, x: np.ndarray, y: np.ndarray, width: int = 4096) -> np.ndarray:
+    # remap's maps are images (each side < 32767): lay the points out in rows.
+    n = len(x)
+    rows = -(-n // width)
+    mx = np.zeros(rows * width, np.float32)
+    my = np.zeros(rows * width, np.float32)
+    mx[:n], my[:n] = x, y
+    return cv2.remap(img, mx.reshape(rows, width), my.reshape(rows, width), cv2.INTER_LINEAR,
+                     borderMode=cv2.BORDER_REPLICATE).ravel()[:n]
 
 
 def edge_points(image: np.ndarray, params: GaugeParams = GaugeParams()) -> np.ndarray:
@@ -206,6 +291,12 @@ def edge_points(image: np.ndarray, params: GaugeParams = GaugeParams()) -> np.nd
     numpy.ndarray
         (n, 2) float64 (x, y) px.
     """
+    return edge_points_and_normals(image, params)[0]
+
+
+def edge_points_and_normals(image: np.ndarray, params: GaugeParams = GaugeParams()
+                            ) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`edge_points` and each point's unit gradient direction, (n, 2) each."""
     img = np.asarray(image, np.float32)
     if image.dtype == np.uint16:
         img = img / 256.0
@@ -220,7 +311,7 @@ def edge_points(image: np.ndarray, params: GaugeParams = GaugeParams()) -> np.nd
     edges = cv2.Canny(smooth8, 4 * high, 8 * high, apertureSize=3, L2gradient=True)
     rows, cols = np.nonzero(edges)
     if rows.size == 0:
-        return np.zeros((0, 2))
+        return np.zeros((0, 2)), np.zeros((0, 2))
     x, y = cols.astype(np.float64), rows.astype(np.float64)
     nx, ny = gx[rows, cols], gy[rows, cols]
     norm = np.maximum(np.hypot(nx, ny), 1e-12)
@@ -232,7 +323,8 @@ def edge_points(image: np.ndarray, params: GaugeParams = GaugeParams()) -> np.nd
     ok = (curv < 0) & (m0 >= mm) & (m0 >= mp)
     delta = np.where(ok, 0.5 * (mm - mp) / np.where(ok, curv, -1.0), 0.0)
     ok &= np.abs(delta) <= 0.5
-    return np.stack([x + delta * nx, y + delta * ny], axis=-1)[ok]
+    return (np.stack([x + delta * nx, y + delta * ny], axis=-1)[ok],
+            np.stack([nx, ny], axis=-1)[ok].astype(np.float64))
 
 
 # -- the virtual top view ---------------------------------------------------------------------
@@ -272,6 +364,27 @@ def to_top_view(points: np.ndarray, camera: PlaneCamera,
     return np.column_stack([f * rays[:, 0] / rays[:, 2] + cx, f * rays[:, 1] / rays[:, 2] + cy])
 
 
+def normals_to_top_view(points: np.ndarray, normals: np.ndarray, top_points: np.ndarray,
+                        camera: PlaneCamera, params: GaugeParams = GaugeParams(),
+                        step_px: float = 0.5) -> np.ndarray:
+    """Unit normals (n, 2) in the top view of image points with image normals.
+
+    The edge's tangent is carried through the mapping (a normal is not: the
+    undistortion stretches radially and tangentially by different amounts),
+    and turned back by 90 degrees, keeping the normal's side."""
+    tangent = np.column_stack([-normals[:, 1], normals[:, 0]])
+    ahead = to_top_view(points + step_px * tangent, camera, params) - top_points
+    out = np.column_stack([ahead[:, 1], -ahead[:, 0]])
+    return out / np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-12)
+
+
+def from_top_view(points: np.ndarray, camera: PlaneCamera) -> np.ndarray:
+    """Top-view points (n, 2) px -> distorted image pixels (n, 2)."""
+    f, cx, cy = camera.K[0, 0], camera.K[0, 2], camera.K[1, 2]
+    rays = np.column_stack([(points[:, 0] - cx) / f, (points[:, 1] - cy) / f, np.ones(len(points))])
+    return project(rays @ top_view_frame(camera), camera.K, camera.dist)
+
+
 def top_view_to_plane(points: np.ndarray, camera: PlaneCamera) -> np.ndarray:
     """Top-view points (n, 2) px -> their lines of sight cut with Z = 0, in
     the virtual camera's axes centred below the camera (n, 2) mm."""
@@ -300,41 +413,144 @@ def fit_circle(points: np.ndarray) -> tuple[np.ndarray, float, float]:
     return centre, radius, rms
 
 
-def _circle_from_three(p: np.ndarray) -> tuple[np.ndarray, float] | None:
-    a, b, c = p
-    d = 2 * (a[0] * (b[1] - c[1]) + b[0] * (c[1] - a[1]) + c[0] * (a[1] - b[1]))
-    if abs(d) < 1e-9:
-        return None
-    sa, sb, sc = a @ a, b @ b, c @ c
-    ux = (sa * (b[1] - c[1]) + sb * (c[1] - a[1]) + sc * (a[1] - b[1])) / d
-    uy = (sa * (c[0] - b[0]) + sb * (a[0] - c[0]) + sc * (b[0] - a[0])) / d
-    centre = np.array([ux, uy])
-    return centre, float(np.linalg.norm(a - centre))
-
-
 def _coverage(points: np.ndarray, ellipse: Ellipse, bins: int = 72) -> float:
     ang = np.arctan2(points[:, 1] - ellipse.cy, points[:, 0] - ellipse.cx)
     hist = np.bincount(((ang + np.pi) / (2 * np.pi) * bins).astype(int) % bins, minlength=bins)
     return float((hist > 0).mean())
 
 
-def _ransac_circle(points: np.ndarray, rng: np.random.Generator, params: GaugeParams,
-                   max_radius: float) -> np.ndarray:
-    best = np.zeros(len(points), bool)
-    n = len(points)
-    for _ in range(params.ransac_iterations):
-        circle = _circle_from_three(points[rng.choice(n, 3, replace=False)])
-        if circle is None or circle[1] > max_radius:
+@dataclass(frozen=True)
+class Contour:
+    """A closed elliptical contour found in the virtual top view.
+
+    Attributes
+    ----------
+    index:
+        Its number among the contours found (largest first).
+    ellipse:
+        The Fitzgibbon fit (px).
+    points:
+        Edge points fitted.
+    coverage:
+        Fraction of the angle around its centre that its points cover.
+    rms_px:
+        RMS distance of its points to the ellipse (px).
+    """
+
+    index: int
+    ellipse: Ellipse
+    points: int
+    coverage: float
+    rms_px: float
+
+    def to_dict(self) -> dict:
+        return {"index": self.index, **self.ellipse.to_dict(), "radius_px": self.ellipse.radius,
+                "points": self.points, "coverage": self.coverage, "rms_px": self.rms_px}
+
+
+def _centre_peaks(points: np.ndarray, normals: np.ndarray, params: GaugeParams) -> np.ndarray:
+    """Candidate circle centres (k, 2) px: every edge point votes along its
+    normal, both ways, at the distances a contour's radius may have."""
+    rng = np.random.default_rng(params.seed)
+    if len(points) > params.vote_points:
+        pick = rng.choice(len(points), params.vote_points, replace=False)
+        points, normals = points[pick], normals[pick]
+    lo = points.min(axis=0)
+    span = points.max(axis=0) - lo
+    bin_px = params.vote_bin_px
+    nx, ny = (np.ceil(span / bin_px).astype(int) + 1)
+    r_max = 0.5 * float(np.hypot(*span)) + bin_px
+    steps = np.arange(params.min_radius_px, r_max, bin_px)
+    steps = np.concatenate([-steps[::-1], steps])
+    acc = np.zeros(nx * ny, np.float64)
+    chunk = max(1, 4_000_000 // max(len(steps), 1))
+    for k in range(0, len(points), chunk):
+        p, n = points[k:k + chunk], normals[k:k + chunk]
+        cx = ((p[:, 0:1] + steps[None] * n[:, 0:1] - lo[0]) / bin_px).round().astype(np.int64)
+        cy = ((p[:, 1:2] + steps[None] * n[:, 1:2] - lo[1]) / bin_px).round().astype(np.int64)
+        ok = (cx >= 0) & (cx < nx) & (cy >= 0) & (cy < ny)
+        acc += np.bincount((cy[ok] * nx + cx[ok]), minlength=nx * ny)
+    acc = cv2.GaussianBlur(acc.reshape(ny, nx).astype(np.float32), (0, 0), 1.0)
+    peak = (acc >= cv2.dilate(acc, np.ones((7, 7), np.uint8))) & \
+        (acc >= params.centre_peak_fraction * float(acc.max())) & (acc > 0)
+    rows, cols = np.nonzero(peak)
+    order = np.argsort(-acc[rows, cols])[: params.max_centres]
+    return np.column_stack([cols[order] * bin_px + lo[0], rows[order] * bin_px + lo[1]])
+
+
+def _refine_centre(points: np.ndarray, normals: np.ndarray, centre: np.ndarray,
+                   params: GaugeParams) -> np.ndarray:
+    """The point nearest (least squares) to the normal lines that pass near
+    ``centre``: every circle around it sends its normals through it."""
+    c = np.asarray(centre, np.float64)
+    for reach in (2 * params.vote_bin_px, params.vote_bin_px, 0.5 * params.vote_bin_px):
+        d = points - c
+        perp = np.abs(d[:, 0] * normals[:, 1] - d[:, 1] * normals[:, 0])
+        use = (perp < reach) & (np.hypot(d[:, 0], d[:, 1]) >= params.min_radius_px)
+        if use.sum() < params.min_points:
+            break
+        n = normals[use]
+        # (I - n n^T) summed, and applied to the points.
+        m = np.eye(2)[None] - n[:, :, None] * n[:, None, :]
+        c = np.linalg.solve(m.sum(axis=0), np.einsum("kij,kj->i", m, points[use]))
+    return c
+
+
+def _band_centre(points: np.ndarray, normals: np.ndarray, centre: np.ndarray, radius: float,
+                 params: GaugeParams) -> np.ndarray | None:
+    """Centre of the circle through the aligned points within the peak error
+    of (centre, radius); concentric edges in the band share it."""
+    d = points - centre
+    r = np.hypot(d[:, 0], d[:, 1])
+    band = np.abs(r - radius) < params.peak_error_px + 0.5
+    band &= np.abs((d * normals).sum(axis=1)) >= params.align_cos * np.maximum(r, 1e-9)
+    if band.sum() < params.min_points:
+        return None
+    c, rad, _ = fit_circle(points[band])
+    keep = band & (np.abs(np.hypot(*(points - c).T) - rad) < params.peak_error_px)
+    if keep.sum() < params.min_points:
+        return c
+    return fit_circle(points[keep])[0]
+
+
+def _radius_seeds(points: np.ndarray, normals: np.ndarray, centre: np.ndarray,
+                  params: GaugeParams, bins: int = 72, step_px: float = 0.25,
+                  window_px: float = 0.75) -> list[float]:
+    """Radii around ``centre`` at which aligned edge points cover enough of
+    the angle to be a closed contour (local maxima of the coverage)."""
+    d = points - centre
+    r = np.hypot(d[:, 0], d[:, 1])
+    ok = r >= params.min_radius_px
+    ok[ok] = np.abs((d[ok] * normals[ok]).sum(axis=1)) >= params.align_cos * r[ok]
+    if ok.sum() < params.min_points:
+        return []
+    rr = r[ok]
+    ang = np.arctan2(d[ok, 1], d[ok, 0])
+    a_bin = ((ang + np.pi) / (2 * np.pi) * bins).astype(int) % bins
+    r_bin = (rr / step_px).astype(int)
+    nr = int(r_bin.max()) + 1
+    hist = np.zeros((nr, bins), bool)
+    hist[r_bin, a_bin] = True
+    w = int(round(window_px / step_px))
+    spread = hist.copy()
+    for k in range(1, w + 1):
+        spread[k:] |= hist[:-k]
+        spread[:-k] |= hist[k:]
+    cover = spread.mean(axis=1)
+    # Local maxima over +-1 px, the plateau's middle taken once.
+    reach = int(round(1.0 / step_px))
+    pad = np.pad(cover, reach)
+    best = np.max([pad[k:k + nr] for k in range(2 * reach + 1)], axis=0)
+    cand = np.flatnonzero((cover >= best) & (cover >= 0.8 * params.min_coverage))
+    seeds: list[float] = []
+    for k in cand:
+        if seeds and (k + 0.5) * step_px - seeds[-1] < 1.0:
             continue
-        centre, radius = circle
-        inl = np.abs(np.linalg.norm(points - centre, axis=1) - radius) < params.ransac_inlier_px
-        if inl.sum() > best.sum():
-            best = inl
-    return best
+        seeds.append((k + 0.5) * step_px)
+    return [v for v in seeds if v >= params.min_radius_px]
 
 
-def _refine(points: np.ndarray, seed_mask: np.ndarray, params: GaugeParams) -> tuple[Ellipse, np.ndarray]:
-    mask = seed_mask
+def _refine(points: np.ndarray, mask: np.ndarray, params: GaugeParams) -> tuple[Ellipse, np.ndarray]:
     ellipse = fit_ellipse(points[mask])
     for _ in range(params.refine_iterations):
         mask = ellipse.distances(points) < params.refine_inlier_px
@@ -344,47 +560,162 @@ def _refine(points: np.ndarray, seed_mask: np.ndarray, params: GaugeParams) -> t
     return ellipse, mask
 
 
-def find_contours(points: np.ndarray, params: GaugeParams = GaugeParams(),
-                  max_radius_px: float = np.inf) -> list[tuple[Ellipse, np.ndarray]]:
-    """Group top-view edge points into the two largest elliptical contours.
+def _contour_at(points: np.ndarray, normals: np.ndarray, centre: np.ndarray, radius: float,
+                params: GaugeParams, near: np.ndarray | None = None
+                ) -> tuple[Ellipse, np.ndarray] | None:
+    """The closed contour through the edge points around (centre, radius), or None."""
+    d = points - centre
+    r = np.hypot(d[:, 0], d[:, 1])
+    band = np.abs(r - radius) < params.seed_band_px
+    band &= np.abs((d * normals).sum(axis=1)) >= params.align_cos * np.maximum(r, 1e-9)
+    if near is not None:
+        band &= near
+    if band.sum() < params.min_points:
+        return None
+    c, rad, _ = fit_circle(points[band])
+    band = np.abs(np.hypot(*(points - c).T) - rad) < params.refine_inlier_px
+    if band.sum() < params.min_points:
+        return None
+    try:
+        ellipse, mask = _refine(points, band, params)
+    except cv2.error:
+        return None
+    if not _acceptable(points, mask, ellipse, params):
+        return None
+    return ellipse, mask
+
+
+def _acceptable(points: np.ndarray, mask: np.ndarray, ellipse: Ellipse,
+                params: GaugeParams) -> bool:
+    n = int(mask.sum())
+    if n < params.min_points or not np.isfinite([ellipse.a, ellipse.b, ellipse.cx]).all():
+        return False
+    if min(ellipse.a, ellipse.b) < params.min_circularity * max(ellipse.a, ellipse.b):
+        return False
+    if ellipse.radius < params.min_radius_px:
+        return False
+    if n < params.min_density * 2 * np.pi * ellipse.radius:
+        return False
+    rms = float(np.sqrt(np.mean(ellipse.distances(points[mask]) ** 2)))
+    return rms <= params.max_fit_rms_px and _coverage(points[mask], ellipse) >= params.min_coverage
+
+
+def find_contours(points: np.ndarray, normals: np.ndarray,
+                  params: GaugeParams = GaugeParams()) -> list[tuple[Contour, np.ndarray]]:
+    """Every closed elliptical contour among the top-view edge points.
+
+    Parameters
+    ----------
+    points, normals:
+        (n, 2) top-view edge points (px) and their unit normals.
 
     Returns
     -------
-    list of (Ellipse, mask)
-        Up to two contours, each with the mask of the points it was fitted
-        to, the fits repeated without the points near the other contour.
+    list of (Contour, mask)
+        Largest first, each with the mask of the points fitted; contours
+        that coincide (centres and radii within a refinement band) once.
     """
-    rng = np.random.default_rng(params.seed)
-    remaining = np.ones(len(points), bool)
     found: list[tuple[Ellipse, np.ndarray]] = []
-    for _ in range(2):
-        idx = np.flatnonzero(remaining)
-        if len(idx) < params.min_points:
-            break
-        seed = _ransac_circle(points[idx], rng, params, max_radius_px)
-        if seed.sum() < params.min_points:
-            break
-        mask = np.zeros(len(points), bool)
-        mask[idx[seed]] = True
-        ellipse, mask = _refine(points, mask, params)
-        if mask.sum() < params.min_points or _coverage(points[mask], ellipse) < params.min_coverage:
-            break
-        found.append((ellipse, mask))
-        # Points of this contour, and what lies on it, are no one else's.
-        remaining &= ellipse.distances(points) >= params.ransac_inlier_px
-    if len(found) == 2:
-        refits = []
-        for k, (ellipse, _) in enumerate(found):
-            other = found[1 - k][0]
-            keep = ellipse.distances(points) < params.refine_inlier_px
-            keep &= other.distances(points) >= params.crossing_exclusion_px
-            if keep.sum() >= params.min_points:
-                ellipse, keep = _refine(points, keep, params)
-                keep &= other.distances(points) >= params.crossing_exclusion_px
-                ellipse = fit_ellipse(points[keep])
-            refits.append((ellipse, keep))
-        found = refits
-    return found
+
+    def add(hit):
+        if hit is None:
+            return
+        e, m = hit
+        for k, (f, fm) in enumerate(found):
+            if np.hypot(e.cx - f.cx, e.cy - f.cy) < params.concentric_px and \
+                    abs(e.radius - f.radius) < 2 * params.refine_inlier_px:
+                if m.sum() > fm.sum():
+                    found[k] = (e, m)
+                return
+        found.append((e, m))
+
+    seen: list[tuple[np.ndarray, float]] = []
+    for peak in _centre_peaks(points, normals, params):
+        # The peak is a few px off (normals are good to a degree or two):
+        # coarse radii first, a circle through each coarse band for a better
+        # centre, then the fine radii around that centre.
+        for coarse in _radius_seeds(points, normals, peak, params, step_px=0.5,
+                                    window_px=params.peak_error_px):
+            centre = _band_centre(points, normals, peak, coarse, params)
+            if centre is None or any(np.hypot(*(centre - c)) < params.concentric_px and
+                                     abs(coarse - r) < params.peak_error_px for c, r in seen):
+                continue
+            seen.append((centre, coarse))
+            for radius in _radius_seeds(points, normals, centre, params):
+                if abs(radius - coarse) <= params.peak_error_px + params.sibling_reach_px:
+                    add(_contour_at(points, normals, centre, radius, params))
+    # Around each contour's own centre: the concentric edges beside it (a
+    # rim's other edge).
+    for e, _ in list(found):
+        centre = np.array([e.cx, e.cy])
+        for radius in _radius_seeds(points, normals, centre, params):
+            if abs(radius - e.radius) <= params.sibling_reach_px:
+                add(_contour_at(points, normals, centre, radius, params))
+    found.sort(key=lambda c: -c[0].radius)
+    return [(Contour(k, e, int(m.sum()), _coverage(points[m], e),
+                     float(np.sqrt(np.mean(e.distances(points[m]) ** 2)))), m)
+            for k, (e, m) in enumerate(found)]
+
+
+def model_mismatch(top: Ellipse, bottom: Ellipse, principal: tuple[float, float]) -> float:
+    """Distance (px) of the bottom's centre from where the model puts it: the
+    top's centre scaled toward the principal point by the radius ratio."""
+    s = bottom.radius / top.radius
+    px, py = principal
+    return float(np.hypot(bottom.cx - (px + s * (top.cx - px)), bottom.cy - (py + s * (top.cy - py))))
+
+
+def choose_pair(contours: list[Contour], principal: tuple[float, float],
+                params: GaugeParams = GaugeParams()) -> tuple[int, int]:
+    """The top and bottom among the contours, by the cylinder's geometry.
+
+    The top is the outermost contour with a partner that fits the model;
+    the bottom is its innermost such partner. A partner fits when its radius
+    ratio to the top lies in [min_ratio, max_ratio] and its centre within
+    the model tolerance of the top's centre scaled toward the principal
+    point by that ratio; a concentric partner at most ``rim_max_px`` inside
+    the top is the rim's other edge and does not count.
+
+    Returns
+    -------
+    (top index, bottom index) into ``contours``.
+
+    Raises
+    ------
+    GaugeError
+        No pair fits; the message says what was found.
+    """
+    if len(contours) < 2:
+        raise GaugeError(f"found {len(contours)} elliptical contour(s); a top view of a cylinder "
+                         "shows two (its rim and its foot)")
+    order = sorted(range(len(contours)), key=lambda k: -contours[k].ellipse.radius)
+    rims = []
+    for i in order:
+        top = contours[i].ellipse
+        partners = []
+        for j in order:
+            bottom = contours[j].ellipse
+            if j == i or bottom.radius >= top.radius:
+                continue
+            s = bottom.radius / top.radius
+            if not params.min_ratio <= s <= params.max_ratio:
+                continue
+            tol = params.model_tolerance_px + params.model_tolerance_fraction * bottom.radius
+            if model_mismatch(top, bottom, principal) > tol:
+                continue
+            concentric = np.hypot(bottom.cx - top.cx, bottom.cy - top.cy) <= params.concentric_px
+            if concentric and top.radius - bottom.radius <= params.rim_max_px:
+                rims.append((i, j))
+                continue
+            partners.append(j)
+        if partners:
+            return i, min(partners, key=lambda k: contours[k].ellipse.radius)
+    radii = ", ".join(f"{c.ellipse.radius:.1f}" for c in contours[:8])
+    why = (f"; {len(rims)} concentric pair(s) at most {params.rim_max_px:g} px apart, the two "
+           "edges of a rim, were left out" if rims else "")
+    raise GaugeError(f"found {len(contours)} elliptical contours (radii {radii} px) but no pair "
+                     "that fits a cylinder's top and bottom (the bottom the top scaled toward "
+                     f"the principal point){why}")
 
 
 # -- measurement ------------------------------------------------------------------------------
@@ -452,12 +783,12 @@ def gauge(image: np.ndarray, camera: PlaneCamera, params: GaugeParams = GaugePar
     camera:
         The camera and the measurement plane's pose (``stereolaser.camera/1``).
     params:
-        Edge, grouping and case parameters.
+        Edge, contour, model and case parameters.
 
     Raises
     ------
     GaugeError
-        Fewer than two elliptical contours found.
+        No pair of contours fits a cylinder's top and bottom.
     """
     image = np.asarray(image)
     if image.ndim != 2:
@@ -466,19 +797,94 @@ def gauge(image: np.ndarray, camera: PlaneCamera, params: GaugeParams = GaugePar
     if image.shape != (h, w):
         raise ValueError(f"image is {image.shape[1]}x{image.shape[0]} px, the calibration's "
                          f"sensor {w}x{h} px")
-    raw = edge_points(image, params)
+    raw, raw_normals = edge_points_and_normals(image, params)
     if len(raw) < 2 * params.min_points:
         raise GaugeError(f"only {len(raw)} edge points; no cylinder contours in the image")
     pts = to_top_view(raw, camera, params)
-    contours = find_contours(pts, params, max_radius_px=float(np.hypot(w, h)))
-    if len(contours) < 2:
-        raise GaugeError(f"found {len(contours)} elliptical contour(s); a top view of a cylinder "
-                         "shows two (its rim and its foot)")
-    # The rim is nearer the camera, so its image is the larger.
-    (bottom, mb), (top, mt) = sorted(contours, key=lambda c: c[0].radius)
+    normals = normals_to_top_view(raw, raw_normals, pts, camera, params)
+    found = find_contours(pts, normals, params)
+    contours = [c for c, _ in found]
+    principal = (float(camera.K[0, 2]), float(camera.K[1, 2]))
+    i_top, i_bottom = choose_pair(contours, principal, params)
+    top, mt = found[i_top][0].ellipse, found[i_top][1]
+    bottom, mb = found[i_bottom][0].ellipse, found[i_bottom][1]
+    # Where the two contours cross or touch their edges mix: fit each without
+    # the points near the other.
+    refits = []
+    for ellipse, mask, other in ((bottom, mb, top), (top, mt, bottom)):
+        keep = mask & (other.distances(pts) >= params.crossing_exclusion_px)
+        if keep.sum() >= params.min_points and keep.sum() < mask.sum():
+            ellipse, keep = _refine(pts, keep, params)
+            keep &= other.distances(pts) >= params.crossing_exclusion_px
+            ellipse = fit_ellipse(pts[keep])
+        else:
+            keep = mask
+        refits.append((ellipse, keep))
+    (bottom, mb), (top, mt) = refits
     m = measure_cylinder(bottom, top, pts[mb], camera, params)
     rms = tuple(float(np.sqrt(np.mean(e.distances(pts[mk]) ** 2))) for e, mk in ((bottom, mb), (top, mt)))
     return GaugeResult(m["diameter_mm"], m["height_mm"], m["height_first_mm"],
                        m["height_second_mm"], m["case"], m["abcd_px"], m["scale_mm_per_px"],
                        m["distance_mm"], bottom, top, (int(mb.sum()), int(mt.sum())), rms,
-                       m["circle_rms_mm"])
+                       m["circle_rms_mm"], tuple(contours), i_top, i_bottom)
+
+
+# -- overlay ----------------------------------------------------------------------------------
+
+#: Overlay colours (BGR): the top, the bottom, contours found but not used.
+TOP_BGR, BOTTOM_BGR, UNUSED_BGR = (0, 0, 255), (0, 200, 0), (255, 160, 0)
+
+
+def ellipse_in_image(ellipse: Ellipse, camera: PlaneCamera, samples: int = 720) -> np.ndarray:
+    """A top-view ellipse drawn back into the camera's (distorted) image, (samples, 2) px."""
+    t = np.linspace(0, 2 * np.pi, samples, endpoint=False)
+    c, s = np.cos(ellipse.angle), np.sin(ellipse.angle)
+    x, y = ellipse.a * np.cos(t), ellipse.b * np.sin(t)
+    pts = np.column_stack([ellipse.cx + x * c - y * s, ellipse.cy + x * s + y * c])
+    return from_top_view(pts, camera)
+
+
+def overlay(image: np.ndarray, camera: PlaneCamera, result: GaugeResult) -> np.ndarray:
+    """The image in colour with the contours and the measured figures drawn on
+    it: the top red, the bottom green, contours found but not used thin
+    orange, the principal point a cross.
+
+    Returns
+    -------
+    numpy.ndarray
+        (rows, cols, 3) uint8, BGR.
+    """
+    img = np.asarray(image)
+    if img.dtype == np.uint16:
+        img = (img >> 8).astype(np.uint8)
+    out = cv2.cvtColor(img.astype(np.uint8), cv2.COLOR_GRAY2BGR)
+    scale = max(1, int(round(max(out.shape[:2]) / 1000)))
+    shift = 4                                  # cv2 draws with 1/16 px precision
+
+    def draw(ellipse: Ellipse, colour, thick):
+        pts = ellipse_in_image(ellipse, camera)
+        pts = pts[np.isfinite(pts).all(axis=1)]
+        if len(pts):
+            cv2.polylines(out, [np.rint(pts * (1 << shift)).astype(np.int32).reshape(-1, 1, 2)],
+                          True, colour, thick, cv2.LINE_AA, shift)
+
+    for c in result.contours:
+        if c.index not in (result.top_index, result.bottom_index):
+            draw(c.ellipse, UNUSED_BGR, 1)
+    draw(result.top, TOP_BGR, scale)
+    draw(result.bottom, BOTTOM_BGR, scale)
+    px, py = (int(round(v)) for v in (camera.K[0, 2], camera.K[1, 2]))
+    arm = 10 * scale
+    cv2.line(out, (px - arm, py), (px + arm, py), (0, 255, 255), scale)
+    cv2.line(out, (px, py - arm), (px, py + arm), (0, 255, 255), scale)
+    a, b, c_, d = result.abcd_px
+    lines = [(f"diameter {result.diameter_mm:.3f} mm (bottom, green)", BOTTOM_BGR),
+             (f"height {result.height_mm:.3f} mm (top, red)", TOP_BGR),
+             (f"case {result.case}  a:b:c:d {a:.1f}:{b:.1f}:{c_:.1f}:{d:.1f} px", (255, 255, 255))]
+    for k, (text, colour) in enumerate(lines):
+        org = (10 * scale, (30 + 30 * k) * scale)
+        cv2.putText(out, text, org, cv2.FONT_HERSHEY_SIMPLEX, 0.8 * scale, (0, 0, 0), 4 * scale,
+                    cv2.LINE_AA)
+        cv2.putText(out, text, org, cv2.FONT_HERSHEY_SIMPLEX, 0.8 * scale, colour, scale,
+                    cv2.LINE_AA)
+    return out

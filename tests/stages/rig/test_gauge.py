@@ -7,11 +7,14 @@ import numpy as np
 import pytest
 
 from stages.camera import project
-from stages.rig.gauge import (Ellipse, GaugeError, GaugeParams, distance_to_plane, fit_circle,
-                          fit_ellipse, gauge, measure_cylinder, thesis_case, to_top_view)
+from stages.rig.gauge import (Contour, Ellipse, GaugeError, GaugeParams, choose_pair,
+                              distance_to_plane, ellipse_in_image, fit_circle, fit_ellipse,
+                              from_top_view, gauge, measure_cylinder, overlay, thesis_case,
+                              to_top_view)
 from stages.render.boards import pixel_rays
 from stages.render.cylinder import (POSITIONS, THESIS_PIXEL_MM, CylinderLook, CylinderSpec,
-                                    plane_camera, render_cylinder, thesis_positions)
+                                    GaugeViewRanges, plane_camera, random_gauge_view,
+                                    render_cylinder, thesis_positions)
 
 SCALE = 0.25
 SIZE = (1028, 752)
@@ -106,15 +109,19 @@ def test_five_positions_render(diameter, height, distance, lens):
 
 
 def test_small_cylinder_at_half_size():
-    """The plastic cylinder (C1): its two contours only 9 px apart here."""
+    """The plastic cylinder (C1): its two contours only 9 px apart here. Off
+    centre the foot is displaced toward the principal point and is measured;
+    centred, a foot 9 px inside the top looks like a rim's inner edge, and the
+    gauge refuses rather than guess."""
     cam = camera(scale=0.5)
     cyl = CylinderSpec(30.0, 30.0)
     rays = pixel_rays(cam.K, cam.dist, cam.image_size)
     positions = thesis_positions(cam, cyl)
-    for n, name in enumerate(("centre", "bottom")):
-        result = gauge(render_cylinder(cam, cyl, positions[name], seed=n, rays=rays), cam)
-        assert accuracy(result.diameter_mm, 30.0) >= 99.9, name
-        assert accuracy(result.height_mm, 30.0) >= 99.5, name
+    result = gauge(render_cylinder(cam, cyl, positions["bottom"], seed=1, rays=rays), cam)
+    assert accuracy(result.diameter_mm, 30.0) >= 99.9
+    assert accuracy(result.height_mm, 30.0) >= 99.5
+    with pytest.raises(GaugeError, match="rim"):
+        gauge(render_cylinder(cam, cyl, positions["centre"], seed=0, rays=rays), cam)
 
 
 def test_tilted_camera_and_sixteen_bits():
@@ -148,6 +155,138 @@ def test_nothing_measurable():
     disc = np.where((xx - 500) ** 2 + (yy - 380) ** 2 < 150 ** 2, 200, 50).astype(np.uint8)
     with pytest.raises(GaugeError, match="1 elliptical contour"):
         gauge(disc, cam, GaugeParams())
+
+
+# -- contours chosen by geometry (issue 18) ------------------------------------------------------
+
+def rim_look(kind="bright", width_px=3.0, cam=None, cyl=None, **kw):
+    """A look with a rim ``width_px`` wide in the image of ``cam``."""
+    px_per_mm = cam.K[0, 0] / (distance_to_plane(cam) - cyl.height_mm)
+    grey = 250.0 if kind == "bright" else 10.0
+    return CylinderLook(rim_width_mm=width_px / px_per_mm, rim=grey, **kw)
+
+
+@pytest.mark.parametrize("kind, width, position", [
+    ("bright", 3.0, "right"), ("dark", 5.0, "top"), ("bright", 2.0, "centre"),
+    ("bright", 8.0, "left")])
+def test_rim_edges_are_not_top_and_bottom(kind, width, position):
+    """A thin ring on the top edge gives two strong concentric edges; the top
+    is the outer one and the bottom the foot, wherever the can stands."""
+    cam = camera()
+    cyl = CylinderSpec(73.0, 125.0)
+    centre = thesis_positions(cam, cyl)[position]
+    image = render_cylinder(cam, cyl, centre, look=rim_look(kind, width, cam, cyl), seed=3)
+    result = gauge(image, cam)
+    assert accuracy(result.diameter_mm, 73.0) >= 99.5, result.diameter_mm
+    assert accuracy(result.height_mm, 125.0) >= 99.5, result.height_mm
+    # Wide enough to be resolved, the rim's inner edge was found too, and left unused.
+    rim_inner = [c for c in result.contours if c.index != result.top_index
+                 and abs(c.ellipse.radius - (result.top.radius - width)) < 1.0]
+    if width >= 3:
+        assert rim_inner and result.role(rim_inner[0].index) == "unused"
+    assert result.contours[result.top_index].ellipse.radius == max(
+        c.ellipse.radius for c in result.contours)
+
+
+def test_rim_alone_is_refused():
+    """Centred, with the floor as grey as the wall's foot, only the rim's two
+    edges are left: no cylinder can be measured, and the gauge says so."""
+    cam = camera()
+    cyl = CylinderSpec(73.0, 125.0)
+    look = rim_look("bright", 3.0, cam, cyl, wall_shading=0.0, floor=110.0, inner_wall=110.0)
+    image = render_cylinder(cam, cyl, thesis_positions(cam, cyl)["centre"], look=look)
+    with pytest.raises(GaugeError, match="rim"):
+        gauge(image, cam)
+
+
+def test_floor_texture_and_spot_are_not_the_bottom():
+    cam = camera()
+    cyl = CylinderSpec(73.0, 125.0)
+    look = CylinderLook(floor_texture=8.0, table_texture=8.0, spot_gain=60.0,
+                        spot_offset=(0.02, -0.01), spot_radii=(0.2, 0.2), spot_softness=0.1,
+                        inner_depth_shading=-30.0, texture_seed=5)
+    for position in ("centre", "bottom"):
+        image = render_cylinder(cam, cyl, thesis_positions(cam, cyl)[position], look=look)
+        result = gauge(image, cam)
+        assert accuracy(result.diameter_mm, 73.0) >= 99.5, position
+        assert accuracy(result.height_mm, 125.0) >= 99.5, position
+
+
+def contour(k, cx, cy, r):
+    return Contour(k, Ellipse(cx, cy, r, r, 0.0), 100, 1.0, 0.1)
+
+
+def test_choose_pair_by_the_model():
+    pp = (500.0, 400.0)
+    top = (700.0, 400.0, 200.0)                       # 200 px right of pp
+    s = 0.7                                           # h = 0.3 Z
+    bottom = (pp[0] + s * (top[0] - pp[0]), pp[1], s * top[2])
+    rim_inner = (top[0], top[1], top[2] - 4.0)
+    spot = (bottom[0] + 30.0, bottom[1] + 20.0, 20.0)
+    cs = [contour(0, *top), contour(1, *rim_inner), contour(2, *bottom), contour(3, *spot)]
+    assert choose_pair(cs, pp) == (0, 2)
+    # Centred, the rim's inner edge fits the model too: only its spacing tells.
+    top_c, bottom_c = (500.0, 400.0, 200.0), (500.0, 400.0, 140.0)
+    cs = [contour(0, *top_c), contour(1, 500.0, 400.0, 196.0), contour(2, *bottom_c)]
+    assert choose_pair(cs, pp) == (0, 2)
+    with pytest.raises(GaugeError, match="rim"):
+        choose_pair(cs[:2], pp)
+    # A bottom displaced away from the principal point is no cylinder's.
+    away = (top[0] + (1 - s) * (top[0] - pp[0]), pp[1], s * top[2])
+    with pytest.raises(GaugeError, match="no pair"):
+        choose_pair([contour(0, *top), contour(1, *away)], pp)
+
+
+def test_overlay_and_inverse_mapping():
+    cam = camera(tilt=(1.0, -0.5))
+    cyl = CylinderSpec(73.0, 125.0)
+    centre = thesis_positions(cam, cyl)["left"]
+    image = render_cylinder(cam, cyl, centre, look=rim_look("bright", 3.0, cam, cyl))
+    result = gauge(image, cam)
+    pts = ellipse_in_image(result.top, cam)
+    np.testing.assert_allclose(to_top_view(pts, cam)[:5],
+                               np.asarray(to_top_view(from_top_view(to_top_view(pts[:5], cam),
+                                                                    cam), cam)), atol=1e-6)
+    drawn = overlay(image, cam, result)
+    assert drawn.shape == image.shape + (3,) and drawn.dtype == np.uint8
+    # The top is drawn in red where it is.
+    u, v = np.rint(pts[len(pts) // 3]).astype(int)
+    patch = drawn[v - 1:v + 2, u - 1:u + 2].reshape(-1, 3)
+    assert (patch[:, 2] > 200).any() and (patch[:, 1] < 60).any()
+
+
+def test_random_views_are_drawn_from_the_ranges():
+    cam_size, f = SIZE, 16.0 / THESIS_PIXEL_MM * SCALE
+    ranges = GaugeViewRanges()
+    kinds = set()
+    for k in range(30):
+        view = random_gauge_view(np.random.default_rng(k), CylinderSpec(73.0, 125.0), 351.94, f,
+                                 cam_size, POSITIONS[k % 5])
+        kinds.add(view.rim_kind)
+        assert np.hypot(*view.tilt_deg) <= ranges.tilt_max_deg + 1e-9
+        assert ranges.k1[0] <= view.camera.dist[0] <= ranges.k1[1]
+        if view.rim_kind != "absent":
+            assert ranges.rim_width_px[0] <= view.rim_width_px <= ranges.rim_width_px[1]
+            assert view.look.rim_width_mm > 0
+        else:
+            assert view.look.rim_width_mm == 0
+        assert 0 <= view.look.floor <= 255 and 0 <= view.look.rim <= 255
+    assert kinds == {"bright", "dark", "absent"}
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_random_views_of_the_can(seed):
+    """Randomized looks of the can on a half-size sensor (rims 1-8 px, tilt,
+    distortion, textures, spot, noise, blur)."""
+    scale = 0.5
+    size = (int(round(4112 * scale)), int(round(3008 * scale)))
+    rng = np.random.default_rng([18, seed])
+    view = random_gauge_view(rng, CylinderSpec(73.0, 125.0), 351.94,
+                             16.0 / THESIS_PIXEL_MM * scale, size, POSITIONS[seed % 5])
+    image = render_cylinder(view.camera, view.cylinder, view.centre_xy, view.look, seed=seed)
+    result = gauge(image, view.camera)
+    assert accuracy(result.diameter_mm, 73.0) >= 99.5, view.describe()
+    assert accuracy(result.height_mm, 125.0) >= 99.5, view.describe()
 
 
 def test_wrong_image_size():
