@@ -93,18 +93,20 @@ def main() -> None:
     chosen = [c for c in CYLINDERS if c[0].split()[0] in args.cylinders.split(",")]
     if args.full:
         chosen = [c[:5] + (1.0,) for c in chosen]
-    tasks = [(c, p, k) for c in chosen for p in POSITIONS for k in range(args.looks)]
+    # Look by look, so that a run cut short has seen every cylinder and position.
+    tasks = [(c, p, k) for k in range(args.looks) for c in chosen for p in POSITIONS]
     start = time.perf_counter()
-    if args.jobs > 1:
-        with ProcessPoolExecutor(args.jobs) as pool:
-            rows = list(pool.map(one_view, tasks))
-    else:
-        rows = [one_view(t) for t in tasks]
+    out = open(args.json, "w") if args.json else None
+    rows = []
+    with ProcessPoolExecutor(max(args.jobs, 1)) as pool:
+        for row in pool.map(one_view, tasks):
+            rows.append(row)
+            if out:
+                out.write(json.dumps(row) + "\n")
+                out.flush()
+    if out:
+        out.close()
     wall = time.perf_counter() - start
-    if args.json:
-        with open(args.json, "w") as fh:
-            for row in rows:
-                fh.write(json.dumps(row) + "\n")
     print(f"{len(rows)} views, {wall:.0f} s wall, mean render {np.mean([r['render_s'] for r in rows]):.1f} s,"
           f" mean gauge {np.mean([r['gauge_s'] for r in rows]):.1f} s")
     print(f"{'cylinder':18s} {'position':8s} {'views':>5s} {'refused':>7s} "

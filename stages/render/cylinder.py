@@ -30,7 +30,7 @@ import numpy as np
 
 from schemas.calibration import PlaneCamera
 from stages.camera import project
-from stages.render.boards import expose, pixel_rays, undistort_normalised
+from stages.render.boards import expose, undistort_normalised
 
 POSITIONS = ("left", "right", "centre", "top", "bottom")
 #: The thesis's camera (Genie Nano M4020): sensor (px) and pixel pitch (mm).

@@ -37,7 +37,7 @@ is conditioned.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -126,6 +126,23 @@ class GaugeParams:
     min_ratio, max_ratio:
         Bottom/top radius ratio s = (Z - h) / Z allowed: heights from
         (1 - max_ratio) Z to (1 - min_ratio) Z.
+    rim_sectors:
+        Sectors whose averaged profiles locate the top beside a rim.
+    rim_margin_px:
+        How far (px) the profiles reach beyond the top and the rim's other edge.
+    rim_step_px:
+        Sample spacing along the profiles (px).
+    rim_sigma0_px:
+        Starting blur (1 sigma, px) of the two-step fit.
+    rim_sigma_range_px:
+        Blurs outside this range mark a sector's fit as failed.
+    rim_max_shift_px:
+        Largest move (px) of the top by the fit; sectors beyond it are dropped.
+    rim_line_guess_px:
+        Where (px inside the top) an unresolved rim's other step is first put.
+    rim_two_step_gain:
+        Two steps replace one where their RMS residual is below this
+        fraction of one step's.
     """
 
     smooth_sigma_px: float = 1.0
@@ -159,6 +176,14 @@ class GaugeParams:
     rim_max_px: float = 10.0
     min_ratio: float = 0.02
     max_ratio: float = 0.995
+    rim_sectors: int = 36
+    rim_margin_px: float = 5.0
+    rim_step_px: float = 0.25
+    rim_sigma0_px: float = 1.2
+    rim_sigma_range_px: tuple[float, float] = (0.3, 4.0)
+    rim_max_shift_px: float = 3.0
+    rim_line_guess_px: float = 1.5
+    rim_two_step_gain: float = 0.7
 
 
 @dataclass(frozen=True)
@@ -718,6 +743,186 @@ def choose_pair(contours: list[Contour], principal: tuple[float, float],
                      f"the principal point){why}")
 
 
+# -- the top edge beside a rim ---------------------------------------------------------------
+
+def _erf(x: np.ndarray) -> np.ndarray:
+    """Abramowitz-Stegun 7.1.26 (|error| < 1.5e-7)."""
+    sign = np.sign(x)
+    x = np.abs(x)
+    t = 1.0 / (1.0 + 0.3275911 * x)
+    poly = t * (0.254829592 + t * (-0.284496736 + t * (1.421413741 + t * (-1.453152027
+                                                                         + t * 1.061405429))))
+    return sign * (1.0 - poly * np.exp(-x * x))
+
+
+def _steps_fit(t: np.ndarray, profile: np.ndarray, t0: np.ndarray, sigma0: float,
+               iterations: int = 30, fixed_sigma: bool = False
+               ) -> tuple[np.ndarray, float, float] | None:
+    """Fit ``c + sum_j A_j Phi((t - t_j) / sigma)`` to a profile: positions
+    t_j and blur sigma by Gauss-Newton, the levels c, A_j by linear least
+    squares at each step (variable projection). Returns (t_j, sigma, rms)."""
+    def solve(x):
+        pos, sig = x[:-1], np.exp(x[-1])
+        if fixed_sigma:
+            sig = sigma0
+        basis = np.column_stack([np.ones_like(t)] + [0.5 * (1 + _erf((t - p) / (sig * np.sqrt(2))))
+                                                     for p in pos])
+        coef = np.linalg.lstsq(basis, profile, rcond=None)[0]
+        return profile - basis @ coef
+
+    x = np.concatenate([np.asarray(t0, np.float64), [np.log(sigma0)]])
+    r = solve(x)
+    lam = 1e-3
+    for _ in range(iterations):
+        J = np.zeros((len(t), len(x)))
+        for k in range(len(x) - int(fixed_sigma)):
+            dx = np.zeros_like(x)
+            dx[k] = 1e-4
+            J[:, k] = (solve(x + dx) - r) / 1e-4
+        H = J.T @ J
+        g = J.T @ r
+        step = -np.linalg.solve(H + lam * np.diag(np.diag(H) + 1e-12), g)
+        r_new = solve(x + step)
+        if r_new @ r_new < r @ r:
+            x, r, lam = x + step, r_new, lam * 0.3
+            if np.abs(step).max() < 1e-4:
+                break
+        else:
+            lam *= 10
+            if lam > 1e6:
+                break
+    if not np.all(np.isfinite(x)):
+        return None
+    sigma = sigma0 if fixed_sigma else float(np.exp(x[-1]))
+    return x[:-1], sigma, float(np.sqrt(np.mean(r ** 2)))
+
+
+def _profiles(image: np.ndarray, camera: PlaneCamera, contour: Ellipse, t: np.ndarray,
+              avoid: Ellipse, params: GaugeParams):
+    """Image profiles across a top-view contour: points (720, 2), outward
+    normals, profiles (720, len(t)) and which angles are usable."""
+    img = np.asarray(image, np.float32)
+    if image.dtype == np.uint16:
+        img = img / 256.0
+    phi = np.linspace(0, 2 * np.pi, 720, endpoint=False)
+    c, s = np.cos(contour.angle), np.sin(contour.angle)
+    x, y = contour.a * np.cos(phi), contour.b * np.sin(phi)
+    q = np.column_stack([contour.cx + x * c - y * s, contour.cy + x * s + y * c])
+    normal = q - np.array([contour.cx, contour.cy])
+    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+    samples = q[:, None, :] + t[None, :, None] * normal[:, None, :]
+    keep = avoid.distances(samples.reshape(-1, 2)).reshape(len(q), len(t)).min(axis=1) > \
+        params.crossing_exclusion_px
+    uv = from_top_view(samples.reshape(-1, 2), camera)
+    ok = np.isfinite(uv).all(axis=1)
+    uv = np.where(ok[:, None], uv, 0.0)
+    prof = _bilinear(img, uv[:, 0], uv[:, 1]).reshape(len(q), len(t)).astype(np.float64)
+    keep &= ok.reshape(len(q), len(t)).all(axis=1)
+    return q, normal, prof, keep
+
+
+def edge_blur(image: np.ndarray, camera: PlaneCamera, contour: Ellipse, avoid: Ellipse,
+              params: GaugeParams = GaugeParams()) -> float | None:
+    """The blur (1 sigma, px) of an isolated contour's edge: the median over
+    sectors of a single blurred step fitted across it."""
+    t = np.arange(-params.rim_margin_px, params.rim_margin_px + 1e-9, params.rim_step_px)
+    _, _, prof, keep = _profiles(image, camera, contour, t, avoid, params)
+    per = 720 // params.rim_sectors
+    sigmas = []
+    for k in range(params.rim_sectors):
+        idx = np.arange(k * per, (k + 1) * per)
+        idx = idx[keep[idx]]
+        if len(idx) < per // 2:
+            continue
+        fit = _steps_fit(t, prof[idx].mean(axis=0), np.array([0.0]), params.rim_sigma0_px)
+        if fit is not None and abs(fit[0][0]) < 1.0 and \
+                params.rim_sigma_range_px[0] <= fit[1] <= params.rim_sigma_range_px[1]:
+            sigmas.append(fit[1])
+    return float(np.median(sigmas)) if len(sigmas) >= params.rim_sectors // 3 else None
+
+
+def refine_beside_rim(image: np.ndarray, camera: PlaneCamera, contour: Ellipse,
+                      sibling_offset_px: float | None, avoid: Ellipse,
+                      params: GaugeParams = GaugeParams(),
+                      sigma_px: float | None = None) -> Ellipse | None:
+    """The top contour re-located where a rim's other edge lies close beside it.
+
+    Two blurred edges a few px apart push each other's gradient maxima apart
+    (or pull them together), so the edge points of the top lie off the true
+    outline by up to a px, which the height feels at once. Here the image is
+    sampled across the contour, profiles averaged over sectors, and two
+    blurred steps fitted to each (positions, levels and one blur); the outer
+    step's position moves the contour.
+
+    Parameters
+    ----------
+    sibling_offset_px:
+        Where the rim's other edge lies, radially from ``contour`` (px, top
+        view; negative inside); None where no other edge was resolved (a rim
+        narrower than the blur, or none): then a second step just inside is
+        kept only where it fits clearly better than a single one.
+    avoid:
+        The other chosen contour: sectors whose profiles would cross it are
+        left out.
+
+    Returns
+    -------
+    Ellipse or None
+        None where too few sectors gave a fit to trust.
+    """
+    resolved = sibling_offset_px is not None
+    if not resolved:
+        sibling_offset_px = -params.rim_line_guess_px
+    n_angles, sectors = 720, params.rim_sectors
+    reach = abs(sibling_offset_px)
+    lo = (-reach if resolved and sibling_offset_px < 0 or not resolved else 0.0) - params.rim_margin_px
+    hi = (reach if resolved and sibling_offset_px > 0 or not resolved else 0.0) + params.rim_margin_px
+    t = np.arange(lo, hi + 1e-9, params.rim_step_px)
+    q, normal, prof, keep = _profiles(image, camera, contour, t, avoid, params)
+    fixed = sigma_px is not None
+    sigma0 = sigma_px if fixed else params.rim_sigma0_px
+    shift = np.full(n_angles, np.nan)
+    per = n_angles // sectors
+    for k in range(sectors):
+        idx = np.arange(k * per, (k + 1) * per)
+        idx = idx[keep[idx]]
+        if len(idx) < per // 2:
+            continue
+        mean = prof[idx].mean(axis=0)
+        fit = _steps_fit(t, mean, np.array([0.0, sibling_offset_px]), sigma0, fixed_sigma=fixed)
+        if fit is None:
+            continue
+        pos, sigma, rms2 = fit
+        if not resolved:
+            # A line narrower than the blur, bright (its other step inside the
+            # edge found) or dark (outside it): two steps only where they
+            # explain the profile clearly better than one.
+            other = _steps_fit(t, mean, np.array([0.0, -sibling_offset_px]), sigma0,
+                               fixed_sigma=fixed)
+            if other is not None and other[2] < rms2:
+                pos, sigma, rms2 = other
+            one = _steps_fit(t, mean, np.array([0.0]), sigma0, fixed_sigma=fixed)
+            if one is not None and not rms2 < params.rim_two_step_gain * one[2]:
+                if params.rim_sigma_range_px[0] <= one[1] <= params.rim_sigma_range_px[1] and \
+                        abs(one[0][0]) <= params.rim_max_shift_px:
+                    shift[idx] = one[0][0]
+                continue
+        outer = pos[int(np.argmin(np.abs(pos)))] if resolved else float(pos.max())
+        if not (params.rim_sigma_range_px[0] <= sigma <= params.rim_sigma_range_px[1]) or \
+                abs(outer) > params.rim_max_shift_px:
+            continue
+        shift[idx] = outer
+    good = np.isfinite(shift)
+    if good.sum() < params.min_coverage * n_angles:
+        return None
+    # Sectors that disagree with the rest (a texture, a spot) are dropped.
+    med = float(np.median(shift[good]))
+    good &= np.abs(np.nan_to_num(shift, nan=1e9) - med) <= params.rim_max_shift_px / 2
+    if good.sum() < params.min_coverage * n_angles:
+        return None
+    return fit_ellipse(q[good] + shift[good, None] * normal[good])
+
+
 # -- measurement ------------------------------------------------------------------------------
 
 def thesis_case(bottom: Ellipse, principal: tuple[float, float], concentric_fraction: float) -> int:
@@ -821,6 +1026,20 @@ def gauge(image: np.ndarray, camera: PlaneCamera, params: GaugeParams = GaugePar
             keep = mask
         refits.append((ellipse, keep))
     (bottom, mb), (top, mt) = refits
+    # A rim's other edge beside the top displaces the top's edge points; a
+    # rim narrower than the blur does too, unresolved.
+    beside = [c.ellipse for c in contours if c.index not in (i_top, i_bottom)
+              and np.hypot(c.ellipse.cx - top.cx, c.ellipse.cy - top.cy) <= params.concentric_px
+              and 0 < abs(c.ellipse.radius - top.radius) <= params.rim_max_px]
+    offset = None
+    if beside:
+        offset = min((e.radius - top.radius for e in beside), key=abs)
+    # The blur, from the bottom's edge: beside a rim narrower than the blur
+    # the two steps cannot be told from a wider blur otherwise.
+    sigma = edge_blur(image, camera, bottom, top, params)
+    moved = refine_beside_rim(image, camera, top, offset, bottom, params, sigma)
+    if moved is not None:
+        top = moved
     m = measure_cylinder(bottom, top, pts[mb], camera, params)
     rms = tuple(float(np.sqrt(np.mean(e.distances(pts[mk]) ** 2))) for e, mk in ((bottom, mb), (top, mt)))
     return GaugeResult(m["diameter_mm"], m["height_mm"], m["height_first_mm"],

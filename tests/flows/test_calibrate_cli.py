@@ -7,6 +7,7 @@ import shutil
 from dataclasses import replace
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 import typer
@@ -18,8 +19,8 @@ from schemas.calibration import StereoCalibration
 from stages.rig.calibrate import parse_board
 from stages.render.boards import (aim_pitch_deg, pitched, pixel_rays, render_board,
                                   stereo_board_poses, turntable_board_poses)
-from stages.render.cylinder import (THESIS_PIXEL_MM, CylinderSpec, plane_camera, render_cylinder,
-                                    thesis_positions)
+from stages.render.cylinder import (THESIS_PIXEL_MM, CylinderLook, CylinderSpec, plane_camera,
+                                    render_cylinder, thesis_positions)
 from stages.render.presets import DEMO
 from stages.render.rig import rig_calibration
 from storage.boards import list_board_images, write_board_image, write_json, write_plane_camera
@@ -278,3 +279,39 @@ def test_simulate_gauge_then_measure(tmp_path):
         out = json.loads(res.output)
         assert abs(out["diameter_mm"] - 495.0) / 495.0 < 0.005, name
         assert abs(out["height_mm"] - 370.0) / 370.0 < 0.005, name
+
+
+def test_gauge_rim_overlay_and_contours(tmp_path):
+    """A can with a bright rim (issue 18): measured on its outer boundary and
+    its foot, the contours used named in --json and drawn by --overlay; with
+    only the rim's two edges to see, exit 1 and say why."""
+    cam = plane_camera((1028, 752), 16.0 / THESIS_PIXEL_MM / 4, 351.94)
+    cyl = CylinderSpec(73.0, 125.0)
+    px_per_mm = cam.K[0, 0] / (351.94 - 125.0)
+    look = CylinderLook(rim_width_mm=4.0 / px_per_mm, rim=250.0)
+    positions = thesis_positions(cam, cyl)
+    write_board_image(tmp_path / "rim.png", render_cylinder(cam, cyl, positions["top"], look))
+    write_plane_camera(tmp_path / "camera.json", cam)
+    res = run("gauge", tmp_path / "rim.png", "--calibration", tmp_path / "camera.json", "--json",
+              "--overlay", tmp_path / "out" / "overlay.png")
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.output)
+    assert abs(out["diameter_mm"] - 73.0) / 73.0 < 0.005
+    assert abs(out["height_mm"] - 125.0) / 125.0 < 0.005
+    used = out["contours_used"]
+    roles = {c["index"]: c["role"] for c in out["contours"]}
+    assert roles[used["top"]] == "top" and roles[used["bottom"]] == "bottom"
+    assert "unused" in roles.values()              # the rim's inner edge
+    drawn = cv2.imread(str(tmp_path / "out" / "overlay.png"), cv2.IMREAD_UNCHANGED)
+    assert drawn.shape == (752, 1028, 3)
+    text = run("gauge", tmp_path / "rim.png", "--calibration", tmp_path / "camera.json")
+    assert "top: contour" in text.output and "bottom: contour" in text.output
+
+    flat = CylinderLook(rim_width_mm=4.0 / px_per_mm, rim=250.0, wall_shading=0.0,
+                        floor=110.0, inner_wall=110.0)
+    write_board_image(tmp_path / "flat.png",
+                      render_cylinder(cam, cyl, positions["centre"], flat))
+    res = run("gauge", tmp_path / "flat.png", "--calibration", tmp_path / "camera.json",
+              "--overlay", tmp_path / "flat-overlay.png")
+    assert res.exit_code == 1 and "flat.png" in res.output and "rim" in res.output
+    assert not (tmp_path / "flat-overlay.png").exists()
