@@ -118,6 +118,9 @@ class GaugeParams:
         A bottom candidate fits the model when its centre lies within
         ``model_tolerance_px + model_tolerance_fraction * radius`` of the
         top's centre scaled toward the principal point by the radius ratio.
+    top_radius_error_px:
+        Error (px) of the top's radius before it is re-located beside a rim,
+        allowed for in the model test.
     concentric_px:
         Two contours whose centres are closer than this (px) are concentric.
     rim_max_px:
@@ -172,6 +175,7 @@ class GaugeParams:
     sibling_reach_px: float = 12.0
     model_tolerance_px: float = 1.5
     model_tolerance_fraction: float = 0.004
+    top_radius_error_px: float = 2.5
     concentric_px: float = 1.5
     rim_max_px: float = 10.0
     min_ratio: float = 0.02
@@ -597,10 +601,15 @@ def _contour_at(points: np.ndarray, normals: np.ndarray, centre: np.ndarray, rad
         band &= near
     if band.sum() < params.min_points:
         return None
-    c, rad, _ = fit_circle(points[band])
-    band = np.abs(np.hypot(*(points - c).T) - rad) < params.refine_inlier_px
-    if band.sum() < params.min_points:
-        return None
+    # A seed centre a px or two off: widen the band, then narrow it as the
+    # fit closes in, so that an arc the first band missed is taken up.
+    for width in (2.0, 1.2):
+        c, rad, _ = fit_circle(points[band])
+        band = np.abs(np.hypot(*(points - c).T) - rad) < width
+        if near is not None:
+            band &= near
+        if band.sum() < params.min_points:
+            return None
     try:
         ellipse, mask = _refine(points, band, params)
     except cv2.error:
@@ -725,7 +734,11 @@ def choose_pair(contours: list[Contour], principal: tuple[float, float],
             s = bottom.radius / top.radius
             if not params.min_ratio <= s <= params.max_ratio:
                 continue
-            tol = params.model_tolerance_px + params.model_tolerance_fraction * bottom.radius
+            # An error dr in the top's radius (a rim beside it moves its edge)
+            # moves the predicted centre by about dr |c_top - pp| / r_top.
+            lever = np.hypot(top.cx - principal[0], top.cy - principal[1]) / top.radius
+            tol = (params.model_tolerance_px + params.model_tolerance_fraction * bottom.radius
+                   + params.top_radius_error_px * lever)
             if model_mismatch(top, bottom, principal) > tol:
                 continue
             concentric = np.hypot(bottom.cx - top.cx, bottom.cy - top.cy) <= params.concentric_px
