@@ -124,8 +124,9 @@ class GaugeParams:
     concentric_px:
         Two contours whose centres are closer than this (px) are concentric.
     rim_max_px:
-        Concentric contours at most this far apart (px, in radius) are the
-        two edges of a rim, not a top and a bottom.
+        Contours at most this far apart (px, in radius; centres within it
+        too) are edges of one rim, not a top and a bottom: the top is the
+        outermost of them, and no bottom lies within it of the top.
     min_ratio, max_ratio:
         Bottom/top radius ratio s = (Z - h) / Z allowed: heights from
         (1 - max_ratio) Z to (1 - min_ratio) Z.
@@ -707,8 +708,10 @@ def choose_pair(contours: list[Contour], principal: tuple[float, float],
     the bottom is its innermost such partner. A partner fits when its radius
     ratio to the top lies in [min_ratio, max_ratio] and its centre within
     the model tolerance of the top's centre scaled toward the principal
-    point by that ratio; a concentric partner at most ``rim_max_px`` inside
-    the top is the rim's other edge and does not count.
+    point by that ratio; a partner at most ``rim_max_px`` inside the top is
+    the rim's other edge and does not count, and a contour with a larger
+    one at most ``rim_max_px`` beside it is an edge inside a rim, never the
+    top (the top is the outer boundary).
 
     Returns
     -------
@@ -724,8 +727,19 @@ def choose_pair(contours: list[Contour], principal: tuple[float, float],
                          "shows two (its rim and its foot)")
     order = sorted(range(len(contours)), key=lambda k: -contours[k].ellipse.radius)
     rims = []
+    inner_edges = 0
     for i in order:
         top = contours[i].ellipse
+        # The top is the cylinder's outer boundary: a contour with a larger
+        # one beside it (centres and radii within a rim's width; a rim's
+        # edges, or a shading edge between them, may be fitted a few px off
+        # centre and cross it) is an edge inside the rim, not the top.
+        if any(contours[k].ellipse.radius > top.radius and
+               contours[k].ellipse.radius - top.radius <= params.rim_max_px and
+               np.hypot(contours[k].ellipse.cx - top.cx, contours[k].ellipse.cy - top.cy)
+               <= params.rim_max_px for k in order if k != i):
+            inner_edges += 1
+            continue
         partners = []
         for j in order:
             bottom = contours[j].ellipse
@@ -741,16 +755,26 @@ def choose_pair(contours: list[Contour], principal: tuple[float, float],
                    + params.top_radius_error_px * lever)
             if model_mismatch(top, bottom, principal) > tol:
                 continue
-            concentric = np.hypot(bottom.cx - top.cx, bottom.cy - top.cy) <= params.concentric_px
-            if concentric and top.radius - bottom.radius <= params.rim_max_px:
+            # Within a rim's width in radius only its displacement toward the
+            # principal point tells a foot from the rim's other edge (or a
+            # shading edge in the rim, fitted a few px off centre): the
+            # displacement the model predicts must be resolved, at least a
+            # rim's width, and the contour must follow it within half of it.
+            shift = (1.0 - s) * np.hypot(top.cx - principal[0], top.cy - principal[1])
+            resolved = (shift >= params.rim_max_px and
+                        model_mismatch(top, bottom, principal) <= 0.5 * shift)
+            if top.radius - bottom.radius <= params.rim_max_px and not resolved:
                 rims.append((i, j))
                 continue
             partners.append(j)
         if partners:
             return i, min(partners, key=lambda k: contours[k].ellipse.radius)
     radii = ", ".join(f"{c.ellipse.radius:.1f}" for c in contours[:8])
-    why = (f"; {len(rims)} concentric pair(s) at most {params.rim_max_px:g} px apart, the two "
+    why = (f"; {len(rims)} pair(s) at most {params.rim_max_px:g} px apart in radius, the two "
            "edges of a rim, were left out" if rims else "")
+    if inner_edges:
+        why += (f"; {inner_edges} contour(s) within {params.rim_max_px:g} px inside a larger one "
+                "(edges inside a rim) were not taken as the top")
     raise GaugeError(f"found {len(contours)} elliptical contours (radii {radii} px) but no pair "
                      "that fits a cylinder's top and bottom (the bottom the top scaled toward "
                      f"the principal point){why}")
@@ -991,6 +1015,24 @@ def measure_cylinder(bottom: Ellipse, top: Ellipse, bottom_points: np.ndarray,
     }
 
 
+def check_plausible(m: dict) -> None:
+    """Raise GaugeError where the measured figures are no cylinder's on the
+    plane: a height outside (0, Z) by the a:b:c:d sum or by either side's
+    own estimate (a side with A or D of the wrong sign puts the top inside
+    the bottom), or a non-positive diameter."""
+    z = m["distance_mm"]
+    figures = {"height": m["height_mm"], "first-side height": m["height_first_mm"],
+               "second-side height": m["height_second_mm"]}
+    if not (np.isfinite(m["diameter_mm"]) and m["diameter_mm"] > 0):
+        raise GaugeError(f"the contours give a diameter of {m['diameter_mm']:.3f} mm; no cylinder")
+    for what, value in figures.items():
+        if not (np.isfinite(value) and 0 < value < z):
+            raise GaugeError(f"the chosen contours give a {what} of {value:.3f} mm, outside "
+                             f"0..{z:.1f} mm (the camera's distance to the plane); no cylinder "
+                             f"stands there (a:b:c:d = "
+                             f"{', '.join(f'{v:.2f}' for v in m['abcd_px'])} px)")
+
+
 def gauge(image: np.ndarray, camera: PlaneCamera, params: GaugeParams = GaugeParams()) -> GaugeResult:
     """Measure an open cylinder standing on the calibrated plane in one top view.
 
@@ -1054,6 +1096,7 @@ def gauge(image: np.ndarray, camera: PlaneCamera, params: GaugeParams = GaugePar
     if moved is not None:
         top = moved
     m = measure_cylinder(bottom, top, pts[mb], camera, params)
+    check_plausible(m)
     rms = tuple(float(np.sqrt(np.mean(e.distances(pts[mk]) ** 2))) for e, mk in ((bottom, mb), (top, mt)))
     return GaugeResult(m["diameter_mm"], m["height_mm"], m["height_first_mm"],
                        m["height_second_mm"], m["case"], m["abcd_px"], m["scale_mm_per_px"],

@@ -292,3 +292,30 @@ def test_random_views_of_the_can(seed):
 def test_wrong_image_size():
     with pytest.raises(ValueError, match="sensor"):
         gauge(np.zeros((100, 100), np.uint8), camera())
+
+
+def test_an_edge_inside_a_rim_is_never_the_top():
+    # Measured on a randomized can view (benchmarks/gauge.py, C2 top look 8):
+    # the foot's edge was lost, and a shading edge fitted 2 px off centre
+    # between the bright rim's two edges made a "pair" with the rim's inner
+    # edge (112.3 x 2.1 mm for a 73 x 125 mm can).
+    pp = (1028.0, 752.0)
+    cs = [contour(0, 1041.61, 641.93, 373.44), contour(1, 1043.58, 641.34, 371.88),
+          contour(2, 1041.63, 641.95, 369.92)]
+    with pytest.raises(GaugeError, match="inside a rim"):
+        choose_pair(cs, pp)
+    # With the foot found, the outer edge and the foot are the pair.
+    s = 0.645
+    foot = (pp[0] + s * (1041.61 - pp[0]), pp[1] + s * (641.93 - pp[1]), s * 373.44)
+    assert choose_pair(cs + [contour(3, *foot)], pp) == (0, 3)
+
+
+def test_an_implausible_height_is_refused():
+    from stages.rig.gauge import check_plausible
+    good = {"distance_mm": 350.0, "diameter_mm": 73.0, "height_mm": 125.0,
+            "height_first_mm": 124.0, "height_second_mm": 126.0, "abcd_px": (1.0, 2.0, 3.0, 4.0)}
+    check_plausible(good)
+    for key, value in (("height_mm", -3.0), ("height_first_mm", 400.0),
+                       ("height_second_mm", float("nan")), ("diameter_mm", 0.0)):
+        with pytest.raises(GaugeError):
+            check_plausible(dict(good, **{key: value}))
