@@ -40,8 +40,11 @@ def simulate(
     golden: bool = typer.Option(True, help="also write a defect-free golden part G-<seed>"),
     defects: bool = typer.Option(True, help="inject random dents, bumps and scratches"),
     highlights: bool = typer.Option(True, help="ambient highlights (the six special cases)"),
-    layout_seed: Optional[int] = typer.Option(None, help="move and reshape the highlight "
-                                              "bands (a layout unlike the default)"),
+    layout: str = typer.Option("thesis", help="thesis (each special case in its band) or "
+                               "random (highlights, glints, line brightness and width anywhere, "
+                               "from --layout-seed)"),
+    layout_seed: Optional[int] = typer.Option(None, help="with --layout thesis: move and reshape "
+                                              "the highlight bands; with random: the layout"),
     vibration_mm: float = typer.Option(0.0, min=0.0, help="per-frame shake of the part, 1 sigma"),
     bit_depth: Optional[int] = typer.Option(None, help="8 or 16 bit frames"),
 ) -> None:
@@ -53,9 +56,12 @@ def simulate(
         _fail_usage(f"unknown preset {preset!r}; choose one of {', '.join(sorted(PRESETS))}")
     if bit_depth not in (None, 8, 16):
         _fail_usage("--bit-depth must be 8 or 16")
+    if layout not in ("thesis", "random"):
+        _fail_usage(f"unknown --layout {layout!r}; choose thesis or random")
     paths = simulate_lot(out_dir, parts=parts, lot_id=lot, seed=seed, preset_name=preset,
                          frames=frames, golden=golden, defects=defects, highlights=highlights,
-                         layout_seed=layout_seed, vibration_mm=vibration_mm, bit_depth=bit_depth)
+                         layout_seed=layout_seed, layout=layout, vibration_mm=vibration_mm,
+                         bit_depth=bit_depth)
     for path in paths:
         typer.echo(str(path))
 

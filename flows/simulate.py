@@ -96,15 +96,20 @@ def simulate_lot(out_dir: str | Path, parts: int = 3, lot_id: str = "L-SIM", see
                  bit_depth: int | None = None, scheduler: str = "threads",
                  progress: Callable[[int], None] | None = None,
                  pulses_per_rev: int | None = None,
-                 layout_seed: int | None = None) -> list[Path]:
+                 layout_seed: int | None = None, layout: str = "thesis") -> list[Path]:
     """Simulate a lot of drums; return the scan folders written.
 
     ``vibration_mm`` is the 1-sigma per-frame shake of the part along each
     axis; ``frames`` shortens the scan (a partial revolution);
     ``pulses_per_rev`` changes the encoder (a coarse full turn for tests);
-    ``layout_seed`` moves and reshapes the highlight bands
-    (``stages.render.rig.varied_highlights``), e.g. for a held-back test set.
+    ``layout`` is ``thesis`` (each special case in its band; with
+    ``layout_seed`` the bands moved and reshaped,
+    ``stages.render.rig.varied_highlights``, e.g. for a held-back test set)
+    or ``random`` (``stages.render.rig.random_layout`` of ``layout_seed``,
+    default 0: highlights, glints, line brightness and width anywhere).
     """
+    if layout not in ("thesis", "random"):
+        raise ValueError(f"unknown layout {layout!r}; choose thesis or random")
     overrides = {}
     if frames is not None:
         overrides["frames"] = frames
@@ -115,7 +120,9 @@ def simulate_lot(out_dir: str | Path, parts: int = 3, lot_id: str = "L-SIM", see
         overrides.setdefault("frames", pulses_per_rev)
     rig = preset(preset_name, **overrides)
     ambient: Ambient = default_ambient() if highlights else Ambient.clean()
-    if highlights and layout_seed is not None:
+    if highlights and layout == "random":
+        ambient = Ambient.random(layout_seed or 0)
+    elif highlights and layout_seed is not None:
         hs, es = varied_highlights(layout_seed)
         ambient = replace(ambient, highlights=hs, effects=es)
     ambient = replace(ambient, vibration_mm=(vibration_mm,) * 3)

@@ -81,6 +81,21 @@ class Highlight:
     sigma_px: float
     peak: float
     rows: tuple[float, float]
+    #: Each end ramps up over this fraction of the image height (a tapered
+    #: end); 0 keeps the soft 5-row edge of the thesis layout.
+    taper: float = 0.0
+
+
+@dataclass(frozen=True)
+class LineShape:
+    """The laser line's amplitude and width along the rows of one camera:
+    knot values spread evenly over the image height and interpolated
+    linearly between them (factors on ``Ambient.laser_peak`` and on the
+    optical line width)."""
+
+    camera: str
+    gain: tuple[float, ...] = ()
+    width: tuple[float, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -136,12 +151,99 @@ def varied_highlights(seed: int) -> tuple[tuple[Highlight, ...], tuple[LineEffec
     return hs, es
 
 
+#: The ranges of a random layout (``random_layout``), fixed before any
+#: detector was run on one: per camera, sizes at the thesis camera's scale
+#: (px) and extents in rows of the thesis sensor's 3008.
+RANDOM_RANGES = {
+    "highlights": (0, 6),            # per camera
+    "offset_px": (-40.0, 40.0),      # from the nominal line column
+    "merged_share": 0.25,            # of highlights drawn within +-4 px of the line
+    "fwhm_px": (2.0, 60.0),          # log-uniform
+    "peak_ratio": (0.2, 3.0),        # of the line's peak (above ~1.6 saturates)
+    "extent_rows": (20.0, 1200.0),   # log-uniform
+    "tapered_share": 0.5,            # ends ramped over 10-50 % of the extent, else abrupt
+    "glints": (0, 10),               # per camera
+    "glint_rows": (1.0, 6.0),
+    "glint_fwhm_px": (1.0, 4.0),
+    "glint_peak_ratio": (0.5, 3.0),
+    "line_gain": (0.2, 1.0),         # knots along the line
+    "line_width": (0.5, 1.5),
+    "knots": 12,
+    "double_share": 0.5,             # cameras with a diffused double band
+    "double_rows": (0.02, 0.15),     # of the image height
+    "double_split_px": (2.0, 4.0),
+    "pseudo_share": 0.3,
+    "pseudo_offset_px": (-45.0, 45.0),
+    "pseudo_gain": (0.1, 0.4),
+    "read_noise": (0.8, 2.5),
+    "steel_grey": (20.0, 45.0),
+}
+
+
+def random_layout(seed: int) -> dict:
+    """A random ambient layout (``RANDOM_RANGES``): highlights anywhere
+    along the line, merged or beside it, narrow or broad, dim or saturating,
+    short or long with tapered or abrupt ends; glints; the line's amplitude
+    and width varying along its length; a double band anywhere. Returns the
+    fields of :class:`Ambient` it sets (``Ambient.random`` builds one)."""
+    R = RANDOM_RANGES
+    rng = np.random.default_rng([seed, 1515])
+    full = 3008.0
+    highlights: list[Highlight] = []
+    effects: list[LineEffect] = []
+    shapes: list[LineShape] = []
+    laser_peak = 150.0
+
+    def loguni(lo: float, hi: float) -> float:
+        return float(np.exp(rng.uniform(np.log(lo), np.log(hi))))
+
+    def band(extent: float) -> tuple[float, float]:
+        start = float(rng.uniform(-extent / 2, 1.0 - extent / 2))
+        return (start, start + extent)
+
+    for camera in ("left", "right"):
+        for _ in range(int(rng.integers(R["highlights"][0], R["highlights"][1] + 1))):
+            merged = rng.random() < R["merged_share"]
+            offset = float(rng.uniform(-4.0, 4.0) if merged else rng.uniform(*R["offset_px"]))
+            fwhm = loguni(*R["fwhm_px"])
+            peak = laser_peak * float(rng.uniform(*R["peak_ratio"]))
+            extent = loguni(*R["extent_rows"]) / full
+            taper = float(rng.uniform(0.1, 0.5)) * extent if rng.random() < R["tapered_share"] \
+                else 0.5 / full
+            case = CASE_MERGED if abs(offset) < 0.5 * fwhm + 4.0 else \
+                (CASE_BROAD if fwhm > 8.0 else CASE_BESIDE)
+            highlights.append(Highlight(camera, case, offset, fwhm / 2.3548, peak, band(extent),
+                                        taper))
+        for _ in range(int(rng.integers(R["glints"][0], R["glints"][1] + 1))):
+            extent = float(rng.uniform(*R["glint_rows"])) / full
+            fwhm = float(rng.uniform(*R["glint_fwhm_px"]))
+            offset = float(rng.uniform(*R["offset_px"]))
+            highlights.append(Highlight(camera, CASE_BESIDE, offset, fwhm / 2.3548,
+                                        laser_peak * float(rng.uniform(*R["glint_peak_ratio"])),
+                                        band(extent), 0.5 / full))
+        shapes.append(LineShape(camera,
+                                tuple(float(g) for g in rng.uniform(*R["line_gain"], R["knots"])),
+                                tuple(float(w) for w in rng.uniform(*R["line_width"], R["knots"]))))
+        if rng.random() < R["double_share"]:
+            effects.append(LineEffect(camera, "double", band(float(rng.uniform(*R["double_rows"]))),
+                                      float(rng.uniform(*R["double_split_px"]))))
+        if rng.random() < R["pseudo_share"]:
+            effects.append(LineEffect(camera, "pseudo", band(loguni(*R["extent_rows"]) / full),
+                                      float(rng.uniform(*R["pseudo_offset_px"])),
+                                      float(rng.uniform(*R["pseudo_gain"]))))
+    return {"highlights": tuple(highlights), "effects": tuple(effects), "shapes": tuple(shapes),
+            "laser_peak": laser_peak, "laser_variation": 0.0,
+            "read_noise": float(rng.uniform(*R["read_noise"])),
+            "steel_grey": float(rng.uniform(*R["steel_grey"]))}
+
+
 @dataclass(frozen=True)
 class Ambient:
     """Ambient light, noise and vibration for a scan."""
 
     highlights: tuple[Highlight, ...] = ()
     effects: tuple[LineEffect, ...] = ()
+    shapes: tuple[LineShape, ...] = ()
     steel_grey: float = 32.0
     texture_grey: float = 6.0
     background_grey: float = 6.0
@@ -159,6 +261,11 @@ class Ambient:
     @classmethod
     def clean(cls, **kw) -> "Ambient":
         return cls(**kw)
+
+    @classmethod
+    def random(cls, layout_seed: int, **kw) -> "Ambient":
+        """A random layout (:func:`random_layout`); ``kw`` overrides fields."""
+        return cls(**{**random_layout(layout_seed), **kw})
 
 
 def rig_calibration(rig: RigSpec) -> StereoCalibration:
@@ -268,8 +375,14 @@ class Renderer:
         sigma_mm = self.rig.laser_fwhm_mm / 2.3548
         return np.hypot(sigma_mm * self.rig.focal_px / depth_mm, self.rig.blur_px)
 
-    def render(self, k: int) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    def render(self, k: int, extra: bool = False
+               ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
         """Render frame ``k``.
+
+        ``extra`` adds, per camera, ``peak_<cam>`` (the line's peak grey in
+        each row, 0 where none), ``noise_<cam>`` (the noise's 1 sigma of the
+        background under the line, grey) and ``clipped_<cam>`` (the line's
+        top saturates), for benchmarks that judge how crisp the line is.
 
         Returns
         -------
@@ -305,6 +418,15 @@ class Renderer:
             frac = np.arange(rows) / rows
             gain = 1 + self.ambient.laser_variation * np.interp(
                 frac, np.linspace(0, 1, knots.size), knots)
+            for shape in self.ambient.shapes:
+                if shape.camera != camera:
+                    continue
+                if shape.gain:
+                    gain = gain * np.interp(frac, np.linspace(0, 1, len(shape.gain)), shape.gain)
+                if shape.width:
+                    sub_frac = (np.arange(rows)[:, None] + _SUBROWS[None, :]) / rows
+                    sigma = sigma * np.interp(sub_frac, np.linspace(0, 1, len(shape.width)),
+                                              shape.width)
             amp = self.ambient.laser_peak * gain
             cases = np.zeros(rows, np.uint8)
             scale = self.rig.focal_px / THESIS_FOCAL_PX
@@ -327,7 +449,7 @@ class Renderer:
                     cases[band] |= CASE_DIM
             for hl in self.ambient.highlights:
                 if hl.camera == camera:
-                    cases[_highlight_band(frac, hl.rows) > 0] |= hl.case
+                    cases[_highlight_band(frac, hl.rows, hl.taper) > 0] |= hl.case
             img = self._ambient(camera, k)
             centre = np.where(sub_ok.all(axis=1), sub_u.mean(axis=1), np.nan)
             half = int(np.ceil(6 * sigma.max() + max(np.abs(double).max(), np.abs(pseudo).max())
@@ -355,7 +477,18 @@ class Renderer:
             prof *= amp[:, None]
             inside = (cols_idx >= 0) & (cols_idx < cols)
             rr = np.broadcast_to(np.arange(rows)[:, None], cols_idx.shape)
+            if extra:
+                at = np.clip(np.where(lit, base, 0), 0, cols - 1).astype(int)
+                under = img[np.arange(rows), at].copy()
             np.add.at(img, (rr[inside], cols_idx[inside].astype(int)), prof[inside])
+            if extra:
+                line_peak = np.where(lit, np.where(inside, prof, 0.0).max(axis=1), 0.0)
+                a = self.ambient
+                truth[f"peak_{camera}"] = line_peak.astype(np.float32)
+                truth[f"noise_{camera}"] = np.sqrt(a.read_noise ** 2 + a.shot_gain
+                                                   * np.maximum(under, 0)).astype(np.float32)
+                full_scale = 255.0
+                truth[f"clipped_{camera}"] = (under + line_peak) >= full_scale - 3 * a.read_noise
             # Rows whose centre jumps by more than a laser width across the row.
             jump = np.zeros(rows, bool)
             du = np.abs(np.diff(np.where(sub_ok, sub_u, np.nan), axis=1))
@@ -404,8 +537,13 @@ def _pixel_gauss(cols: np.ndarray, centre: np.ndarray, sigma: np.ndarray) -> np.
         * (sigma * np.sqrt(2 * np.pi))
 
 
-def _highlight_band(frac: np.ndarray, rows: tuple[float, float]) -> np.ndarray:
-    """A highlight's weight per image row: its band of rows with soft edges."""
+def _highlight_band(frac: np.ndarray, rows: tuple[float, float], taper: float = 0.0
+                    ) -> np.ndarray:
+    """A highlight's weight per image row: its band of rows with soft edges
+    (``taper`` 0), or ramping up over ``taper`` (fraction of the height) at
+    each end."""
+    if taper > 0:
+        return np.clip(np.minimum(frac - rows[0], rows[1] - frac) / taper, 0.0, 1.0)
     band = ((frac >= rows[0]) & (frac < rows[1])).astype(float)
     return np.convolve(band, np.ones(5) / 5, mode="same")
 
@@ -453,7 +591,7 @@ def make_renderer(rig: RigSpec, drum: DrumSpec, ambient: Ambient, seed: int) -> 
         for hl in ambient.highlights:
             if hl.camera != camera:
                 continue
-            band = _highlight_band(frac, hl.rows)
+            band = _highlight_band(frac, hl.rows, hl.taper)
             centre = line_col[camera] + hl.offset_px * scale
             prof = hl.peak * np.exp(-0.5 * ((c - centre) / max(hl.sigma_px * scale, 0.7)) ** 2)
             static += band[:, None] * prof[None, :]
