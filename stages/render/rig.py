@@ -488,7 +488,12 @@ class Renderer:
                 truth[f"noise_{camera}"] = np.sqrt(a.read_noise ** 2 + a.shot_gain
                                                    * np.maximum(under, 0)).astype(np.float32)
                 full_scale = 255.0
-                truth[f"clipped_{camera}"] = (under + line_peak) >= full_scale - 3 * a.read_noise
+                # clipped anywhere within 4 px of the line (a saturated
+                # highlight merged with it hides it as well)
+                near = np.clip(at[:, None] + np.arange(-4, 5)[None, :], 0, cols - 1)
+                rr9 = np.broadcast_to(np.arange(rows)[:, None], near.shape)
+                truth[f"clipped_{camera}"] = img[rr9, near].max(axis=1) \
+                    >= full_scale - 3 * a.read_noise
             # Rows whose centre jumps by more than a laser width across the row.
             jump = np.zeros(rows, bool)
             du = np.abs(np.diff(np.where(sub_ok, sub_u, np.nan), axis=1))

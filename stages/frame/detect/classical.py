@@ -1,57 +1,77 @@
-"""The thesis's laser detector for ambient light (chapter 4), per image row.
+"""The laser line of one camera image, decided globally over all its rows.
 
-Per row: Gaussian smoothing, local maxima, the one nearest the brightest pixel
-to start, then row-to-row tracking in a +-``window_px`` window with the six
-special cases:
+The thesis's detector for ambient light (chapter 4) as a line extractor in
+three steps, none of which commits to a row on its own:
 
-1. a highlight beside the line: tracking keeps the line, the window never
-   reaches the highlight;
-2. a highlight merged with the line: only a broad or saturated peak where the
-   line should be -> the row is HELD (not trusted) and left to the
-   cross-camera repair;
-3. holes: no peak above ``min_peak_grey`` -> HOLE;
-4. a height jump outside the window: nothing in the window -> the search is
-   widened to +-``widen_px`` and the nearest laser-like peak taken (WIDENED);
-   a track lost for ``reacquire_rows`` rows is re-seeded where the line
-   resumes farther off (two acquisition rows agreeing; WIDENED too);
-5. a sharp laser peak beside a broad brighter highlight: only laser-like
-   (narrow) peaks are candidates, the nearest to the previous row wins;
-6. a diffused line with two close peaks: peaks closer than
-   ``double_merge_px`` are fitted as one (their average); farther, nearest.
+1. Candidates (one pass over the pixels): each row is smoothed by a
+   Gaussian; its local maxima that stand ``min_peak_grey`` above their
+   surroundings are the row's candidates, each with its contrast, smoothed
+   FWHM and whether its top is clipped (the ``max_candidates`` strongest).
+2. The path (dynamic programming over all rows): every row is either on one
+   of its candidates or in a gap. The cost of a path is the sum of
+   - a gap cost for every row without the line, and an entry cost for
+     every stretch on it (a spot of a few rows is not the line);
+   - a jump cost for moving between consecutive path rows farther than the
+     line moves by itself (after a gap, in proportion to its length), capped,
+     so that the line is re-acquired anywhere after a long loss;
+   - width and brightness mismatch between consecutive path rows (the line
+     changes slowly, a highlight differs from it);
+   - highlight-likeness of a candidate: much wider than the line, clipped,
+     or weak.
+   The cheapest path over the whole image is found exactly (Viterbi): a
+   highlight, a glint or a lost stretch changes the path only where it
+   lowers the total, so one bad row cannot lead the path astray for the rows
+   after it. The line's width is learnt from a first path without the width
+   term, then the path is found again with it.
+3. Refinement on the path's rows, where the thesis's special cases become
+   checks: the centre is a least-squares Gaussian fit on the raw pixels
+   (``stages.frame.detect.subpixel``) over +-``fit_span`` line widths; a
+   clipped top is centred from its plateau and flanks (SATURATED); two close
+   peaks (a diffused line) are fitted as one (DOUBLE); a weak line is
+   LOW_CONTRAST; a step farther than ``window_px`` is WIDENED. A row off the
+   path is HELD where the line's place is covered by a bright highlight (the
+   other camera repairs it on the laser plane), else a HOLE.
 
-"Laser-like" means a smoothed FWHM within ``width_tolerance`` of the line's
-running width, learnt from the longest steady run of rows. The centre is a
-least-squares Gaussian fit on the raw pixels (``stages.frame.detect.subpixel``)
-over +-``fit_span`` smoothed line widths, so that the background and its
-slope are held by pixels beyond the line's flanks.
 Grey levels are in 8-bit units whatever the bit depth.
 """
 from __future__ import annotations
 
-import threading
 from dataclasses import asdict, dataclass
 
 import cv2
 import numpy as np
 from numba import njit
 
+from stages.frame.detect import flags as F
+from stages.frame.detect.subpixel import centroid, clipped_centre_guided, fit_gaussian
+
 # Reassociation and contraction only: NaN and infinity checks stay valid.
 _FAST = {"reassoc", "contract", "arcp"}
 
-from stages.frame.detect.subpixel import centroid, clipped_centre_guided, fit_gaussian
+# Flag bits by name for the jitted code (numba freezes globals as constants).
+HOLE = F.HOLE
+WIDENED = F.WIDENED
+LOW_CONTRAST = F.LOW_CONTRAST
+HELD = F.HELD
+DOUBLE = F.DOUBLE
+SATURATED = F.SATURATED
 
 
 @dataclass(frozen=True)
 class ClassicalParams:
-    """Parameters of the classical detector (px, grey levels in 8-bit units)."""
+    """Parameters of the line extractor (px, grey levels in 8-bit units;
+    path costs in units of one gap row's cost ``gap_cost``, dimensionless)."""
 
     smooth_sigma_px: float = 1.2
-    window_px: int = 10
-    widen_px: int = 40
+    #: A candidate stands at least this far above its surroundings (grey).
     min_peak_grey: float = 12.0
+    #: Below this contrast a line is LOW_CONTRAST (grey).
     low_contrast_grey: float = 30.0
+    #: Two peaks closer than this are one diffused line (px).
     double_merge_px: float = 5.0
+    #: A second peak of a diffused line is at most this many line widths wide.
     width_tolerance: float = 1.6
+    #: A peak this many line widths wide is two merged peaks (DOUBLE).
     diffuse_ratio: float = 1.25
     saturation_grey: float = 250.0
     fit_half_px: int = 4
@@ -60,14 +80,65 @@ class ClassicalParams:
     #: and slope, which a window of the flanks alone leaves to the noise.
     fit_span: float = 1.3
     fit_iterations: int = 8
+    #: The surroundings a candidate's contrast is measured against: this far
+    #: beyond ``fit_half_px`` on either side (px).
     background_px: int = 10
-    acquire_stride: int = 16
-    track_step_px: float = 3.0
-    seed_slope: float = 0.2
-    #: After this many rows without a line, the acquisition samples ahead may
-    #: re-seed the track wherever the line resumes (beyond the widened
-    #: search): two consecutive samples that agree, laser-like and not weak.
-    reacquire_rows: int = 32
+    #: Candidates kept per row (the strongest).
+    max_candidates: int = 8
+    #: A local maximum is examined only if it stands ``min_peak_grey / 2``
+    #: above the smoothed row this far to one side (px): the cheap test that
+    #: keeps noise out of the costly one.
+    probe_px: int = 3
+    #: A path step farther than this is flagged WIDENED (px).
+    window_px: int = 10
+    #: The cost of one row without the line.
+    gap_cost: float = 0.01
+    #: How far the line moves from one row to the next at no cost (px), at
+    #: least ``step_free_widths`` of the line's smoothed FWHM (a wide line
+    #: on a slanted surface moves more, and its top is less sharp).
+    step_free_px: float = 2.0
+    step_free_widths: float = 0.5
+    #: A step beyond the free movement costs this per px squared (a few px
+    #: more is noise on a wide or clipped top; ten is something else) ...
+    jump_cost_per_px2: float = 0.02
+    #: ... up to this excess (px), then growing linearly at the same slope.
+    jump_knee_px: float = 8.0
+    #: The most a jump can cost: after a loss of ``jump_cap / gap_cost``
+    #: rows the line is re-acquired wherever it is.
+    jump_cap: float = 1.0
+    #: A step where the line ends at the old place just as it begins at the
+    #: new one (a height step) costs this share of the jump.
+    handover_factor: float = 0.1
+    #: After this many rows without the line, it may resume anywhere for
+    #: ``reacquire_cost`` (on another surface, past a step).
+    reacquire_rows: int = 30
+    reacquire_cost: float = 0.2
+    #: A candidate up to this factor wider than the line is a line; beyond,
+    #: it costs ``width_cost`` per unit of log ratio (a broad highlight).
+    width_free_ratio: float = 2.0
+    width_cost: float = 0.05
+    #: Width and contrast change between consecutive path rows free up to
+    #: these factors, then costing per unit of log ratio.
+    width_step_ratio: float = 1.4
+    width_step_cost: float = 1.0
+    contrast_step_ratio: float = 1.6
+    contrast_step_cost: float = 1.0
+    #: The cost of a candidate at ``min_peak_grey`` (falling to 0 at
+    #: ``low_contrast_grey``) and of a clipped one.
+    weak_cost: float = 0.005
+    saturated_cost: float = 0.005
+    #: A candidate more than this factor brighter than the line's median
+    #: contrast (from a first path) costs ``bright_cost`` per unit of log
+    #: ratio beyond: a highlight is mostly brighter than the line.
+    bright_free_ratio: float = 2.0
+    bright_cost: float = 0.02
+    #: Every stretch of the path on the line begins at this cost (as many
+    #: gap rows): a short spot is not worth it, and the gap goes on
+    #: remembering where the line was.
+    entry_cost: float = 0.05
+    #: A row off the path is HELD when the smoothed row at the line's place
+    #: stands ``low_contrast_grey`` above the darkest pixel this far around.
+    held_reach_px: int = 40
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -141,302 +212,519 @@ def _fwhm(s, i, outer):
     return 2.0 * min(_half_width(s, i, -1, outer), _half_width(s, i, 1, outer))
 
 
+# -- 1. candidates -------------------------------------------------------------------------------
 @njit(cache=True, nogil=True, fastmath=_FAST)
-def _peaks(s, lo, hi, min_peak, bg_inner, bg_outer, out_pos, out_con, out_wid):
-    """Local maxima of s in [lo, hi] with contrast >= min_peak."""
+def _load_span(img, r, scale, a, b, row):
+    """``row[a:b]`` (clipped to the image): row r in 8-bit grey units."""
+    for i in range(max(a, 0), min(b, img.shape[1])):
+        row[i] = img[r, i] * scale
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def _smooth_span(row, kern, a, b, s):
+    """``s[a:b]``: ``row`` convolved with the kernel, its ends repeated."""
+    n = row.shape[0]
+    hk = kern.shape[0] // 2
+    for i in range(a, b):
+        acc = 0.0
+        for k in range(kern.shape[0]):
+            j = min(max(i + k - hk, 0), n - 1)
+            acc += kern[k] * row[j]
+        s[i] = acc
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def _local_bg_span(s, i, inner, outer, a, b):
+    """The darkest smoothed value ``inner`` to ``outer`` px either side of i,
+    within the smoothed span [a, b)."""
+    m = 1e30
+    for j in range(max(i - outer, a), i - inner + 1):
+        m = min(m, s[j])
+    for j in range(i + inner, min(i + outer + 1, b)):
+        m = min(m, s[j])
+    if m == 1e30:
+        m = s[i]
+    return m
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def _fwhm_span(s, i, outer, a, b):
+    """``_fwhm`` of the peak at i on the smoothed span [a, b)."""
+    return _fwhm(s[a:b], i - a, outer)
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def _smooth_row(img, r, scale, kern, pad, s):
+    """Row r in 8-bit grey units, smoothed by the kernel into ``s`` (its end
+    pixels repeated): one branch-free pass the compiler vectorises."""
+    cols = img.shape[1]
+    hk = kern.shape[0] // 2
+    x = img[r]
+    for i in range(cols):
+        pad[hk + i] = x[i] * scale
+    for i in range(hk):
+        pad[i] = pad[hk]
+        pad[hk + cols + i] = pad[hk + cols - 1]
+    for i in range(cols):
+        s[i] = 0.0
+    for k in range(kern.shape[0]):
+        w = kern[k]
+        for i in range(cols):
+            s[i] += w * pad[i + k]
+
+
+#: Pixels per block of the candidate scan: a block is read one by one only
+#: if its largest mark passes.
+_BLOCK = 32
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def _row_candidates(s, row, pre, min_peak, probe, bg_inner, bg_outer, sat, mark,
+                    pos, con, wid, clip):
+    """The smoothed row's local maxima standing ``min_peak`` above their
+    surroundings, strongest first (at most ``pos.shape[0]``). Returns how many.
+
+    A branch-free pass marks each local maximum with how far it stands
+    above the row ``probe`` px to its lower side; only blocks with a mark of
+    ``pre`` or more are read one by one (noise rarely passes).
+    """
     n = s.shape[0]
-    if lo < 1:
-        lo = 1
-    if hi > n - 2:
-        hi = n - 2
+    kmax = pos.shape[0]
+    for i in range(probe, n - probe):
+        peak = (s[i] >= s[i - 1]) & (s[i] > s[i + 1])
+        mark[i] = (s[i] - min(s[i - probe], s[i + probe])) if peak else np.float32(0.0)
     count = 0
-    for i in range(lo, hi + 1):
-        if s[i] >= s[i - 1] and s[i] > s[i + 1]:
-            bg = _local_bg(s, i, bg_inner, bg_outer)
-            con = s[i] - bg
-            if con >= min_peak and count < out_pos.shape[0]:
-                out_pos[count] = i
-                out_con[count] = con
-                out_wid[count] = _fwhm(s, i, bg_outer)
+    for b0 in range(probe, n - probe, _BLOCK):
+        b1 = min(b0 + _BLOCK, n - probe)
+        top = np.float32(0.0)
+        for i in range(b0, b1):
+            top = max(top, mark[i])
+        if top < pre:
+            continue
+        for i in range(b0, b1):
+            if mark[i] < pre:
+                continue
+            c = s[i] - _local_bg(s, i, bg_inner, bg_outer)
+            if c < min_peak:
+                continue
+            if count == kmax and c <= con[kmax - 1]:
+                continue
+            # Insert by contrast (the weakest drops out of a full list).
+            j = min(count, kmax - 1)
+            while j > 0 and con[j - 1] < c:
+                pos[j] = pos[j - 1]
+                con[j] = con[j - 1]
+                wid[j] = wid[j - 1]
+                clip[j] = clip[j - 1]
+                j -= 1
+            pos[j] = i
+            con[j] = c
+            wid[j] = _fwhm(s, i, bg_outer)
+            clip[j] = max(row[i - 1], row[i], row[i + 1]) >= sat
+            if count < kmax:
                 count += 1
     return count
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
-def _best_in_row(s, min_peak, bg_inner, bg_outer, pos, con, wid):
-    """Acquisition: the local maximum nearest the brightest pixel."""
-    n = s.shape[0]
-    cnt = _peaks(s, 1, n - 2, min_peak, bg_inner, bg_outer, pos, con, wid)
-    if cnt == 0:
-        return -1, 0.0
-    bright = 0
-    for i in range(n):
-        if s[i] > s[bright]:
-            bright = i
-    best = 0
-    for k in range(1, cnt):
-        if abs(pos[k] - bright) < abs(pos[best] - bright):
-            best = k
-    return pos[best], wid[best]
-
-
-@njit(cache=True, nogil=True, fastmath=_FAST)
-def _ensure(raw, s, lo_v, hi_v, r, a, b, kern):
-    """Smooth row r of ``raw`` over columns [a, b) into ``s`` unless done:
-    only the columns the search reads are ever smoothed (px)."""
-    cols = raw.shape[1]
+def _candidates(img, scale, kern, min_peak, probe, bg_inner, bg_outer, sat,
+                pos, con, wid, clip, count):
+    """Step 1 over the whole image: every row's candidates (see above)."""
+    rows, cols = img.shape
     hk = kern.shape[0] // 2
-    a = max(a, 0)
-    b = min(b, cols)
-    if a >= b:
-        return
-    if lo_v[r] < 0:
-        segs = ((a, b), (0, 0))
-        lo_v[r] = a
-        hi_v[r] = b
-    else:
-        # Extend to the union; the gap between old and new ranges is filled.
-        segs = ((a, lo_v[r]), (hi_v[r], b))
-        lo_v[r] = min(lo_v[r], a)
-        hi_v[r] = max(hi_v[r], b)
-    for seg in segs:
-        for i in range(seg[0], seg[1]):
-            acc = 0.0
-            for k in range(kern.shape[0]):
-                j = i + k - hk
-                if j < 0:
-                    j = 0
-                elif j >= cols:
-                    j = cols - 1
-                acc += kern[k] * raw[r, j]
-            s[r, i] = acc
+    pad = np.zeros(cols + 2 * hk, np.float32)
+    s = np.zeros(cols, np.float32)
+    mark = np.zeros(cols, np.float32)
+    pre = np.float32(0.5 * min_peak)
+    for r in range(rows):
+        _smooth_row(img, r, scale, kern, pad, s)
+        count[r] = _row_candidates(s, pad[hk:hk + cols], pre, min_peak, probe, bg_inner,
+                                   bg_outer, sat, mark, pos[r], con[r], wid[r], clip[r])
+
+
+# -- 2. the path -------------------------------------------------------------------------------
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def _excess(x, free):
+    """How far |x| exceeds ``free`` (0 within it)."""
+    return max(abs(x) - free, 0.0)
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
-def _persistent(raw, s, lo_v, hi_v, kern, margin, r, direction, col, min_peak, bg_inner,
-                bg_outer, rows_back=3):
-    """Whether the ``rows_back`` rows before r (in tracking order) all hold a
-    local maximum within 1 px of ``col``."""
-    rows, cols = s.shape
-    for b in range(1, rows_back + 1):
-        q = r - direction * b
-        if q < 0 or q >= rows:
+def _jump(d, free, a, knee, cap):
+    """The cost of a step of d px when ``free`` px are free: a px^-2 on the
+    excess up to ``knee`` px, linear beyond at the same slope, at most ``cap``."""
+    e = max(abs(d) - free, 0.0)
+    if e <= knee:
+        return min(a * e * e, cap)
+    return min(a * knee * (2.0 * e - knee), cap)
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def _handover(pos, count, r, k, j, free):
+    """Whether the step from candidate j of row r-1 to candidate k of row r
+    is a handover: row r has nothing at the old place, row r-1 nothing at
+    the new one."""
+    for q in range(count[r]):
+        if abs(pos[r, q] - pos[r - 1, j]) <= free:
             return False
-        _ensure(raw, s, lo_v, hi_v, q, col - margin, col + margin + 1, kern)
-        found = False
-        for j in range(max(col - 1, 1), min(col + 2, cols - 1)):
-            if s[q, j] >= s[q, j - 1] and s[q, j] > s[q, j + 1] and \
-                    s[q, j] - _local_bg(s[q], j, bg_inner, bg_outer) >= min_peak:
-                found = True
-        if not found:
+    for q in range(count[r - 1]):
+        if abs(pos[r - 1, q] - pos[r, k]) <= free:
             return False
     return True
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
-def _track(raw, s, kern, window, widen, min_peak, low_con, merge, tol, diffuse, sat, half, iters,
-           bgw, stride, max_slope, step_px, reacquire, span_ratio, centre, peak, width, flg,
-           info):
-    """``s`` is scratch space of ``raw``'s shape: only the columns the
-    search reads are smoothed into it, which ``lo_v``/``hi_v`` record, so
-    what it held before does not matter."""
-    rows, cols = raw.shape
-    lo_v = np.full(rows, -1, np.int64)
-    hi_v = np.full(rows, -1, np.int64)
-    pos = np.zeros(64, np.int64)
-    con = np.zeros(64)
-    wid = np.zeros(64)
-    bg_inner = half
-    bg_outer = half + bgw
-    # 1. Acquisition on every stride-th row (a whole-row search is the
-    # costly part), then the longest steady run of samples seeds the track.
-    n_s = (rows + stride - 1) // stride
-    first = np.full(n_s, -1, np.int64)
-    fw = np.zeros(n_s)
-    clipped = np.zeros(n_s, np.bool_)
-    for i in range(n_s):
-        _ensure(raw, s, lo_v, hi_v, i * stride, 0, cols, kern)
-        first[i], fw[i] = _best_in_row(s[i * stride], min_peak, bg_inner, bg_outer, pos, con, wid)
-        clipped[i] = first[i] >= 0 and raw[i * stride, first[i]] >= sat
-    # A clipped pick is more likely a highlight than the line: seed on
-    # unclipped samples, unless the line itself is clipped nearly everywhere.
-    if (clipped & (first >= 0)).sum() * 2 < (first >= 0).sum():
-        for i in range(n_s):
-            if clipped[i]:
-                first[i] = -1
-    # Between samples the line moves little (it is nearly along the columns);
-    # a looser tolerance would let a run hop onto a highlight beside it.
-    step_tol = 2.0 + stride * max_slope
-    best_len, best_end, run = 0, -1, 0
-    for i in range(n_s):
-        if first[i] >= 0 and i > 0 and first[i - 1] >= 0 and \
-                abs(first[i] - first[i - 1]) <= step_tol:
-            run += 1
-        elif first[i] >= 0:
-            run = 1
-        else:
-            run = 0
-        if run > best_len:
-            best_len, best_end = run, i
-    if best_len < 3:
-        for r in range(rows):
-            flg[r] = 1  # HOLE
+def _path(pos, lcon, lwid, clip, count, cols, log_line_w, log_line_c, use_width, c, choice):
+    """Step 2: the cheapest path over all rows (Viterbi). ``choice[r]`` is
+    the candidate of row r on it, -1 where the path is in a gap.
+
+    ``c`` holds the costs: gap, step_free, (unused), jump_per_px2, jump_cap,
+    log width_free, width_cost, log width_step, width_step_cost,
+    log contrast_step, contrast_step_cost, weak_cost, saturated_cost,
+    log min_peak, log low_contrast, log bright_free, bright_cost, entry, jump_knee,
+    step_free_widths, handover_factor, reacquire_rows, reacquire_cost.
+
+    A row is on one of its candidates or in a gap. A step from the row
+    before costs its jump; a step farther than the line's width is onto
+    another peak, whose width and contrast must match as well (within a peak
+    they only vary with the noise). A stretch after a gap costs the entry,
+    the gap rows and the jump from where the line was before the gap: every
+    candidate that ends a stretch is remembered, and since a gap costs the
+    same per row wherever it began, the cheapest way back onto column p is
+    kept in one array over the columns (``reach[p]``: the best remembered
+    place's cost plus the jump from it, gap rows counted from row 0), the
+    cheapest way back anywhere (the jump's cap) in one number, and the
+    path that never met the line in another. The path is therefore the
+    cheapest exactly (but for the width and contrast match after a gap, which
+    is taken against the one place that is cheapest to come back from).
+    """
+    (gap, free, _, a2, cap, w_free, w_cost, w_step, w_step_cost, c_step,
+     c_step_cost, weak, sat_cost, log_min, log_low, b_free, b_cost, entry, knee) = (
+        c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7], c[8], c[9], c[10], c[11], c[12], c[13],
+        c[14], c[15], c[16], c[17], c[18])
+    other = np.exp(log_line_w) if use_width else 4.0
+    free = max(free, c[19] * other)
+    handover = c[20]
+    # How far from a remembered place the jump stays below its cap (px).
+    if a2 * knee * knee >= cap:
+        e_cap = np.sqrt(cap / a2)
+    else:
+        e_cap = 0.5 * (cap / (a2 * knee) + knee)
+    span = int(np.ceil(free + e_cap)) + 1
+    rows, kmax = pos.shape
+    inf = 1e30
+    cost = np.full((rows, kmax), inf)
+    # Where a row's candidate came from: the row and candidate before it
+    # (row -1: the path never met the line before).
+    from_row = np.full((rows, kmax), -1, np.int64)
+    from_k = np.full((rows, kmax), -1, np.int64)
+    reach = np.full(cols, inf)
+    reach_row = np.full(cols, -1, np.int64)
+    reach_k = np.full(cols, -1, np.int64)
+    reach_lcon = np.zeros(cols)
+    reach_lwid = np.zeros(cols)
+    best_mem = inf                   # the cheapest remembered place ...
+    best_row = -1                    # ... and where it is
+    best_k = -1
+    old_mem = inf                    # the same for places lost long ago
+    old_row = -1
+    old_k = -1
+    long_rows = int(c[21])
+    long_cost = c[22]
+    unary = np.zeros(kmax)
+    for r in range(rows):
+        n = count[r]
+        # Remember the places where stretches of row r-2 end: a path may
+        # leave them into a gap of at least one row (row r-1) and come back
+        # here. Costs are kept net of the gap rows up to their own row.
+        q = r - 2
+        if q >= 0:
+            for j in range(count[q]):
+                base = cost[q, j] - gap * q
+                if base < best_mem:
+                    best_mem, best_row, best_k = base, q, j
+                p0 = pos[q, j]
+                for p in range(max(p0 - span, 0), min(p0 + span + 1, cols)):
+                    v = base + _jump(p - p0, free, a2, knee, cap)
+                    if v < reach[p]:
+                        reach[p] = v
+                        reach_row[p] = q
+                        reach_k[p] = j
+                        reach_lcon[p] = lcon[q, j]
+                        reach_lwid[p] = lwid[q, j]
+        q = r - 1 - long_rows
+        if q >= 0:
+            for j in range(count[q]):
+                base = cost[q, j] - gap * q
+                if base < old_mem:
+                    old_mem, old_row, old_k = base, q, j
+        # What each candidate costs by itself: highlight-likeness.
+        for k in range(n):
+            u = 0.0
+            if use_width:
+                # Only wider: on a highlight's flank the line's narrower
+                # half is measured against the dip and reads narrow.
+                u += w_cost * max(lwid[r, k] - log_line_w - w_free, 0.0)
+                u += b_cost * max(lcon[r, k] - log_line_c - b_free, 0.0)
+            if lcon[r, k] < log_low:
+                u += weak * (log_low - lcon[r, k]) / (log_low - log_min)
+            if clip[r, k]:
+                u += sat_cost
+            unary[k] = u
+        gaps = gap * (r - 1)          # gap rows up to row r-1, from row 0
+        for k in range(n):
+            # Out of a gap: never on the line before (all r rows gaps) ...
+            best = gap * r + entry
+            brow = -1
+            bk = -1
+            # ... lost anywhere (the jump's cap) ...
+            if best_row >= 0 and best_mem + cap + gaps + entry < best:
+                best = best_mem + cap + gaps + entry
+                brow, bk = best_row, best_k
+            # ... lost long ago (the line may resume anywhere) ...
+            if old_row >= 0 and old_mem + long_cost + gaps + entry < best:
+                best = old_mem + long_cost + gaps + entry
+                brow, bk = old_row, old_k
+            # ... or back from a place nearby.
+            p = pos[r, k]
+            if reach_row[p] >= 0:
+                t = reach[p] + gaps + entry \
+                    + w_step_cost * _excess(lwid[r, k] - reach_lwid[p], w_step) \
+                    + c_step_cost * _excess(lcon[r, k] - reach_lcon[p], c_step)
+                if t < best:
+                    best = t
+                    brow, bk = reach_row[p], reach_k[p]
+            # From a candidate of the row before.
+            if r > 0:
+                for j in range(count[r - 1]):
+                    d = pos[r, k] - pos[r - 1, j]
+                    step = _jump(d, free, a2, knee, cap)
+                    if step > 0 and _handover(pos, count, r, k, j, free):
+                        # The line ends at the old place just as it begins
+                        # at the new one: a height step, not a switch to
+                        # another track (where both places are lit at once).
+                        step *= handover
+                    t = cost[r - 1, j] + step
+                    if abs(d) > other:
+                        t += w_step_cost * _excess(lwid[r, k] - lwid[r - 1, j], w_step) \
+                            + c_step_cost * _excess(lcon[r, k] - lcon[r - 1, j], c_step)
+                    if t < best:
+                        best = t
+                        brow, bk = r - 1, j
+            cost[r, k] = best + unary[k]
+            from_row[r, k] = brow
+            from_k[r, k] = bk
+    # The cheapest end: on a candidate of the last row, or in a gap after
+    # the last stretch (or never on the line at all).
+    last = rows - 1
+    best = gap * rows
+    end_row, end_k = -1, -1
+    for q in range(max(rows - 2, 0), rows):
+        for j in range(count[q]):
+            t = cost[q, j] + gap * (last - q)
+            if t < best:
+                best, end_row, end_k = t, q, j
+    if best_row >= 0 and best_mem + gap * last < best:
+        best, end_row, end_k = best_mem + gap * last, best_row, best_k
+    for r in range(rows):
+        choice[r] = -1
+    r, k = end_row, end_k
+    while r >= 0:
+        choice[r] = k
+        r, k = from_row[r, k], from_k[r, k]
+    return best
+
+
+# -- 3. refinement -----------------------------------------------------------------------------
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def _expected_columns(choice, pos):
+    """Where the line is expected on every row: the path's column, and off
+    the path the column of the path rows around it (linear between them)."""
+    rows = choice.shape[0]
+    out = np.full(rows, -1.0)
+    last = -1
+    for r in range(rows):
+        if choice[r] >= 0:
+            out[r] = pos[r, choice[r]]
+            if last >= 0 and r - last > 1:
+                a = out[last]
+                for q in range(last + 1, r):
+                    out[q] = a + (out[r] - a) * (q - last) / (r - last)
+            elif last < 0:
+                for q in range(r):
+                    out[q] = out[r]
+            last = r
+    if last >= 0:
+        for q in range(last + 1, rows):
+            out[q] = out[last]
+    return out
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def _held(s, col, a, b, low_con):
+    """Whether the smoothed row at ``col`` stands ``low_con`` above the
+    darkest pixel of the smoothed span [a, b) around it: the line's place is
+    covered by a bright highlight (the line may be under it), not dark (a
+    hole)."""
+    lo = 1e30
+    for j in range(a, b):
+        lo = min(lo, s[j])
+    return s[col] - lo >= low_con
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def _centre(row, s, r, pos, con, wid, count, k, line_w, half, fit_extra, bg_inner, bg_outer,
+            merge, tol, diffuse, sat, iters):
+    """The subpixel centre of candidate k of a row (the thesis's cases 2
+    and 6 on it): (centre, amplitude, sigma, flags); centre NaN if none."""
+    cols = row.shape[0]
+    f = 0
+    c0 = float(pos[k])
+    fit_half = half
+    if wid[k] > diffuse * line_w:
+        # Case 6 with the two peaks merged by smoothing: a flat top.
+        f |= DOUBLE
+        fit_half = half + 1
+    # Case 6: a second narrow peak close by -> fit both as one line.
+    for q in range(count):
+        if q != k and abs(pos[q] - pos[k]) <= merge and wid[q] <= tol * line_w * 1.5 and \
+                con[q] >= 0.5 * con[k]:
+            c0 = 0.5 * (pos[q] + pos[k])
+            fit_half = half + int(abs(pos[q] - pos[k]) // 2 + 1)
+            f |= DOUBLE
+            break
+    s0 = max(line_w / 2.3548, 0.5)
+    top = 0.0
+    for i in range(max(int(c0) - 1, 0), min(int(c0) + 2, cols)):
+        top = max(top, row[i])
+    if top >= sat:
+        # A clipped top: centred from its plateau and flanks.
+        bg = _local_bg(s, int(c0), bg_inner, bg_outer)
+        c = clipped_centre_guided(row, s, c0, bg, 3 * half)
+        a = top
+        sg = line_w / 2.3548
+        f = (f | SATURATED) & ~DOUBLE
+    elif f & DOUBLE:
+        # One Gaussian over both peaks (a window two px wider) is their
+        # average; rows flipping between the two would read as a bump.
+        c, a, sg, b = fit_gaussian(row, c0, max(fit_half, half + 2) + fit_extra, s0, sat, iters)
+    else:
+        c, a, sg, b = fit_gaussian(row, c0, fit_half + fit_extra, s0, sat, iters)
+    if not np.isfinite(c):
+        bg = _local_bg(s, int(c0), bg_inner, bg_outer)
+        c = centroid(row, c0, fit_half, bg)
+        a = s[int(c0)] - bg
+        sg = line_w / 2.3548
+    return c, a, sg, f
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def _refine(img, scale, kern, choice, pos, con, wid, count, line_w, half, fit_extra,
+            bg_inner, bg_outer, merge, tol, diffuse, sat, iters, low_con, window, reach,
+            centre, peak, width, flg):
+    """Step 3: centres and flags of every row from the path."""
+    rows, cols = img.shape
+    hk = kern.shape[0] // 2
+    row = np.zeros(cols, np.float32)
+    s = np.zeros(cols, np.float32)
+    expect = _expected_columns(choice, pos)
+    prev = -1.0
+    for r in range(rows):
+        k = choice[r]
+        # Only the columns the checks read are loaded and smoothed.
+        col = int(expect[r]) if expect[r] >= 0 else cols // 2
+        span = (reach if k < 0 else 3 * half + bg_outer + fit_extra) + 2
+        a = max(col - span, 0)
+        b = min(col + span + 1, cols)
+        _load_span(img, r, scale, a - hk, b + hk, row)
+        _smooth_span(row, kern, a, b, s)
+        if k < 0:
             centre[r] = np.nan
-        return
-    seed_i = best_end - best_len // 2
-    seed = seed_i * stride
-    # The line's own width from the steady run (median of smoothed FWHM).
-    ws = np.sort(fw[best_end - best_len + 1: best_end + 1])
-    line_w = ws[ws.shape[0] // 2]
+            flg[r] = HELD if expect[r] >= 0 and _held(s, col, a, b, low_con) else HOLE
+            continue
+        c, amp, sg, f = _centre(row, s, r, pos[r], con[r], wid[r], count[r], k, line_w, half,
+                                fit_extra, bg_inner, bg_outer, merge, tol, diffuse, sat, iters)
+        if not np.isfinite(c):
+            centre[r] = np.nan
+            flg[r] = HOLE
+            continue
+        if con[r, k] < low_con:
+            f |= LOW_CONTRAST
+        if prev >= 0 and abs(pos[r, k] - prev) > window:
+            f |= WIDENED
+        prev = pos[r, k]
+        centre[r] = c
+        peak[r] = amp
+        width[r] = sg
+        flg[r] = f
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def _extract(img, scale, kern, min_peak, probe, half, bgw, sat, kmax, costs, merge, tol, diffuse,
+             iters, low_con, window, reach, span_ratio, centre, peak, width, flg, info):
+    """The three steps on one image; ``info`` gets the line's smoothed FWHM
+    (px) and the path's first row."""
+    rows, cols = img.shape
+    pos = np.zeros((rows, kmax), np.int64)
+    con = np.zeros((rows, kmax), np.float32)
+    wid = np.zeros((rows, kmax), np.float32)
+    clip = np.zeros((rows, kmax), np.bool_)
+    count = np.zeros(rows, np.int64)
+    _candidates(img, scale, kern, min_peak, probe, half, half + bgw, sat, pos, con, wid, clip,
+                count)
+    lcon = np.log(np.maximum(con, 1e-3))
+    lwid = np.log(np.maximum(wid, 0.3))
+    choice = np.full(rows, -1, np.int64)
+    # A first path without the width term gives the line's width ...
+    _path(pos, lcon, lwid, clip, count, cols, 0.0, 0.0, False, costs, choice)
+    ws = np.empty(rows, np.float32)
+    cs = np.empty(rows, np.float32)
+    n = 0
+    for r in range(rows):
+        if choice[r] >= 0 and not clip[r, choice[r]]:
+            ws[n] = wid[r, choice[r]]
+            cs[n] = con[r, choice[r]]
+            n += 1
+    if n < 3:
+        for r in range(rows):
+            if choice[r] >= 0:
+                n += 1
+        if n < 3:
+            for r in range(rows):
+                centre[r] = np.nan
+                flg[r] = HOLE
+            return
+        line_w = 2.0 * half / 0.85 / 2.0
+        line_c = 255.0
+    else:
+        line_w = np.sort(ws[:n])[n // 2]
+        line_c = np.sort(cs[:n])[n // 2]
+    # ... then the path is found again with them.
+    _path(pos, lcon, lwid, clip, count, cols, np.log(line_w), np.log(line_c), True, costs,
+          choice)
     info[0] = line_w
-    info[1] = seed
+    for r in range(rows):
+        if choice[r] >= 0:
+            info[1] = r
+            break
     # A wide line (a photograph, a defocused rig) needs a wider fit window.
     half = max(half, int(np.ceil(0.85 * line_w)))
     # The Gaussian fit reaches this much farther than the search's half.
     fit_extra = max(half, int(np.ceil(span_ratio * line_w))) - half
-    bg_inner = half
-    bg_outer = half + bgw
-    margin = bg_outer + 2
-    for direction in (1, -1):
-        prev = float(first[seed_i])
-        r = seed if direction == 1 else seed - 1
-        lost = 0
-        while 0 <= r < rows:
-            row_s = s[r]
-            row_r = raw[r]
-            f = 0
-            if lost >= reacquire and r % stride == 0:
-                # Long lost (the line resumes on another surface, farther
-                # off than the widened search reaches): re-seed from this
-                # sample row if it and the next sample ahead agree on a
-                # laser-like line. (Its rows before this sample are left:
-                # they would look like a camera-fixed highlight.)
-                i = r // stride
-                j = i + direction
-                if 0 <= j < n_s and first[i] >= 0 and first[j] >= 0 and \
-                        abs(first[i] - first[j]) <= step_tol and \
-                        fw[i] <= tol * line_w and abs(first[i] - prev) > widen and \
-                        row_s[first[i]] - _local_bg(row_s, first[i], bg_inner, bg_outer) \
-                        >= low_con:
-                    prev = float(first[i])
-                    f |= 4  # WIDENED: found past a jump beyond the search
-            lo = int(prev) - window
-            hi = int(prev) + window + 1
-            _ensure(raw, s, lo_v, hi_v, r, lo - margin, hi + margin + 1, kern)
-            cnt = _peaks(row_s, lo, hi, min_peak, bg_inner, bg_outer, pos, con, wid)
-            # Laser-like candidates: narrow enough for the line.
-            best = -1
-            broad = False
-            for k in range(cnt):
-                # No lower width bound here: on a highlight's flank the line's
-                # narrower half is measured against the dip and reads narrow.
-                if wid[k] <= tol * line_w:
-                    # A peak off the track that the rows before already show
-                    # at the same column is a camera-fixed highlight, not
-                    # the line moving (the line is missing here: a hole).
-                    if abs(pos[k] - prev) > step_px and \
-                            _persistent(raw, s, lo_v, hi_v, kern, margin, r, direction,
-                                        pos[k], min_peak, bg_inner, bg_outer):
-                        continue
-                    if best < 0 or abs(pos[k] - prev) < abs(pos[best] - prev):
-                        best = k
-                elif abs(pos[k] - prev) <= window:
-                    broad = True
-            if best < 0 and not broad:
-                # Case 4 or 3: widen the search; a hole stays empty.
-                _ensure(raw, s, lo_v, hi_v, r, int(prev) - widen - margin,
-                        int(prev) + widen + margin + 1, kern)
-                cnt = _peaks(row_s, int(prev) - widen, int(prev) + widen + 1, min_peak,
-                             bg_inner, bg_outer, pos, con, wid)
-                for k in range(cnt):
-                    # A widened find must be a real line: not weak, and not a
-                    # peak that the rows already tracked show at the same
-                    # column (a camera-fixed highlight stays put; a line
-                    # after a jump is new there).
-                    if wid[k] <= tol * line_w and wid[k] >= line_w / tol and \
-                            con[k] >= low_con and \
-                            not _persistent(raw, s, lo_v, hi_v, kern, margin, r, direction,
-                                            pos[k], min_peak, bg_inner, bg_outer):
-                        if best < 0 or abs(pos[k] - prev) < abs(pos[best] - prev):
-                            best = k
-                if best >= 0:
-                    f |= 4  # WIDENED
-            if best < 0:
-                centre[r] = np.nan
-                flg[r] = 32 if broad else 1  # HELD (merged highlight) or HOLE
-                lost += 1
-                r += direction
-                continue
-            c0 = float(pos[best])
-            fit_half = half
-            if wid[best] > diffuse * line_w:
-                # Case 6 with the two peaks merged by smoothing: a flat top.
-                f |= 64  # DOUBLE
-                fit_half = half + 1
-            # Case 6: a second narrow peak close by -> fit both as one line.
-            for k in range(cnt):
-                if k != best and abs(pos[k] - pos[best]) <= merge and \
-                        wid[k] <= tol * line_w * 1.5 and con[k] >= 0.5 * con[best]:
-                    c0 = 0.5 * (pos[k] + pos[best])
-                    fit_half = half + int(abs(pos[k] - pos[best]) // 2 + 1)
-                    f |= 64  # DOUBLE
-                    break
-            s0 = max(line_w / 2.3548, 0.5)
-            top = 0.0
-            for i in range(max(int(c0) - 1, 0), min(int(c0) + 2, cols)):
-                top = max(top, row_r[i])
-            if top >= sat:
-                bg = _local_bg(row_s, int(c0), bg_inner, bg_outer)
-                c = clipped_centre_guided(row_r, row_s, c0, bg, 3 * half)
-                a = top
-                sg = line_w / 2.3548
-                f = (f | 256) & ~64  # SATURATED (not a double peak)
-            elif f & 64:
-                # A double peak: one Gaussian over both (a window two px
-                # wider) is their average. The grey centroid was 0.14 px off
-                # on the simulator's double band, the rows' Gaussian fits
-                # 0.01 px; rows flipping between the two read as a bump.
-                c, a, sg, b = fit_gaussian(row_r, c0, max(fit_half, half + 2) + fit_extra, s0,
-                                          sat, iters)
-            else:
-                c, a, sg, b = fit_gaussian(row_r, c0, fit_half + fit_extra, s0, sat, iters)
-            if not np.isfinite(c):
-                bg = _local_bg(row_s, int(c0), bg_inner, bg_outer)
-                c = centroid(row_r, c0, fit_half, bg)
-                a = row_s[int(c0)] - bg
-                sg = line_w / 2.3548
-            if not np.isfinite(c):
-                centre[r] = np.nan
-                flg[r] = 1
-                lost += 1
-                r += direction
-                continue
-            lost = 0
-            if con[best] < low_con:
-                f |= 8  # LOW_CONTRAST
-            centre[r] = c
-            peak[r] = a
-            width[r] = sg
-            flg[r] = f
-            # A clipped plateau off the track may be a highlight: it does not
-            # steer the track (one on the track is the line, clipped).
-            if not (f & 256) or abs(c - prev) <= step_px:
-                prev = c
-            r += direction
+    _refine(img, scale, kern, choice, pos, con, wid, count, line_w, half, fit_extra, half,
+            half + bgw, merge, tol, diffuse, sat, iters, low_con, window, reach,
+            centre, peak, width, flg)
 
-
-_LOCAL = threading.local()
-
-
-def _buffers(shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
-    """This thread's float32 grey image and smoothing space of ``shape``,
-    reused from frame to frame: two new 6 MB arrays a camera a frame cost
-    more in page faults than the detector's own search."""
-    cache = getattr(_LOCAL, "buffers", None)
-    if cache is None or cache[0].shape != tuple(shape):
-        cache = (np.empty(shape, np.float32), np.empty(shape, np.float32))
-        _LOCAL.buffers = cache
-    return cache
+def _costs(p: ClassicalParams) -> np.ndarray:
+    """The path's cost parameters in the order ``_path`` reads them."""
+    return np.array([p.gap_cost, p.step_free_px, 0.0, p.jump_cost_per_px2, p.jump_cap,
+                     np.log(p.width_free_ratio), p.width_cost, np.log(p.width_step_ratio),
+                     p.width_step_cost, np.log(p.contrast_step_ratio), p.contrast_step_cost,
+                     p.weak_cost, p.saturated_cost, np.log(p.min_peak_grey),
+                     np.log(p.low_contrast_grey), np.log(p.bright_free_ratio), p.bright_cost,
+                     p.entry_cost, p.jump_knee_px, p.step_free_widths, p.handover_factor,
+                     p.reacquire_rows, p.reacquire_cost],
+                    np.float64)
 
 
 def detect_line(image: np.ndarray, params: ClassicalParams = ClassicalParams()) -> LineDetection:
@@ -445,7 +733,8 @@ def detect_line(image: np.ndarray, params: ClassicalParams = ClassicalParams()) 
     Parameters
     ----------
     image:
-        (rows, cols) uint8 or uint16 frame, as stored (raw, not rectified).
+        (rows, cols) uint8 or uint16 frame, as stored (raw, not rectified);
+        other dtypes are taken as grey levels in 8-bit units.
     params:
         Detector parameters.
 
@@ -456,20 +745,26 @@ def detect_line(image: np.ndarray, params: ClassicalParams = ClassicalParams()) 
     """
     if image.ndim != 2:
         raise ValueError(f"expected a single-channel image, got shape {image.shape}")
-    grey, smooth = _buffers(image.shape)
-    np.multiply(image, np.float32(255.0 / 65535.0 if image.dtype == np.uint16 else 1.0),
-                out=grey, casting="unsafe")
+    scale = 255.0 / 65535.0 if image.dtype == np.uint16 else 1.0
+    if image.dtype not in (np.uint8, np.uint16):
+        # Grey levels in 8-bit units at 1/256 of a level (no NaN, clipped).
+        grey = np.nan_to_num(np.asarray(image, np.float64), nan=0.0, posinf=255.0, neginf=0.0)
+        image = np.clip(np.rint(grey * 256.0), 0, 65535).astype(np.uint16)
+        scale = 1.0 / 256.0
+    image = np.ascontiguousarray(image)
     rows = image.shape[0]
     centre = np.full(rows, np.nan)
     peak = np.zeros(rows)
     width = np.zeros(rows)
     flg = np.zeros(rows, np.uint16)
-    info = np.full(2, np.nan)
-    _track(grey, smooth, gaussian_kernel(params.smooth_sigma_px), params.window_px, params.widen_px, params.min_peak_grey,
-           params.low_contrast_grey, params.double_merge_px, params.width_tolerance,
-           params.diffuse_ratio,
-           params.saturation_grey, params.fit_half_px, params.fit_iterations,
-           params.background_px, max(1, min(params.acquire_stride, rows // 32)),
-           params.seed_slope, params.track_step_px, params.reacquire_rows, params.fit_span,
-           centre, peak, width, flg, info)
+    info = np.array([np.nan, -1.0])
+    if image.shape[1] >= 8:
+        _extract(image, np.float32(scale), gaussian_kernel(params.smooth_sigma_px).astype(np.float32),
+                 params.min_peak_grey, params.probe_px, params.fit_half_px, params.background_px,
+                 params.saturation_grey, params.max_candidates, _costs(params),
+                 params.double_merge_px, params.width_tolerance, params.diffuse_ratio,
+                 params.fit_iterations, params.low_contrast_grey, params.window_px,
+                 params.held_reach_px, params.fit_span, centre, peak, width, flg, info)
+    else:
+        flg[:] = HOLE
     return LineDetection(centre, peak, width, flg, float(info[0]), int(info[1]))

@@ -91,12 +91,20 @@ def fit_gaussian(row, c0, half, s0, saturation, iterations):
         r0 = r1 = r2 = r3 = r4 = 0.0
         used = 0
         inv_s2 = 1.0 / (s * s)
+        # exp(-dx^2 / 2s^2) from pixel to pixel by two running factors
+        # (dx grows by 1 a pixel): three exponentials a pass, not one a pixel.
+        dx0 = lo - c
+        e_next = np.exp(-0.5 * dx0 * dx0 * inv_s2)
+        q = np.exp(-(dx0 + 0.5) * inv_s2)
+        qq = np.exp(-inv_s2)
         for i in range(lo, hi + 1):
+            e = e_next
+            e_next = e * q
+            q *= qq
             y = row[i]
             if y >= saturation:
                 continue
             dx = i - c
-            e = np.exp(-0.5 * dx * dx * inv_s2)
             p4 = i - c0
             p1 = a * e * dx * inv_s2
             p2 = p1 * dx / s

@@ -243,7 +243,7 @@ def test_height_jump_widens_the_search_once():
     assert_on_line(det, c, band(0, ROWS), 0.05)
 
 
-def _resumed_line(rows=200, cols=200, gap=(80, 130), far=110.0, blob=None):
+def _resumed_line(rows=400, cols=200, gap=(80, 130), far=110.0, blob=None):
     """A line at ~40 px that stops at ``gap`` and resumes ``far`` px off (a
     second surface); ``blob``: (row0, row1, col) a short narrow spot in the gap."""
     c = 40.3 + 0.05 * np.arange(rows)
@@ -258,25 +258,21 @@ def _resumed_line(rows=200, cols=200, gap=(80, 130), far=110.0, blob=None):
     return expose(img), c
 
 
-def test_line_resuming_beyond_the_widened_search_is_reacquired():
+def test_line_resuming_far_off_after_a_gap_is_reacquired():
+    """The greedy tracker re-seeded only on its acquisition rows; the path
+    takes the line back from its first row after the gap."""
     img, c = _resumed_line()
-    stride = min(PARAMS.acquire_stride, img.shape[0] // 32)
-    assert 110 > PARAMS.widen_px and 50 > PARAMS.reacquire_rows
+    assert 110 > PARAMS.step_free_px + PARAMS.jump_knee_px
     det = detect_line(img, PARAMS)
     assert np.all(det.flags[80:130] & F.HOLE)
-    # re-seeded on the first acquisition row of the new segment, tracked on
-    seed = -(-130 // stride) * stride
-    assert det.flags[seed] & F.WIDENED, f"row {seed} flags {det.flags[seed]}"
     found = np.isfinite(det.centre)
-    assert not found[130:seed].any()
-    rows = np.arange(200)
-    assert np.all(found[seed:]) and np.all(found[:80])
+    assert np.all(found[:80]) and np.all(found[130:])
     assert np.all(np.abs(det.centre[found] - c[found]) < 0.05)
-    assert_flags(det, (rows > seed), 0)
+    assert det.flags[130] & F.WIDENED, f"row 130 flags {det.flags[130]}"
+    assert_flags(det, np.arange(400) > 130, 0)
 
 
-def test_short_spot_in_a_gap_does_not_reseed_the_track():
-    # The spot covers one acquisition row only: no two samples agree on it.
+def test_short_spot_in_a_gap_is_not_the_line():
     img, c = _resumed_line(far=0.0, blob=(118, 123, 150.0))
     det = detect_line(img, PARAMS)
     assert np.all(np.isnan(det.centre[80:130]))
