@@ -46,6 +46,17 @@ class HoleParams:
     #: Least number of profiles crossing a hole for its edge-circle fit; a
     #: hole seen by fewer keeps its equal-area measure.
     min_edge_profiles: int = 4
+    #: A hole is roughly round: its extent along the circumference and along
+    #: the height (mm) differ by at most this factor ...
+    max_aspect: float = 2.5
+    #: ... and it fills at least this share of the ellipse in its bounding
+    #: box (a circle fills all of it; a stretch where the line was lost, a
+    #: band or a ragged gap, does not).
+    min_fill: float = 0.6
+    #: A hole has surface around it: at least this share of the map's cells
+    #: in a ring of ``ring_cells`` around the region hold data.
+    min_surround: float = 0.8
+    ring_cells: int = 2
 
 
 @dataclass(frozen=True)
@@ -129,8 +140,14 @@ class HoleMatch:
 def find_holes(empty: np.ndarray, z_mm: np.ndarray, angle_deg: np.ndarray,
                arc_mm_per_frame: float, z_step_mm: float,
                params: HoleParams = HoleParams(),
-               wrap: bool = True) -> tuple[list[Hole], np.ndarray]:
-    """Holes as connected empty regions inside the part.
+               wrap: bool = True, covered: np.ndarray | None = None
+               ) -> tuple[list[Hole], np.ndarray]:
+    """Holes as connected empty regions inside the part, of a hole's shape:
+    closed (not touching the map's top or bottom, nor a frame the scan did
+    not cover), of plausible size, roughly round and with surface around it.
+    An empty region of any other shape is where the line was lost, not a
+    hole; one cut by a partial scan's first or last frame is neither found
+    nor (``stages.part.inspect.inspect_part``) expected.
 
     Parameters
     ----------
@@ -147,6 +164,9 @@ def find_holes(empty: np.ndarray, z_mm: np.ndarray, angle_deg: np.ndarray,
         Plausible sizes.
     wrap:
         Whether the map is a full revolution.
+    covered:
+        (frames,) bool: the frames the scan covered (default all); a region
+        next to an uncovered frame is cut by the scan's end.
 
     Returns
     -------
@@ -169,6 +189,14 @@ def find_holes(empty: np.ndarray, z_mm: np.ndarray, angle_deg: np.ndarray,
     n_frames, n_z = empty.shape
     labels = label_periodic(empty, wrap)
     edge = set(np.unique(np.concatenate([labels[:, 0], labels[:, -1]])).tolist())
+    cut = np.zeros(n_frames, bool)
+    if covered is not None:
+        gone = ~np.asarray(covered, bool)
+        # the frames next to an uncovered one (the scan's ends)
+        cut |= gone | np.roll(gone, 1) | np.roll(gone, -1)
+    if cut.any():
+        edge |= set(np.unique(labels[cut]).tolist())
+    edge.discard(0)
     pixel_mm2 = arc_mm_per_frame * z_step_mm
     found: list[Hole] = []
     out = np.zeros(empty.shape, dtype=np.int32)
@@ -192,6 +220,9 @@ def find_holes(empty: np.ndarray, z_mm: np.ndarray, angle_deg: np.ndarray,
         d = 2.0 * np.sqrt(area / np.pi)
         if not params.min_diameter_mm <= d <= params.max_diameter_mm:
             continue
+        if not _hole_shaped(mask, labels[sub_f, sub_z] == 0, empty[sub_f, sub_z],
+                            arc_mm_per_frame, z_step_mm, params, seam):
+            continue
         if wrap:
             # centre on a circle: unwrap around the circular mean of the frames
             phase = np.angle(np.mean(np.exp(2j * np.pi * fi / n_frames)))
@@ -204,6 +235,32 @@ def find_holes(empty: np.ndarray, z_mm: np.ndarray, angle_deg: np.ndarray,
         window = out[sub_f, sub_z]
         window[mask & (window == 0)] = len(found)
     return found, out
+
+
+def _hole_shaped(mask: np.ndarray, valid: np.ndarray, empty: np.ndarray, arc_mm: float,
+                 z_mm: float, params: HoleParams, seam: bool) -> bool:
+    """Whether a region (``mask`` in its window) is shaped like a hole:
+    roughly round (``max_aspect``, ``min_fill``) with surface around it
+    (``min_surround`` of its ring holds data, ``valid``)."""
+    if seam:
+        rows = np.nonzero(mask.any(axis=1))[0]
+        shift = mask.shape[0] // 2 - int(rows[0]) if rows.size else 0
+        mask, valid = np.roll(mask, shift, axis=0), np.roll(valid, shift, axis=0)
+        empty = np.roll(empty, shift, axis=0)
+    fi, zi = np.nonzero(mask)
+    w = (fi.max() - fi.min() + 1) * arc_mm
+    h = (zi.max() - zi.min() + 1) * z_mm
+    if max(w, h) > params.max_aspect * min(w, h):
+        return False
+    if fi.size * arc_mm * z_mm < params.min_fill * np.pi / 4 * w * h:
+        return False
+    n = params.ring_cells
+    pad = np.pad(mask, n)
+    ring = ndimage.binary_dilation(pad, np.ones((2 * n + 1, 2 * n + 1), bool)) & ~pad
+    ring = ring[n:-n, n:-n]
+    data = ~np.asarray(empty, bool)
+    total = ring.sum()
+    return bool(total == 0 or (ring & data).sum() >= params.min_surround * total)
 
 
 def _fill(mask: np.ndarray, wrap: bool) -> np.ndarray:
@@ -412,6 +469,9 @@ def refine_holes(found: list[Hole], point_z: np.ndarray, order: np.ndarray, star
         ``min_edge_profiles``.
     wrap:
         Whether the map is a full revolution.
+    covered:
+        (frames,) bool: the frames the scan covered (default all); a region
+        next to an uncovered frame is cut by the scan's end.
     point_edge_rows:
         (n,) each point's ``edge_rows`` from the profiles (NaN where none),
         or None: the edge then follows the row grid's error model alone.

@@ -240,13 +240,17 @@ def inspect_part(xyz: np.ndarray, angles_rad: np.ndarray, golden: GoldenReferenc
         hole_params = replace(params.holes, min_diameter_mm=params.hole_size_band[0] * typical,
                               max_diameter_mm=params.hole_size_band[1] * typical)
     found, _ = find_holes(empty, golden.z_mm, angle_deg, arc, golden.z_step_mm, hole_params,
-                          wrap=full)
+                          wrap=full, covered=covered)
     found = refine_holes(found, gp.z_mm, order, starts, angle_deg, arc, row_mm, hole_params,
                          wrap=full, point_edge_rows=gp.carried)
     # Only the golden's holes on the angles this scan covered are expected.
     frame_of = np.rint(np.array([h.angle_deg for h in nominal]) / np.degrees(golden.angle_step_rad)
                        ).astype(int) % covered.size if nominal else np.zeros(0, int)
-    expected = [h for h, f in zip(nominal, frame_of) if covered[f]]
+    # A hole the scan's first or last frame cuts is neither expected nor
+    # found (``find_holes`` leaves it out): only those it covers whole.
+    reach = [int(np.ceil((h.diameter_mm or 0.0) / 2 / arc)) + 1 for h in nominal]
+    expected = [h for h, f, n in zip(nominal, frame_of, reach)
+                if covered[np.arange(f - n, f + n + 1) % covered.size].all()]
     holes = match_holes(found, expected, mm_per_deg(angle_deg, arc), params.match)
     form_params = replace(params.form, band_z_mm=tuple(spec.band_z_mm),
                           band_width_mm=spec.band_width_mm) if spec.band_z_mm else params.form

@@ -3,10 +3,11 @@
 A model sees one row at a time: a window of ``window_px`` pixels of the
 Gaussian-smoothed row, min-max normalised, and predicts where in the window
 the line's centre is (px, float). The rest is the classical detector's:
-its row-to-row tracking (the +-10 px window, widening after a jump, the
-six special cases) picks each row's window and says which rows have no
-line (holes, blinded rows), and its flags travel with the rows, so holes,
-held rows and the cross-camera repair apply unchanged. A row the track held
+its line extractor (the cheapest path through each row's candidates over
+the whole image, ``stages.frame.detect.classical``) picks each row's window
+and says which rows have no line (holes, blinded rows), and its flags
+travel with the rows, so holes, held rows and the cross-camera repair apply
+unchanged. A row the path held
 (a highlight merged with the line) is given the window its neighbours
 point to; the model's centre there keeps the HELD flag. The model replaces
 the subpixel estimator and the choice of the centre inside the window;
@@ -101,7 +102,7 @@ def training_rows(image: np.ndarray, centre: np.ndarray, params: WindowParams,
 @dataclass(frozen=True)
 class LearnedParams:
     """A learned detector: the model artifact (by content hash), its window,
-    and the classical tracker that supplies each row's window."""
+    and the classical line extractor that supplies each row's window."""
 
     artifact: str
     artifact_sha256: str
@@ -116,7 +117,7 @@ class LearnedParams:
 
 
 def detect_learned(image: np.ndarray, model: Any, params: LearnedParams) -> LineDetection:
-    """The classical track for context, the model for each row's centre."""
+    """The classical extractor's path for context, the model for each row's centre."""
     track = detect_line(image, params.tracker)
     found = np.flatnonzero(np.isfinite(track.centre))
     centre = np.full(track.centre.shape, np.nan)

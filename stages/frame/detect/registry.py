@@ -52,8 +52,9 @@ def register(spec: DetectorSpec) -> None:
     _REGISTRY[spec.name] = spec
 
 
-register(DetectorSpec("classical", "3", "the thesis's ambient-light detector: Gaussian "
-                      "smoothing, tracking in +-10 px, the six special cases, Gaussian "
+register(DetectorSpec("classical", "4", "the thesis's ambient-light detector as a global "
+                      "line extractor: per-row candidates, the cheapest path over all rows "
+                      "(dynamic programming), the six special cases as checks, Gaussian "
                       "subpixel fit", ClassicalParams(), _classical))
 register(DetectorSpec("centroid", "1", "baseline: grey centre of gravity above a threshold "
                       "around each row's brightest pixel (HALCON sheet-of-light, Horus)",

@@ -211,3 +211,36 @@ def test_measured_edges_give_the_circle_directly():
     # too few measured: the row grid's model takes over (and still fits)
     none = np.full(s.size, np.nan)
     assert fit_edge_circle(s, lo, hi, ROW, (none, none)) is not None
+
+
+def test_a_gap_where_the_line_was_lost_is_no_hole():
+    """Empty regions of a plausible area but not a hole's shape (a band of
+    rows lost over a few frames, a ragged gap along a hundred frames' profiles)
+    are not holes; the round hole
+    beside them is. The old search took every closed region of plausible
+    area for a hole."""
+    z, ang = grid()
+    dev = holed_map([(200.3, 8.0, 5.0)])
+    dev[600:640, 60:260] = np.nan              # 2 mm x 10 mm: lost rows
+    rng = np.random.default_rng(3)
+    for f in range(900, 1000):                 # ragged: a few rows here and there
+        dev[f, 150 + rng.integers(0, 40, 3)] = np.nan
+        dev[f, 150:152] = np.nan
+    found, _ = find_holes(dev, z, ang, ARC, DZ)
+    assert len(found) == 1, [(round(h.frame), round(h.z_mm, 2), round(h.diameter_mm, 2))
+                             for h in found]
+    assert abs(found[0].frame - 200.3) < 1 and abs(found[0].diameter_mm - 5.0) < 0.2
+
+
+def test_a_hole_cut_by_a_partial_scan_is_not_found():
+    """A partial scan covers frames 0..699: the hole at frame 700 lies across
+    its last frame (half of it seen) and is left out; the others stay."""
+    z, ang = grid()
+    dev = holed_map()
+    covered = np.zeros(N_FRAMES, bool)
+    covered[:700] = True
+    dev[~covered] = np.nan
+    empty = ~np.isfinite(dev)
+    empty[~covered] = False
+    found, _ = find_holes(empty, z, ang, ARC, DZ, wrap=False, covered=covered)
+    assert [round(h.frame) for h in found] == [200]
