@@ -69,8 +69,13 @@ class ClassicalParams:
     low_contrast_grey: float = 30.0
     #: Two peaks closer than this are one diffused line (px).
     double_merge_px: float = 5.0
-    #: A second peak of a diffused line is at most this many line widths wide.
+    #: A second peak of a diffused line is at most this many line widths wide
+    #: and within this factor of the first's contrast (its two halves) ...
     width_tolerance: float = 1.6
+    double_balance: float = 1.5
+    #: ... while a close peak off that balance but at least this share of
+    #: the line's contrast is a highlight merged with it (HELD).
+    merged_ratio: float = 0.3
     #: A peak this many line widths wide is two merged peaks (DOUBLE).
     diffuse_ratio: float = 1.25
     saturation_grey: float = 250.0
@@ -574,7 +579,7 @@ def _held(s, col, a, b, low_con):
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
 def _centre(row, s, r, pos, con, wid, count, k, line_w, half, fit_extra, bg_inner, bg_outer,
-            merge, tol, diffuse, sat, iters):
+            merge, tol, diffuse, sat, iters, balance, faint):
     """The subpixel centre of candidate k of a row (the thesis's cases 2
     and 6 on it): (centre, amplitude, sigma, flags); centre NaN if none."""
     cols = row.shape[0]
@@ -585,14 +590,20 @@ def _centre(row, s, r, pos, con, wid, count, k, line_w, half, fit_extra, bg_inne
         # Case 6 with the two peaks merged by smoothing: a flat top.
         f |= DOUBLE
         fit_half = half + 1
-    # Case 6: a second narrow peak close by -> fit both as one line.
+    # Case 6: a second narrow peak close by. As bright (a diffused line's
+    # two halves) -> fit both as one line; much brighter or dimmer but not
+    # faint -> a highlight merged with the line, which pulls the centre:
+    # HELD (the other camera repairs the row).
     for q in range(count):
-        if q != k and abs(pos[q] - pos[k]) <= merge and wid[q] <= tol * line_w * 1.5 and \
-                con[q] >= 0.5 * con[k]:
-            c0 = 0.5 * (pos[q] + pos[k])
-            fit_half = half + int(abs(pos[q] - pos[k]) // 2 + 1)
-            f |= DOUBLE
-            break
+        if q != k and abs(pos[q] - pos[k]) <= merge and wid[q] <= tol * line_w * 1.5:
+            ratio = con[q] / con[k]
+            if 1.0 / balance <= ratio <= balance:
+                c0 = 0.5 * (pos[q] + pos[k])
+                fit_half = half + int(abs(pos[q] - pos[k]) // 2 + 1)
+                f |= DOUBLE
+                break
+            if ratio >= faint:
+                f |= HELD
     s0 = max(line_w / 2.3548, 0.5)
     top = 0.0
     for i in range(max(int(c0) - 1, 0), min(int(c0) + 2, cols)):
@@ -621,7 +632,7 @@ def _centre(row, s, r, pos, con, wid, count, k, line_w, half, fit_extra, bg_inne
 @njit(cache=True, nogil=True, fastmath=_FAST)
 def _refine(img, scale, kern, choice, pos, con, wid, count, line_w, half, fit_extra,
             bg_inner, bg_outer, merge, tol, diffuse, sat, iters, low_con, window, reach,
-            centre, peak, width, flg):
+            balance, faint, centre, peak, width, flg):
     """Step 3: centres and flags of every row from the path."""
     rows, cols = img.shape
     hk = kern.shape[0] // 2
@@ -643,7 +654,8 @@ def _refine(img, scale, kern, choice, pos, con, wid, count, line_w, half, fit_ex
             flg[r] = HELD if expect[r] >= 0 and _held(s, col, a, b, low_con) else HOLE
             continue
         c, amp, sg, f = _centre(row, s, r, pos[r], con[r], wid[r], count[r], k, line_w, half,
-                                fit_extra, bg_inner, bg_outer, merge, tol, diffuse, sat, iters)
+                                fit_extra, bg_inner, bg_outer, merge, tol, diffuse, sat, iters,
+                                balance, faint)
         if not np.isfinite(c):
             centre[r] = np.nan
             flg[r] = HOLE
@@ -661,7 +673,8 @@ def _refine(img, scale, kern, choice, pos, con, wid, count, line_w, half, fit_ex
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
 def _extract(img, scale, kern, min_peak, probe, half, bgw, sat, kmax, costs, merge, tol, diffuse,
-             iters, low_con, window, reach, span_ratio, centre, peak, width, flg, info):
+             iters, low_con, window, reach, span_ratio, balance, faint, centre, peak, width, flg,
+             info):
     """The three steps on one image; ``info`` gets the line's smoothed FWHM
     (px) and the path's first row."""
     rows, cols = img.shape
@@ -713,7 +726,7 @@ def _extract(img, scale, kern, min_peak, probe, half, bgw, sat, kmax, costs, mer
     fit_extra = max(half, int(np.ceil(span_ratio * line_w))) - half
     _refine(img, scale, kern, choice, pos, con, wid, count, line_w, half, fit_extra, half,
             half + bgw, merge, tol, diffuse, sat, iters, low_con, window, reach,
-            centre, peak, width, flg)
+            balance, faint, centre, peak, width, flg)
 
 def _costs(p: ClassicalParams) -> np.ndarray:
     """The path's cost parameters in the order ``_path`` reads them."""
@@ -764,7 +777,8 @@ def detect_line(image: np.ndarray, params: ClassicalParams = ClassicalParams()) 
                  params.saturation_grey, params.max_candidates, _costs(params),
                  params.double_merge_px, params.width_tolerance, params.diffuse_ratio,
                  params.fit_iterations, params.low_contrast_grey, params.window_px,
-                 params.held_reach_px, params.fit_span, centre, peak, width, flg, info)
+                 params.held_reach_px, params.fit_span, params.double_balance,
+                 params.merged_ratio, centre, peak, width, flg, info)
     else:
         flg[:] = HOLE
     return LineDetection(centre, peak, width, flg, float(info[0]), int(info[1]))

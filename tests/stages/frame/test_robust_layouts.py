@@ -1,0 +1,74 @@
+"""The line extractor on a handful of random scene layouts
+(``stages.render.rig.random_layout``) through the whole per-frame route, and
+on images that once crashed it. The full run over 50 layouts is
+``benchmarks/robust.py``."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from benchmarks.robust import evaluate_layout, longest_run
+from stages.frame.detect import flags as F
+from stages.frame.detect.classical import detect_line
+from stages.render.rig import RANDOM_RANGES, Ambient, random_layout
+
+#: Layouts of the benchmark's list where the old greedy tracker lost the
+#: line for hundreds of crisp rows (1001, 1004, 1041) and one it handled.
+LAYOUTS = (1001, 1004, 1041, 1010)
+
+
+def test_random_layouts_span_the_ranges():
+    """Over many seeds the layouts reach across the ranges chosen for them:
+    highlights merged and beside, narrow and broad, saturating, short and
+    long; the line dim and bright, narrow and wide."""
+    hs = [h for s in range(40) for h in random_layout(s)["highlights"] if h.rows[1] - h.rows[0]
+          > 10 / 3008]
+    offs = np.array([h.offset_px for h in hs])
+    fwhm = np.array([h.sigma_px * 2.3548 for h in hs])
+    peak = np.array([h.peak for h in hs])
+    ext = np.array([(h.rows[1] - h.rows[0]) * 3008 for h in hs])
+    assert (np.abs(offs) < 4).any() and (np.abs(offs) > 30).any()
+    assert fwhm.min() < 3 and fwhm.max() > 40 and peak.max() > 255 and peak.min() < 60
+    assert ext.min() < 40 and ext.max() > 900
+    gains = np.concatenate([sh.gain for s in range(40) for sh in random_layout(s)["shapes"]])
+    assert gains.min() >= RANDOM_RANGES["line_gain"][0] and gains.max() <= 1.0
+    assert random_layout(7) == random_layout(7) and random_layout(7) != random_layout(8)
+
+
+@pytest.mark.parametrize("seed", LAYOUTS)
+def test_line_is_kept_on_random_layouts(seed):
+    r = evaluate_layout(seed, detect_line, frames=1)
+    # The greedy tracker's figures on these layouts (2 frames): coverage
+    # 64.6, 80.7, 63.5, 100.6 %; crisp runs missed 874, 933, 898, 0 rows.
+    assert r["coverage"] > 0.97, r
+
+
+@pytest.mark.parametrize("seed", [
+    1001, 1041, 1010,
+    pytest.param(1004, marks=pytest.mark.xfail(strict=True, reason=(
+        "detector gap: in the left camera the line (60-120 grey) sits 10 px beside a "
+        "clipped broad highlight (FWHM 13 px, peak 272) for about 470 rows, on its steep "
+        "flank, where the smoothed row has a shoulder but no local maximum: no candidate, "
+        "the rows are HELD (the right camera repairs them on the laser plane)"))),
+])
+def test_no_long_crisp_stretch_is_missed(seed):
+    r = evaluate_layout(seed, detect_line, frames=1)
+    assert r["crisp_run"] < 60, r
+
+
+def test_longest_run():
+    assert longest_run(np.array([0, 1, 1, 0, 1, 1, 1, 0], bool)) == 3
+    assert longest_run(np.zeros(4, bool)) == 0
+
+
+@pytest.mark.parametrize("image", [
+    np.zeros((40, 30), np.uint8),                       # black
+    np.full((40, 30), 255, np.uint8),                   # all clipped
+    np.full((40, 3), 90, np.uint8),                     # too narrow to search
+    np.where(np.arange(30) == 15, 200.0, np.nan)[None, :].repeat(40, 0),  # float with NaN
+], ids=["black", "clipped", "narrow", "float-nan"])
+def test_degenerate_images_do_not_crash(image):
+    det = detect_line(image)
+    assert det.centre.shape == (40,)
+    found = np.isfinite(det.centre)
+    assert np.all(det.flags[~found] & (F.HOLE | F.HELD))
