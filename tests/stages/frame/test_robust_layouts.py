@@ -4,6 +4,8 @@ on images that once crashed it. The full run over 50 layouts is
 ``benchmarks/robust.py``."""
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -72,3 +74,18 @@ def test_degenerate_images_do_not_crash(image):
     assert det.centre.shape == (40,)
     found = np.isfinite(det.centre)
     assert np.all(det.flags[~found] & (F.HOLE | F.HELD))
+
+
+PHOTOS = Path(__file__).resolve().parents[3] / ".." / "shared" / "data" / "laser-lines"
+
+
+@pytest.mark.skipif(not PHOTOS.is_dir(), reason="no shared/data/laser-lines")
+def test_every_channel_of_the_real_photographs_runs():
+    """The greedy tracker raised ``ValueError: cannot convert float NaN to
+    integer`` on the blue channel of two of these photographs."""
+    import cv2
+    for png in sorted(PHOTOS.glob("*.png")):
+        photo = cv2.imread(str(png))
+        for plane in (*cv2.split(photo), cv2.cvtColor(photo, cv2.COLOR_BGR2GRAY)):
+            det = detect_line(np.ascontiguousarray(plane))
+            assert det.centre.shape == (photo.shape[0],)
