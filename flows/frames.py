@@ -13,7 +13,6 @@ are written once, corrected; then the store is committed.
 from __future__ import annotations
 
 import hashlib
-import importlib.metadata
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -22,25 +21,21 @@ import dask
 import numpy as np
 
 from schemas.scan import ScanManifest
-from stages.frame.detect.registry import DetectorSpec, canonical_json
+from schemas.canonical import canonical_json
+from schemas.formats import FRAME_INFO_CHECKSUMS, FRAME_INFO_REFERENCE
+from schemas.version import code_version
+from stages.frame.detect.registry import DetectorSpec
 from stages.geometry import turntable_frame
 from stages.frame.profile import FrameGeometry, ProfileParams, frame_geometry, frame_profile
 from stages.frame.rectify import Rectification, stereo_rectification
 from stages.frame.vibration import estimate_shifts, steady_window_frames
-from storage.profiles import FRAMES_PER_CHUNK, ProfileWriter, open_profiles, profile_path
+from storage.profiles import ProfileWriter, open_profiles, profile_path
 
 from flows.schedulers import compute, scheduler_context
 
 #: Blocks per wave: bounds the graph and the profiles held, moves the
 #: progress bar, and lets one block's write overlap the next one's frames.
 WAVE_BLOCKS = 2
-
-
-def code_version() -> str:
-    try:
-        return importlib.metadata.version("stereolaser")
-    except importlib.metadata.PackageNotFoundError:
-        return "0+unknown"
 
 
 @dataclass(frozen=True)
@@ -165,7 +160,7 @@ def process_part(reader, results: str | Path, detector: DetectorSpec,
             full_turn = manifest.frames == manifest.encoder.pulses_per_rev
             k_left = manifest.calibration.left.K
             shifts = estimate_shifts(
-                info[:, 4:7], k_left[0, 0], k_left[1, 2], circular=full_turn,
+                info[:, FRAME_INFO_REFERENCE], k_left[0, 0], k_left[1, 2], circular=full_turn,
                 half_window=steady_window_frames(manifest.encoder.pulses_per_rev))
             points = []
             for b, g in zip(starts, done):
@@ -176,7 +171,7 @@ def process_part(reader, results: str | Path, detector: DetectorSpec,
             compute([dask.delayed(_points_task)(w, b, xyz) for b, xyz in zip(starts, points)],
                     **kw)
         writer.add_array("vibration_mm", shifts.astype(np.float64))
-        checks = info[:, 7:9].astype(np.uint32)
+        checks = info[:, FRAME_INFO_CHECKSUMS].astype(np.uint32)
         valid = sum(int(np.isfinite(p[..., 0]).any(axis=1).sum()) for p in points) / len(frames)
         return writer.commit({
             "inputs_sha256": hashlib.sha256(checks.tobytes()).hexdigest(),

@@ -21,7 +21,9 @@ import numpy as np
 
 from schemas.product import default_product
 from stages.part.defect_map import render_defect_map
-from stages.frame.detect.registry import DetectorSpec, canonical_json
+from schemas.canonical import canonical_json
+from schemas.version import code_version
+from stages.frame.detect.registry import DetectorSpec
 from stages.part.inspect import inspect_part, measure_holes, scan_sector_deg
 from stages.lot.lotstats import lot_row, product_limits
 from stages.part.merge import to_part_frame
@@ -34,7 +36,7 @@ from storage.scans import FrameCheck, check_frames
 from storage.tables import (prune_part_rows, read_committed, read_partition, replace_partition,
                             upsert_part_rows)
 
-from flows.frames import code_version, process_part
+from flows.frames import process_part
 
 
 @dataclass

@@ -17,6 +17,13 @@
   task each. The arrays, their shapes, dtypes and meanings are unchanged.
 
 Readers accept every version listed in ``*_READ``; writers write the first.
+
+The other stores are one version each: ``stereolaser.golden/1`` (a product's
+golden part, ``storage.golden``), ``stereolaser.model/1`` and
+``stereolaser.trainset/1`` (learned detectors and their training sets,
+``storage.models``). ``frame_info`` is the profile store's per-frame scalars
+in one array, its columns named by ``FRAME_INFO_FIELDS`` (also written to the
+store's ``frame_info_fields`` attribute).
 """
 from __future__ import annotations
 
@@ -30,3 +37,25 @@ FRAME_CHECKSUM = "crc32c"
 
 PROFILES_FORMAT = "stereolaser.profiles/2"
 PROFILES_FORMATS_READ = ("stereolaser.profiles/2", "stereolaser.profiles/1")
+
+GOLDEN_FORMAT = "stereolaser.golden/1"
+MODEL_FORMAT = "stereolaser.model/1"
+TRAINSET_FORMAT = "stereolaser.trainset/1"
+
+#: The per-frame scalars of a profile store, packed in one array (each array
+#: written costs a chunk write per block): the laser plane (unit normal and
+#: offset in the rectified left frame), the vibration reference (radial x of
+#: the top band, the top edge's row, its depth) and the two input frames'
+#: checksums.
+FRAME_INFO_FIELDS = ("plane_nx", "plane_ny", "plane_nz", "plane_d_mm",
+                     "ref_x_mm", "ref_edge_row_px", "ref_depth_mm", "crc_left", "crc_right")
+
+
+def _columns(first: str, last: str) -> slice:
+    return slice(FRAME_INFO_FIELDS.index(first), FRAME_INFO_FIELDS.index(last) + 1)
+
+
+#: Column ranges of ``frame_info`` by meaning.
+FRAME_INFO_PLANE = _columns("plane_nx", "plane_d_mm")
+FRAME_INFO_REFERENCE = _columns("ref_x_mm", "ref_depth_mm")
+FRAME_INFO_CHECKSUMS = _columns("crc_left", "crc_right")

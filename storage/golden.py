@@ -11,9 +11,8 @@ from pathlib import Path
 import numpy as np
 import zarr
 
+from schemas.formats import GOLDEN_FORMAT
 from storage.fs import Root, as_root
-
-GOLDEN_FORMAT = "stereolaser.golden/1"
 
 
 Results = str | os.PathLike | Root

@@ -25,10 +25,9 @@ from typing import Any
 
 import numpy as np
 
+from schemas.formats import MODEL_FORMAT, TRAINSET_FORMAT
 from storage.atomic import replace_tree
 
-MODEL_FORMAT = "stereolaser.model/1"
-TRAINSET_FORMAT = "stereolaser.trainset/1"
 MODELS_ENV = "STEREOLASER_MODELS"
 
 

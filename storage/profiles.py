@@ -23,7 +23,7 @@ import numpy as np
 import zarr
 from zarr.codecs import BloscCodec
 
-from schemas.formats import PROFILES_FORMAT, PROFILES_FORMATS_READ
+from schemas.formats import FRAME_INFO_FIELDS, PROFILES_FORMAT, PROFILES_FORMATS_READ
 from storage.chunks import FrameChunks
 from storage.fs import Root, as_root
 
@@ -31,11 +31,6 @@ from storage.fs import Root, as_root
 #: (50 objects), each about 9 MB of ``xyz`` before compression at the
 #: thesis's 3008 rows.
 FRAMES_PER_CHUNK = 256
-
-#: The per-frame scalars, packed in one array (each array written costs a
-#: chunk write per frame; four arrays instead of seven is most of the gain).
-FRAME_INFO_FIELDS = ("plane_nx", "plane_ny", "plane_nz", "plane_d_mm",
-                     "ref_x_mm", "ref_edge_row_px", "ref_depth_mm", "crc_left", "crc_right")
 
 #: name -> (trailing shape builder, dtype, fill)
 _ARRAYS = {

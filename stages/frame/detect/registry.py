@@ -4,7 +4,6 @@ its results, so two parameter sets never share a results partition."""
 from __future__ import annotations
 
 import hashlib
-import json
 from dataclasses import dataclass, field
 from functools import partial
 from typing import Any, Callable
@@ -12,12 +11,8 @@ from typing import Any, Callable
 import numpy as np
 
 from stages.frame.detect.centroid import CentroidParams, detect_centroid
+from schemas.canonical import canonical_json
 from stages.frame.detect.classical import ClassicalParams, LineDetection, detect_line
-
-
-def canonical_json(obj: Any) -> str:
-    """Sorted keys, no spaces: the form that is hashed."""
-    return json.dumps(obj, sort_keys=True, separators=(",", ":"))
 
 
 @dataclass(frozen=True)
