@@ -12,6 +12,7 @@ import numpy as np
 import zarr
 
 from storage.fs import Root, as_root
+from storage.profiles import hold_staging, release_staging, remove_if_stale
 
 GOLDEN_FORMAT = "stereolaser.golden/1"
 
@@ -39,13 +40,16 @@ def write_golden(results: Results, product: str, detector: str,
     base = as_root(results)
     final = _golden_parts(product, detector)
     base.makedirs(*final[:-1])
-    # One golden per folder: a staged one there is left by a killed run.
+    # A staged golden that no live process holds was left by a killed run.
     for name in base.children(*final[:-1]):
         if name.startswith(".staging-"):
-            base.remove_tree(*final[:-1], name)
+            remove_if_stale(base, *final[:-1], name)
     staging = final[:-1] + (f".staging-{uuid.uuid4().hex[:8]}.zarr",)
+    held = None
     try:
         root = zarr.open_group(base.zarr_store(*staging), mode="w")
+        if base.local:
+            held = hold_staging(base.path(*staging))
         digest = hashlib.sha256()
         for name in sorted(arrays):
             value = np.ascontiguousarray(arrays[name])
@@ -58,6 +62,8 @@ def write_golden(results: Results, product: str, detector: str,
     except BaseException:
         base.remove_tree(*staging)
         raise
+    finally:
+        release_staging(held)
     return base.show(*final)
 
 

@@ -8,6 +8,7 @@ store without ``complete`` treats it as absent.
 """
 from __future__ import annotations
 
+import fcntl
 import os
 import re
 import threading
@@ -65,6 +66,42 @@ def _is_staging_of(name: str, part_id: str) -> bool:
     return re.fullmatch(rf"\.staging-{re.escape(part_id)}-[0-9a-f]{{8}}\.zarr", name) is not None
 
 
+def hold_staging(path: str | os.PathLike) -> int | None:
+    """Hold an exclusive lock on a local staging folder for as long as this
+    process lives (or until ``release_staging``): the mark that it is being
+    written, which the kernel drops when the process dies."""
+    fd = os.open(path, os.O_RDONLY)
+    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    return fd
+
+
+def release_staging(fd: int | None) -> None:
+    if fd is not None:
+        os.close(fd)
+
+
+def remove_if_stale(root: Root, *parts: str) -> bool:
+    """Remove a local staging folder that no live process holds (one a
+    killed run left); one being written, by this run or another, stays.
+    Nothing is removed under an object store, which has no such lock."""
+    if not root.local:
+        return False
+    try:
+        fd = os.open(root.path(*parts), os.O_RDONLY)
+    except OSError:
+        return False
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:  # held: a run is writing it
+        os.close(fd)
+        return False
+    try:
+        root.remove_tree(*parts)
+    finally:
+        os.close(fd)
+    return True
+
+
 class WriterClosed(RuntimeError):
     """A write to a store that was aborted (the run was stopped)."""
 
@@ -118,10 +155,11 @@ class ProfileWriter:
         self._arrays: dict | None = None
         self._chunks: dict = {}
         self._gate = _WriteGate()
+        self._held: int | None = None
 
     def __getstate__(self) -> dict:
-        # Open arrays and the gate stay in the process that made them.
-        return {**self.__dict__, "_arrays": None, "_chunks": {}, "_gate": None}
+        # Open arrays, the gate and the lock stay in the process that made them.
+        return {**self.__dict__, "_arrays": None, "_chunks": {}, "_gate": None, "_held": None}
 
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
@@ -130,11 +168,9 @@ class ProfileWriter:
     def remove_stale(self) -> list[str]:
         """Remove staged stores of this part left by runs that were killed."""
         folder = self.final_parts[:-1]
-        stale = [name for name in self.root.children(*folder)
-                 if _is_staging_of(name, self.part_id) and name != self.staging_parts[-1]]
-        for name in stale:
-            self.root.remove_tree(*folder, name)
-        return stale
+        return [name for name in self.root.children(*folder)
+                if _is_staging_of(name, self.part_id) and name != self.staging_parts[-1]
+                and remove_if_stale(self.root, *folder, name)]
 
     def open(self, attrs: dict) -> "ProfileWriter":
         self.root.makedirs(*self.final_parts[:-1])
@@ -146,6 +182,8 @@ class ProfileWriter:
                               dtype=dtype, fill_value=fill, compressors=[_compressor()])
         root.attrs.update({"format": PROFILES_FORMAT, "complete": False,
                            "frame_info_fields": list(FRAME_INFO_FIELDS), **attrs})
+        if self.root.local:
+            self._held = hold_staging(self.root.path(*self.staging_parts))
         return self
 
     def _root(self, mode: str = "r+") -> zarr.Group:
@@ -188,6 +226,8 @@ class ProfileWriter:
         root = self._root()
         root.attrs.update({**attrs, "complete": True})
         self.root.replace_tree(self.staging_parts, self.final_parts)
+        release_staging(self._held)
+        self._held = None
         return self.final
 
     def abort(self) -> None:
@@ -195,6 +235,8 @@ class ProfileWriter:
         write is taken)."""
         self._gate.close(ABORT_WAIT_S)
         self.root.remove_tree(*self.staging_parts)
+        release_staging(self._held)
+        self._held = None
 
 
 def open_store(path: str | os.PathLike):
