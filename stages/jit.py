@@ -22,17 +22,26 @@ class LazyKernel:
     """A function that becomes ``numba.njit(**options)(fn)`` on first call."""
 
     def __init__(self, fn: Callable, options: dict[str, Any]):
-        self._fn, self._options, self._real = fn, options, None
+        self._fn, self._options = fn, options
+        self._made = None   # the dispatcher, once made
+        self._real = None   # the same, published once its module's globals are all dispatchers
         functools.update_wrapper(self, fn)
+
+    def _make(self):
+        """The dispatcher, made once (under ``_LOCK``), with every lazy kernel
+        of its module made too; not yet published to other threads."""
+        if self._made is None:
+            import numba
+
+            self._made = numba.njit(**self._options)(self._fn)
+            _realize(self._fn.__globals__)
+        return self._made
 
     def real(self):
         """numba's dispatcher of the function (made once)."""
         with _LOCK:
             if self._real is None:
-                import numba
-
-                self._real = numba.njit(**self._options)(self._fn)
-                _realize(self._fn.__globals__)
+                self._real = self._make()
             return self._real
 
     def __call__(self, *args, **kwargs):
@@ -54,13 +63,18 @@ def _by_name(module: str, qualname: str):
 
 def _realize(namespace: dict) -> None:
     """Put numba's dispatchers in the place of every lazy kernel in a module's
-    globals (once per module)."""
+    globals (once per module), and only then publish them: a thread that
+    called a published kernel while its module's globals still held lazy
+    ones would have numba compile against an untyped global."""
     if id(namespace) in _REALIZED:
         return
     _REALIZED.add(id(namespace))
-    for name, value in list(namespace.items()):
-        if isinstance(value, LazyKernel):
-            namespace[name] = value.real()
+    lazies = [(name, value) for name, value in list(namespace.items())
+              if isinstance(value, LazyKernel)]
+    for name, value in lazies:
+        namespace[name] = value._make()
+    for _, value in lazies:
+        value._real = value._made
 
 
 def njit(*args, **options):
