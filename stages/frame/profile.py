@@ -43,6 +43,10 @@ class ProfileParams:
     #: The detector's floor (grey) below which a partly lit row at a hole's
     #: edge goes undetected (``ClassicalParams.min_peak_grey``).
     edge_floor_grey: float = 12.0
+    #: Each camera sees the laser sheet at a slant of at least this share of
+    #: the triangulation angle: a plane through one camera's centre (a
+    #: straight track in its image) is not the sheet (``fit_plane``).
+    view_share: float = 0.25
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -208,7 +212,9 @@ def frame_profile(left: np.ndarray, right: np.ndarray, rect: Rectification,
     fl, fr = flags_rect["left"], flags_rect["right"]
     stereo = stereo_points(rect, ul, ur)
     both = np.isfinite(stereo[:, 0]) & ((fl | fr) & UNTRUSTED == 0)
-    plane = fit_plane(stereo[both], min_points=params.min_plane_points)
+    centres_mm = np.array([[0.0, 0.0, 0.0], [rect.baseline_mm, 0.0, 0.0]])
+    plane = fit_plane(stereo[both], min_points=params.min_plane_points, cameras=centres_mm,
+                      view_share=params.view_share)
     xyz = np.where(both[:, None], stereo, np.nan)
     out_flags = (fl | fr).astype(np.uint16) & ~np.uint16(F.HELD | F.SATURATED)
     if plane is not None:

@@ -187,3 +187,27 @@ def test_fit_plane_needs_enough_points():
     assert fit_plane(pts) is None
     assert fit_plane(pts, min_points=10) is not None
     assert fit_plane(np.full((100, 3), np.nan)) is None
+
+
+def test_fit_plane_is_not_taken_by_a_straight_track_in_one_camera():
+    # The sheet x = 65 mm between cameras at x = 0 and x = 130 mm; 60 % of
+    # the rows are the line, 40 % a straight stripe the left camera follows
+    # instead: its stereo points lie on a plane through the left centre.
+    rng = np.random.default_rng(3)
+    y = rng.uniform(-120, 120, 1500)
+    z = 300.0 + 20.0 * np.sin(y / 40.0) + rng.uniform(-10, 10, y.size)
+    sheet = np.stack([np.full(y.size, 65.0), y, z], axis=1)
+    sheet[:, 0] += rng.normal(0, 0.02, y.size)
+    wrong = rng.random(y.size) < 0.4
+    # The left ray through the stripe's column (x / z = 0.25), at the
+    # depth where it meets the right camera's ray of the true point.
+    zs = 130.0 * sheet[wrong, 2] / (130.0 - 65.0 + 0.25 * sheet[wrong, 2])
+    sheet[wrong] = np.stack([0.25 * zs, sheet[wrong, 1], zs], axis=1)
+    cameras = np.array([[0.0, 0.0, 0.0], [130.0, 0.0, 0.0]])
+    fit = fit_plane(sheet, cameras=cameras)
+    assert fit is not None
+    n, d = fit
+    if n[0] < 0:
+        n, d = -n, -d
+    assert np.degrees(np.arccos(min(1.0, n[0]))) < 0.05
+    assert abs(d - 65.0) < 0.05
