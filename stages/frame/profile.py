@@ -26,6 +26,7 @@ from stages.frame.detect.classical import LineDetection
 from stages.frame.rectify import (Rectification, RectificationMap, rectification_map,
                                   rectify_mapped)
 from stages.filters import _running_nanmedian
+from stages.frame.laserplane import CONSENSUS_ANCHORS, CONSENSUS_TOLERANCE_MM
 from stages.frame.vibration import edge_row
 
 Detector = Callable[[np.ndarray], LineDetection]
@@ -48,6 +49,10 @@ class ProfileParams:
     #: The detector's floor (grey) below which a partly lit row at a hole's
     #: edge goes undetected (``ClassicalParams.min_peak_grey``).
     edge_floor_grey: float = 12.0
+    #: Each camera sees the laser sheet at a slant of at least this share of
+    #: the triangulation angle: a plane through one camera's centre (a
+    #: straight track in its image) is not the sheet (``fit_plane``).
+    view_share: float = 0.25
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -139,7 +144,8 @@ def frame_profile(left: np.ndarray, right: np.ndarray, rect: Rectification,
                   float(p.plane_tolerance_mm), int(p.min_plane_points), int(p.spike_half_rows),
                   float(p.spike_tolerance_mm), int(p.repair_half_rows),
                   float(p.repair_tolerance_mm), float(p.reference_band_mm),
-                  float(p.edge_floor_grey), MAX_STEP_PX, pts, out_flags, u_rect, plane, ref,
+                  float(p.edge_floor_grey), float(p.view_share), MAX_STEP_PX, pts, out_flags,
+                  u_rect, plane, ref,
                   edges)
     return FrameProfile(pts, out_flags, u_rect[:, 0], u_rect[:, 1], plane, ref, edges)
 
@@ -308,12 +314,70 @@ def _rectified_rows(u, v, flags, n_rows, max_step_px, out_u, out_f):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _fit_plane(pts, m, iterations, clip_sigma, min_points, plane):
-    """``fit_plane`` of the first ``m`` rows of ``pts``; the plane into
-    ``plane`` (nx, ny, nz, d); returns False where there is none."""
+def _consensus_keep(pts, m, baseline, view_share, keep):
+    """``laserplane._consensus`` of the first ``m`` rows of ``pts`` (cameras
+    at the rectified left frame's origin and ``baseline`` mm along x): marks
+    in ``keep`` the points of the best-supported plane both cameras see at a
+    slant; returns False where no such plane is spanned."""
+    na = min(CONSENSUS_ANCHORS, m)
+    idx = np.empty(na, np.int64)
+    for a in range(na):
+        idx[a] = int(np.round(a * (m - 1) / max(na - 1, 1)))
+    med = np.empty(3)
+    for c in range(3):
+        med[c] = np.median(pts[:m, c])
+    r0 = med.copy()
+    r1 = med.copy()
+    r1[0] -= baseline
+    r0 /= np.sqrt(r0 @ r0)
+    r1 /= np.sqrt(r1 @ r1)
+    angle = np.arccos(min(max(r0 @ r1, -1.0), 1.0))
+    s_min = np.sin(view_share * angle)
+    best, bn, bd = -1, np.zeros(3), 0.0
+    for i in range(na):
+        for j in range(i + 1, na):
+            for k in range(j + 1, na):
+                if idx[i] == idx[j] or idx[j] == idx[k]:
+                    continue
+                a, b, c = pts[idx[i]], pts[idx[j]], pts[idx[k]]
+                u, v = b - a, c - a
+                nrm = np.cross(u, v)
+                norm = np.sqrt(nrm @ nrm)
+                span = max(np.sqrt(u @ u), np.sqrt(v @ v))
+                if not norm > 1e-3 * span * span:
+                    continue
+                nrm = nrm / norm
+                if abs(r0 @ nrm) < s_min or abs(r1 @ nrm) < s_min:
+                    continue
+                d = nrm @ a
+                support = 0
+                for q in range(m):
+                    if abs(pts[q, 0] * nrm[0] + pts[q, 1] * nrm[1] + pts[q, 2] * nrm[2]
+                           - d) <= CONSENSUS_TOLERANCE_MM:
+                        support += 1
+                if support > best:
+                    best, bn, bd = support, nrm, d
+    if best < 0:
+        return False
+    for q in range(m):
+        keep[q] = abs(pts[q, 0] * bn[0] + pts[q, 1] * bn[1] + pts[q, 2] * bn[2]
+                      - bd) <= CONSENSUS_TOLERANCE_MM
+    return True
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _fit_plane(pts, m, iterations, clip_sigma, min_points, plane, baseline, view_share):
+    """``fit_plane`` of the first ``m`` rows of ``pts``, started from the
+    consensus plane (``_consensus_keep``); the plane into ``plane`` (nx, ny,
+    nz, d); returns False where there is none."""
     if m < min_points:
         return False
     keep = np.ones(m, np.bool_)
+    if _consensus_keep(pts, m, baseline, view_share, keep):
+        if keep.sum() < min_points:
+            keep[:] = True
+    else:
+        keep[:] = True
     resid = np.empty(m)
     buf = np.empty(m)
     nx, ny, nz, dist = 1.0, 0.0, 0.0, 0.0
@@ -452,7 +516,7 @@ def _gap_edges(valid, n_cams, e_rb, e_dir, e_edge, e_count, centres, step, K, di
 @njit(cache=True, nogil=True, error_model="numpy")
 def _frame_kernel(centres, peaks, det_flags, sizes, n, step, K, dist, rot, proj, window, grid,
                   Q, pp, R1, R_cw, t_cw, edge, plane_tol, min_plane_points, spike_half,
-                  spike_tol, repair_half, repair_tol, band_mm, edge_floor, max_step_px,
+                  spike_tol, repair_half, repair_tol, band_mm, edge_floor, view_share, max_step_px,
                   pts, out_flags, u_rect, plane, ref, edges):
     size = centres.shape[1]   # the longer camera's stored rows (the other NaN-padded)
     # -- each camera's gap edges, rectified points, resampled rows
@@ -494,7 +558,7 @@ def _frame_kernel(centres, peaks, det_flags, sizes, n, step, K, dist, rot, proj,
         if (both[r] and np.isfinite(stereo[r, 1]) and np.isfinite(stereo[r, 2])):
             good_pts[m] = stereo[r]
             m += 1
-    has_plane = _fit_plane(good_pts, m, 3, 3.0, min_plane_points, plane)
+    has_plane = _fit_plane(good_pts, m, 3, 3.0, min_plane_points, plane, pp[4], view_share)
     xyz = np.empty((n, 3))
     for r in range(n):
         out_flags[r] = (fl[r] | fr[r]) & ~np.uint16(_HELD_SAT)
