@@ -580,6 +580,67 @@ def _radius_seeds(points: np.ndarray, normals: np.ndarray, centre: np.ndarray,
     return [v for v in seeds if v >= params.min_radius_px]
 
 
+def _model_seeds(points: np.ndarray, normals: np.ndarray, top: Ellipse,
+                 principal: tuple[float, float], params: GaugeParams, bins: int = 72,
+                 step_px: float = 0.5) -> list[tuple[np.ndarray, float]]:
+    """Bottom candidates for ``top`` by the model: circles of centre
+    pp + s (c_top - pp) and radius s r_top, s in [min_ratio, max_ratio],
+    at which aligned edge points cover enough of the angle.
+
+    Each point's s solves |q - s v|^2 = s^2 r^2 (q = p - pp, v = c_top - pp),
+    so the family is searched in one pass; the centre vote can miss a foot
+    whose votes drown beside the top's (the rim's lines pass near it)."""
+    pp = np.asarray(principal, np.float64)
+    v = np.array([top.cx, top.cy]) - pp
+    r = top.radius
+    q = points - pp
+    qa = float(v @ v - r * r)
+    qb = -2.0 * (q @ v)
+    qc = (q * q).sum(axis=1)
+    roots = []
+    if abs(qa) < 1e-9:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            roots.append(-qc / qb)
+    else:
+        disc = np.sqrt(np.maximum(qb * qb - 4 * qa * qc, 0.0))
+        roots += [(-qb + disc) / (2 * qa), (-qb - disc) / (2 * qa)]
+    r_bins, a_bins = [], []
+    for sv in roots:
+        ok = np.isfinite(sv) & (sv >= params.min_ratio) & (sv <= params.max_ratio)
+        if not ok.any():
+            continue
+        sv, p, n = sv[ok], points[ok], normals[ok]
+        d = p - (pp + sv[:, None] * v)
+        rad = sv * r
+        aligned = np.abs((d * n).sum(axis=1)) >= params.align_cos * np.maximum(rad, 1e-9)
+        ang = np.arctan2(d[aligned, 1], d[aligned, 0])
+        r_bins.append((rad[aligned] / step_px).astype(int))
+        a_bins.append(((ang + np.pi) / (2 * np.pi) * bins).astype(int) % bins)
+    if not r_bins:
+        return []
+    rb, ab = np.concatenate(r_bins), np.concatenate(a_bins)
+    if rb.size < params.min_points:
+        return []
+    nr = int(rb.max()) + 1
+    hist = np.zeros((nr + 2, bins), bool)
+    hist[rb, ab] = True
+    spread = hist.copy()
+    spread[1:] |= hist[:-1]
+    spread[:-1] |= hist[1:]
+    cover = spread.mean(axis=1)
+    reach = int(round(1.0 / step_px))
+    pad = np.pad(cover, reach)
+    best = np.max([pad[k:k + len(cover)] for k in range(2 * reach + 1)], axis=0)
+    seeds = []
+    for k in np.flatnonzero((cover >= best) & (cover >= 0.8 * params.min_coverage)):
+        radius = (k + 0.5) * step_px
+        if radius < params.min_radius_px or (seeds and radius - seeds[-1][1] < 1.0):
+            continue
+        sv = radius / r
+        seeds.append((pp + sv * v, radius))
+    return seeds
+
+
 def _refine(points: np.ndarray, mask: np.ndarray, params: GaugeParams) -> tuple[Ellipse, np.ndarray]:
     ellipse = fit_ellipse(points[mask])
     for _ in range(params.refine_iterations):
@@ -636,13 +697,18 @@ def _acceptable(points: np.ndarray, mask: np.ndarray, ellipse: Ellipse,
 
 
 def find_contours(points: np.ndarray, normals: np.ndarray,
-                  params: GaugeParams = GaugeParams()) -> list[tuple[Contour, np.ndarray]]:
+                  params: GaugeParams = GaugeParams(),
+                  principal: tuple[float, float] | None = None
+                  ) -> list[tuple[Contour, np.ndarray]]:
     """Every closed elliptical contour among the top-view edge points.
 
     Parameters
     ----------
     points, normals:
         (n, 2) top-view edge points (px) and their unit normals.
+    principal:
+        The principal point (px); given, every contour found is also
+        searched for bottoms along the model's family (:func:`_model_seeds`).
 
     Returns
     -------
@@ -685,6 +751,10 @@ def find_contours(points: np.ndarray, normals: np.ndarray,
         centre = np.array([e.cx, e.cy])
         for radius in _radius_seeds(points, normals, centre, params):
             if abs(radius - e.radius) <= params.sibling_reach_px:
+                add(_contour_at(points, normals, centre, radius, params))
+    if principal is not None:
+        for e, _ in list(found):
+            for centre, radius in _model_seeds(points, normals, e, principal, params):
                 add(_contour_at(points, normals, centre, radius, params))
     found.sort(key=lambda c: -c[0].radius)
     return [(Contour(k, e, int(m.sum()), _coverage(points[m], e),
@@ -1062,9 +1132,9 @@ def gauge(image: np.ndarray, camera: PlaneCamera, params: GaugeParams = GaugePar
         raise GaugeError(f"only {len(raw)} edge points; no cylinder contours in the image")
     pts = to_top_view(raw, camera, params)
     normals = normals_to_top_view(raw, raw_normals, pts, camera, params)
-    found = find_contours(pts, normals, params)
-    contours = [c for c, _ in found]
     principal = (float(camera.K[0, 2]), float(camera.K[1, 2]))
+    found = find_contours(pts, normals, params, principal)
+    contours = [c for c, _ in found]
     i_top, i_bottom = choose_pair(contours, principal, params)
     top, mt = found[i_top][0].ellipse, found[i_top][1]
     bottom, mb = found[i_bottom][0].ellipse, found[i_bottom][1]

@@ -319,3 +319,19 @@ def test_an_implausible_height_is_refused():
                        ("height_second_mm", float("nan")), ("diameter_mm", 0.0)):
         with pytest.raises(GaugeError):
             check_plausible(dict(good, **{key: value}))
+
+
+def test_a_foot_beside_a_bright_rim_is_found_by_the_model():
+    """A randomized can view (benchmarks/gauge.py, C2 top look 8, bright rim
+    1.8 px): the foot's centre vote drowned beside the top's, and the gauge
+    paired edges inside the rim (112.3 x 2.1 mm). The model's family of
+    bottoms (centre pp + s (c_top - pp), radius s r_top) finds the foot."""
+    cyl = CylinderSpec(73.0, 125.0)
+    rng = np.random.default_rng([18, 73, POSITIONS.index("top"), 8])
+    size = (2056, 1504)
+    view = random_gauge_view(rng, cyl, 351.94, 16.0 / THESIS_PIXEL_MM * 0.5, size, "top")
+    image = render_cylinder(view.camera, view.cylinder, view.centre_xy, view.look,
+                            seed=int(rng.integers(2 ** 31)))
+    result = gauge(image, view.camera)
+    assert accuracy(result.diameter_mm, 73.0) >= 99.5
+    assert accuracy(result.height_mm, 125.0) >= 99.5
