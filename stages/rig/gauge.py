@@ -753,7 +753,12 @@ def find_contours(points: np.ndarray, normals: np.ndarray,
             if abs(radius - e.radius) <= params.sibling_reach_px:
                 add(_contour_at(points, normals, centre, radius, params))
     if principal is not None:
+        # Only around the outermost contour of each rim's group (a top
+        # candidate, see choose_pair): bottoms are searched for tops.
         for e, _ in list(found):
+            if any(f.radius > e.radius and f.radius - e.radius <= params.rim_max_px and
+                   np.hypot(f.cx - e.cx, f.cy - e.cy) <= params.rim_max_px for f, _ in found):
+                continue
             for centre, radius in _model_seeds(points, normals, e, principal, params):
                 add(_contour_at(points, normals, centre, radius, params))
     found.sort(key=lambda c: -c[0].radius)
@@ -1133,9 +1138,19 @@ def gauge(image: np.ndarray, camera: PlaneCamera, params: GaugeParams = GaugePar
     pts = to_top_view(raw, camera, params)
     normals = normals_to_top_view(raw, raw_normals, pts, camera, params)
     principal = (float(camera.K[0, 2]), float(camera.K[1, 2]))
-    found = find_contours(pts, normals, params, principal)
+    found = find_contours(pts, normals, params)
     contours = [c for c, _ in found]
-    i_top, i_bottom = choose_pair(contours, principal, params)
+    try:
+        i_top, i_bottom = choose_pair(contours, principal, params)
+    except GaugeError:
+        # A foot's centre vote can drown beside the top's (the rim's normal
+        # lines pass near it): search the model's family of bottoms for
+        # each top candidate, then choose again. Only then, since edges
+        # inside the foot that happen to fit the family would otherwise
+        # compete with a foot the vote found.
+        found = find_contours(pts, normals, params, principal)
+        contours = [c for c, _ in found]
+        i_top, i_bottom = choose_pair(contours, principal, params)
     top, mt = found[i_top][0].ellipse, found[i_top][1]
     bottom, mb = found[i_bottom][0].ellipse, found[i_bottom][1]
     # Where the two contours cross or touch their edges mix: fit each without
