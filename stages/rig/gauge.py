@@ -843,7 +843,17 @@ def choose_pair(contours: list[Contour], principal: tuple[float, float],
                 continue
             partners.append(j)
         if partners:
-            return i, min(partners, key=lambda k: contours[k].ellipse.radius)
+            # The innermost partner's group: partners within a rim's width of
+            # it (radius and centre) are one foot's edge fitted twice (a
+            # shading edge beside it, fitted a few px off over part of the
+            # angle); the best-supported of them is the foot.
+            inner = min(partners, key=lambda k: contours[k].ellipse.radius)
+            e = contours[inner].ellipse
+            group = [k for k in partners
+                     if contours[k].ellipse.radius - e.radius <= params.rim_max_px and
+                     np.hypot(contours[k].ellipse.cx - e.cx, contours[k].ellipse.cy - e.cy)
+                     <= params.rim_max_px]
+            return i, max(group, key=lambda k: (contours[k].points, -contours[k].ellipse.radius))
     radii = ", ".join(f"{c.ellipse.radius:.1f}" for c in contours[:8])
     why = (f"; {len(rims)} pair(s) at most {params.rim_max_px:g} px apart in radius, the two "
            "edges of a rim, were left out" if rims else "")

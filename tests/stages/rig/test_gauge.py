@@ -335,3 +335,17 @@ def test_a_foot_beside_a_bright_rim_is_found_by_the_model():
     result = gauge(image, view.camera)
     assert accuracy(result.diameter_mm, 73.0) >= 99.5
     assert accuracy(result.height_mm, 125.0) >= 99.5
+
+
+def test_the_foot_is_the_best_supported_of_its_near_twins():
+    # Measured on a randomized can view (benchmarks/gauge.py, C2 bottom look
+    # 7): a part-covered edge fitted 3 px off beside the foot was taken as
+    # the innermost partner (72.66 x 125.79 mm for 73 x 125).
+    pp = (500.0, 400.0)
+    top, sc = (700.0, 400.0, 200.0), 0.645
+    foot = (pp[0] + sc * (top[0] - pp[0]), pp[1], sc * top[2])
+    cs = [Contour(0, Ellipse(*top[:2], top[2], top[2], 0.0), 2453, 1.0, 0.06),
+          Contour(1, Ellipse(*foot[:2], foot[2], foot[2], 0.0), 1614, 1.0, 0.10),
+          Contour(2, Ellipse(foot[0] - 1.0, foot[1] + 0.9, foot[2] - 2.0, foot[2] - 2.0, 0.0),
+                  849, 0.71, 0.26)]
+    assert choose_pair(cs, pp) == (0, 1)
