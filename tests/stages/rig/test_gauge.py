@@ -319,3 +319,33 @@ def test_an_implausible_height_is_refused():
                        ("height_second_mm", float("nan")), ("diameter_mm", 0.0)):
         with pytest.raises(GaugeError):
             check_plausible(dict(good, **{key: value}))
+
+
+def test_a_foot_beside_a_bright_rim_is_found_by_the_model():
+    """A randomized can view (benchmarks/gauge.py, C2 top look 8, bright rim
+    1.8 px): the foot's centre vote drowned beside the top's, and the gauge
+    paired edges inside the rim (112.3 x 2.1 mm). The model's family of
+    bottoms (centre pp + s (c_top - pp), radius s r_top) finds the foot."""
+    cyl = CylinderSpec(73.0, 125.0)
+    rng = np.random.default_rng([18, 73, POSITIONS.index("top"), 8])
+    size = (2056, 1504)
+    view = random_gauge_view(rng, cyl, 351.94, 16.0 / THESIS_PIXEL_MM * 0.5, size, "top")
+    image = render_cylinder(view.camera, view.cylinder, view.centre_xy, view.look,
+                            seed=int(rng.integers(2 ** 31)))
+    result = gauge(image, view.camera)
+    assert accuracy(result.diameter_mm, 73.0) >= 99.5
+    assert accuracy(result.height_mm, 125.0) >= 99.5
+
+
+def test_the_foot_is_the_best_supported_of_its_near_twins():
+    # Measured on a randomized can view (benchmarks/gauge.py, C2 bottom look
+    # 7): a part-covered edge fitted 3 px off beside the foot was taken as
+    # the innermost partner (72.66 x 125.79 mm for 73 x 125).
+    pp = (500.0, 400.0)
+    top, sc = (700.0, 400.0, 200.0), 0.645
+    foot = (pp[0] + sc * (top[0] - pp[0]), pp[1], sc * top[2])
+    cs = [Contour(0, Ellipse(*top[:2], top[2], top[2], 0.0), 2453, 1.0, 0.06),
+          Contour(1, Ellipse(*foot[:2], foot[2], foot[2], 0.0), 1614, 1.0, 0.10),
+          Contour(2, Ellipse(foot[0] - 1.0, foot[1] + 0.9, foot[2] - 2.0, foot[2] - 2.0, 0.0),
+                  849, 0.71, 0.26)]
+    assert choose_pair(cs, pp) == (0, 1)
