@@ -129,20 +129,20 @@ def process_part(reader, results: str | Path, detector: DetectorSpec,
     frames = reader.frames
     writer = ProfileWriter(results, detector.key, manifest.lot_id, manifest.part_id,
                            manifest.frames, setup.rect.rows)
-    writer.open({
-        "part_id": manifest.part_id, "lot_id": manifest.lot_id, "product": manifest.product,
-        "detector": detector.key,
-        "detector_params": detector.params.to_dict(),
-        "profile_params": params.to_dict(),
-        "code_version": code_version(),
-        "source": reader.source,
-        "scan_fingerprint": fingerprint,
-        "frame_checksum": reader.checksum,
-        "manifest_sha256": hashlib.sha256(
-            canonical_json(manifest.to_dict()).encode()).hexdigest(),
-        "angles_rad": [manifest.angle_rad(k) for k in range(manifest.frames)],
-    })
     try:
+        writer.open({
+            "part_id": manifest.part_id, "lot_id": manifest.lot_id, "product": manifest.product,
+            "detector": detector.key,
+            "detector_params": detector.params.to_dict(),
+            "profile_params": params.to_dict(),
+            "code_version": code_version(),
+            "source": reader.source,
+            "scan_fingerprint": fingerprint,
+            "frame_checksum": reader.checksum,
+            "manifest_sha256": hashlib.sha256(
+                canonical_json(manifest.to_dict()).encode()).hexdigest(),
+            "angles_rad": [manifest.angle_rad(k) for k in range(manifest.frames)],
+        })
         with scheduler_context(scheduler) as kw:
             r, w, s = dask.delayed(reader), dask.delayed(writer), dask.delayed(setup)
             starts = list(range(0, len(frames), writer.block))

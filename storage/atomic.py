@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import os
 import shutil
+import signal
 import tempfile
+import threading
 import uuid
 from contextlib import contextmanager
 from pathlib import Path
@@ -32,6 +34,36 @@ def atomic_file(path: str | os.PathLike, mode: int = 0o644) -> Iterator[Path]:
         if os.path.exists(tmp):
             os.remove(tmp)
         raise
+
+
+class interrupts_deferred:
+    """Hold Ctrl-C (SIGINT) until the block ends, then raise it.
+
+    Zarr runs a write's I/O on its own event-loop thread while the caller
+    waits. A ``KeyboardInterrupt`` raised in that wait leaves the write
+    going on: the caller's clean-up removes the staged folder and the write
+    makes it again, so a staged store outlives the run. Writes the main
+    thread makes into a staged store go inside this block, so an interrupt
+    lands between writes, where the clean-up sees everything there is.
+    Off the main thread (where no SIGINT is delivered) it does nothing.
+    """
+
+    def __enter__(self) -> "interrupts_deferred":
+        self._held: list[int] = []
+        self._previous = None
+        if threading.current_thread() is threading.main_thread():
+            self._previous = signal.signal(signal.SIGINT, lambda sig, frame: self._held.append(sig))
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._previous is None:
+            return
+        signal.signal(signal.SIGINT, self._previous)
+        if self._held:  # raised even over an error under way: the user asked to stop
+            if callable(self._previous):
+                self._previous(signal.SIGINT, None)
+            else:  # SIG_DFL or SIG_IGN: what the caller asked for
+                signal.raise_signal(signal.SIGINT)
 
 
 def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> Path:

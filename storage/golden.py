@@ -12,6 +12,7 @@ import numpy as np
 import zarr
 
 from schemas.formats import GOLDEN_FORMAT
+from storage.atomic import interrupts_deferred
 from storage.fs import Root, as_root
 from storage.profiles import hold_staging, release_staging, remove_if_stale
 
@@ -46,18 +47,19 @@ def write_golden(results: Results, product: str, detector: str,
     staging = final[:-1] + (f".staging-{uuid.uuid4().hex[:8]}.zarr",)
     held = None
     try:
-        root = zarr.open_group(base.zarr_store(*staging), mode="w")
-        if base.local:
-            held = hold_staging(base.path(*staging))
-        digest = hashlib.sha256()
-        for name in sorted(arrays):
-            value = np.ascontiguousarray(arrays[name])
-            digest.update(f"{name}:{value.dtype}:{value.shape}".encode() + value.tobytes())
-        for name, value in arrays.items():
-            root.create_array(name, data=np.asarray(value))
-        root.attrs.update({"format": GOLDEN_FORMAT, "product": product, "detector": detector,
-                           "golden_id": digest.hexdigest()[:16], **attrs, "complete": True})
-        base.replace_tree(staging, final)
+        with interrupts_deferred():  # see storage.atomic
+            root = zarr.open_group(base.zarr_store(*staging), mode="w")
+            if base.local:
+                held = hold_staging(base.path(*staging))
+            digest = hashlib.sha256()
+            for name in sorted(arrays):
+                value = np.ascontiguousarray(arrays[name])
+                digest.update(f"{name}:{value.dtype}:{value.shape}".encode() + value.tobytes())
+            for name, value in arrays.items():
+                root.create_array(name, data=np.asarray(value))
+            root.attrs.update({"format": GOLDEN_FORMAT, "product": product, "detector": detector,
+                               "golden_id": digest.hexdigest()[:16], **attrs, "complete": True})
+            base.replace_tree(staging, final)
     except BaseException:
         base.remove_tree(*staging)
         raise

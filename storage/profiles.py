@@ -25,6 +25,7 @@ import zarr
 from zarr.codecs import BloscCodec
 
 from schemas.formats import FRAME_INFO_FIELDS, PROFILES_FORMAT, PROFILES_FORMATS_READ
+from storage.atomic import interrupts_deferred
 from storage.chunks import FrameChunks
 from storage.fs import Root, as_root
 
@@ -125,7 +126,8 @@ class _WriteGate:
                 raise WriterClosed("the profile store was aborted")
             self._busy += 1
         try:
-            yield
+            with interrupts_deferred():
+                yield
         finally:
             with self._cond:
                 self._busy -= 1
@@ -175,6 +177,10 @@ class ProfileWriter:
                 and remove_if_stale(self.root, *folder, name)]
 
     def open(self, attrs: dict) -> "ProfileWriter":
+        with interrupts_deferred():
+            return self._open(attrs)
+
+    def _open(self, attrs: dict) -> "ProfileWriter":
         self.root.makedirs(*self.final_parts[:-1])
         self.remove_stale()
         root = zarr.open_group(self.root.zarr_store(*self.staging_parts), mode="w")
@@ -230,9 +236,10 @@ class ProfileWriter:
                                       compressors=[_compressor()])
 
     def commit(self, attrs: dict) -> Path | str:
-        root = self._root()
-        root.attrs.update({**attrs, "complete": True})
-        self.root.replace_tree(self.staging_parts, self.final_parts)
+        with interrupts_deferred():
+            root = self._root()
+            root.attrs.update({**attrs, "complete": True})
+            self.root.replace_tree(self.staging_parts, self.final_parts)
         release_staging(self._held)
         self._held = None
         return self.final

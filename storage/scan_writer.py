@@ -16,6 +16,7 @@ import numpy as np
 import zarr
 
 from schemas.scan import CAMERAS, ScanManifest
+from storage.atomic import interrupts_deferred
 from storage.images import write_image
 
 TRUTH_DIR = "truth"
@@ -64,11 +65,12 @@ class ScanFolderWriter:
         folder = self.staging / TRUTH_DIR
         folder.mkdir(parents=True, exist_ok=True)
         (folder / "truth.json").write_text(json.dumps(description, indent=1, sort_keys=True))
-        root = zarr.open_group(str(folder / "rows.zarr"), mode="w")
-        for name, (shape, dtype) in arrays.items():
-            fill = np.nan if np.dtype(dtype).kind == "f" else 0
-            root.create_array(name, shape=shape, chunks=(1,) + tuple(shape[1:]), dtype=dtype,
-                              fill_value=fill)
+        with interrupts_deferred():  # see storage.atomic
+            root = zarr.open_group(str(folder / "rows.zarr"), mode="w")
+            for name, (shape, dtype) in arrays.items():
+                fill = np.nan if np.dtype(dtype).kind == "f" else 0
+                root.create_array(name, shape=shape, chunks=(1,) + tuple(shape[1:]),
+                                  dtype=dtype, fill_value=fill)
 
     def write_truth(self, k: int, rows: dict[str, np.ndarray]) -> None:
         root = zarr.open_group(str(self.staging / TRUTH_DIR / "rows.zarr"), mode="r+")

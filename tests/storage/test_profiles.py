@@ -56,3 +56,48 @@ def test_a_run_removes_the_staged_stores_a_killed_run_left_of_its_part(tmp_path)
     writer = _writer(tmp_path)
     assert not any(p.exists() for p in stale)
     assert other.exists() and writer.staging.exists()
+
+
+def test_ctrl_c_during_a_main_thread_write_leaves_no_staged_store(tmp_path, monkeypatch):
+    """Zarr does a write's I/O on its own event-loop thread: a Ctrl-C while
+    the main thread waits for it must not let the abort run before the write
+    ends (the write would make the staged folder again after the abort)."""
+    import asyncio
+    import os
+    import signal
+
+    import zarr
+
+    writer = _writer(tmp_path)
+    real_set = zarr.storage.LocalStore.set
+
+    async def slow_set(self, key, value):
+        await asyncio.sleep(0.4)
+        await real_set(self, key, value)
+
+    monkeypatch.setattr(zarr.storage.LocalStore, "set", slow_set)
+    timer = threading.Timer(0.1, os.kill, (os.getpid(), signal.SIGINT))
+    timer.start()
+    with pytest.raises(KeyboardInterrupt):
+        try:
+            writer.add_array("vibration_mm", np.zeros((4, 3)))
+        except BaseException:
+            writer.abort()
+            raise
+    timer.join()
+    time.sleep(0.6)  # time for a write left running to land
+    assert not writer.staging.exists()
+
+
+def test_deferred_interrupt_is_raised_when_the_block_ends():
+    import signal
+
+    from storage.atomic import interrupts_deferred
+
+    done = []
+    with pytest.raises(KeyboardInterrupt):
+        with interrupts_deferred():
+            signal.raise_signal(signal.SIGINT)
+            done.append("rest of the block")
+    assert done == ["rest of the block"]
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
