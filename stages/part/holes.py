@@ -336,31 +336,92 @@ def match_holes(found: list[Hole], nominal: list[NominalHole], mm_per_degree: fl
     return rows
 
 
-def drop_cut_holes(rows: list[HoleMatch], covered: np.ndarray, angle_step_deg: float,
-                   mm_per_degree: float, hole_diameter_mm: float, margin_mm: float
-                   ) -> list[HoleMatch]:
-    """A partial turn's hole rows without the holes its first or last frame
-    cuts: a ``missing`` or ``extra`` hole within ``margin_mm`` plus its
-    radius of an angle bin the scan did not cover is neither (half a hole
-    at the sector's end is no finding); ``ok`` rows stay, ids renumbered.
+def void_fraction(empty: np.ndarray, covered: np.ndarray, angle_step_deg: float,
+                  z_mm: np.ndarray, mm_per_degree: float, angle_deg: float, z_c_mm: float,
+                  radius_mm: float) -> float:
+    """The share of a map's covered cells within ``radius_mm`` of a place
+    (deg, mm) that hold no data: near 1 where there is a hole (whatever the
+    shape the found gap has), near 0 where there is surface. NaN where the
+    scan covered no cell of the disk.
 
-    ``covered`` is the (n_angle,) mask of bins the scan covered, bin ``i``
-    at ``i * angle_step_deg``; ``hole_diameter_mm`` stands for a missing
-    hole's (NaN) diameter.
+    ``empty`` is the (n_angle, n_z) mask of cells without data, angle bin
+    ``i`` at ``i * angle_step_deg``; ``covered`` the (n_angle,) bins scanned.
     """
-    outside = np.flatnonzero(~np.asarray(covered, bool)) * angle_step_deg
-    if outside.size == 0:
-        return rows
-    kept: list[HoleMatch] = []
+    n_a, n_z = empty.shape
+    z_step = float(np.median(np.diff(z_mm))) if z_mm.size > 1 else 1.0
+    half_a = int(np.ceil(radius_mm / (mm_per_degree * angle_step_deg)))
+    half_z = int(np.ceil(radius_mm / z_step))
+    a0 = int(np.rint(angle_deg / angle_step_deg))
+    z0 = int(np.rint((z_c_mm - z_mm[0]) / z_step))
+    ai = np.arange(a0 - half_a, a0 + half_a + 1)
+    zi = np.arange(max(z0 - half_z, 0), min(z0 + half_z + 1, n_z))
+    if zi.size == 0:
+        return float("nan")
+    # cells that overlap the disk: on a coarse grid a hole's centre may lie
+    # between bin centres, none of them within its radius
+    da = (ai[:, None] * angle_step_deg - angle_deg + 180.0) % 360.0 - 180.0
+    gap_a = np.maximum(np.abs(da) * mm_per_degree - 0.5 * angle_step_deg * mm_per_degree, 0.0)
+    gap_z = np.maximum(np.abs(z_mm[zi][None, :] - z_c_mm) - 0.5 * z_step, 0.0)
+    inside = np.hypot(gap_a, gap_z) <= radius_mm
+    ai = ai % n_a
+    inside &= np.asarray(covered, bool)[ai][:, None]
+    if not inside.any():
+        return float("nan")
+    return float(empty[np.ix_(ai, zi)][inside].mean())
+
+
+def settle_by_surface(rows: list[HoleMatch], part_empty: np.ndarray,
+                      golden_empty: np.ndarray, covered: np.ndarray, angle_step_deg: float,
+                      z_mm: np.ndarray, mm_per_degree: float, hole_diameter_mm: float,
+                      params: "SurfaceParams" = None) -> list[HoleMatch]:
+    """Unmatched holes judged on what is there, not on the shape of a gap.
+
+    A hole is missing when the part has surface where the golden has its
+    hole (the hole was not punched), and extra when the part has a hole
+    where the golden has surface. A gap whose outline was not taken for a
+    hole (a hole merged with a stretch where the line was lost, or seen by
+    one profile of a coarse scan) proves neither: a ``missing`` row whose
+    place on the part is mostly empty is the hole, present and unmeasured
+    (``ok``, NaN diameter and offset); an ``extra`` row whose place on the
+    golden is mostly empty is a hole the golden has too (``ok``, NaN
+    offset). ``part_empty`` and ``golden_empty`` are (n_angle, n_z) masks
+    on the golden's grid; the share looked at is the core of the hole,
+    ``params.core`` of its radius, so that a found place a little off the
+    true one still looks into the hole.
+    """
+    params = params or SurfaceParams()
+    out: list[HoleMatch] = []
     for r in rows:
-        if r.status != "ok":
-            gap_mm = float(np.abs((r.angle_deg - outside + 180.0) % 360.0 - 180.0).min()
-                           ) * mm_per_degree
-            d = r.diameter_mm if np.isfinite(r.diameter_mm) else hole_diameter_mm
-            if gap_mm < d / 2 + margin_mm:
-                continue
-        kept.append(replace(r, hole_id=len(kept)))
-    return kept
+        if r.status == "ok":
+            out.append(replace(r, hole_id=len(out)))
+            continue
+        d = r.diameter_mm if np.isfinite(r.diameter_mm) else hole_diameter_mm
+        where = part_empty if r.status == "missing" else golden_empty
+        share = void_fraction(where, covered, angle_step_deg, z_mm, mm_per_degree,
+                              r.angle_deg, r.z_mm, params.core * d / 2)
+        if np.isfinite(share) and share >= params.min_void:
+            r = replace(r, status="ok", diameter_mm=float("nan") if r.status == "missing"
+                        else r.diameter_mm, offset_mm=float("nan"))
+        out.append(replace(r, hole_id=len(out)))
+    return out
+
+
+@dataclass(frozen=True)
+class SurfaceParams:
+    """What decides an unmatched hole (``settle_by_surface``).
+
+    Attributes
+    ----------
+    core:
+        Share of the hole's radius looked into (1): the core stays inside
+        the hole for a place off by up to the rest of the radius.
+    min_void:
+        Share of that core without data (1) from which the place is taken
+        for a hole; below it, for surface.
+    """
+
+    core: float = 0.6
+    min_void: float = 0.5
 
 
 def _kasa(x: np.ndarray, y: np.ndarray) -> tuple[float, float, float]:

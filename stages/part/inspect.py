@@ -23,8 +23,8 @@ from stages.part.deviation import grid_points, maps_from_points
 from stages.filters import nanmedian_axis
 from stages.part.form import FormParams, FormResult, measure_form, profile_height_mm
 from stages.part.holes import (Hole, HoleMatch, HoleParams, MatchParams, NominalHole,
-                               drop_cut_holes, find_holes, match_holes, mm_per_deg,
-                               refine_holes)
+                               SurfaceParams, find_holes, match_holes, mm_per_deg,
+                               refine_holes, settle_by_surface)
 from stages.part.merge import part_points
 from stages.part.register import GoldenReference, Registration, RegisterParams, register
 from stages.part.unwrap import row_spacing_mm
@@ -37,6 +37,7 @@ class InspectParams:
     defects: DefectParams = field(default_factory=DefectParams)
     scratches: ScratchParams = field(default_factory=ScratchParams)
     holes: HoleParams = field(default_factory=HoleParams)
+    surface: SurfaceParams = field(default_factory=SurfaceParams)
     match: MatchParams = field(default_factory=MatchParams)
     form: FormParams = field(default_factory=FormParams)
     #: Where the golden's radius changes faster than this along z (a step
@@ -277,11 +278,12 @@ def inspect_part(xyz: np.ndarray, angles_rad: np.ndarray, golden: GoldenReferenc
     expected = [h for h, f, n in zip(nominal, frame_of, reach)
                 if covered[np.arange(f - n, f + n + 1) % covered.size].all()]
     holes = match_holes(found, expected, mm_per_deg(angle_deg, arc), params.match)
-    if partial:
-        holes = drop_cut_holes(holes, covered, np.degrees(golden.angle_step_rad),
-                               mm_per_deg(angle_deg, arc),
-                               float(np.median(sizes)) if sizes else 0.0,
-                               arc + params.match.position_tol_mm)
+    # What is left unmatched is judged on whether there is surface or a
+    # hole at its place, on the part and on the golden, not on a gap's shape.
+    holes = settle_by_surface(holes, empty, ~np.isfinite(golden.radius), covered,
+                              np.degrees(golden.angle_step_rad), golden.z_mm,
+                              mm_per_deg(angle_deg, arc),
+                              float(np.median(sizes)) if sizes else 0.0, params.surface)
     form_params = replace(params.form, band_z_mm=tuple(spec.band_z_mm),
                           band_width_mm=spec.band_width_mm) if spec.band_z_mm else params.form
     # Diameter, height and roundness are properties of the whole turn.

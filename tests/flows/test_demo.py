@@ -43,3 +43,25 @@ def test_a_failed_part_s_console_line_gives_its_first_reason():
     assert res.detail == "0 defect(s); 3 holes missing (at most 0)"
     assert PartResult("L", "P", "pass", None, 0).detail == "0 defect(s)"
     assert PartResult("L", "P", "error", "frame 3: unreadable", 0).detail == "frame 3: unreadable"
+
+
+def test_clean_parts_of_the_demo_rig_pass_with_every_hole_in_place(tmp_path):
+    """At the demo's 3.9 mm a frame a 5 mm hole crosses one or two profiles
+    and its gap's outline is often no hole's: a clean part still has every
+    hole of its golden in place and passes (a quarter turn, two parts)."""
+    from flows.lot import run_lot
+    from flows.part import make_golden
+    from flows.simulate import simulate_lot
+    from stages.frame.detect.registry import get_detector
+    from storage.scans import open_scans
+    from storage.tables import read_table
+
+    simulate_lot(tmp_path / "scans", parts=2, lot_id="L-H", seed=3, preset_name="demo",
+                 frames=100, defects=False, product=DEMO_PRODUCT)
+    readers = open_scans(tmp_path / "scans")
+    det = get_detector("classical")
+    make_golden([r for r in readers if r.manifest.part_id.startswith("G-")], tmp_path / "r", det)
+    results = run_lot(readers, tmp_path / "r", det, say=lambda line: None).results
+    assert [r.verdict for r in results] == ["pass"] * 3, [r.detail for r in results]
+    holes = read_table(tmp_path / "r", "holes").to_pylist()
+    assert holes and all(h["status"] == "ok" for h in holes)

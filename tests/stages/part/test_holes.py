@@ -6,8 +6,8 @@ import math
 import numpy as np
 import pytest
 
-from stages.part.holes import (HoleParams, MatchParams, NominalHole, find_holes, match_holes,
-                          mm_per_deg)
+from stages.part.holes import (HoleMatch, HoleParams, MatchParams, NominalHole, find_holes,
+                               match_holes, mm_per_deg)
 
 ARC = 0.05   # mm per frame: a fine grid
 DZ = 0.05    # mm per z bin
@@ -244,3 +244,72 @@ def test_a_hole_cut_by_a_partial_scan_is_not_found():
     empty[~covered] = False
     found, _ = find_holes(empty, z, ang, ARC, DZ, wrap=False, covered=covered)
     assert [round(h.frame) for h in found] == [200]
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_unmatched_holes_are_judged_on_surface_not_on_the_gap_shape(seed):
+    """Random places and coarse angle steps: a hole not punched stays
+    missing, a hole the golden lacks stays extra, and a hole whose gap ran
+    into a stretch where the line was lost (so its outline is no hole's) is
+    the hole, present and unmeasured, not missing."""
+    from stages.part.holes import settle_by_surface
+
+    rng = np.random.default_rng(seed)
+    step_mm = rng.uniform(0.3, 4.5)               # mm of circumference a frame (demo: 3.9)
+    n_a, dz, d = int(rng.integers(300, 600)), 0.4, 5.0
+    z = dz * np.arange(120)
+    step_deg = 360.0 / n_a
+    k = step_mm / step_deg
+    places = [(30 + 80 * i + rng.uniform(-10, 10), rng.uniform(10, 38)) for i in range(4)]
+
+    def holed(which):
+        empty = np.zeros((n_a, z.size), bool)
+        ang = np.arange(n_a) * step_deg
+        for a, zz in which:
+            da = (ang[:, None] - a + 180) % 360 - 180
+            empty |= np.hypot(da * k, z[None, :] - zz) <= d / 2
+        return empty
+
+    golden = holed(places[:3])                    # the golden lacks the 4th place
+    part = holed([places[0], places[2], places[3]])  # the 2nd not punched, the 4th extra
+    a0, z0 = places[2]
+    lost = slice(int(a0 / step_deg), int(a0 / step_deg) + max(3, int(8 / step_mm)))
+    part[lost, int(z0 / dz):int(z0 / dz) + 30] = True  # the line lost from the 3rd down
+    covered = np.ones(n_a, bool)
+    rows = [HoleMatch(0, *places[0], 5.0, 0.1, "ok", 0),
+            HoleMatch(1, *places[1], float("nan"), float("nan"), "missing", 1),
+            HoleMatch(2, *places[2], float("nan"), float("nan"), "missing", 2),
+            HoleMatch(3, *places[3], 5.0, float("nan"), "extra")]
+    out = settle_by_surface(rows, part, golden, covered, step_deg, z, k, d)
+    assert [r.status for r in out] == ["ok", "missing", "ok", "extra"]
+    assert math.isnan(out[2].diameter_mm) and math.isnan(out[2].offset_mm)
+    assert [r.hole_id for r in out] == [0, 1, 2, 3]
+
+
+def test_a_found_hole_where_the_golden_has_a_gap_too_is_not_extra():
+    from stages.part.holes import settle_by_surface
+
+    n_a, z = 720, 0.5 * np.arange(80)
+    golden = np.zeros((n_a, z.size), bool)
+    golden[100:104, 30:50] = True                 # a gap the golden did not keep as a hole
+    part = golden.copy()
+    row = HoleMatch(0, 102 * 0.5, 20.0, 5.0, float("nan"), "extra")
+    out = settle_by_surface([row], part, golden, np.ones(n_a, bool), 0.5, z, 2.0, 5.0)
+    assert out[0].status == "ok" and out[0].diameter_mm == 5.0
+
+
+def test_a_hole_between_two_coarse_frames_is_looked_at_on_both():
+    """At the demo's 3.9 mm a frame a 5 mm hole's centre may lie 1.95 mm
+    from the nearest profile, outside the core looked at: the cells that
+    overlap the core count."""
+    from stages.part.holes import void_fraction
+
+    n_a, step_deg, k = 400, 0.9, 3.9 / 0.9
+    z = 0.8 * np.arange(60)
+    empty = np.zeros((n_a, z.size), bool)
+    empty[100:102, 20:27] = True                  # the hole, seen by two profiles
+    share = void_fraction(empty, np.ones(n_a, bool), step_deg, z, k, 100.5 * step_deg,
+                          float(z[23]), 1.5)
+    assert share > 0.5
+    assert void_fraction(np.zeros_like(empty), np.ones(n_a, bool), step_deg, z, k,
+                         100.5 * step_deg, float(z[23]), 1.5) == 0.0
