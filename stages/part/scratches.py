@@ -51,9 +51,11 @@ class ScratchParams:
     min_aspect:
         Least ratio of length to width.
     min_frames:
-        Least number of profiles the scratch is seen in: a line in one
-        profile alone is noise however long the frame step makes it look
-        (at 120 pulses a revolution one frame is 13 mm of a drum).
+        Least number of consecutive profiles the scratch is seen in: the
+        thesis's persistence rule, as for dents and bumps. A line in a few
+        profiles is noise however long the frame step makes it look, or
+        the rim of a hole (a 5 mm hole crosses a few profiles of a coarse
+        scan, and its rim's points differ from the golden's binned surface).
     grooves_only:
         Detect only grooves (negative deviation); ``False`` also finds
         narrow raised lines.
@@ -77,7 +79,7 @@ class ScratchParams:
     min_length_mm: float = 10.0
     max_width_mm: float = 1.0
     min_aspect: float = 5.0
-    min_frames: int = 3
+    min_frames: int = 10
     grooves_only: bool = True
     detrend: bool = True
     per_height_noise: bool = True
