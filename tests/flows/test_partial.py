@@ -74,3 +74,15 @@ def test_a_full_turn_reads_its_height_to_a_fraction_of_a_bin(partial):
     assert abs(row["height_mm"] - 250.0) < 0.39, row["height_mm"]
     assert abs(row["height_mm"] - 250.4) > 0.1
     assert row["notes"] is None or "partial" not in row["notes"]
+
+
+def test_a_golden_checked_against_itself_on_a_short_partial_turn_passes(tmp_path):
+    """Twenty frames of the production spec's drum: nothing of the golden
+    is a defect of itself (a hole's rim crossed by three profiles was
+    once taken for a scratch)."""
+    scans = simulate_lot(tmp_path / "scans", parts=0, frames=20, seed=0)
+    det = get_detector("classical")
+    reader = open_scans(scans[0])[0]
+    make_golden([reader], tmp_path / "r", det, scheduler="synchronous")
+    out = run_part(reader, tmp_path / "r", det, scheduler="synchronous")
+    assert out.verdict == "pass", out.detail
