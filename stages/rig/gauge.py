@@ -147,6 +147,9 @@ class GaugeParams:
     rim_two_step_gain:
         Two steps replace one where their RMS residual is below this
         fraction of one step's.
+    rim_unresolved_max_px:
+        Widest (px) a rim that was not resolved as a contour of its own is
+        taken to be: two steps farther apart are no such rim.
     """
 
     smooth_sigma_px: float = 1.0
@@ -189,6 +192,7 @@ class GaugeParams:
     rim_max_shift_px: float = 3.0
     rim_line_guess_px: float = 1.5
     rim_two_step_gain: float = 0.7
+    rim_unresolved_max_px: float = 3.0
 
 
 @dataclass(frozen=True)
@@ -1005,6 +1009,7 @@ def refine_beside_rim(image: np.ndarray, camera: PlaneCamera, contour: Ellipse,
     sigma0 = sigma_px if fixed else params.rim_sigma0_px
     shift = np.full(n_angles, np.nan)
     per = n_angles // sectors
+    usable = two_steps = 0
     for k in range(sectors):
         idx = np.arange(k * per, (k + 1) * per)
         idx = idx[keep[idx]]
@@ -1015,6 +1020,7 @@ def refine_beside_rim(image: np.ndarray, camera: PlaneCamera, contour: Ellipse,
         if fit is None:
             continue
         pos, sigma, rms2 = fit
+        usable += 1
         if not resolved:
             # A line narrower than the blur, bright (its other step inside the
             # edge found) or dark (outside it): two steps only where they
@@ -1024,16 +1030,27 @@ def refine_beside_rim(image: np.ndarray, camera: PlaneCamera, contour: Ellipse,
             if other is not None and other[2] < rms2:
                 pos, sigma, rms2 = other
             one = _steps_fit(t, mean, np.array([0.0]), sigma0, fixed_sigma=fixed)
-            if one is not None and not rms2 < params.rim_two_step_gain * one[2]:
+            # A second step farther out than an unresolved rim's width is a
+            # shading slope or texture beside the edge (a rim that wide would
+            # have been found as a contour of its own).
+            narrow = abs(pos[0] - pos[1]) <= params.rim_unresolved_max_px
+            if one is not None and not (narrow and rms2 < params.rim_two_step_gain * one[2]):
                 if params.rim_sigma_range_px[0] <= one[1] <= params.rim_sigma_range_px[1] and \
                         abs(one[0][0]) <= params.rim_max_shift_px:
                     shift[idx] = one[0][0]
                 continue
+            two_steps += 1
         outer = pos[int(np.argmin(np.abs(pos)))] if resolved else float(pos.max())
         if not (params.rim_sigma_range_px[0] <= sigma <= params.rim_sigma_range_px[1]) or \
                 abs(outer) > params.rim_max_shift_px:
             continue
         shift[idx] = outer
+    if not resolved and two_steps < params.min_coverage * usable:
+        # No rim around most of the contour: a single step's fitted position
+        # is biased by the shading slopes beside it (the model's sides are
+        # flat), while the gradient maxima the contour came from are not
+        # moved by a rim, so the contour is kept as found.
+        return None
     good = np.isfinite(shift)
     if good.sum() < params.min_coverage * n_angles:
         return None
