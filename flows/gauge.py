@@ -45,6 +45,8 @@ def gauge_lines(result: GaugeResult) -> list[str]:
     """A short text report of one measurement."""
     a, b, c, d = result.abcd_px
     top, bottom = result.top, result.bottom
+    beyond = (f", the rim's outer edge {result.rim_outer_px:.2f} px outside it" if result.rim_outer_px
+              else "")
     return [
         f"diameter {result.diameter_mm:.3f} mm (inner contour in the plane, circle RMS "
         f"{result.circle_rms_mm:.4f} mm)",
@@ -54,7 +56,7 @@ def gauge_lines(result: GaugeResult) -> list[str]:
         f"x = {result.scale_mm_per_px:.5f} mm/px; Z = {result.distance_mm:.3f} mm",
         f"contours: {result.points[0]} and {result.points[1]} edge points, ellipse RMS "
         f"{result.fit_rms_px[0]:.3f} / {result.fit_rms_px[1]:.3f} px",
-        f"top: contour {result.top_index} of {len(result.contours)} (r {top.radius:.2f} px at "
+        f"top: contour {result.top_index} of {len(result.contours)}{beyond} (r {top.radius:.2f} px at "
         f"{top.cx:.1f}, {top.cy:.1f}); bottom: contour {result.bottom_index} (r "
         f"{bottom.radius:.2f} px at {bottom.cx:.1f}, {bottom.cy:.1f}), top-view px",
     ]

@@ -150,6 +150,16 @@ class GaugeParams:
     rim_unresolved_max_px:
         Widest (px) a rim that was not resolved as a contour of its own is
         taken to be: two steps farther apart are no such rim.
+    rim_outer_min_px:
+        Nearest (px) outside the top that a rim's outer edge is looked for
+        (closer, it is the same edge's blur).
+    rim_outer_sigma_px:
+        Smoothing (1 sigma, px) of the profiles before their slope is taken.
+    rim_outer_snr:
+        A sector's step outside the top counts where its mean slope is this
+        many standard errors (over the sector's profiles) strong.
+    rim_outer_agree_px:
+        Sectors' outer steps within this (px) of their median are one edge.
     """
 
     smooth_sigma_px: float = 1.0
@@ -193,6 +203,10 @@ class GaugeParams:
     rim_line_guess_px: float = 1.5
     rim_two_step_gain: float = 0.7
     rim_unresolved_max_px: float = 3.0
+    rim_outer_min_px: float = 1.5
+    rim_outer_sigma_px: float = 0.5
+    rim_outer_snr: float = 4.0
+    rim_outer_agree_px: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -255,15 +269,23 @@ class GaugeResult:
     bottom, top:
         The fitted contours in the virtual top view.
     points:
-        Edge points used for (bottom, top).
+        Edge points used for (bottom, top); where the top is a rim's outer
+        edge located from the image's profiles (:func:`outer_rim_edge`), the
+        top's are the edge points within ``refine_inlier_px`` of it (often
+        none: the edge was too weak for the edge threshold).
     fit_rms_px:
-        RMS distance of the used points to their ellipse, (bottom, top).
+        RMS distance of the used points to their ellipse, (bottom, top);
+        NaN where there are none.
     circle_rms_mm:
         RMS residual of the circle fitted in the plane.
     contours:
         Every closed elliptical contour found, largest first.
     top_index, bottom_index:
         Which of ``contours`` were taken as the top and the bottom.
+    rim_outer_px:
+        Where the top contour found was a rim's inner edge: how far (px,
+        top view) outside it the rim's outer edge, the top, was located;
+        0 where the top is the contour found.
     """
 
     diameter_mm: float
@@ -282,6 +304,7 @@ class GaugeResult:
     contours: tuple[Contour, ...] = ()
     top_index: int = -1
     bottom_index: int = -1
+    rim_outer_px: float = 0.0
 
     def to_dict(self) -> dict:
         return {
@@ -292,7 +315,8 @@ class GaugeResult:
             "bottom_ellipse": self.bottom.to_dict(), "top_ellipse": self.top.to_dict(),
             "points": list(self.points), "fit_rms_px": list(self.fit_rms_px),
             "circle_rms_mm": self.circle_rms_mm,
-            "contours_used": {"top": self.top_index, "bottom": self.bottom_index},
+            "contours_used": {"top": self.top_index, "bottom": self.bottom_index,
+                              "top_beyond_px": self.rim_outer_px},
             "contours": [dict(c.to_dict(), role=self.role(c.index)) for c in self.contours],
         }
 
@@ -967,6 +991,70 @@ def edge_blur(image: np.ndarray, camera: PlaneCamera, contour: Ellipse, avoid: E
     return float(np.median(sigmas)) if len(sigmas) >= params.rim_sectors // 3 else None
 
 
+def outer_rim_edge(image: np.ndarray, camera: PlaneCamera, contour: Ellipse, avoid: Ellipse,
+                   params: GaugeParams = GaugeParams()) -> tuple[Ellipse, float] | None:
+    """The rim's outer edge outside a top contour that is the rim's inner one.
+
+    A rim (bright or dark) is brighter or darker than everything around it,
+    so its two edges step in opposite directions. Where the outer one is too
+    weak for the global edge threshold (a dark rim against a dark textured
+    table) the contour found is the inner one, and the height reads low by
+    the rim's width. Here the image is sampled across the contour out to
+    ``rim_max_px`` beyond it, profiles averaged over sectors (a texture
+    averages out along the circle, a rim's edge does not), and in each
+    sector the strongest step of the opposite direction outside the contour
+    is taken where it stands ``rim_outer_snr`` standard errors (over the
+    sector's profiles) above nothing. The top is the outer boundary, so
+    where most sectors agree on such a step, within ``rim_outer_agree_px``
+    of their median, that is the top.
+
+    Returns
+    -------
+    (Ellipse, float) or None
+        The outer edge's contour and its offset from ``contour`` (px,
+        outward); None where no consistent step lies outside.
+    """
+    t = np.arange(-params.rim_margin_px, params.rim_max_px + params.rim_margin_px + 1e-9,
+                  params.rim_step_px)
+    q, normal, prof, keep = _profiles(image, camera, contour, t, avoid, params)
+    smooth = cv2.GaussianBlur(prof.astype(np.float32), (0, 0), sigmaX=params.rim_outer_sigma_px
+                              / params.rim_step_px, sigmaY=1e-6).astype(np.float64)
+    deriv = np.gradient(smooth, params.rim_step_px, axis=1)
+    at_edge = np.abs(t) <= 1.0
+    outside = (t >= params.rim_outer_min_px) & (t <= params.rim_max_px)
+    n_angles, sectors = len(q), params.rim_sectors
+    per = n_angles // sectors
+    offset = np.full(n_angles, np.nan)
+    usable = 0
+    for k in range(sectors):
+        idx = np.arange(k * per, (k + 1) * per)
+        idx = idx[keep[idx]]
+        if len(idx) < per // 2:
+            continue
+        usable += 1
+        mean = deriv[idx].mean(axis=0)
+        err = deriv[idx].std(axis=0) / np.sqrt(len(idx)) + 1e-9
+        sign = np.sign(mean[at_edge][np.argmax(np.abs(mean[at_edge]))])
+        against = np.where(outside, -sign * mean, -np.inf)
+        j = int(np.argmax(against))
+        if not against[j] >= params.rim_outer_snr * err[j] or j in (0, len(t) - 1):
+            continue
+        # The extremum to a fraction of a sample (a parabola through three).
+        y0, y1, y2 = against[j - 1], against[j], against[j + 1]
+        curv = y0 - 2 * y1 + y2
+        frac = 0.5 * (y0 - y2) / curv if np.isfinite(curv) and curv < 0 else 0.0
+        offset[idx] = t[j] + np.clip(frac, -0.5, 0.5) * params.rim_step_px
+    good = np.isfinite(offset)
+    if usable == 0 or good.sum() < params.min_coverage * usable * per:
+        return None
+    med = float(np.median(offset[good]))
+    good &= np.abs(np.nan_to_num(offset, nan=1e9) - med) <= params.rim_outer_agree_px
+    if good.sum() < params.min_coverage * usable * per:
+        return None
+    ellipse = fit_ellipse(q[good] + offset[good, None] * normal[good])
+    return ellipse, float(np.median(offset[good]))
+
+
 def refine_beside_rim(image: np.ndarray, camera: PlaneCamera, contour: Ellipse,
                       sibling_offset_px: float | None, avoid: Ellipse,
                       params: GaugeParams = GaugeParams(),
@@ -1201,6 +1289,13 @@ def gauge(image: np.ndarray, camera: PlaneCamera, params: GaugeParams = GaugePar
     offset = None
     if beside:
         offset = min((e.radius - top.radius for e in beside), key=abs)
+    # The top is the outer boundary: a rim's outer edge too weak to be found
+    # as a contour may still lie outside the one taken as the top.
+    outer = outer_rim_edge(image, camera, top, bottom, params)
+    rim_outer = 0.0
+    if outer is not None:
+        top, offset, rim_outer = outer[0], -outer[1], outer[1]
+        mt = top.distances(pts) < params.refine_inlier_px
     # The blur, from the bottom's edge: beside a rim narrower than the blur
     # the two steps cannot be told from a wider blur otherwise.
     sigma = edge_blur(image, camera, bottom, top, params)
@@ -1209,11 +1304,12 @@ def gauge(image: np.ndarray, camera: PlaneCamera, params: GaugeParams = GaugePar
         top = moved
     m = measure_cylinder(bottom, top, pts[mb], camera, params)
     check_plausible(m)
-    rms = tuple(float(np.sqrt(np.mean(e.distances(pts[mk]) ** 2))) for e, mk in ((bottom, mb), (top, mt)))
+    rms = tuple(float(np.sqrt(np.mean(e.distances(pts[mk]) ** 2))) if mk.any() else float("nan")
+                for e, mk in ((bottom, mb), (top, mt)))
     return GaugeResult(m["diameter_mm"], m["height_mm"], m["height_first_mm"],
                        m["height_second_mm"], m["case"], m["abcd_px"], m["scale_mm_per_px"],
                        m["distance_mm"], bottom, top, (int(mb.sum()), int(mt.sum())), rms,
-                       m["circle_rms_mm"], tuple(contours), i_top, i_bottom)
+                       m["circle_rms_mm"], tuple(contours), i_top, i_bottom, rim_outer)
 
 
 # -- overlay ----------------------------------------------------------------------------------
