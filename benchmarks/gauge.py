@@ -12,7 +12,8 @@ view. A view the gauge refuses (no consistent pair of contours) counts as a
 failure and is listed.
 
 Run: ``PYTHONPATH=. .venv/bin/python benchmarks/gauge.py [--looks 10] [--jobs 2]
-[--full] [--cylinders C1,C2,C3] [--worst 10] [--json OUT.jsonl]``
+[--full] [--cylinders C1,C2,C3] [--positions left,...] [--views C3/right/1,...]
+[--worst 10] [--json OUT.jsonl]``
 """
 from __future__ import annotations
 
@@ -88,13 +89,24 @@ def main() -> None:
     ap.add_argument("--full", action="store_true", help="every cylinder on the full sensor")
     ap.add_argument("--worst", type=int, default=10, help="worst views printed")
     ap.add_argument("--cylinders", default="C1,C2,C3", help="which cylinders (C1,C2,C3)")
+    ap.add_argument("--positions", default=",".join(POSITIONS), help="which positions")
+    ap.add_argument("--views", default="",
+                    help="only these views, e.g. C3/right/1,C1/top/4 (cylinder/position/look; "
+                         "the same random draws as in the full run)")
     ap.add_argument("--json", type=Path, help="write one JSON line per view here")
     args = ap.parse_args()
     chosen = [c for c in CYLINDERS if c[0].split()[0] in args.cylinders.split(",")]
     if args.full:
         chosen = [c[:5] + (1.0,) for c in chosen]
+    positions = [p for p in POSITIONS if p in args.positions.split(",")]
     # Look by look, so that a run cut short has seen every cylinder and position.
-    tasks = [(c, p, k) for k in range(args.looks) for c in chosen for p in POSITIONS]
+    tasks = [(c, p, k) for k in range(args.looks) for c in chosen for p in positions]
+    if args.views:
+        wanted = {tuple(v.split("/")) for v in args.views.split(",")}
+        tasks = [(c, p, k) for c in chosen for p in POSITIONS for k in range(max(args.looks, 100))
+                 if (c[0].split()[0], p, str(k)) in wanted]
+        chosen = [c for c in chosen if any(t[0] == c for t in tasks)]
+        positions = [p for p in positions if any(t[1] == p for t in tasks)]
     start = time.perf_counter()
     out = open(args.json, "w") if args.json else None
     rows = []
@@ -112,7 +124,7 @@ def main() -> None:
     print(f"{'cylinder':18s} {'position':8s} {'views':>5s} {'refused':>7s} "
           f"{'min D %':>8s} {'min h %':>8s} {'mean D %':>8s} {'mean h %':>8s}")
     for c in chosen:
-        for p in POSITIONS:
+        for p in positions:
             sub = [r for r in rows if r["cylinder"] == c[0] and r["position"] == p]
             ok = [r for r in sub if "error" not in r]
             d = [r["diameter_acc"] for r in ok] or [float("nan")]

@@ -37,7 +37,7 @@ is conditioned.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -150,6 +150,17 @@ class GaugeParams:
     rim_unresolved_max_px:
         Widest (px) a rim that was not resolved as a contour of its own is
         taken to be: two steps farther apart are no such rim.
+    weak_edge_fraction, weak_edge_noise_factor:
+        ``edge_fraction`` and ``edge_noise_factor`` of the second, weaker
+        edge threshold, used where no pair fits at the first.
+    ransac_reach_px:
+        Around each accumulator peak, circles are also sought by RANSAC
+        among the points whose normal lines pass this close (px), with
+        centres this close to the peak.
+    ransac_iterations:
+        Circles through three points tried per RANSAC search.
+    ransac_circles:
+        Circles taken per peak (each from the points the ones before left).
     rim_outer_min_px:
         Nearest (px) outside the top that a rim's outer edge is looked for
         (closer, it is the same edge's blur).
@@ -203,6 +214,11 @@ class GaugeParams:
     rim_line_guess_px: float = 1.5
     rim_two_step_gain: float = 0.7
     rim_unresolved_max_px: float = 3.0
+    weak_edge_fraction: float = 0.05
+    weak_edge_noise_factor: float = 3.0
+    ransac_reach_px: float = 30.0
+    ransac_iterations: int = 256
+    ransac_circles: int = 2
     rim_outer_min_px: float = 1.5
     rim_outer_sigma_px: float = 0.5
     rim_outer_snr: float = 4.0
@@ -669,6 +685,60 @@ def _model_seeds(points: np.ndarray, normals: np.ndarray, top: Ellipse,
     return seeds
 
 
+def _ransac_circles(points: np.ndarray, normals: np.ndarray, peak: np.ndarray,
+                    params: GaugeParams, rng: np.random.Generator) -> list[tuple[np.ndarray, float]]:
+    """Circles (centre, radius) around an accumulator peak, by RANSAC.
+
+    The peak can lie 10 px or more from a large contour's centre: on a
+    textured surface the edge normals scatter by a few degrees, which at a
+    radius of 400 px spreads the votes over tens of px, and another
+    contour's votes beside them pull the peak toward it; the radius seeds
+    around such a peak cover too little of the angle. Circles through three
+    edge points whose normal lines pass near the peak are scored by the
+    aligned points within a px of them; the best, then the best of the
+    points left, are returned.
+    """
+    d = points - peak
+    perp = np.abs(d[:, 0] * normals[:, 1] - d[:, 1] * normals[:, 0])
+    sel = np.flatnonzero((perp < params.ransac_reach_px) &
+                         (np.hypot(d[:, 0], d[:, 1]) >= params.min_radius_px))
+    out = []
+    for _ in range(params.ransac_circles):
+        if len(sel) < params.min_points:
+            break
+        p, n = points[sel], normals[sel]
+        tri = rng.integers(0, len(sel), (params.ransac_iterations, 3))
+        a, b, c = p[tri[:, 0]], p[tri[:, 1]], p[tri[:, 2]]
+        # The circumcentre of each triple.
+        den = 2 * (a[:, 0] * (b[:, 1] - c[:, 1]) + b[:, 0] * (c[:, 1] - a[:, 1])
+                   + c[:, 0] * (a[:, 1] - b[:, 1]))
+        ok = np.abs(den) > 1e-9
+        den = np.where(ok, den, 1.0)
+        sa, sb, sc = (a ** 2).sum(1), (b ** 2).sum(1), (c ** 2).sum(1)
+        ux = (sa * (b[:, 1] - c[:, 1]) + sb * (c[:, 1] - a[:, 1]) + sc * (a[:, 1] - b[:, 1])) / den
+        uy = (sa * (c[:, 0] - b[:, 0]) + sb * (a[:, 0] - c[:, 0]) + sc * (b[:, 0] - a[:, 0])) / den
+        centres = np.column_stack([ux, uy])
+        radii = np.hypot(*(a - centres).T)
+        ok &= (np.hypot(*(centres - peak).T) < params.ransac_reach_px) & \
+            (radii >= params.min_radius_px)
+        if not ok.any():
+            break
+        centres, radii = centres[ok], radii[ok]
+        score = np.zeros(len(centres))
+        for k in range(0, len(centres), 64):
+            dd = p[None] - centres[k:k + 64, None]
+            r = np.hypot(dd[..., 0], dd[..., 1])
+            aligned = np.abs((dd * n[None]).sum(-1)) >= params.align_cos * r
+            score[k:k + 64] = ((np.abs(r - radii[k:k + 64, None]) < 1.0) & aligned).sum(1)
+        best = int(np.argmax(score))
+        if score[best] < params.min_points:
+            break
+        out.append((centres[best], float(radii[best])))
+        r = np.hypot(*(p - centres[best]).T)
+        sel = sel[np.abs(r - radii[best]) >= 2.0]
+    return out
+
+
 def _refine(points: np.ndarray, mask: np.ndarray, params: GaugeParams) -> tuple[Ellipse, np.ndarray]:
     ellipse = fit_ellipse(points[mask])
     for _ in range(params.refine_iterations):
@@ -759,6 +829,7 @@ def find_contours(points: np.ndarray, normals: np.ndarray,
         found.append((e, m))
 
     seen: list[tuple[np.ndarray, float]] = []
+    rng = np.random.default_rng(params.seed)
     for peak in _centre_peaks(points, normals, params):
         # The peak is a few px off (normals are good to a degree or two):
         # coarse radii first, a circle through each coarse band for a better
@@ -773,6 +844,8 @@ def find_contours(points: np.ndarray, normals: np.ndarray,
             for radius in _radius_seeds(points, normals, centre, params):
                 if abs(radius - coarse) <= params.peak_error_px + params.sibling_reach_px:
                     add(_contour_at(points, normals, centre, radius, params))
+        for centre, radius in _ransac_circles(points, normals, peak, params, rng):
+            add(_contour_at(points, normals, centre, radius, params))
     # Around each contour's own centre: the concentric edges beside it (a
     # rim's other edge).
     for e, _ in list(found):
@@ -1265,7 +1338,20 @@ def gauge(image: np.ndarray, camera: PlaneCamera, params: GaugeParams = GaugePar
         # compete with a foot the vote found.
         found = find_contours(pts, normals, params, principal)
         contours = [c for c, _ in found]
-        i_top, i_bottom = choose_pair(contours, principal, params)
+        try:
+            i_top, i_bottom = choose_pair(contours, principal, params)
+        except GaugeError:
+            # A texture raises the global edge threshold above a contour's
+            # edge: the edges again at the weaker threshold, the search
+            # again. Only then, since the texture's own edges come with it.
+            weak = replace(params, edge_fraction=params.weak_edge_fraction,
+                           edge_noise_factor=params.weak_edge_noise_factor)
+            raw, raw_normals = edge_points_and_normals(image, weak)
+            pts = to_top_view(raw, camera, params)
+            normals = normals_to_top_view(raw, raw_normals, pts, camera, params)
+            found = find_contours(pts, normals, params, principal)
+            contours = [c for c, _ in found]
+            i_top, i_bottom = choose_pair(contours, principal, params)
     top, mt = found[i_top][0].ellipse, found[i_top][1]
     bottom, mb = found[i_bottom][0].ellipse, found[i_bottom][1]
     # Where the two contours cross or touch their edges mix: fit each without
