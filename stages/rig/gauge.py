@@ -109,6 +109,11 @@ class GaugeParams:
         circle of the cylinder is a circle.
     max_fit_rms_px:
         Largest RMS distance of a contour's points to its ellipse (px).
+    max_axis_difference_px:
+        Largest difference (px) of a contour's semi-axes. A circle's image in
+        the top view is a circle; an "ellipse" whose axes differ by px is
+        fitted through two edges' points (the foot's and a texture's beside
+        it, the top's and the foot's where they run close), off centre.
     min_density:
         Fewest edge points per px of a contour's circumference.
     sibling_reach_px:
@@ -161,6 +166,8 @@ class GaugeParams:
         Circles through three points tried per RANSAC search.
     ransac_circles:
         Circles taken per peak (each from the points the ones before left).
+    ransac_points:
+        Most points (a random subsample) that RANSAC scores circles on.
     rim_outer_min_px:
         Nearest (px) outside the top that a rim's outer edge is looked for
         (closer, it is the same edge's blur).
@@ -196,6 +203,7 @@ class GaugeParams:
     seed_band_px: float = 0.75
     min_circularity: float = 0.97
     max_fit_rms_px: float = 0.6
+    max_axis_difference_px: float = 1.0
     min_density: float = 0.4
     sibling_reach_px: float = 12.0
     model_tolerance_px: float = 1.5
@@ -219,6 +227,7 @@ class GaugeParams:
     ransac_reach_px: float = 30.0
     ransac_iterations: int = 256
     ransac_circles: int = 2
+    ransac_points: int = 6000
     rim_outer_min_px: float = 1.5
     rim_outer_sigma_px: float = 0.5
     rim_outer_snr: float = 4.0
@@ -702,6 +711,8 @@ def _ransac_circles(points: np.ndarray, normals: np.ndarray, peak: np.ndarray,
     perp = np.abs(d[:, 0] * normals[:, 1] - d[:, 1] * normals[:, 0])
     sel = np.flatnonzero((perp < params.ransac_reach_px) &
                          (np.hypot(d[:, 0], d[:, 1]) >= params.min_radius_px))
+    if len(sel) > params.ransac_points:
+        sel = np.sort(rng.choice(sel, params.ransac_points, replace=False))
     out = []
     for _ in range(params.ransac_circles):
         if len(sel) < params.min_points:
@@ -784,7 +795,8 @@ def _acceptable(points: np.ndarray, mask: np.ndarray, ellipse: Ellipse,
     n = int(mask.sum())
     if n < params.min_points or not np.isfinite([ellipse.a, ellipse.b, ellipse.cx]).all():
         return False
-    if min(ellipse.a, ellipse.b) < params.min_circularity * max(ellipse.a, ellipse.b):
+    if min(ellipse.a, ellipse.b) < params.min_circularity * max(ellipse.a, ellipse.b) or \
+            abs(ellipse.a - ellipse.b) > params.max_axis_difference_px:
         return False
     if ellipse.radius < params.min_radius_px:
         return False
@@ -805,8 +817,13 @@ def find_contours(points: np.ndarray, normals: np.ndarray,
     points, normals:
         (n, 2) top-view edge points (px) and their unit normals.
     principal:
-        The principal point (px); given, every contour found is also
-        searched for bottoms along the model's family (:func:`_model_seeds`).
+        The principal point (px); given (the search where the first found no
+        pair), circles are also sought by RANSAC around each centre peak
+        (:func:`_ransac_circles`) and every contour found is searched for
+        bottoms along the model's family (:func:`_model_seeds`). Not in the
+        first search: a RANSAC circle through two edges' points (the top's
+        and the foot's where they run close) can pass its tests and, a px
+        outside the top, would make the top an edge inside it.
 
     Returns
     -------
@@ -844,8 +861,9 @@ def find_contours(points: np.ndarray, normals: np.ndarray,
             for radius in _radius_seeds(points, normals, centre, params):
                 if abs(radius - coarse) <= params.peak_error_px + params.sibling_reach_px:
                     add(_contour_at(points, normals, centre, radius, params))
-        for centre, radius in _ransac_circles(points, normals, peak, params, rng):
-            add(_contour_at(points, normals, centre, radius, params))
+        if principal is not None:
+            for centre, radius in _ransac_circles(points, normals, peak, params, rng):
+                add(_contour_at(points, normals, centre, radius, params))
     # Around each contour's own centre: the concentric edges beside it (a
     # rim's other edge).
     for e, _ in list(found):

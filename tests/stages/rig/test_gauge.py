@@ -349,3 +349,54 @@ def test_the_foot_is_the_best_supported_of_its_near_twins():
           Contour(2, Ellipse(foot[0] - 1.0, foot[1] + 0.9, foot[2] - 2.0, foot[2] - 2.0, 0.0),
                   849, 0.71, 0.26)]
     assert choose_pair(cs, pp) == (0, 1)
+
+
+def random_views(cyl, distance_mm, lens_mm, scale, ranges, seeds):
+    """Randomized views of ``cyl`` drawn from ``ranges`` (sub-ranges of the
+    benchmark's), one per seed, the positions taken in turn."""
+    size = (int(round(4112 * scale)), int(round(3008 * scale)))
+    for k, seed in enumerate(seeds):
+        rng = np.random.default_rng([18, 9, seed])
+        view = random_gauge_view(rng, cyl, distance_mm, lens_mm / THESIS_PIXEL_MM * scale, size,
+                                 POSITIONS[k % len(POSITIONS)], ranges)
+        yield view, render_cylinder(view.camera, view.cylinder, view.centre_xy, view.look,
+                                    seed=int(rng.integers(2 ** 31)))
+
+
+def test_a_dark_rims_weak_outer_edge_is_the_top():
+    """Dark rims 3-8 px wide on a dark textured table: the rim's outer edge
+    lies under the global edge threshold, and the rim's inner edge was taken
+    as the top (the can read 120.3 mm high for 125). The top is the outer
+    boundary, located from profiles averaged along the contour."""
+    cyl = CylinderSpec(73.0, 125.0)
+    ranges = GaugeViewRanges(rim_kinds=("dark",), rim_width_px=(3.0, 8.0), table=(20.0, 35.0),
+                             texture=(8.0, 12.0))
+    for view, image in random_views(cyl, 351.94, 16.0, 0.5, ranges, range(3)):
+        result = gauge(image, view.camera)
+        assert accuracy(result.diameter_mm, 73.0) >= 99.5, view.describe()
+        assert accuracy(result.height_mm, 125.0) >= 99.5, view.describe()
+
+
+def test_a_top_without_a_rim_stays_where_its_edge_is():
+    """Without a rim, the small cylinder's top (found within a few
+    hundredths of a px) was moved by 0.1-0.2 px by single blurred steps
+    fitted beside shading slopes, 0.5-1 % of its height."""
+    cyl = CylinderSpec(30.0, 30.0)
+    ranges = GaugeViewRanges(rim_kinds=("absent",))
+    for view, image in random_views(cyl, 351.94, 16.0, 1.0, ranges, range(3)):
+        result = gauge(image, view.camera)
+        assert accuracy(result.diameter_mm, 30.0) >= 99.5, view.describe()
+        assert accuracy(result.height_mm, 30.0) >= 99.5, view.describe()
+
+
+def test_a_textured_drum_is_measured():
+    """The drum on a strongly textured table and floor, blurred: the edge
+    normals scatter by degrees, the centre votes spread over tens of px and
+    the texture lifts the edge threshold above the foot's edge; the gauge
+    found no contour or one, and refused."""
+    cyl = CylinderSpec(495.0, 370.0)
+    ranges = GaugeViewRanges(texture=(10.0, 12.0), blur_px=(1.1, 1.5), floor_contrast=(35.0, 50.0))
+    for view, image in random_views(cyl, 1060.62, 8.0, 0.5, ranges, range(3)):
+        result = gauge(image, view.camera)
+        assert accuracy(result.diameter_mm, 495.0) >= 99.5, view.describe()
+        assert accuracy(result.height_mm, 370.0) >= 99.5, view.describe()
