@@ -20,7 +20,18 @@ is the outermost contour that has such a partner; the bottom is the
 innermost partner. A pair that is concentric and only a rim's width apart
 is what a rolled or polished top edge looks like (its two edges), not a top
 and a bottom, and is rejected; where no pair fits the model the gauge says
-so rather than measuring the wrong contours.
+so rather than measuring the wrong contours. Where the first search finds
+no pair, it is repeated with circles also sought by RANSAC around each
+centre peak (on a textured surface the normals scatter and the peaks lie
+px off) and the model's family of bottoms searched, then once more on the
+edges at a weaker threshold (a texture lifts the global one above a
+contour's edge).
+
+The top is the cylinder's outer boundary even where its edge is too weak
+for the edge threshold (a dark rim against a dark textured table): beyond
+the contour taken as the top, profiles averaged along it are searched for
+the rim's outer step (opposite in sign to the contour's own), and where
+most of the circle agrees on one, that is the top.
 
 Diameter (section 7.3): the inner (bottom) contour's points are projected
 onto the plane Z = 0 and an algebraic circle fitted, giving D1.
@@ -1173,7 +1184,10 @@ def refine_beside_rim(image: np.ndarray, camera: PlaneCamera, contour: Ellipse,
     Returns
     -------
     Ellipse or None
-        None where too few sectors gave a fit to trust.
+        None where too few sectors gave a fit to trust, or, no other edge
+        resolved, where most sectors show no unresolved rim (two steps at
+        most ``rim_unresolved_max_px`` apart that fit clearly better than
+        one): the contour is then kept as found.
     """
     resolved = sibling_offset_px is not None
     if not resolved:
