@@ -21,11 +21,11 @@ innermost partner. A pair that is concentric and only a rim's width apart
 is what a rolled or polished top edge looks like (its two edges), not a top
 and a bottom, and is rejected; where no pair fits the model the gauge says
 so rather than measuring the wrong contours. Where the first search finds
-no pair, it is repeated with circles also sought by RANSAC around each
-centre peak (on a textured surface the normals scatter and the peaks lie
-px off) and the model's family of bottoms searched, then once more on the
-edges at a weaker threshold (a texture lifts the global one above a
-contour's edge).
+no pair, it is repeated with the model's family of bottoms searched, then
+once more on the edges at a weaker threshold (a texture lifts the global
+one above a contour's edge). Around each centre peak circles are also
+sought by RANSAC: on a textured surface the normals scatter and the peaks
+lie px off, too far for the radius seeds.
 
 The top is the cylinder's outer boundary even where its edge is too weak
 for the edge threshold (a dark rim against a dark textured table): beyond
@@ -828,13 +828,8 @@ def find_contours(points: np.ndarray, normals: np.ndarray,
     points, normals:
         (n, 2) top-view edge points (px) and their unit normals.
     principal:
-        The principal point (px); given (the search where the first found no
-        pair), circles are also sought by RANSAC around each centre peak
-        (:func:`_ransac_circles`) and every contour found is searched for
-        bottoms along the model's family (:func:`_model_seeds`). Not in the
-        first search: a RANSAC circle through two edges' points (the top's
-        and the foot's where they run close) can pass its tests and, a px
-        outside the top, would make the top an edge inside it.
+        The principal point (px); given, every contour found is also
+        searched for bottoms along the model's family (:func:`_model_seeds`).
 
     Returns
     -------
@@ -872,9 +867,8 @@ def find_contours(points: np.ndarray, normals: np.ndarray,
             for radius in _radius_seeds(points, normals, centre, params):
                 if abs(radius - coarse) <= params.peak_error_px + params.sibling_reach_px:
                     add(_contour_at(points, normals, centre, radius, params))
-        if principal is not None:
-            for centre, radius in _ransac_circles(points, normals, peak, params, rng):
-                add(_contour_at(points, normals, centre, radius, params))
+        for centre, radius in _ransac_circles(points, normals, peak, params, rng):
+            add(_contour_at(points, normals, centre, radius, params))
     # Around each contour's own centre: the concentric edges beside it (a
     # rim's other edge).
     for e, _ in list(found):
