@@ -20,7 +20,18 @@ is the outermost contour that has such a partner; the bottom is the
 innermost partner. A pair that is concentric and only a rim's width apart
 is what a rolled or polished top edge looks like (its two edges), not a top
 and a bottom, and is rejected; where no pair fits the model the gauge says
-so rather than measuring the wrong contours.
+so rather than measuring the wrong contours. Where the first search finds
+no pair, it is repeated with the model's family of bottoms searched, then
+once more on the edges at a weaker threshold (a texture lifts the global
+one above a contour's edge). Around each centre peak circles are also
+sought by RANSAC: on a textured surface the normals scatter and the peaks
+lie px off, too far for the radius seeds.
+
+The top is the cylinder's outer boundary even where its edge is too weak
+for the edge threshold (a dark rim against a dark textured table): beyond
+the contour taken as the top, profiles averaged along it are searched for
+the rim's outer step (opposite in sign to the contour's own), and where
+most of the circle agrees on one, that is the top.
 
 Diameter (section 7.3): the inner (bottom) contour's points are projected
 onto the plane Z = 0 and an algebraic circle fitted, giving D1.
@@ -37,7 +48,7 @@ is conditioned.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -109,6 +120,11 @@ class GaugeParams:
         circle of the cylinder is a circle.
     max_fit_rms_px:
         Largest RMS distance of a contour's points to its ellipse (px).
+    max_axis_difference_px:
+        Largest difference (px) of a contour's semi-axes. A circle's image in
+        the top view is a circle; an "ellipse" whose axes differ by px is
+        fitted through two edges' points (the foot's and a texture's beside
+        it, the top's and the foot's where they run close), off centre.
     min_density:
         Fewest edge points per px of a contour's circumference.
     sibling_reach_px:
@@ -147,6 +163,32 @@ class GaugeParams:
     rim_two_step_gain:
         Two steps replace one where their RMS residual is below this
         fraction of one step's.
+    rim_unresolved_max_px:
+        Widest (px) a rim that was not resolved as a contour of its own is
+        taken to be: two steps farther apart are no such rim.
+    weak_edge_fraction, weak_edge_noise_factor:
+        ``edge_fraction`` and ``edge_noise_factor`` of the second, weaker
+        edge threshold, used where no pair fits at the first.
+    ransac_reach_px:
+        Around each accumulator peak, circles are also sought by RANSAC
+        among the points whose normal lines pass this close (px), with
+        centres this close to the peak.
+    ransac_iterations:
+        Circles through three points tried per RANSAC search.
+    ransac_circles:
+        Circles taken per peak (each from the points the ones before left).
+    ransac_points:
+        Most points (a random subsample) that RANSAC scores circles on.
+    rim_outer_min_px:
+        Nearest (px) outside the top that a rim's outer edge is looked for
+        (closer, it is the same edge's blur).
+    rim_outer_sigma_px:
+        Smoothing (1 sigma, px) of the profiles before their slope is taken.
+    rim_outer_snr:
+        A sector's step outside the top counts where its mean slope is this
+        many standard errors (over the sector's profiles) strong.
+    rim_outer_agree_px:
+        Sectors' outer steps within this (px) of their median are one edge.
     """
 
     smooth_sigma_px: float = 1.0
@@ -172,6 +214,7 @@ class GaugeParams:
     seed_band_px: float = 0.75
     min_circularity: float = 0.97
     max_fit_rms_px: float = 0.6
+    max_axis_difference_px: float = 1.0
     min_density: float = 0.4
     sibling_reach_px: float = 12.0
     model_tolerance_px: float = 1.5
@@ -189,6 +232,17 @@ class GaugeParams:
     rim_max_shift_px: float = 3.0
     rim_line_guess_px: float = 1.5
     rim_two_step_gain: float = 0.7
+    rim_unresolved_max_px: float = 3.0
+    weak_edge_fraction: float = 0.05
+    weak_edge_noise_factor: float = 3.0
+    ransac_reach_px: float = 30.0
+    ransac_iterations: int = 256
+    ransac_circles: int = 2
+    ransac_points: int = 6000
+    rim_outer_min_px: float = 1.5
+    rim_outer_sigma_px: float = 0.5
+    rim_outer_snr: float = 4.0
+    rim_outer_agree_px: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -251,15 +305,23 @@ class GaugeResult:
     bottom, top:
         The fitted contours in the virtual top view.
     points:
-        Edge points used for (bottom, top).
+        Edge points used for (bottom, top); where the top is a rim's outer
+        edge located from the image's profiles (:func:`outer_rim_edge`), the
+        top's are the edge points within ``refine_inlier_px`` of it (often
+        none: the edge was too weak for the edge threshold).
     fit_rms_px:
-        RMS distance of the used points to their ellipse, (bottom, top).
+        RMS distance of the used points to their ellipse, (bottom, top);
+        NaN where there are none.
     circle_rms_mm:
         RMS residual of the circle fitted in the plane.
     contours:
         Every closed elliptical contour found, largest first.
     top_index, bottom_index:
         Which of ``contours`` were taken as the top and the bottom.
+    rim_outer_px:
+        Where the top contour found was a rim's inner edge: how far (px,
+        top view) outside it the rim's outer edge, the top, was located;
+        0 where the top is the contour found.
     """
 
     diameter_mm: float
@@ -278,6 +340,7 @@ class GaugeResult:
     contours: tuple[Contour, ...] = ()
     top_index: int = -1
     bottom_index: int = -1
+    rim_outer_px: float = 0.0
 
     def to_dict(self) -> dict:
         return {
@@ -288,7 +351,8 @@ class GaugeResult:
             "bottom_ellipse": self.bottom.to_dict(), "top_ellipse": self.top.to_dict(),
             "points": list(self.points), "fit_rms_px": list(self.fit_rms_px),
             "circle_rms_mm": self.circle_rms_mm,
-            "contours_used": {"top": self.top_index, "bottom": self.bottom_index},
+            "contours_used": {"top": self.top_index, "bottom": self.bottom_index,
+                              "top_beyond_px": self.rim_outer_px},
             "contours": [dict(c.to_dict(), role=self.role(c.index)) for c in self.contours],
         }
 
@@ -641,6 +705,62 @@ def _model_seeds(points: np.ndarray, normals: np.ndarray, top: Ellipse,
     return seeds
 
 
+def _ransac_circles(points: np.ndarray, normals: np.ndarray, peak: np.ndarray,
+                    params: GaugeParams, rng: np.random.Generator) -> list[tuple[np.ndarray, float]]:
+    """Circles (centre, radius) around an accumulator peak, by RANSAC.
+
+    The peak can lie 10 px or more from a large contour's centre: on a
+    textured surface the edge normals scatter by a few degrees, which at a
+    radius of 400 px spreads the votes over tens of px, and another
+    contour's votes beside them pull the peak toward it; the radius seeds
+    around such a peak cover too little of the angle. Circles through three
+    edge points whose normal lines pass near the peak are scored by the
+    aligned points within a px of them; the best, then the best of the
+    points left, are returned.
+    """
+    d = points - peak
+    perp = np.abs(d[:, 0] * normals[:, 1] - d[:, 1] * normals[:, 0])
+    sel = np.flatnonzero((perp < params.ransac_reach_px) &
+                         (np.hypot(d[:, 0], d[:, 1]) >= params.min_radius_px))
+    if len(sel) > params.ransac_points:
+        sel = np.sort(rng.choice(sel, params.ransac_points, replace=False))
+    out = []
+    for _ in range(params.ransac_circles):
+        if len(sel) < params.min_points:
+            break
+        p, n = points[sel], normals[sel]
+        tri = rng.integers(0, len(sel), (params.ransac_iterations, 3))
+        a, b, c = p[tri[:, 0]], p[tri[:, 1]], p[tri[:, 2]]
+        # The circumcentre of each triple.
+        den = 2 * (a[:, 0] * (b[:, 1] - c[:, 1]) + b[:, 0] * (c[:, 1] - a[:, 1])
+                   + c[:, 0] * (a[:, 1] - b[:, 1]))
+        ok = np.abs(den) > 1e-9
+        den = np.where(ok, den, 1.0)
+        sa, sb, sc = (a ** 2).sum(1), (b ** 2).sum(1), (c ** 2).sum(1)
+        ux = (sa * (b[:, 1] - c[:, 1]) + sb * (c[:, 1] - a[:, 1]) + sc * (a[:, 1] - b[:, 1])) / den
+        uy = (sa * (c[:, 0] - b[:, 0]) + sb * (a[:, 0] - c[:, 0]) + sc * (b[:, 0] - a[:, 0])) / den
+        centres = np.column_stack([ux, uy])
+        radii = np.hypot(*(a - centres).T)
+        ok &= (np.hypot(*(centres - peak).T) < params.ransac_reach_px) & \
+            (radii >= params.min_radius_px)
+        if not ok.any():
+            break
+        centres, radii = centres[ok], radii[ok]
+        score = np.zeros(len(centres))
+        for k in range(0, len(centres), 64):
+            dd = p[None] - centres[k:k + 64, None]
+            r = np.hypot(dd[..., 0], dd[..., 1])
+            aligned = np.abs((dd * n[None]).sum(-1)) >= params.align_cos * r
+            score[k:k + 64] = ((np.abs(r - radii[k:k + 64, None]) < 1.0) & aligned).sum(1)
+        best = int(np.argmax(score))
+        if score[best] < params.min_points:
+            break
+        out.append((centres[best], float(radii[best])))
+        r = np.hypot(*(p - centres[best]).T)
+        sel = sel[np.abs(r - radii[best]) >= 2.0]
+    return out
+
+
 def _refine(points: np.ndarray, mask: np.ndarray, params: GaugeParams) -> tuple[Ellipse, np.ndarray]:
     ellipse = fit_ellipse(points[mask])
     for _ in range(params.refine_iterations):
@@ -686,7 +806,8 @@ def _acceptable(points: np.ndarray, mask: np.ndarray, ellipse: Ellipse,
     n = int(mask.sum())
     if n < params.min_points or not np.isfinite([ellipse.a, ellipse.b, ellipse.cx]).all():
         return False
-    if min(ellipse.a, ellipse.b) < params.min_circularity * max(ellipse.a, ellipse.b):
+    if min(ellipse.a, ellipse.b) < params.min_circularity * max(ellipse.a, ellipse.b) or \
+            abs(ellipse.a - ellipse.b) > params.max_axis_difference_px:
         return False
     if ellipse.radius < params.min_radius_px:
         return False
@@ -731,6 +852,7 @@ def find_contours(points: np.ndarray, normals: np.ndarray,
         found.append((e, m))
 
     seen: list[tuple[np.ndarray, float]] = []
+    rng = np.random.default_rng(params.seed)
     for peak in _centre_peaks(points, normals, params):
         # The peak is a few px off (normals are good to a degree or two):
         # coarse radii first, a circle through each coarse band for a better
@@ -745,6 +867,8 @@ def find_contours(points: np.ndarray, normals: np.ndarray,
             for radius in _radius_seeds(points, normals, centre, params):
                 if abs(radius - coarse) <= params.peak_error_px + params.sibling_reach_px:
                     add(_contour_at(points, normals, centre, radius, params))
+        for centre, radius in _ransac_circles(points, normals, peak, params, rng):
+            add(_contour_at(points, normals, centre, radius, params))
     # Around each contour's own centre: the concentric edges beside it (a
     # rim's other edge).
     for e, _ in list(found):
@@ -963,6 +1087,70 @@ def edge_blur(image: np.ndarray, camera: PlaneCamera, contour: Ellipse, avoid: E
     return float(np.median(sigmas)) if len(sigmas) >= params.rim_sectors // 3 else None
 
 
+def outer_rim_edge(image: np.ndarray, camera: PlaneCamera, contour: Ellipse, avoid: Ellipse,
+                   params: GaugeParams = GaugeParams()) -> tuple[Ellipse, float] | None:
+    """The rim's outer edge outside a top contour that is the rim's inner one.
+
+    A rim (bright or dark) is brighter or darker than everything around it,
+    so its two edges step in opposite directions. Where the outer one is too
+    weak for the global edge threshold (a dark rim against a dark textured
+    table) the contour found is the inner one, and the height reads low by
+    the rim's width. Here the image is sampled across the contour out to
+    ``rim_max_px`` beyond it, profiles averaged over sectors (a texture
+    averages out along the circle, a rim's edge does not), and in each
+    sector the strongest step of the opposite direction outside the contour
+    is taken where it stands ``rim_outer_snr`` standard errors (over the
+    sector's profiles) above nothing. The top is the outer boundary, so
+    where most sectors agree on such a step, within ``rim_outer_agree_px``
+    of their median, that is the top.
+
+    Returns
+    -------
+    (Ellipse, float) or None
+        The outer edge's contour and its offset from ``contour`` (px,
+        outward); None where no consistent step lies outside.
+    """
+    t = np.arange(-params.rim_margin_px, params.rim_max_px + params.rim_margin_px + 1e-9,
+                  params.rim_step_px)
+    q, normal, prof, keep = _profiles(image, camera, contour, t, avoid, params)
+    smooth = cv2.GaussianBlur(prof.astype(np.float32), (0, 0), sigmaX=params.rim_outer_sigma_px
+                              / params.rim_step_px, sigmaY=1e-6).astype(np.float64)
+    deriv = np.gradient(smooth, params.rim_step_px, axis=1)
+    at_edge = np.abs(t) <= 1.0
+    outside = (t >= params.rim_outer_min_px) & (t <= params.rim_max_px)
+    n_angles, sectors = len(q), params.rim_sectors
+    per = n_angles // sectors
+    offset = np.full(n_angles, np.nan)
+    usable = 0
+    for k in range(sectors):
+        idx = np.arange(k * per, (k + 1) * per)
+        idx = idx[keep[idx]]
+        if len(idx) < per // 2:
+            continue
+        usable += 1
+        mean = deriv[idx].mean(axis=0)
+        err = deriv[idx].std(axis=0) / np.sqrt(len(idx)) + 1e-9
+        sign = np.sign(mean[at_edge][np.argmax(np.abs(mean[at_edge]))])
+        against = np.where(outside, -sign * mean, -np.inf)
+        j = int(np.argmax(against))
+        if not against[j] >= params.rim_outer_snr * err[j] or j in (0, len(t) - 1):
+            continue
+        # The extremum to a fraction of a sample (a parabola through three).
+        y0, y1, y2 = against[j - 1], against[j], against[j + 1]
+        curv = y0 - 2 * y1 + y2
+        frac = 0.5 * (y0 - y2) / curv if np.isfinite(curv) and curv < 0 else 0.0
+        offset[idx] = t[j] + np.clip(frac, -0.5, 0.5) * params.rim_step_px
+    good = np.isfinite(offset)
+    if usable == 0 or good.sum() < params.min_coverage * usable * per:
+        return None
+    med = float(np.median(offset[good]))
+    good &= np.abs(np.nan_to_num(offset, nan=1e9) - med) <= params.rim_outer_agree_px
+    if good.sum() < params.min_coverage * usable * per:
+        return None
+    ellipse = fit_ellipse(q[good] + offset[good, None] * normal[good])
+    return ellipse, float(np.median(offset[good]))
+
+
 def refine_beside_rim(image: np.ndarray, camera: PlaneCamera, contour: Ellipse,
                       sibling_offset_px: float | None, avoid: Ellipse,
                       params: GaugeParams = GaugeParams(),
@@ -990,7 +1178,10 @@ def refine_beside_rim(image: np.ndarray, camera: PlaneCamera, contour: Ellipse,
     Returns
     -------
     Ellipse or None
-        None where too few sectors gave a fit to trust.
+        None where too few sectors gave a fit to trust, or, no other edge
+        resolved, where most sectors show no unresolved rim (two steps at
+        most ``rim_unresolved_max_px`` apart that fit clearly better than
+        one): the contour is then kept as found.
     """
     resolved = sibling_offset_px is not None
     if not resolved:
@@ -1005,6 +1196,7 @@ def refine_beside_rim(image: np.ndarray, camera: PlaneCamera, contour: Ellipse,
     sigma0 = sigma_px if fixed else params.rim_sigma0_px
     shift = np.full(n_angles, np.nan)
     per = n_angles // sectors
+    usable = two_steps = 0
     for k in range(sectors):
         idx = np.arange(k * per, (k + 1) * per)
         idx = idx[keep[idx]]
@@ -1015,6 +1207,7 @@ def refine_beside_rim(image: np.ndarray, camera: PlaneCamera, contour: Ellipse,
         if fit is None:
             continue
         pos, sigma, rms2 = fit
+        usable += 1
         if not resolved:
             # A line narrower than the blur, bright (its other step inside the
             # edge found) or dark (outside it): two steps only where they
@@ -1024,16 +1217,27 @@ def refine_beside_rim(image: np.ndarray, camera: PlaneCamera, contour: Ellipse,
             if other is not None and other[2] < rms2:
                 pos, sigma, rms2 = other
             one = _steps_fit(t, mean, np.array([0.0]), sigma0, fixed_sigma=fixed)
-            if one is not None and not rms2 < params.rim_two_step_gain * one[2]:
+            # A second step farther out than an unresolved rim's width is a
+            # shading slope or texture beside the edge (a rim that wide would
+            # have been found as a contour of its own).
+            narrow = abs(pos[0] - pos[1]) <= params.rim_unresolved_max_px
+            if one is not None and not (narrow and rms2 < params.rim_two_step_gain * one[2]):
                 if params.rim_sigma_range_px[0] <= one[1] <= params.rim_sigma_range_px[1] and \
                         abs(one[0][0]) <= params.rim_max_shift_px:
                     shift[idx] = one[0][0]
                 continue
+            two_steps += 1
         outer = pos[int(np.argmin(np.abs(pos)))] if resolved else float(pos.max())
         if not (params.rim_sigma_range_px[0] <= sigma <= params.rim_sigma_range_px[1]) or \
                 abs(outer) > params.rim_max_shift_px:
             continue
         shift[idx] = outer
+    if not resolved and two_steps < params.min_coverage * usable:
+        # No rim around most of the contour: a single step's fitted position
+        # is biased by the shading slopes beside it (the model's sides are
+        # flat), while the gradient maxima the contour came from are not
+        # moved by a rim, so the contour is kept as found.
+        return None
     good = np.isfinite(shift)
     if good.sum() < params.min_coverage * n_angles:
         return None
@@ -1160,7 +1364,20 @@ def gauge(image: np.ndarray, camera: PlaneCamera, params: GaugeParams = GaugePar
         # compete with a foot the vote found.
         found = find_contours(pts, normals, params, principal)
         contours = [c for c, _ in found]
-        i_top, i_bottom = choose_pair(contours, principal, params)
+        try:
+            i_top, i_bottom = choose_pair(contours, principal, params)
+        except GaugeError:
+            # A texture raises the global edge threshold above a contour's
+            # edge: the edges again at the weaker threshold, the search
+            # again. Only then, since the texture's own edges come with it.
+            weak = replace(params, edge_fraction=params.weak_edge_fraction,
+                           edge_noise_factor=params.weak_edge_noise_factor)
+            raw, raw_normals = edge_points_and_normals(image, weak)
+            pts = to_top_view(raw, camera, params)
+            normals = normals_to_top_view(raw, raw_normals, pts, camera, params)
+            found = find_contours(pts, normals, params, principal)
+            contours = [c for c, _ in found]
+            i_top, i_bottom = choose_pair(contours, principal, params)
     top, mt = found[i_top][0].ellipse, found[i_top][1]
     bottom, mb = found[i_bottom][0].ellipse, found[i_bottom][1]
     # Where the two contours cross or touch their edges mix: fit each without
@@ -1184,6 +1401,13 @@ def gauge(image: np.ndarray, camera: PlaneCamera, params: GaugeParams = GaugePar
     offset = None
     if beside:
         offset = min((e.radius - top.radius for e in beside), key=abs)
+    # The top is the outer boundary: a rim's outer edge too weak to be found
+    # as a contour may still lie outside the one taken as the top.
+    outer = outer_rim_edge(image, camera, top, bottom, params)
+    rim_outer = 0.0
+    if outer is not None:
+        top, offset, rim_outer = outer[0], -outer[1], outer[1]
+        mt = top.distances(pts) < params.refine_inlier_px
     # The blur, from the bottom's edge: beside a rim narrower than the blur
     # the two steps cannot be told from a wider blur otherwise.
     sigma = edge_blur(image, camera, bottom, top, params)
@@ -1192,11 +1416,12 @@ def gauge(image: np.ndarray, camera: PlaneCamera, params: GaugeParams = GaugePar
         top = moved
     m = measure_cylinder(bottom, top, pts[mb], camera, params)
     check_plausible(m)
-    rms = tuple(float(np.sqrt(np.mean(e.distances(pts[mk]) ** 2))) for e, mk in ((bottom, mb), (top, mt)))
+    rms = tuple(float(np.sqrt(np.mean(e.distances(pts[mk]) ** 2))) if mk.any() else float("nan")
+                for e, mk in ((bottom, mb), (top, mt)))
     return GaugeResult(m["diameter_mm"], m["height_mm"], m["height_first_mm"],
                        m["height_second_mm"], m["case"], m["abcd_px"], m["scale_mm_per_px"],
                        m["distance_mm"], bottom, top, (int(mb.sum()), int(mt.sum())), rms,
-                       m["circle_rms_mm"], tuple(contours), i_top, i_bottom)
+                       m["circle_rms_mm"], tuple(contours), i_top, i_bottom, rim_outer)
 
 
 # -- overlay ----------------------------------------------------------------------------------
