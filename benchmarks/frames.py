@@ -43,8 +43,8 @@ from stages.frame.detect.registry import get_detector
 from stages.evaluate import radial_errors
 from stages.render.lot import PartPlan
 from stages.render.presets import default_ambient, default_drum, preset
-from storage.scan_writer import read_truth
-from storage.scans import open_scans
+from storage.scans.folder import read_truth
+from storage.scans.open import open_scans
 
 
 def accuracy(tmp: Path, name: str, frames: int, ambient, drum=None, seed=7) -> dict:

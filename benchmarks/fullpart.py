@@ -31,7 +31,7 @@ from flows.simulate import simulate_part  # noqa: E402
 from stages.frame.detect.registry import get_detector  # noqa: E402
 from stages.render.lot import PartPlan  # noqa: E402
 from stages.render.presets import default_ambient, default_drum, preset  # noqa: E402
-from storage.scans import open_scans  # noqa: E402
+from storage.scans.open import open_scans  # noqa: E402
 
 
 #: Runs the CLI and reports its own peak resident set size when it exits.

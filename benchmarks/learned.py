@@ -39,8 +39,8 @@ from stages.evaluate import radial_errors  # noqa: E402
 from stages.render.lot import PartPlan  # noqa: E402
 from stages.render.presets import default_ambient, default_drum, preset  # noqa: E402
 from storage.models import load_model, read_model_meta, write_evaluation  # noqa: E402
-from storage.scan_writer import read_truth  # noqa: E402
-from storage.scans import open_scans  # noqa: E402
+from storage.scans.folder import read_truth  # noqa: E402
+from storage.scans.open import open_scans  # noqa: E402
 
 
 def sim(out: Path, seed: int, frames: int, layout: int | None) -> Path:

@@ -33,7 +33,7 @@ from flows.part import make_golden  # noqa: E402
 from flows.reprocess import reprocess  # noqa: E402
 from flows.simulate import simulate_lot  # noqa: E402
 from stages.frame.detect.registry import get_detector  # noqa: E402
-from storage.scans import open_scans  # noqa: E402
+from storage.scans.open import open_scans  # noqa: E402
 
 
 def io_written() -> int:

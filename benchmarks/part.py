@@ -26,7 +26,7 @@ from stages.frame.detect.registry import get_detector
 from stages.render.drum import Defect, Placement
 from stages.render.lot import PartPlan
 from stages.render.presets import default_ambient, default_drum, preset
-from storage.scans import open_scans
+from storage.scans.open import open_scans
 from storage.tables import read_table
 
 DEFECTS = (

@@ -33,8 +33,8 @@ from stages.frame.detect.registry import get_detector  # noqa: E402
 from stages.render.drum import Defect  # noqa: E402
 from stages.render.lot import PartPlan  # noqa: E402
 from stages.render.presets import default_ambient, default_drum, preset  # noqa: E402
-from storage.scan_writer import read_truth  # noqa: E402
-from storage.scans import open_scans  # noqa: E402
+from storage.scans.folder import read_truth  # noqa: E402
+from storage.scans.open import open_scans  # noqa: E402
 from storage.tables import read_table  # noqa: E402
 
 DEPTHS = (0.01, 0.02, 0.03, 0.04, 0.05, 0.06)

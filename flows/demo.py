@@ -21,7 +21,7 @@ from flows.simulate import simulate_lot
 from flows.validate import validate as run_validate
 from stages.frame.detect.registry import get_detector
 from stages.render.presets import DEMO_DEFECTS, DEMO_PRODUCT
-from storage.scans import open_scans
+from storage.scans.open import open_scans
 
 
 @dataclass

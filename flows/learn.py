@@ -66,7 +66,7 @@ def _labels(cam: str, k: int, image: np.ndarray, truth, labeller):
 
 def _truth_of(reader):
     try:
-        from storage.scan_writer import read_truth
+        from storage.scans.folder import read_truth
 
         return read_truth(reader.source)[1]
     except (FileNotFoundError, OSError, ValueError):
@@ -83,7 +83,7 @@ def build_training_set(scans: list[str | Path], frames_per_scan: int = 6,
     rng = np.random.default_rng(seed)
     labeller = None if labels == "truth" else get_detector(labels).build()
     Xs, ys, imgs, cases, sources = [], [], [], [], []
-    from storage.scans import open_scans
+    from storage.scans.open import open_scans
 
     readers = [r for s in scans for r in open_scans(s)]
     for si, reader in enumerate(readers):
@@ -274,7 +274,7 @@ def evaluate_detectors(artifacts: dict[str, Path], scans: list[str | Path],
     models = {name: (load_model(a), spec_for(Path(a)).params) for name, a in artifacts.items()}
     truth_all, preds = [], {n: [] for n in ["classical", *models]}
     cases_all = []
-    from storage.scans import open_scans
+    from storage.scans.open import open_scans
 
     for reader in [r for s in scans for r in open_scans(s)]:
         truth = _truth_of(reader)

@@ -32,7 +32,7 @@ from stages.part.unwrap import golden_z_step, row_spacing_mm
 from storage.golden import golden_attrs, read_golden, write_golden
 from storage.maps import map_exists, write_map
 from storage.profiles import open_profiles, read_whole
-from storage.scans import FrameCheck, check_frames
+from storage.scans.check import FrameCheck, check_frames
 from storage.tables import (prune_part_rows, read_committed, read_partition, replace_partition,
                             upsert_part_rows)
 
@@ -90,7 +90,7 @@ class InvalidScan(ValueError):
 
 
 def checked(reader) -> FrameCheck:
-    """``storage.scans.check_frames`` of a scan about to be processed;
+    """``storage.scans.check.check_frames`` of a scan about to be processed;
     raises ``InvalidScan`` where validate would call it invalid."""
     check = check_frames(reader)
     if check.problems:

@@ -24,7 +24,7 @@ from typing import Callable
 
 from stages.frame.detect.registry import DetectorSpec
 from storage.golden import golden_attrs, golden_detectors, golden_path
-from storage.scans import open_scans
+from storage.scans.open import open_scans
 
 from flows.lot import ProgressFor, run_lot
 from flows.part import PartResult, make_golden, part_status

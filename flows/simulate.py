@@ -17,7 +17,7 @@ from stages.render.lot import DefectRates, PartPlan, plan_lot
 from stages.render.presets import default_ambient, default_drum, preset
 from stages.render.rig import (CASE_NAMES, Ambient, Renderer, RigSpec, make_renderer,
                                varied_highlights)
-from storage.scan_writer import ScanFolderWriter
+from storage.scans.folder import ScanFolderWriter
 
 FRAMES_PER_TASK = 8
 

@@ -1,6 +1,6 @@
 """``stereolaser validate``: check scans without processing them.
 
-Route: path -> readers (``storage.scans.open_scans``) -> every problem of each
+Route: path -> readers (``storage.scans.open.open_scans``) -> every problem of each
 scan (``reader.problems``) -> one ``ScanReport`` per scan.
 """
 from __future__ import annotations
@@ -9,7 +9,8 @@ import os
 from dataclasses import dataclass, field
 
 from storage.errors import ScanError
-from storage.scans import DEFAULT_THREADS, Problem, ScanReader, open_scans
+from storage.scans.check import DEFAULT_THREADS, Problem, ScanReader
+from storage.scans.open import open_scans
 
 
 @dataclass

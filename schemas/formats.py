@@ -1,6 +1,6 @@
 """The versions of the product's two Zarr layouts, and what each version means.
 
-``stereolaser.archive``: a Zarr v3 scan archive (``storage.archive``).
+``stereolaser.archive``: a Zarr v3 scan archive (``storage.scans.archive``).
 
 - ``/1``: one chunk per frame, each frame's CRC-32 (zlib) of its samples
   recorded at ingest.

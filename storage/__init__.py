@@ -1,7 +1,8 @@
 """Where bytes live: the only package that reads or writes them.
 
-Scan folders of PNG/TIFF frames and Zarr scan archives (``scans``,
-``archive``, ``images``), profile stores (``profiles``, ``chunks``), goldens
+Scan folders of PNG/TIFF frames and Zarr scan archives (``scans``: its
+modules ``check``, ``folder``, ``archive``, ``open`` and ``ingest``; frame
+files through ``images``), profile stores (``profiles``, ``chunks``), goldens
 (``golden``), Parquet tables (``tables``), defect maps, reports, models and
 board images. Every error names the scan, the frame and the file.
 
@@ -21,11 +22,13 @@ Commits
     on an object store a Zarr store is committed by deleting the old store's
     root ``zarr.json`` (it then reads as absent), copying the staged objects
     over, deleting stale ones and copying the staged root ``zarr.json``, which
-    says ``complete``, last. A table partition's lock is ``flock`` locally and
-    an object created with ``If-None-Match`` on an object store (broken after
+    says ``complete``, last. A table partition's lock is
+    ``RESULTS/locks/tables/<table>/detector=<key>/lot_id=<lot>/.lock``,
+    outside the datasets: ``flock`` locally, and an object created with
+    ``If-None-Match`` on an object store (broken after ``storage.fs.LEASE_S``,
     10 minutes: its run died). Readers ignore anything without ``complete``.
 
-Scan archive (``archive``)
+Scan archive (``scans.archive``, ``scans.ingest``)
     ``ARCHIVE/`` is a Zarr v3 group; each scan at ``ARCHIVE/<lot_id>/<part_id>``
     holds ``left`` and ``right`` arrays (frames, H, W), one chunk per frame and
     camera, the manifest (calibration inline) and a checksum per frame in its
@@ -47,8 +50,8 @@ Profile stores (``profiles``, ``chunks``)
 
 Tables (``tables``)
     ``RESULTS/tables/{parts,defects,holes,lots}/detector=<key>/lot_id=<lot>/``,
-    upserted per part under the partition's lock and not rewritten when
-    unchanged. A part's rows are written defects, holes, then parts: the
+    upserted per part under the partition's lock (in ``RESULTS/locks/``) and
+    not rewritten when unchanged. A part's rows are written defects, holes, then parts: the
     parts row is the commit, and ``read_committed`` keeps only defect and
     hole rows whose ``run_key`` matches their part's parts row.
 """

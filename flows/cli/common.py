@@ -73,7 +73,7 @@ def open_all(paths: List[str], invalid: Optional[list] = None) -> list:
     usage error. With ``invalid``, a damaged archive is printed as validate
     prints an invalid scan and its path added there, and the others open."""
     from storage.errors import DamagedArchive, ScanError
-    from storage.scans import open_scans
+    from storage.scans.open import open_scans
 
     readers = []
     for path in paths:

@@ -36,7 +36,7 @@ from flows.frames import process_part
 from flows.simulate import simulate_lot
 from stages.frame.detect.registry import get_detector
 from storage.profiles import open_profiles
-from storage.scans import open_scans
+from storage.scans.open import open_scans
 from storage.tables import read_table
 
 from result_files import result_files

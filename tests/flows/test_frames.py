@@ -11,8 +11,8 @@ from stages.frame.detect.registry import get_detector
 from stages.evaluate import radial_errors
 from stages.render.drum import DrumSpec
 from storage.profiles import open_profiles
-from storage.scan_writer import read_truth
-from storage.scans import open_scans
+from storage.scans.folder import read_truth
+from storage.scans.open import open_scans
 
 FRAMES = 6
 
@@ -84,18 +84,21 @@ def test_each_frame_is_checksummed_once(scan, tmp_path, monkeypatch):
     """Read from an archive, a frame's checksum is the one verified at read:
     the images are not checksummed again for the profile store."""
     import flows.frames as frames_flow
-    import storage.scans as scans
+    import storage.scans.archive as archive
+    import storage.scans.check as check
     from flows.ingest import run_ingest
     run_ingest([str(scan)], str(tmp_path / "arch.zarr"))
     reader = open_scans(tmp_path / "arch.zarr")[0]
     calls = []
-    real = scans.frame_checksum
+    real = check.frame_checksum
 
     def counted(image, *a, **k):
         calls.append(image.shape)
         return real(image, *a, **k)
 
-    monkeypatch.setattr(scans, "frame_checksum", counted)
+    # patched where it is looked up: the archive verifies, a folder's reader computes
+    monkeypatch.setattr(archive, "frame_checksum", counted)
+    monkeypatch.setattr(check, "frame_checksum", counted)
     monkeypatch.setattr(frames_flow, "frame_checksum", counted, raising=False)
     store = process_part(reader, tmp_path / "res", get_detector("classical"),
                          scheduler="synchronous")

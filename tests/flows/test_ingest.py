@@ -6,7 +6,8 @@ import numpy as np
 
 from flows.ingest import run_ingest
 from flows.validate import validate
-from storage.scans import ScanFolder, open_scans
+from storage.scans.folder import ScanFolder
+from storage.scans.open import open_scans
 
 _spec = importlib.util.spec_from_file_location(
     "scan_kit", Path(__file__).parents[1] / "storage" / "conftest.py")

@@ -8,7 +8,7 @@ import pytest
 from flows.part import make_golden, run_part
 from flows.simulate import simulate_lot
 from stages.frame.detect.registry import get_detector
-from storage.scans import open_scans
+from storage.scans.open import open_scans
 from stages.render.presets import DEMO_PRODUCT
 from storage.tables import read_committed, read_partition
 

@@ -11,7 +11,7 @@ import pytest
 from flows.simulate import simulate_lot
 from schemas.scan import check_window, parse_manifest
 from storage.images import read_image
-from storage.scan_writer import read_truth
+from storage.scans.folder import read_truth
 
 FRAMES = 3
 

@@ -9,9 +9,11 @@ import numpy as np
 import pytest
 import zarr
 
-from storage.archive import ARCHIVE_FORMAT, ingest, open_archive
 from storage.errors import FrameError, ScanError
-from storage.scans import ArchivedScan, ScanFolder, open_scans
+from storage.scans.archive import ARCHIVE_FORMAT, ArchivedScan, open_archive
+from storage.scans.folder import ScanFolder
+from storage.scans.ingest import ingest
+from storage.scans.open import open_scans
 
 _spec = importlib.util.spec_from_file_location("scan_kit", Path(__file__).parent / "conftest.py")
 kit = importlib.util.module_from_spec(_spec)

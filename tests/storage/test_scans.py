@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from storage.errors import FrameError, ScanError
-from storage.scans import ScanFolder, open_scans
+from storage.scans.folder import ScanFolder
+from storage.scans.open import open_scans
 
 # The scan writers live in this folder's conftest; load it by path (tests are no package).
 _spec = importlib.util.spec_from_file_location("scan_kit", Path(__file__).parent / "conftest.py")

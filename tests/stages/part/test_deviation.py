@@ -118,7 +118,7 @@ def simulated(tmp_path_factory):
     from stages.render.lot import plan_lot
     from stages.render.presets import default_ambient, default_drum, preset
     from storage.profiles import open_profiles
-    from storage.scans import open_scans
+    from storage.scans.open import open_scans
 
     tmp = tmp_path_factory.mktemp("sim")
     golden_scan = simulate_lot(tmp / "scans", parts=0, golden=True, frames=60)[0]

@@ -1,23 +1,15 @@
-"""The Zarr v3 scan archive (``stereolaser.archive/2``) and ``ingest`` into it.
+"""``ingest``: scans wherever they are into a Zarr scan archive, resuming
+where a previous run stopped.
 
-Layout::
-
-    ARCHIVE/                     group, attrs {"format": "stereolaser.archive/2"}
-      <lot_id>/<part_id>/        group per scan, attrs manifest, checksums, checksum,
-        left   (frames, H, W)      source, complete (written last)
-        right  (frames, H, W)    uint8 or uint16, one zstd chunk per frame
-
-``schemas.formats`` says what each version means; an archive of version 1
-is read, and scans added to it keep its checksum (crc32).
-      .staging/<uuid>/           scans being written; renamed into place when done
-
-A scan is built under ``.staging`` and renamed into place, so a reader never
-sees a half-written one. One ``ingest`` per archive at a time: it clears
-``.staging`` when it starts.
+Each scan is read, checked and checksummed frame by frame, written under the
+archive's ``.staging`` and renamed into place when whole
+(``storage.scans.archive``); a scan already there with the same manifest and
+checksums is skipped, and a scan with any problem is reported and not
+written. One ``ingest`` per archive at a time: it clears ``.staging`` when
+it starts.
 """
 from __future__ import annotations
 
-import json
 import os
 import shutil
 import threading
@@ -26,26 +18,19 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Iterable
 
-import numpy as np
 import zarr
-from zarr.codecs import ZstdCodec
 
-from schemas.formats import ARCHIVE_CHECKSUM, ARCHIVE_FORMATS_READ
-from storage.atomic import replace_tree
-from storage.errors import DamagedArchive, ScanError
-from storage.scans import (ARCHIVE_FORMAT, DEFAULT_THREADS, STAGING, Problem, Progress,
-                           ScanReader, damaged_archive, frame_checksum, open_scans,
-                           scan_frames)
+from schemas.formats import ARCHIVE_CHECKSUM
+from storage.errors import ScanError
+from storage.scans.archive import (STAGING, _clear_staging, _json, _publish, _Staged, _stored,
+                                   open_archive)
+from storage.scans.check import DEFAULT_THREADS, Problem, Progress, ScanReader, scan_frames
+from storage.scans.open import open_scans
 
-__all__ = ["ARCHIVE_FORMAT", "IngestSummary", "ScanOutcome", "ingest", "open_archive"]
+__all__ = ["IngestSummary", "ScanOutcome", "ingest"]
 
-#: zstd level. On thesis frames (2 x 3008 x 480 px, 8-bit; benchmarks/frames.py
-#: measures all of these in one run) level 1 stores 5 % more bytes than 3 and
-#: encodes several times faster; lz4 and blosc save only 5-30 % of the raw
-#: bytes (the sensor noise does not compress), and raw doubles the archive.
-ZSTD_LEVEL = 1
-_LOT_LOCK = threading.Lock()
-
+#: Guards the claims of one ``ingest`` call (which scan took which lot_id/part_id).
+_CLAIMS_LOCK = threading.Lock()
 
 @dataclass(frozen=True)
 class ScanOutcome:
@@ -92,99 +77,6 @@ class IngestSummary:
         return [str(o) for o in self.outcomes]
 
 
-def open_archive(path: str | os.PathLike, create: bool = True) -> zarr.Group:
-    """The archive's root group, created when ``create`` and absent.
-
-    Raises
-    ------
-    ScanError
-        ``path`` is something else (another Zarr group, a non-empty folder).
-    """
-    path = os.path.normpath(os.fspath(path))
-    if os.path.isfile(os.path.join(path, "zarr.json")):
-        damage = damaged_archive(path)
-        if damage is not None:
-            raise DamagedArchive(path, damage, os.path.join(path, "zarr.json"))
-        try:
-            root = zarr.open_group(path, mode="r+")
-        except Exception as exc:  # zarr raises several types for a bad node
-            raise ScanError(path, f"not a readable Zarr group: {exc}",
-                            os.path.join(path, "zarr.json")) from exc
-        if root.attrs.get("format") not in ARCHIVE_FORMATS_READ:
-            raise ScanError(path, f"not a stereolaser archive (format "
-                                  f"{root.attrs.get('format')!r}, expected one of "
-                                  f"{', '.join(map(repr, ARCHIVE_FORMATS_READ))})")
-        return root
-    if not create:
-        raise ScanError(path, "no archive here")
-    if os.path.exists(path) and (not os.path.isdir(path) or os.listdir(path)):
-        raise ScanError(path, "exists and is not a Zarr archive; refusing to write into it")
-    return zarr.open_group(path, mode="w-", attributes={"format": ARCHIVE_FORMAT})
-
-
-def _clear_staging(archive: str) -> list[str]:
-    staging = os.path.join(archive, STAGING)
-    if not os.path.isdir(staging):
-        return []
-    left = sorted(os.listdir(staging))
-    shutil.rmtree(staging)
-    return left
-
-
-def _json(obj: object) -> object:
-    """``obj`` as it reads back from a zarr.json (lists, floats)."""
-    return json.loads(json.dumps(obj))
-
-
-def _stored(dest: str) -> dict | None:
-    """The attributes of a complete scan at ``dest``, else None."""
-    if not os.path.isfile(os.path.join(dest, "zarr.json")):
-        return None
-    try:
-        attrs = zarr.open_group(dest, mode="r").attrs.asdict()
-    except Exception:  # an unreadable node is overwritten like an incomplete one
-        return None
-    return attrs if attrs.get("complete") is True else None
-
-
-class _Staged:
-    """A scan being built under ``.staging``: arrays made on the first frame
-    of each camera, frames written and checksummed as they are read."""
-
-    def __init__(self, path: str | None, frames: int, checksum: str):
-        self.group = zarr.open_group(path, mode="w") if path else None
-        self.frames = frames
-        self.checksum = checksum
-        self.arrays: dict[str, zarr.Array] = {}
-        self.sums: dict[str, list[int | None]] = {"left": [None] * frames,
-                                                   "right": [None] * frames}
-        self._lock = threading.Lock()
-
-    def add(self, camera: str, k: int, image: np.ndarray) -> None:
-        self.sums[camera][k] = frame_checksum(image, self.checksum)
-        if self.group is None:
-            return
-        with self._lock:
-            if camera not in self.arrays:
-                self.arrays[camera] = self.group.create_array(
-                    camera, shape=(self.frames, *image.shape), dtype=image.dtype,
-                    chunks=(1, *image.shape), compressors=ZstdCodec(level=ZSTD_LEVEL),
-                    fill_value=0, dimension_names=("frame", "row", "col"),
-                    config={"write_empty_chunks": True})
-        array = self.arrays[camera]
-        # A frame of another size is reported by scan_frames; it cannot be stored.
-        if array.shape[1:] == image.shape and array.dtype == image.dtype:
-            array[k] = image
-
-
-def _publish(root: zarr.Group, archive: str, staging: str, lot_id: str, part_id: str) -> str:
-    with _LOT_LOCK:
-        root.require_group(lot_id)
-    dest = os.path.join(archive, lot_id, part_id)
-    # An older scan goes aside into the staging area, which ingest cleans.
-    replace_tree(staging, dest, os.path.join(archive, STAGING, f"{uuid.uuid4().hex}.old"))
-    return dest
-
 
 def _ingest_one(reader: ScanReader, root: zarr.Group, archive: str, claims: dict,
                 threads: int, progress: Progress | None) -> ScanOutcome:
@@ -194,7 +86,7 @@ def _ingest_one(reader: ScanReader, root: zarr.Group, archive: str, claims: dict
     except ScanError:
         return ScanOutcome(reader.source, "failed", problems=structure)
     key = (manifest.lot_id, manifest.part_id)
-    with _LOT_LOCK:
+    with _CLAIMS_LOCK:
         other = claims.setdefault(key, reader.source)
     if other != reader.source:
         return ScanOutcome(reader.source, "failed", problems=[Problem(
