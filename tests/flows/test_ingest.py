@@ -10,7 +10,7 @@ from storage.scans.folder import ScanFolder
 from storage.scans.open import open_scans
 
 _spec = importlib.util.spec_from_file_location(
-    "scan_kit", Path(__file__).parents[1] / "storage" / "conftest.py")
+    "scan_kit", Path(__file__).parents[1] / "storage" / "scans" / "conftest.py")
 kit = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(kit)
 

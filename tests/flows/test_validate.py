@@ -8,9 +8,9 @@ import numpy as np
 from flows.ingest import run_ingest
 from flows.validate import validate
 
-# The scan writers live in tests/storage/conftest.py; load it by path (tests are no package).
+# The scan writers live in tests/storage/scans/conftest.py; load it by path (tests are no package).
 _spec = importlib.util.spec_from_file_location(
-    "scan_kit", Path(__file__).parents[1] / "storage" / "conftest.py")
+    "scan_kit", Path(__file__).parents[1] / "storage" / "scans" / "conftest.py")
 kit = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(kit)
 

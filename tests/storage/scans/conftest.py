@@ -1,4 +1,5 @@
-"""Tiny scan folders written with cv2, small enough to reason about in an assertion.
+"""Tiny scan folders written with cv2, small enough to reason about in an
+assertion; the edits that break them; an archive holding one.
 
 ``make_scan`` is a plain function too, so that tests outside this folder can
 load this file and call it.
@@ -12,6 +13,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+
+from storage.scans.ingest import ingest
 
 FRAMES = 6
 WIDTH, HEIGHT = 40, 32
@@ -73,3 +76,43 @@ def scan_dir(tmp_path: Path) -> Path:
 def scan_dir16(tmp_path: Path) -> Path:
     """A valid 16-bit PNG scan."""
     return make_scan(tmp_path, "scan16", dtype=np.uint16)
+
+
+def delete_frame(scan, cam, k):
+    """Remove one frame file."""
+    (scan / cam / f"{k:06d}.png").unlink()
+
+
+def put_frame(scan, cam, k, image):
+    """Write ``image`` as one frame file."""
+    cv2.imwrite(str(scan / cam / f"{k:06d}.png"), image)
+
+
+def edit_manifest(scan, change):
+    """Apply ``change`` to the scan's ``scan.json``."""
+    obj = json.loads((scan / "scan.json").read_text())
+    change(obj)
+    write_manifest(scan, obj)
+
+
+def truncate_frame(scan, cam, k, keep=-40):
+    """Cut a frame file short by ``-keep`` bytes."""
+    path = scan / cam / f"{k:06d}.png"
+    path.write_bytes(path.read_bytes()[:keep])
+
+
+def use_calibration_file(scan, calibration):
+    """Move the calibration out of ``scan.json`` into ``rig.json`` (left
+    unwritten when ``calibration`` is None)."""
+    edit_manifest(scan, lambda m: (m.pop("calibration"), m.update(calibration_file="rig.json")))
+    if calibration is not None:
+        (scan / "rig.json").write_text(json.dumps(calibration))
+
+
+@pytest.fixture
+def archived(tmp_path: Path) -> tuple[Path, Path]:
+    """An archive holding one 8-bit PNG scan, and that scan's folder."""
+    folder = make_scan(tmp_path / "in", "p1")
+    summary = ingest([folder], tmp_path / "archive.zarr")
+    assert (summary.written, summary.skipped, summary.failed) == (1, 0, 0), summary.messages
+    return tmp_path / "archive.zarr", folder

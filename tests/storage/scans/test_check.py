@@ -1,69 +1,33 @@
+"""storage.scans.check: every problem of a scan found and named (missing,
+extra and misnamed files, unreadable frames, frames of another size or bit
+depth, a manifest or calibration that does not hold), one at a time and all
+at once."""
 import importlib.util
 import json
 import math
 import shutil
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pytest
 
-from storage.errors import FrameError, ScanError
 from storage.scans.folder import ScanFolder
-from storage.scans.open import open_scans
 
 # The scan writers live in this folder's conftest; load it by path (tests are no package).
 _spec = importlib.util.spec_from_file_location("scan_kit", Path(__file__).parent / "conftest.py")
 kit = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(kit)
-CALIBRATION, FRAMES, frame_image, make_scan = (kit.CALIBRATION, kit.FRAMES, kit.frame_image,
-                                              kit.make_scan)
-
-
-@pytest.mark.parametrize("dtype, suffix", [(np.uint8, ".png"), (np.uint16, ".png"),
-                                           (np.uint8, ".tif"), (np.uint16, ".tiff")])
-def test_valid_scan(tmp_path, dtype, suffix):
-    scan = ScanFolder(make_scan(tmp_path, dtype=dtype, suffix=suffix))
-    assert scan.problems() == []
-    assert scan.frames == list(range(FRAMES))
-    assert scan.manifest.part_id == "D-scan"
-    assert scan.frame_path("right", 2).endswith(f"right/000002{suffix}")
-    for camera in ("left", "right"):
-        for k in scan.frames:
-            image = scan.read(camera, k)
-            assert image.dtype == dtype
-            assert np.array_equal(image, frame_image(camera, k, dtype))
-
-
-def _delete(scan, cam, k):
-    (scan / cam / f"{k:06d}.png").unlink()
-
-
-def _put(scan, cam, k, image):
-    cv2.imwrite(str(scan / cam / f"{k:06d}.png"), image)
-
-
-def _edit(scan, change):
-    obj = json.loads((scan / "scan.json").read_text())
-    change(obj)
-    kit.write_manifest(scan, obj)
-
-
-def _truncate(scan, cam, k, keep=-40):
-    path = scan / cam / f"{k:06d}.png"
-    path.write_bytes(path.read_bytes()[:keep])
-
-
-def _calibration_file(scan, calibration):
-    _edit(scan, lambda m: (m.pop("calibration"), m.update(calibration_file="rig.json")))
-    if calibration is not None:
-        (scan / "rig.json").write_text(json.dumps(calibration))
+CALIBRATION, FRAMES, frame_image = kit.CALIBRATION, kit.FRAMES, kit.frame_image
+_delete, _put, _edit, _truncate, _calibration_file = (
+    kit.delete_frame, kit.put_frame, kit.edit_manifest, kit.truncate_frame,
+    kit.use_calibration_file)
 
 
 _NAN_K = json.loads(json.dumps(CALIBRATION))
 _NAN_K["left"]["K"][0][0] = math.nan
 _NOT_ROTATION = json.loads(json.dumps(CALIBRATION))
 _NOT_ROTATION["R"] = [[1, 0.1, 0], [0, 1, 0], [0, 0, 1]]
+
 
 #: (break the scan, camera, frame, file (relative to the scan), words in the message)
 BROKEN = {
@@ -128,51 +92,3 @@ def test_every_problem_is_reported(scan_dir):
     (scan_dir / "right/000001.png").write_bytes(b"")
     found = {(p.camera, p.frame) for p in ScanFolder(scan_dir).problems()}
     assert found == {("left", 0), ("left", 3), ("right", 1)}
-
-
-def test_read_names_file_and_frame(scan_dir):
-    _truncate(scan_dir, "right", 2, keep=-12)  # everything but IEND
-    scan = ScanFolder(scan_dir)
-    with pytest.raises(FrameError) as info:
-        scan.read("right", 2)
-    path = scan_dir / "right/000002.png"
-    assert str(info.value) == f"{path}: frame 2 (right): truncated PNG (no IEND chunk)"
-    assert (info.value.scan, info.value.camera, info.value.frame) == (str(scan_dir), "right", 2)
-    with pytest.raises(FrameError, match="no such frame"):
-        scan.read("left", FRAMES)
-    _delete(scan_dir, "left", 1)
-    with pytest.raises(FrameError, match="000001.png: frame 1 \\(left\\): cannot read"):
-        ScanFolder(scan_dir).read("left", 1)
-
-
-def test_calibration_file_is_read(scan_dir):
-    _calibration_file(scan_dir, CALIBRATION)
-    scan = ScanFolder(scan_dir)
-    assert scan.manifest.calibration.image_size == (64, 48)
-    assert scan.problems() == []
-
-
-def test_bad_manifest_raises_scan_error_on_use(scan_dir):
-    _edit(scan_dir, lambda m: m.pop("part_id"))
-    scan = ScanFolder(scan_dir)  # opening never fails
-    with pytest.raises(ScanError, match="scan.json: part_id: missing"):
-        scan.manifest
-
-
-def test_open_scans_finds_folders(tmp_path):
-    make_scan(tmp_path / "lot-a", "p1")
-    make_scan(tmp_path / "lot-a", "p2")
-    make_scan(tmp_path / "lot-b" / "deeper", "p3")
-    found = open_scans(tmp_path)
-    assert [s.source for s in found] == [str(tmp_path / "lot-a/p1"), str(tmp_path / "lot-a/p2"),
-                                         str(tmp_path / "lot-b/deeper/p3")]
-    assert [s.source for s in open_scans(tmp_path / "lot-a/p1")] == [str(tmp_path / "lot-a/p1")]
-    assert len(open_scans(tmp_path / "lot-a/p1/scan.json")) == 1
-
-
-def test_open_scans_nothing_found(tmp_path):
-    (tmp_path / "empty").mkdir()
-    with pytest.raises(ScanError, match="no scan found"):
-        open_scans(tmp_path / "empty")
-    with pytest.raises(ScanError, match="no such scan folder"):
-        open_scans(tmp_path / "absent")

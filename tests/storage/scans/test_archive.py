@@ -1,10 +1,12 @@
+"""storage.scans.archive: the archive's layout, exact round trips, damaged
+chunks named, half-written and staged scans unseen, and version 1 archives
+read and grown with their own checksum."""
 import importlib.util
 import json
 import os
 import shutil
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pytest
 import zarr
@@ -15,18 +17,10 @@ from storage.scans.folder import ScanFolder
 from storage.scans.ingest import ingest
 from storage.scans.open import open_scans
 
+# The scan writers live in this folder's conftest; load it by path (tests are no package).
 _spec = importlib.util.spec_from_file_location("scan_kit", Path(__file__).parent / "conftest.py")
 kit = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(kit)
-
-
-@pytest.fixture
-def archived(tmp_path):
-    """An archive holding one 8-bit PNG scan, and that scan's folder."""
-    folder = kit.make_scan(tmp_path / "in", "p1")
-    summary = ingest([folder], tmp_path / "archive.zarr")
-    assert (summary.written, summary.skipped, summary.failed) == (1, 0, 0), summary.messages
-    return tmp_path / "archive.zarr", folder
 
 
 def _same_pixels(a, b):
@@ -61,54 +55,6 @@ def test_round_trip_is_exact(tmp_path, dtype, suffix):
     assert isinstance(scan, ArchivedScan) and scan.problems() == []
     assert scan.manifest.to_dict() == ScanFolder(folder).manifest.to_dict()
     _same_pixels(scan, ScanFolder(folder))
-
-
-def test_resume_skips_and_cleans_staging(archived):
-    archive, folder = archived
-    (archive / ".staging" / "dead-beef" / "left").mkdir(parents=True)
-    again = ingest([folder], archive)
-    assert (again.written, again.skipped, again.failed) == (0, 1, 0)
-    assert again.cleaned == ["dead-beef"]
-    assert not (archive / ".staging" / "dead-beef").exists()
-
-
-def test_changed_scan_is_rewritten(archived):
-    archive, folder = archived
-    cv2.imwrite(str(folder / "left/000003.png"), np.full((32, 40), 7, np.uint8))
-    again = ingest([folder], archive)
-    assert again.written == 1
-    [scan] = open_scans(archive)
-    assert np.all(scan.read("left", 3) == 7) and scan.problems() == []
-
-
-def test_bad_scan_is_reported_others_written(tmp_path):
-    kit.make_scan(tmp_path / "in", "good")
-    bad = kit.make_scan(tmp_path / "in", "bad")
-    truncated = bad / "right/000004.png"
-    truncated.write_bytes(truncated.read_bytes()[:-30])
-    (bad / "left/000001.png").unlink()
-    summary = ingest([tmp_path / "in"], tmp_path / "a.zarr", workers=2)
-    assert (summary.written, summary.failed) == (1, 1)
-    [failed] = [o for o in summary.outcomes if o.status == "failed"]
-    assert failed.source == str(bad)
-    assert {p.path for p in failed.problems} == {str(truncated), str(bad / "left/000001.png")}
-    assert str(truncated) in summary.messages[0]
-    assert [s.part_id for s in open_scans(tmp_path / "a.zarr")] == ["D-good"]
-    assert not os.listdir(tmp_path / "a.zarr" / ".staging")
-
-
-def test_missing_input_is_a_failure(tmp_path):
-    summary = ingest([tmp_path / "nowhere"], tmp_path / "a.zarr")
-    assert summary.failed == 1 and "no such scan folder" in summary.messages[0]
-
-
-def test_same_part_twice_fails_once(tmp_path):
-    kit.make_scan(tmp_path / "in", "a", part_id="D-1")
-    kit.make_scan(tmp_path / "in", "b", part_id="D-1")
-    summary = ingest([tmp_path / "in"], tmp_path / "a.zarr")
-    assert (summary.written, summary.failed) == (1, 1)
-    [failed] = [o for o in summary.outcomes if o.status == "failed"]
-    assert "lot_id/part_id L-1/D-1 is also the scan" in failed.problems[0].message
 
 
 def _chunk(archive, camera, k):
@@ -152,18 +98,6 @@ def test_open_archive_refuses_other_folders(tmp_path):
     zarr.open_group(tmp_path / "other.zarr", mode="w")
     with pytest.raises(ScanError, match="not a stereolaser archive"):
         ingest([], tmp_path / "other.zarr")
-
-
-def test_empty_archive_has_no_scans(tmp_path):
-    open_archive(tmp_path / "a.zarr")
-    with pytest.raises(ScanError, match="holds no complete scan"):
-        open_scans(tmp_path / "a.zarr")
-
-
-def test_open_one_lot_or_scan_of_an_archive(archived):
-    archive, _ = archived
-    for path in (archive / "L-1", archive / "L-1" / "D-p1"):
-        assert [s.source for s in open_scans(path)] == [str(archive / "L-1" / "D-p1")]
 
 
 def _as_version_1(archive: Path) -> None:
