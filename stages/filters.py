@@ -86,8 +86,9 @@ def running_nanmedian_rows(values: np.ndarray, half: int) -> np.ndarray:
 
 def nanmedian_axis(values: np.ndarray, axis: int, keepdims: bool = False) -> np.ndarray:
     """``np.nanmedian(values, axis)`` of a 2D array by one sort (NaN sorts
-    last), without numpy's per-slice loop over arrays that hold NaN (30x
-    faster on a part's map); NaN where a slice has no finite value."""
+    last), without numpy's per-slice Python loop over arrays that hold NaN
+    (which dominates on a part's map, where every slice has some); NaN
+    where a slice has no finite value."""
     v = np.asarray(values, dtype=np.float64)
     if v.ndim != 2:
         raise ValueError(f"expected a 2D array, got shape {v.shape}")

@@ -129,8 +129,10 @@ def rectified_rows(u: np.ndarray, v: np.ndarray, flags: np.ndarray, n_rows: int,
 #: Grid spacing (px on the full sensor) of the precomputed undistortion map.
 MAP_STEP_PX = 16
 #: Newton steps that polish a mapped point to the exact inverse distortion:
-#: the map's bilinear guess is good to ~1e-7 of a normalised unit, and one
-#: step leaves ~1e-11 px against ``rectify_points``' eight from scratch.
+#: the map's bilinear guess starts so close that one step (Newton's error
+#: squares at each) lands where ``rectify_points``' eight from scratch do,
+#: far below a pixel's precision (test_profile_kernel holds the two equal
+#: to 1e-9 px).
 MAP_NEWTON_STEPS = 1
 _NEWTON_H = 1e-7
 

@@ -19,10 +19,11 @@ from stages.jit import njit  # numba's, compiled on first call
 
 
 #: Share of each window's samples left out at either end of the steady
-#: state's trimmed mean: 0.25, the interquartile mean, is off by about
-#: 1.1 sigma / sqrt(2w+1) against the median's 1.25 and bends with a
-#: 0.1 mm oval by 0.0034 mm over the turn against the median's 0.0032
-#: (the 10 % trimmed mean: 1.04 and 0.0039).
+#: state's trimmed mean: 0.25, the interquartile mean. It follows the
+#: shake-free level more closely than the median does, since it averages
+#: half the window rather than picking one sample, while still ignoring
+#: the few bad references a quarter at each end can hold; and it bends with
+#: the part's own shape (an oval) about as little as the median.
 STEADY_TRIM = 0.25
 
 
@@ -181,11 +182,12 @@ def edge_row(image: np.ndarray, line: np.ndarray, group_px: int = 16,
                            int(group_px), float(exclude_px), int(smooth_rows), int(search_rows)))
 
 
-#: Half width of the steady-state median as a turn angle (deg): 100 frames
-#: at the thesis's 2500 pulses. Fixed in frames instead, a coarser encoder
-#: widens it in angle and the median bends with the part's own shape: at
-#: 1000 pulses (+-36 deg) a 0.1 mm oval's 2-UPR form leaked 0.0096 mm into
-#: the "vibration" and was taken off the profiles (a tenth of the ovality).
+#: Half width of the steady state's window as a turn angle (deg): 100 frames
+#: at the thesis's 2500 pulses. It is an angle, not a count of frames, so
+#: that a coarser encoder does not widen it: over a wider arc the steady
+#: state bends with the part's own shape (an oval's two lobes a turn), and
+#: what it misses of that shape is read as "vibration" and taken off the
+#: profiles.
 STEADY_WINDOW_DEG = 14.4
 
 
@@ -208,14 +210,14 @@ def estimate_shifts(reference: np.ndarray, focal_px: float, cy_px: float,
     focal_px, cy_px:
         The left camera's focal length and principal row (px).
     half_window:
-        Frames either side in the steady-state median: the median of 2w+1
-        shaken frames is off by about 1.25 sigma / sqrt(2w+1), so wide is
+        Frames either side in the steady state (``steady_state``): its
+        error over 2w+1 shaken frames falls as 1 / sqrt(2w+1), so wide is
         better, as long as the part's shape (ovality) is straight over it
         (``steady_window_frames`` gives the flows' choice).
     min_half_window:
         Shorter scans are left uncorrected (the steady state is unknown).
     circular:
-        The scan covers a full revolution (the median wraps around).
+        The scan covers a full revolution (the window wraps around).
     max_shift_mm:
         Larger differences are not vibration (a bad reference): no correction.
     """

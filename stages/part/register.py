@@ -164,7 +164,7 @@ class GoldenReference:
     holes:
         (n, 3) the golden's own holes measured on its points (part-frame
         angle deg, height mm, diameter mm; ``stages.part.inspect.measure_holes``),
-        or None (a golden of 0.2 and before): then they are found on
+        or None (a golden that records none): then they are found on
         ``radius`` alone.
     """
 

@@ -45,10 +45,10 @@ __all__ = ["ARCHIVE_FORMAT", "DAMAGED_JSON", "STAGING", "ZSTD_LEVEL", "ArchivedS
 #: Folder inside an archive where scans are built before they are renamed in.
 STAGING = ".staging"
 
-#: zstd level. On thesis frames (2 x 3008 x 480 px, 8-bit; benchmarks/frames.py
-#: measures all of these in one run) level 1 stores 5 % more bytes than 3 and
-#: encodes several times faster; lz4 and blosc save only 5-30 % of the raw
-#: bytes (the sensor noise does not compress), and raw doubles the archive.
+#: zstd level: the lowest. A frame is mostly sensor noise, which no codec
+#: or level compresses much, so a higher level buys few bytes for a much
+#: slower ingest, while zstd at any level still keeps the archive well under
+#: the raw frames (benchmarks/frames.py compares the codecs and levels).
 ZSTD_LEVEL = 1
 _LOT_LOCK = threading.Lock()
 
