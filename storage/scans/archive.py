@@ -50,6 +50,7 @@ STAGING = ".staging"
 #: slower ingest, while zstd at any level still keeps the archive well under
 #: the raw frames (benchmarks/frames.py compares the codecs and levels).
 ZSTD_LEVEL = 1
+#: Held while a lot's group is made, as scans of one lot are published at once.
 _LOT_LOCK = threading.Lock()
 
 
@@ -349,11 +350,6 @@ def _clear_staging(archive: str) -> list[str]:
     left = sorted(os.listdir(staging))
     shutil.rmtree(staging)
     return left
-
-
-def _json(obj: object) -> object:
-    """``obj`` as it reads back from a zarr.json (lists, floats)."""
-    return json.loads(json.dumps(obj))
 
 
 def _stored(dest: str) -> dict | None:

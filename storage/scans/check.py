@@ -57,6 +57,11 @@ class Problem:
 
 
 class ScanReader(Protocol):
+    """What every scan reader gives (``folder.ScanFolder``,
+    ``archive.ArchivedScan``); ``frame_headers`` is each available frame's
+    (shape, dtype) by camera without a pixel decoded, and the frames whose
+    header cannot be read."""
+
     source: str
 
     @property

@@ -33,6 +33,7 @@ from storage.scans.check import DEFAULT_THREADS, Problem, _Reader, _runs, _schem
 _FRAME_FILE = re.compile(r"^(\d{6,})\.(png|tif|tiff)$", re.IGNORECASE)
 _IMAGE_SUFFIXES = (".png", ".tif", ".tiff")
 
+
 def _read_json(path: str, scan: str, what: str) -> object:
     try:
         with open(path, encoding="utf-8") as fh:
@@ -43,7 +44,6 @@ def _read_json(path: str, scan: str, what: str) -> object:
         raise ScanError(scan, f"cannot read {what}: {exc.strerror or exc}", path) from exc
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise ScanError(scan, f"{what} is not valid JSON: {exc}", path) from exc
-
 
 
 def load_manifest(scan_dir: str | os.PathLike) -> ScanManifest:
@@ -73,7 +73,6 @@ def load_manifest(scan_dir: str | os.PathLike) -> ScanManifest:
         return parse_manifest(obj, path, calibration)
     except SchemaError as exc:
         raise _schema_error(scan_dir, path, exc) from exc
-
 
 
 class ScanFolder(_Reader):
@@ -226,6 +225,7 @@ class ScanFolder(_Reader):
         return problems
 
 
+#: Folder inside a simulated scan holding its ground truth.
 TRUTH_DIR = "truth"
 
 

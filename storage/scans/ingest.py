@@ -10,6 +10,7 @@ it starts.
 """
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import threading
@@ -22,7 +23,7 @@ import zarr
 
 from schemas.formats import ARCHIVE_CHECKSUM
 from storage.errors import ScanError
-from storage.scans.archive import (STAGING, _clear_staging, _json, _publish, _Staged, _stored,
+from storage.scans.archive import (STAGING, _clear_staging, _publish, _Staged, _stored,
                                    open_archive)
 from storage.scans.check import DEFAULT_THREADS, Problem, Progress, ScanReader, scan_frames
 from storage.scans.open import open_scans
@@ -31,6 +32,7 @@ __all__ = ["IngestSummary", "ScanOutcome", "ingest"]
 
 #: Guards the claims of one ``ingest`` call (which scan took which lot_id/part_id).
 _CLAIMS_LOCK = threading.Lock()
+
 
 @dataclass(frozen=True)
 class ScanOutcome:
@@ -76,6 +78,10 @@ class IngestSummary:
     def messages(self) -> list[str]:
         return [str(o) for o in self.outcomes]
 
+
+def _json(obj: object) -> object:
+    """``obj`` as it reads back from a zarr.json (lists, floats)."""
+    return json.loads(json.dumps(obj))
 
 
 def _ingest_one(reader: ScanReader, root: zarr.Group, archive: str, claims: dict,
