@@ -14,6 +14,8 @@ SLOW_FILES = {
     "tests/flows/test_object_store.py",  # moto's S3 server on loopback
     "tests/flows/test_reprocess.py",     # the nightly job over an archive
     "tests/flows/test_learn.py",         # training and evaluating models
+    "tests/flows/test_cli_process.py",   # every main command as its own process, SIGINT
+    "tests/flows/test_partial.py",       # two simulated lots, a golden and three parts run
 }
 
 

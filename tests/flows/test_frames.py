@@ -57,6 +57,7 @@ def test_schedulers_give_identical_profiles(scan, tmp_path, scheduler):
         np.testing.assert_array_equal(a[name][:], b[name][:])
 
 
+@pytest.mark.slow  # starts a cluster of worker processes
 def test_distributed_local_cluster(scan, tmp_path):
     distributed = pytest.importorskip("distributed")
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
