@@ -16,6 +16,7 @@ SLOW_FILES = {
     "tests/flows/test_learn.py",         # training and evaluating models
     "tests/flows/test_cli_process.py",   # every main command as its own process, SIGINT
     "tests/flows/test_partial.py",       # two simulated lots, a golden and three parts run
+    "tests/flows/test_part.py",          # a simulated lot's golden, run and rerun by the CLI
 }
 
 

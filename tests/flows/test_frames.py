@@ -49,7 +49,8 @@ def test_profiles_match_truth_and_contract(scan, tmp_path):
     assert not list(store.parent.glob(".staging-*"))
 
 
-@pytest.mark.parametrize("scheduler", ["threads", "processes"])
+@pytest.mark.parametrize("scheduler", [
+    "threads", pytest.param("processes", marks=pytest.mark.slow)])  # a pool of processes
 def test_schedulers_give_identical_profiles(scan, tmp_path, scheduler):
     a = zarr.open_group(str(_run(scan, tmp_path / "a", "synchronous")), mode="r")
     b = zarr.open_group(str(_run(scan, tmp_path / "b", scheduler)), mode="r")

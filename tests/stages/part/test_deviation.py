@@ -141,6 +141,7 @@ def simulated(tmp_path_factory):
     return golden, clouds[2], register(clouds[2], golden)
 
 
+@pytest.mark.slow  # its fixture simulates and processes three whole parts
 def test_simulated_part_registers_and_shows_its_dent(simulated):
     golden, part, reg = simulated
     assert reg.fitness > 0.95 and reg.inlier_rmse_mm < 0.06
