@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from synthetic_maps import ARC, DZ, N_FRAMES, add_dent, grid, noisy
 
 from stages.part.defects import DefectParams, find_defects
-from synthetic_maps import ARC, DZ, N_FRAMES, add_dent, grid, noisy
+
 
 @pytest.mark.parametrize("seed", [1, 2, 3])
 def test_clean_noisy_map_has_no_defects(seed):

@@ -5,9 +5,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from synthetic_maps import ARC, DZ, N_FRAMES, N_Z, grid, noisy
 
 from stages.part.defects import find_defects
-from synthetic_maps import ARC, DZ, N_FRAMES, N_Z, grid, noisy
+
 
 def test_scratch_is_found_as_a_scratch():
     z, ang = grid()
@@ -30,6 +31,7 @@ def test_long_shallow_scratch_needs_the_longer_filters():
     longer ones of the bank; each filter keeps its own false-alarm rate, so
     the clean maps above stay clean with the same bank."""
     from dataclasses import replace as _replace
+
     from stages.part.scratches import ScratchParams
     z, ang = grid()
     dev = np.random.default_rng(21).normal(0.0, 0.009, (N_FRAMES, N_Z)).astype(np.float32)

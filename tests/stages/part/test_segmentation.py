@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from synthetic_maps import SIGMA, noisy
 
 from stages.part.segmentation import frame_span, label_periodic, noise_sigma
-from synthetic_maps import SIGMA, noisy
+
 
 def test_noise_sigma_is_estimated():
     assert noise_sigma(noisy(0)) == pytest.approx(SIGMA, rel=0.05)
