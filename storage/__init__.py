@@ -18,7 +18,8 @@ Where
 Commits
     Every result appears whole. A file is written to a temporary name and
     renamed (one PUT on an object store). A folder (profile store, golden,
-    archive scan) is built under a hidden ``.staging-`` name and swapped in;
+    archive scan) is built under a hidden ``.staging-`` name (an archive's
+    scans under ``ARCHIVE/.staging/``) and swapped in;
     on an object store a Zarr store is committed by deleting the old store's
     root ``zarr.json`` (it then reads as absent), copying the staged objects
     over, deleting stale ones and copying the staged root ``zarr.json``, which
