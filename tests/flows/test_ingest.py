@@ -6,10 +6,11 @@ import numpy as np
 
 from flows.ingest import run_ingest
 from flows.validate import validate
-from storage.scans import ScanFolder, open_scans
+from storage.scans.folder import ScanFolder
+from storage.scans.open import open_scans
 
 _spec = importlib.util.spec_from_file_location(
-    "scan_kit", Path(__file__).parents[1] / "storage" / "conftest.py")
+    "scan_kit", Path(__file__).parents[1] / "storage" / "scans" / "conftest.py")
 kit = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(kit)
 

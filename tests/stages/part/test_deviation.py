@@ -118,7 +118,7 @@ def simulated(tmp_path_factory):
     from stages.render.lot import plan_lot
     from stages.render.presets import default_ambient, default_drum, preset
     from storage.profiles import open_profiles
-    from storage.scans import open_scans
+    from storage.scans.open import open_scans
 
     tmp = tmp_path_factory.mktemp("sim")
     golden_scan = simulate_lot(tmp / "scans", parts=0, golden=True, frames=60)[0]
@@ -141,6 +141,7 @@ def simulated(tmp_path_factory):
     return golden, clouds[2], register(clouds[2], golden)
 
 
+@pytest.mark.slow  # its fixture simulates and processes three whole parts
 def test_simulated_part_registers_and_shows_its_dent(simulated):
     golden, part, reg = simulated
     assert reg.fitness > 0.95 and reg.inlier_rmse_mm < 0.06
