@@ -21,6 +21,7 @@ from flows.simulate import simulate_lot
 from flows.validate import validate as run_validate
 from stages.frame.detect.registry import get_detector
 from stages.render.presets import DEMO_DEFECTS, DEMO_PRODUCT
+from storage.scans.folder import read_truth
 from storage.scans.open import open_scans
 
 
@@ -32,10 +33,31 @@ class DemoOutcome:
     parts: list[PartResult] = field(default_factory=list)
     invalid: int = 0
     report: Path | str | None = None
+    #: Parts whose verdict is not the one their simulated truth calls for.
+    unexpected: list[str] = field(default_factory=list)
 
     @property
     def ok(self) -> bool:
-        return not self.invalid and not any(p.verdict == "error" for p in self.parts)
+        return (not self.invalid and not any(p.verdict == "error" for p in self.parts)
+                and not self.unexpected)
+
+
+def truth_check(parts: list[PartResult], injected: dict[str, list[dict]]) -> list[str]:
+    """What differs from the truth: a part with injected defects (every one
+    of a kind and size the demo spec judges) must fail, one without pass.
+    ``injected`` maps a part id to its truth's defects; one line a part."""
+    out = []
+    for p in parts:
+        defects = injected.get(p.part_id)
+        if defects is None:
+            out.append(f"{p.part_id}: no simulated truth to check against")
+            continue
+        want = "fail" if defects else "pass"
+        if p.verdict != want:
+            what = ", ".join(f"{d['kind']} {d['depth_mm']:+.3f} mm" for d in defects) or "none"
+            out.append(f"{p.part_id}: {p.verdict}, but the truth says {want} "
+                       f"(injected defects: {what})")
+    return out
 
 
 def run_demo(out: Path, parts: int = 3, seed: int = 0,
@@ -65,6 +87,22 @@ def run_demo(out: Path, parts: int = 3, seed: int = 0,
                or r.manifest.part_id.startswith("G-")]
     echo(f"golden {make_golden(goldens, results, detector, warn=lambda m: echo(f'warning: {m}'))}")
     outcome.parts = run_lot(readers, results, detector, say=echo).results
+    # The demo's parts are simulated: their verdicts are checked against
+    # what was injected, so a demo that shows the tool wrong says so.
+    injected = {}
+    for part in outcome.parts:
+        try:
+            injected[part.part_id] = list(read_truth(scans_dir / part.part_id)[0].get(
+                "defects", ()))
+        except FileNotFoundError:
+            pass
+    outcome.unexpected = truth_check(outcome.parts, injected)
+    if outcome.unexpected:
+        for line in outcome.unexpected:
+            echo(f"error: {line}")
+    else:
+        echo(f"every verdict is the one the simulated truth calls for "
+             f"({len(outcome.parts)} parts)")
     echo(f"tables in {results / 'tables'}, defect maps in {results / 'maps'}")
     outcome.report = write_html_report(results)
     echo(f"report {outcome.report}")

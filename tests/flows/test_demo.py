@@ -65,3 +65,18 @@ def test_clean_parts_of_the_demo_rig_pass_with_every_hole_in_place(tmp_path):
     assert [r.verdict for r in results] == ["pass"] * 3, [r.detail for r in results]
     holes = read_table(tmp_path / "r", "holes").to_pylist()
     assert holes and all(h["status"] == "ok" for h in holes)
+
+
+def test_the_demo_checks_each_verdict_against_its_simulated_truth():
+    from flows.demo import DemoOutcome, truth_check
+
+    parts = [PartResult("L", "G", "pass", None, 0), PartResult("L", "D1", "fail", None, 2),
+             PartResult("L", "D2", "pass", None, 0), PartResult("L", "D3", "fail", None, 1),
+             PartResult("L", "X", "pass", None, 0)]
+    dent = {"kind": "dent", "depth_mm": -0.2}
+    out = truth_check(parts, {"G": [], "D1": [dent], "D2": [dent], "D3": []})
+    assert out[0] == "D2: pass, but the truth says fail (injected defects: dent -0.200 mm)"
+    assert out[1].startswith("D3: fail, but the truth says pass")
+    assert out[2] == "X: no simulated truth to check against" and len(out) == 3
+    assert not DemoOutcome(parts=parts, unexpected=out).ok
+    assert DemoOutcome(parts=parts[:2]).ok
