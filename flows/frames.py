@@ -173,10 +173,11 @@ def process_part(reader, results: str | Path, detector: DetectorSpec,
         writer.add_array("vibration_mm", shifts.astype(np.float64))
         checks = info[:, FRAME_INFO_CHECKSUMS].astype(np.uint32)
         valid = sum(int(np.isfinite(p[..., 0]).any(axis=1).sum()) for p in points) / len(frames)
+        # A store another run made from the same inputs meanwhile is kept.
         return writer.commit({
             "inputs_sha256": hashlib.sha256(checks.tobytes()).hexdigest(),
             "valid_fraction": float(valid),
-        })
+        }, same_as=("scan_fingerprint", "detector", "profile_params", "code_version"))
     except BaseException:
         writer.abort()
         raise

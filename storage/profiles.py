@@ -24,6 +24,7 @@ import numpy as np
 import zarr
 from zarr.codecs import BloscCodec
 
+from schemas.canonical import canonical_json
 from schemas.formats import FRAME_INFO_FIELDS, PROFILES_FORMAT, PROFILES_FORMATS_READ
 from storage.atomic import interrupts_deferred
 from storage.chunks import FrameChunks
@@ -33,6 +34,10 @@ from storage.fs import Root, as_root
 #: (50 objects), each about 9 MB of ``xyz`` before compression at the
 #: thesis's 3008 rows.
 FRAMES_PER_CHUNK = 256
+
+#: Where the per-part commit locks live (``RESULTS/locks/profiles/...``), outside
+#: the profile stores.
+LOCKS = "locks"
 
 #: name -> (trailing shape builder, dtype, fill)
 _ARRAYS = {
@@ -235,14 +240,35 @@ class ProfileWriter:
             self._root().create_array(name, data=value, chunks=value.shape,
                                       compressors=[_compressor()])
 
-    def commit(self, attrs: dict) -> Path | str:
-        with interrupts_deferred():
+    def commit(self, attrs: dict, same_as: tuple[str, ...] = ()) -> Path | str:
+        """Put the staged store in place, complete, with ``attrs`` added.
+
+        Under a lock per part, so that two runs committing the same part at
+        once go one after the other; where the store already in place is
+        complete and equals the staged one in every attribute named in
+        ``same_as`` (another run made it from the same inputs), it is kept
+        and the staged one dropped: swapping it would take the store away,
+        for the moment between its two renames, from the run reading it.
+        """
+        with interrupts_deferred(), self.root.lock(LOCKS, *self.final_parts[:-1], self.part_id):
             root = self._root()
-            root.attrs.update({**attrs, "complete": True})
-            self.root.replace_tree(self.staging_parts, self.final_parts)
+            if same_as and self._in_place_is(dict(root.attrs), same_as):
+                self.root.remove_tree(*self.staging_parts)
+            else:
+                root.attrs.update({**attrs, "complete": True})
+                self.root.replace_tree(self.staging_parts, self.final_parts)
         release_staging(self._held)
         self._held = None
         return self.final
+
+    def _in_place_is(self, staged: dict, keys: tuple[str, ...]) -> bool:
+        try:
+            there = zarr.open_group(self.root.zarr_store(*self.final_parts, read_only=True),
+                                    mode="r").attrs
+        except Exception:  # absent or unreadable: replace it
+            return False
+        return bool(there.get("complete")) and all(
+            canonical_json(there.get(k)) == canonical_json(staged.get(k)) for k in keys)
 
     def abort(self) -> None:
         """Remove the staged store, after the writes under way (no later

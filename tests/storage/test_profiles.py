@@ -101,3 +101,28 @@ def test_deferred_interrupt_is_raised_when_the_block_ends():
             done.append("rest of the block")
     assert done == ["rest of the block"]
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+def test_a_second_commit_of_the_same_store_keeps_the_one_in_place(tmp_path):
+    """Two runs of the same part at once: the later commit, finding a
+    complete store made from the same inputs, keeps it (a swap would take
+    it away, between two renames, from the run reading it); one made from
+    other inputs is replaced."""
+    import zarr
+
+    def staged(fingerprint, mark):
+        w = ProfileWriter(tmp_path, "det-1", "L-1", "P-1", frames=4, rows=5, block=4)
+        w.open({"scan_fingerprint": fingerprint, "mark": mark})
+        w.write_block(0, {"xyz": np.full((4, 5, 3), mark, np.float32)})
+        return w
+
+    same = ("scan_fingerprint",)
+    first, second = staged("f1", 1.0), staged("f1", 2.0)
+    path = first.commit({}, same_as=same)
+    assert second.commit({}, same_as=same) == path
+    assert zarr.open_group(str(path), mode="r").attrs["mark"] == 1.0
+    assert not second.staging.exists()
+    other = staged("f2", 3.0)
+    other.commit({}, same_as=same)
+    assert zarr.open_group(str(path), mode="r").attrs["mark"] == 3.0
+    assert not [p for p in path.parent.iterdir() if p.name.startswith(".")]
