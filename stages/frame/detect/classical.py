@@ -132,6 +132,11 @@ class ClassicalParams:
     #: ``low_contrast_grey``) and of a clipped one.
     weak_cost: float = 0.005
     saturated_cost: float = 0.005
+    #: A clipped candidate costs ``saturated_cost`` only where an unclipped
+    #: one stands within this distance (px): a saturated line with no
+    #: better-shaped rival near it is the line, and a per-row cost on it
+    #: would make a gap cheaper than the line over a long clipped stretch.
+    saturated_near_px: float = 10.0
     #: A candidate more than this factor brighter than the line's median
     #: contrast (from a first path) costs ``bright_cost`` per unit of log
     #: ratio beyond: a highlight is mostly brighter than the line.
@@ -291,13 +296,17 @@ def _row_candidates(s, row, pre, min_peak, probe, bg_inner, bg_outer, sat, mark,
 
     A branch-free pass marks each local maximum with how far it stands
     above the row ``probe`` px to its lower side; only blocks with a mark of
-    ``pre`` or more are read one by one (noise rarely passes).
+    ``pre`` or more are read one by one (noise rarely passes). A clipped
+    maximum is always read: the top of a saturated line is a plateau wider
+    than ``2 * probe``, on which the probe stays and the mark is nil.
     """
     n = s.shape[0]
     kmax = pos.shape[0]
     for i in range(probe, n - probe):
         peak = (s[i] >= s[i - 1]) & (s[i] > s[i + 1])
-        mark[i] = (s[i] - min(s[i - probe], s[i + probe])) if peak else np.float32(0.0)
+        m = s[i] - min(s[i - probe], s[i + probe])
+        m = max(m, pre) if row[i] >= sat else m
+        mark[i] = m if peak else np.float32(0.0)
     count = 0
     for b0 in range(probe, n - probe, _BLOCK):
         b1 = min(b0 + _BLOCK, n - probe)
@@ -365,17 +374,31 @@ def _jump(d, free, a, knee, cap):
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
-def _handover(pos, count, r, k, j, free):
+def _handover(pos, lcon, count, r, k, j, free):
     """Whether the step from candidate j of row r-1 to candidate k of row r
-    is a handover: row r has nothing at the old place, row r-1 nothing at
-    the new one."""
+    is a handover: the light leaves the old place as it comes to the new
+    one. Row r has nothing at the old place or only a fading peak dimmer
+    than k; row r-1 nothing at the new one or only a rising peak dimmer
+    than j (a blurred height step fades over a few rows)."""
     for q in range(count[r]):
         if abs(pos[r, q] - pos[r - 1, j]) <= free:
-            return False
+            if lcon[r, q] >= lcon[r, k] or lcon[r, q] >= lcon[r - 1, j]:
+                return False
     for q in range(count[r - 1]):
         if abs(pos[r - 1, q] - pos[r, k]) <= free:
-            return False
+            if lcon[r - 1, q] >= lcon[r - 1, j] or lcon[r - 1, q] >= lcon[r, k]:
+                return False
     return True
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def _unclipped_near(pos, clip, count, r, k, near):
+    """Whether row r has an unclipped candidate within ``near`` px of
+    candidate k."""
+    for q in range(count[r]):
+        if not clip[r, q] and abs(pos[r, q] - pos[r, k]) <= near:
+            return True
+    return False
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
@@ -387,7 +410,8 @@ def _path(pos, lcon, lwid, clip, count, cols, log_line_w, log_line_c, use_width,
     log width_free, width_cost, log width_step, width_step_cost,
     log contrast_step, contrast_step_cost, weak_cost, saturated_cost,
     log min_peak, log low_contrast, log bright_free, bright_cost, entry, jump_knee,
-    step_free_widths, handover_factor, reacquire_rows, reacquire_cost.
+    step_free_widths, handover_factor, reacquire_rows, reacquire_cost,
+    saturated_near_px.
 
     A row is on one of its candidates or in a gap. A step from the row
     before costs its jump; a step farther than the line's width is onto
@@ -436,6 +460,7 @@ def _path(pos, lcon, lwid, clip, count, cols, log_line_w, log_line_c, use_width,
     old_k = -1
     long_rows = int(c[21])
     long_cost = c[22]
+    sat_near = c[23]
     unary = np.zeros(kmax)
     for r in range(rows):
         n = count[r]
@@ -473,7 +498,9 @@ def _path(pos, lcon, lwid, clip, count, cols, log_line_w, log_line_c, use_width,
                 u += b_cost * max(lcon[r, k] - log_line_c - b_free, 0.0)
             if lcon[r, k] < log_low:
                 u += weak * (log_low - lcon[r, k]) / (log_low - log_min)
-            if clip[r, k]:
+            if clip[r, k] and _unclipped_near(pos, clip, count, r, k, sat_near):
+                # A clipped peak is a highlight only against a line-shaped
+                # rival nearby; alone it is the line (a saturated one).
                 u += sat_cost
             unary[k] = u
         gaps = gap * (r - 1)          # gap rows up to row r-1, from row 0
@@ -504,10 +531,10 @@ def _path(pos, lcon, lwid, clip, count, cols, log_line_w, log_line_c, use_width,
                 for j in range(count[r - 1]):
                     d = pos[r, k] - pos[r - 1, j]
                     step = _jump(d, free, a2, knee, cap)
-                    if step > 0 and _handover(pos, count, r, k, j, free):
-                        # The line ends at the old place just as it begins
-                        # at the new one: a height step, not a switch to
-                        # another track (where both places are lit at once).
+                    if step > 0 and _handover(pos, lcon, count, r, k, j, free):
+                        # The line leaves the old place just as it comes to
+                        # the new one: a height step, not a switch to
+                        # another track (where both places stay lit).
                         step *= handover
                     t = cost[r - 1, j] + step
                     if abs(d) > other:
@@ -699,16 +726,22 @@ def _extract(img, scale, kern, min_peak, probe, half, bgw, sat, kmax, costs, mer
             cs[n] = con[r, choice[r]]
             n += 1
     if n < 3:
+        # Clipped all along: a saturated line is the line, its own width
+        # and contrast are the line's (a fixed narrow width would make the
+        # width term push the path off it into a gap).
+        n = 0
         for r in range(rows):
             if choice[r] >= 0:
+                ws[n] = wid[r, choice[r]]
+                cs[n] = con[r, choice[r]]
                 n += 1
         if n < 3:
             for r in range(rows):
                 centre[r] = np.nan
                 flg[r] = HOLE
             return
-        line_w = 2.0 * half / 0.85 / 2.0
-        line_c = 255.0
+        line_w = np.sort(ws[:n])[n // 2]
+        line_c = np.sort(cs[:n])[n // 2]
     else:
         line_w = np.sort(ws[:n])[n // 2]
         line_c = np.sort(cs[:n])[n // 2]
@@ -728,6 +761,7 @@ def _extract(img, scale, kern, min_peak, probe, half, bgw, sat, kmax, costs, mer
             half + bgw, merge, tol, diffuse, sat, iters, low_con, window, reach,
             balance, faint, centre, peak, width, flg)
 
+
 def _costs(p: ClassicalParams) -> np.ndarray:
     """The path's cost parameters in the order ``_path`` reads them."""
     return np.array([p.gap_cost, p.step_free_px, 0.0, p.jump_cost_per_px2, p.jump_cap,
@@ -736,7 +770,7 @@ def _costs(p: ClassicalParams) -> np.ndarray:
                      p.weak_cost, p.saturated_cost, np.log(p.min_peak_grey),
                      np.log(p.low_contrast_grey), np.log(p.bright_free_ratio), p.bright_cost,
                      p.entry_cost, p.jump_knee_px, p.step_free_widths, p.handover_factor,
-                     p.reacquire_rows, p.reacquire_cost],
+                     p.reacquire_rows, p.reacquire_cost, p.saturated_near_px],
                     np.float64)
 
 

@@ -444,3 +444,22 @@ def test_clipped_centre_is_subpixel():
             c = 20.0 + phase
             got = clipped_centre(_clipped(c, clip), float(np.rint(c)), BG, 12)
             assert abs(got - c) < 0.05, (clip, phase, got)
+
+
+def test_saturated_flat_top_on_a_glow_is_the_line():
+    """A saturated line on a white wall: its clipped top is a plateau wider
+    than the candidate scan's probe (on which the smoothed row is flat), on
+    a wide glow. It is the line in every row (SATURATED), not a hole or a
+    held row; the scan once skipped such maxima."""
+    rows, cols = 120, 160
+    centres = 70.3 + 0.05 * np.arange(rows)
+    x = np.arange(cols)
+    img = np.empty((rows, cols))
+    for r, c in enumerate(centres):
+        glow = 60.0 * np.exp(-0.5 * ((x - c) / 12.0) ** 2)
+        img[r] = 100.0 + glow + 400.0 * pixel_gauss(c, 3.0, cols)
+    img = expose(img)
+    assert all((img[r] == 255).sum() >= 8 for r in range(rows))  # the construction: flat tops
+    det = detect_line(img, PARAMS)
+    assert np.all(det.flags & F.SATURATED), det.flags
+    np.testing.assert_array_less(np.abs(det.centre - centres), 0.5)

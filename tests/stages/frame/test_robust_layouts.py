@@ -89,3 +89,26 @@ def test_every_channel_of_the_real_photographs_runs():
         for plane in (*cv2.split(photo), cv2.cvtColor(photo, cv2.COLOR_BGR2GRAY)):
             det = detect_line(np.ascontiguousarray(plane))
             assert det.centre.shape == (photo.shape[0],)
+
+
+HORUS = PHOTOS.parent / "horus-laser"
+
+
+@pytest.mark.skipif(not HORUS.is_dir(), reason="no shared/data/horus-laser")
+def test_saturated_line_of_the_horus_photograph_is_kept():
+    """The Horus scanner's line on a plaster bust is saturated with a wide
+    glow over long stretches. A per-row cost on clipped candidates made a
+    gap cheaper than the line there (84.5 % of reference rows within 1 px,
+    ``benchmarks/horus.py``): a clipped peak pays only against an unclipped
+    rival near it, and a plateau wider than the scan's probe is a
+    candidate."""
+    import cv2
+    from benchmarks.horus import reference_centres
+    photo = cv2.imread(str(HORUS / "laser.png"))
+    background = cv2.imread(str(HORUS / "laser_background.png"))
+    red = np.ascontiguousarray(photo[:, :, 2])
+    clean = np.clip(red.astype(np.int16) - background[:, :, 2].astype(np.int16), 0, 255)
+    det = detect_line(red)
+    ref = reference_centres(clean, 60.0, int(np.ceil(3 * det.line_width_px)))
+    has = np.isfinite(ref)
+    assert np.mean(np.abs(det.centre[has] - ref[has]) <= 1.0) >= 0.9
