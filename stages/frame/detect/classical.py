@@ -374,20 +374,16 @@ def _jump(d, free, a, knee, cap):
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
-def _handover(pos, lcon, count, r, k, j, free):
+def _handover(pos, count, r, k, j, free):
     """Whether the step from candidate j of row r-1 to candidate k of row r
-    is a handover: the light leaves the old place as it comes to the new
-    one. Row r has nothing at the old place or only a fading peak dimmer
-    than k; row r-1 nothing at the new one or only a rising peak dimmer
-    than j (a blurred height step fades over a few rows)."""
+    is a handover: row r has nothing at the old place, row r-1 nothing at
+    the new one."""
     for q in range(count[r]):
         if abs(pos[r, q] - pos[r - 1, j]) <= free:
-            if lcon[r, q] >= lcon[r, k] or lcon[r, q] >= lcon[r - 1, j]:
-                return False
+            return False
     for q in range(count[r - 1]):
         if abs(pos[r - 1, q] - pos[r, k]) <= free:
-            if lcon[r - 1, q] >= lcon[r - 1, j] or lcon[r - 1, q] >= lcon[r, k]:
-                return False
+            return False
     return True
 
 
@@ -531,10 +527,10 @@ def _path(pos, lcon, lwid, clip, count, cols, log_line_w, log_line_c, use_width,
                 for j in range(count[r - 1]):
                     d = pos[r, k] - pos[r - 1, j]
                     step = _jump(d, free, a2, knee, cap)
-                    if step > 0 and _handover(pos, lcon, count, r, k, j, free):
-                        # The line leaves the old place just as it comes to
-                        # the new one: a height step, not a switch to
-                        # another track (where both places stay lit).
+                    if step > 0 and _handover(pos, count, r, k, j, free):
+                        # The line ends at the old place just as it begins
+                        # at the new one: a height step, not a switch to
+                        # another track (where both places are lit at once).
                         step *= handover
                     t = cost[r - 1, j] + step
                     if abs(d) > other:
