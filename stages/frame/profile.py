@@ -1,6 +1,8 @@
 """One stereo frame -> one 3D profile: the per-frame route of the product.
 
-detect (each camera, stored rows) -> rectify the centres -> resample at
+detect (each camera, stored rows; its best track and its second track) ->
+choose each camera's track stretch by stretch on the laser plane
+(``choose_tracks``) -> rectify the centres -> resample at
 rectified rows -> stereo triangulation -> laser plane from the frame's own
 good points -> cross-camera repair: rows that one camera does not see well
 (a merged highlight, a clipped peak) are triangulated from the other camera's
@@ -8,8 +10,8 @@ ray and the plane; rows off the plane with no flag to blame either camera
 are dropped as outliers -> turntable frame.
 
 After the two detector calls, the whole route is one compiled kernel
-(``_frame_kernel``, numba, without the GIL): two frames run truly at once
-on two threads. The numpy functions of ``rectify``, ``triangulate`` and
+(``_frame_kernel``, numba, without the GIL; run once more for every stretch
+``choose_tracks`` tries): two frames run truly at once on two threads. The numpy functions of ``rectify``, ``triangulate`` and
 ``laserplane`` are the reference it is held to (``tests/stages/frame``).
 """
 from __future__ import annotations
@@ -53,6 +55,17 @@ class ProfileParams:
     #: the triangulation angle: a plane through one camera's centre (a
     #: straight track in its image) is not the sheet (``fit_plane``).
     view_share: float = 0.25
+    #: The second track (``choose_tracks``): stretches of at least this
+    #: many rows are tried, the ``track_tries`` longest per camera, and one
+    #: replaces the best track where the frame gains this many profile
+    #: points per row of it.
+    track_min_rows: int = 8
+    track_tries: int = 6
+    track_gain: float = 0.5
+    #: ... and leaves the laser plane within this angle (deg) and offset
+    #: (mm, twice the plane tolerance) of where it was.
+    track_plane_deg: float = 0.1
+    track_plane_mm: float = 0.3
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -120,8 +133,119 @@ def frame_profile(left: np.ndarray, right: np.ndarray, rect: Rectification,
         (made here when absent).
     """
     geo = geometry if geometry is not None else frame_geometry(rect, world)
-    det_l, det_r = detector(left), detector(right)
-    edge = edge_row(left, det_l.centre) + rect.windows["left"][1]
+    best_l, best_r = detector(left), detector(right)
+    edge = float(edge_row(left, best_l.centre) + rect.windows["left"][1])
+    first = _route(best_l, best_r, geo, params, edge)
+
+    def points(a: LineDetection, b: LineDetection) -> tuple:
+        prof = first if a is best_l and b is best_r else _route(a, b, geo, params, edge)
+        return profile_points(prof)
+
+    det_l, det_r = choose_tracks(best_l, best_r, points, params)
+    if det_l is best_l and det_r is best_r:
+        return first
+    if det_l is not best_l:
+        edge = float(edge_row(left, det_l.centre) + rect.windows["left"][1])
+    return _route(det_l, det_r, geo, params, edge)
+
+
+def profile_points(prof: FrameProfile, step_mm: float = 0.5) -> tuple:
+    """(stereo points, all points, steps, plane, lost) of a frame's
+    profile: repairs are the points that are not stereo; steps count
+    consecutive points (gaps between them skipped) whose radial x differs
+    by more than ``step_mm``; lost counts the rows without a point where
+    the cameras disagree (OUTLIER, BLINDED) or only one sees a line, the
+    most another track could win."""
+    ok = np.isfinite(prof.xyz[:, 0])
+    x = prof.xyz[ok, 0].astype(np.float64)
+    steps = int(np.sum(np.abs(np.diff(x)) > step_mm))
+    one = np.isfinite(prof.u_left) != np.isfinite(prof.u_right)
+    lost = ~ok & ((prof.flags & (F.OUTLIER | F.BLINDED) > 0) | one)
+    return (int((ok & (prof.flags & F.REPAIRED == 0)).sum()), int(ok.sum()), steps,
+            np.asarray(prof.plane, np.float64).copy(), int(lost.sum()))
+
+
+def same_plane(p: np.ndarray, q: np.ndarray, params: ProfileParams) -> bool:
+    """Whether two laser planes (n, d), either orientation, agree: normals
+    within ``track_plane_deg`` and offsets within ``track_plane_mm``."""
+    if not (np.all(np.isfinite(p)) and np.all(np.isfinite(q))):
+        return bool(np.all(np.isfinite(p)) == np.all(np.isfinite(q)))
+    if np.dot(p[:3], q[:3]) < 0:
+        q = -q
+    cos = float(np.clip(np.dot(p[:3], q[:3]), -1.0, 1.0))
+    return (np.degrees(np.arccos(cos)) <= params.track_plane_deg
+            and abs(p[3] - q[3]) <= params.track_plane_mm)
+
+
+def stretches(det: LineDetection, alt: LineDetection, min_rows: int) -> list[tuple[int, int]]:
+    """The runs of rows ``[a, b)`` of at least ``min_rows`` where the second
+    track has a centre and the first has none or one more than 1 px away,
+    longest first."""
+    c, d = det.centre, alt.centre
+    differ = np.isfinite(d) & ~(np.abs(c - d) <= 1.0)
+    edges = np.flatnonzero(np.diff(np.concatenate(([0], differ.astype(np.int8), [0]))))
+    runs = [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2]) if b - a >= min_rows]
+    return sorted(runs, key=lambda ab: ab[0] - ab[1])
+
+
+def splice(det: LineDetection, alt: LineDetection, a: int, b: int) -> LineDetection:
+    """``det`` with rows ``[a, b)`` taken from ``alt``."""
+    out = LineDetection(det.centre.copy(), det.peak.copy(), det.width.copy(), det.flags.copy(),
+                        det.line_width_px, det.seed_row, det.alternative)
+    for name in ("centre", "peak", "width", "flags"):
+        getattr(out, name)[a:b] = getattr(alt, name)[a:b]
+    return out
+
+
+def choose_tracks(det_l: LineDetection, det_r: LineDetection,
+                  points: Callable[[LineDetection, LineDetection], tuple],
+                  params: ProfileParams = ProfileParams()) -> tuple[LineDetection, LineDetection]:
+    """Each camera's track, chosen on the laser plane between its detector's
+    best and second-best (``LineDetection.alternative``).
+
+    A stretch of the second track replaces the best one where the frame then
+    has more stereo points (``points``: (stereo points on the plane both
+    cameras agree on, all points)): a highlight one camera followed gives
+    points off the plane through the other camera's line, so the line wins
+    there wherever it is in the image. Rows the second track marks as
+    untrusted (a clipped or merged line) add no stereo point but let the
+    other camera's ray repair them: repairs count, up to the number of
+    those rows. On its trusted rows repairs would come from its own rays,
+    which is no evidence for it. Two wrong tracks can agree with the plane
+    by chance (a highlight in each camera, where the plane maps one onto
+    the other), but not with the surface around them: a stretch is taken
+    only if the profile gets no more radial steps (``profile_points``).
+    The plane is the judge, not the subject: a stretch that moves it (and
+    with it which points agree) is not taken.
+    The longest stretches are tried first, at most ``track_tries`` per
+    camera.
+    """
+    dets = [det_l, det_r]
+    alts = [d.alternative for d in dets]
+    if all(a is None for a in alts):
+        return det_l, det_r
+    base = points(*dets)
+    for cam in (0, 1):
+        if alts[cam] is None:
+            continue
+        for a, b in stretches(dets[cam], alts[cam], params.track_min_rows)[:params.track_tries]:
+            if base[4] < params.track_gain * (b - a):
+                continue  # too few rows lost for this stretch to win
+            trial = list(dets)
+            trial[cam] = splice(dets[cam], alts[cam], a, b)
+            n = points(*trial)
+            untrusted = int(np.sum(alts[cam].flags[a:b] & UNTRUSTED > 0))
+            stereo = n[0] - base[0]
+            gain = stereo + min(n[1] - n[0] - (base[1] - base[0]), untrusted)
+            if (gain >= params.track_gain * (b - a) and n[2] <= base[2]
+                    and same_plane(n[3], base[3], params)):
+                dets, base = trial, n
+    return dets[0], dets[1]
+
+
+def _route(det_l: LineDetection, det_r: LineDetection, geo: "FrameGeometry",
+           params: ProfileParams, edge: float) -> FrameProfile:
+    """The compiled route after the detector, on two cameras' tracks."""
     sizes = np.array([det_l.centre.size, det_r.centre.size], np.int64)
     size = int(sizes.max())
     centres = np.full((2, size), np.nan)
@@ -140,7 +264,7 @@ def frame_profile(left: np.ndarray, right: np.ndarray, rect: Rectification,
     edges = np.empty(n, np.float32)
     m, p = geo.rmap, params
     _frame_kernel(centres, peaks, flags, sizes, n, m.step_px, m.K, m.dist, m.rot, m.proj,
-                  m.window, m.grid, geo.Q, geo.proj, geo.R1, geo.R_cw, geo.t_cw, float(edge),
+                  m.window, m.grid, geo.Q, geo.proj, geo.R1, geo.R_cw, geo.t_cw, edge,
                   float(p.plane_tolerance_mm), int(p.min_plane_points), int(p.spike_half_rows),
                   float(p.spike_tolerance_mm), int(p.repair_half_rows),
                   float(p.repair_tolerance_mm), float(p.reference_band_mm),

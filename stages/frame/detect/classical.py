@@ -31,6 +31,12 @@ three steps, none of which commits to a row on its own:
    LOW_CONTRAST; a step farther than ``window_px`` is WIDENED. A row off the
    path is HELD where the line's place is covered by a bright highlight (the
    other camera repairs it on the laser plane), else a HOLE.
+4. The second track (``second_track``): the cheapest path over the
+   candidates the first one leaves, refined the same way
+   (``LineDetection.alternative``). Where one camera's best path follows a
+   line-shaped highlight, only the other camera can tell; the frame route
+   chooses between the two tracks on the laser plane
+   (``stages.frame.profile.choose_tracks``).
 
 Grey levels are in 8-bit units whatever the bit depth.
 """
@@ -149,6 +155,10 @@ class ClassicalParams:
     #: A row off the path is HELD when the smoothed row at the line's place
     #: stands ``low_contrast_grey`` above the darkest pixel this far around.
     held_reach_px: int = 40
+    #: Also find the second-best track (the cheapest path that keeps off
+    #: the best one), which ``stages.frame.profile`` chooses on the laser
+    #: plane where the other camera says the best one is wrong.
+    second_track: bool = True
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -164,6 +174,9 @@ class LineDetection:
     flags: np.ndarray    # uint16 (rows,), stages.frame.detect.flags
     line_width_px: float = float("nan")   # the line's smoothed FWHM the track used
     seed_row: int = -1                     # where the track started
+    #: The second-best track (``ClassicalParams.second_track``), for the
+    #: frame route to choose between on the laser plane; None if not made.
+    alternative: "LineDetection | None" = None
 
 
 def to_grey8(image: np.ndarray) -> np.ndarray:
@@ -697,9 +710,10 @@ def _refine(img, scale, kern, choice, pos, con, wid, count, line_w, half, fit_ex
 @njit(cache=True, nogil=True, fastmath=_FAST)
 def _extract(img, scale, kern, min_peak, probe, half, bgw, sat, kmax, costs, merge, tol, diffuse,
              iters, low_con, window, reach, span_ratio, balance, faint, centre, peak, width, flg,
-             info):
+             info, second, alt_centre, alt_peak, alt_width, alt_flg):
     """The three steps on one image; ``info`` gets the line's smoothed FWHM
-    (px) and the path's first row."""
+    (px) and the path's first row. With ``second``, the ``alt_`` arrays get
+    the second track (``_off_track``)."""
     rows, cols = img.shape
     pos = np.zeros((rows, kmax), np.int64)
     con = np.zeros((rows, kmax), np.float32)
@@ -756,6 +770,40 @@ def _extract(img, scale, kern, min_peak, probe, half, bgw, sat, kmax, costs, mer
     _refine(img, scale, kern, choice, pos, con, wid, count, line_w, half, fit_extra, half,
             half + bgw, merge, tol, diffuse, sat, iters, low_con, window, reach,
             balance, faint, centre, peak, width, flg)
+    if second:
+        # The second track: the cheapest path over the candidates the first
+        # one leaves (none within a line width of it), on the same costs.
+        pos2, con2, wid2, clip2, count2 = _off_track(pos, con, wid, clip, count, choice,
+                                                     line_w)
+        _path(pos2, np.log(np.maximum(con2, 1e-3)), np.log(np.maximum(wid2, 0.3)), clip2,
+              count2, cols, np.log(line_w), np.log(line_c), True, costs, choice)
+        _refine(img, scale, kern, choice, pos2, con2, wid2, count2, line_w, half, fit_extra,
+                half, half + bgw, merge, tol, diffuse, sat, iters, low_con, window, reach,
+                balance, faint, alt_centre, alt_peak, alt_width, alt_flg)
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def _off_track(pos, con, wid, clip, count, choice, apart):
+    """The candidates of every row but those within ``apart`` px of the
+    path's (all of a row's where the path is in a gap)."""
+    rows, kmax = pos.shape
+    pos2 = np.zeros_like(pos)
+    con2 = np.zeros_like(con)
+    wid2 = np.zeros_like(wid)
+    clip2 = np.zeros_like(clip)
+    count2 = np.zeros_like(count)
+    for r in range(rows):
+        m = 0
+        for k in range(count[r]):
+            if choice[r] >= 0 and abs(pos[r, k] - pos[r, choice[r]]) <= apart:
+                continue
+            pos2[r, m] = pos[r, k]
+            con2[r, m] = con[r, k]
+            wid2[r, m] = wid[r, k]
+            clip2[r, m] = clip[r, k]
+            m += 1
+        count2[r] = m
+    return pos2, con2, wid2, clip2, count2
 
 
 def _costs(p: ClassicalParams) -> np.ndarray:
@@ -801,6 +849,8 @@ def detect_line(image: np.ndarray, params: ClassicalParams = ClassicalParams()) 
     width = np.zeros(rows)
     flg = np.zeros(rows, np.uint16)
     info = np.array([np.nan, -1.0])
+    second = params.second_track
+    alt = (np.full(rows, np.nan), np.zeros(rows), np.zeros(rows), np.full(rows, HOLE, np.uint16))
     if image.shape[1] >= 8:
         _extract(image, np.float32(scale), gaussian_kernel(params.smooth_sigma_px).astype(np.float32),
                  params.min_peak_grey, params.probe_px, params.fit_half_px, params.background_px,
@@ -808,7 +858,10 @@ def detect_line(image: np.ndarray, params: ClassicalParams = ClassicalParams()) 
                  params.double_merge_px, params.width_tolerance, params.diffuse_ratio,
                  params.fit_iterations, params.low_contrast_grey, params.window_px,
                  params.held_reach_px, params.fit_span, params.double_balance,
-                 params.merged_ratio, centre, peak, width, flg, info)
+                 params.merged_ratio, centre, peak, width, flg, info, second, *alt)
     else:
         flg[:] = HOLE
-    return LineDetection(centre, peak, width, flg, float(info[0]), int(info[1]))
+    det = LineDetection(centre, peak, width, flg, float(info[0]), int(info[1]))
+    if second:
+        det.alternative = LineDetection(*alt, float(info[0]), int(info[1]))
+    return det

@@ -15,6 +15,7 @@ from stages.frame.laserplane import fit_plane, plane_residual
 from stages.frame.rectify import Rectification, rectified_rows, rectify_points
 from stages.frame.triangulate import ray_plane_points, stereo_points, to_world
 from stages.filters import running_nanmedian
+from stages.frame.profile import choose_tracks, profile_points
 
 Detector = Callable[[np.ndarray], LineDetection]
 
@@ -251,16 +252,28 @@ def frame_profile(left: np.ndarray, right: np.ndarray, rect: Rectification,
     detector:
         A function image -> :class:`LineDetection`.
     """
+    det_l, det_r = detector(left), detector(right)
+
+    def points(a: LineDetection, b: LineDetection) -> tuple:
+        return profile_points(_route(left, a, b, rect, world, params))
+
+    # The product's choice between each camera's two tracks, on this route.
+    det_l, det_r = choose_tracks(det_l, det_r, points)
+    return _route(left, det_l, det_r, rect, world, params)
+
+
+def _route(left: np.ndarray, det_l: LineDetection, det_r: LineDetection, rect: Rectification,
+           world: tuple[np.ndarray, np.ndarray], params: ProfileParams) -> FrameProfile:
+    """Everything after the detector."""
     n = rect.rows
     cols_rect, flags_rect = {}, {}
     camera_edges: dict[str, list] = {}
     centres: dict[str, np.ndarray] = {}
-    for camera, image in (("left", left), ("right", right)):
-        det = detector(image)
+    for camera, det in (("left", det_l), ("right", det_r)):
         camera_edges[camera] = camera_gap_edges(det, params.edge_floor_grey)
         centres[camera] = det.centre
         if camera == "left":
-            edge = edge_row(image, det.centre) + rect.windows["left"][1]
+            edge = edge_row(left, det.centre) + rect.windows["left"][1]
         raw_rows = np.arange(det.centre.size, dtype=np.float64)
         u, v = rectify_points(rect, camera, det.centre, raw_rows)
         cols_rect[camera], flags_rect[camera] = rectified_rows(u, v, det.flags, n)
