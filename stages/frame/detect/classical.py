@@ -668,8 +668,9 @@ def _centre(row, s, r, pos, con, wid, count, k, line_w, half, fit_extra, bg_inne
 @njit(cache=True, nogil=True, fastmath=_FAST)
 def _refine(img, scale, kern, choice, pos, con, wid, count, line_w, half, fit_extra,
             bg_inner, bg_outer, merge, tol, diffuse, sat, iters, low_con, window, reach,
-            balance, faint, centre, peak, width, flg):
-    """Step 3: centres and flags of every row from the path."""
+            balance, faint, centre, peak, width, flg, off_path=True):
+    """Step 3: centres and flags of every row from the path (without
+    ``off_path``, rows off it are HOLE without the HELD test)."""
     rows, cols = img.shape
     hk = kern.shape[0] // 2
     row = np.zeros(cols, np.float32)
@@ -678,6 +679,10 @@ def _refine(img, scale, kern, choice, pos, con, wid, count, line_w, half, fit_ex
     prev = -1.0
     for r in range(rows):
         k = choice[r]
+        if k < 0 and not off_path:
+            centre[r] = np.nan
+            flg[r] = HOLE
+            continue
         # Only the columns the checks read are loaded and smoothed.
         col = int(expect[r]) if expect[r] >= 0 else cols // 2
         span = (reach if k < 0 else 3 * half + bg_outer + fit_extra) + 2
@@ -779,7 +784,7 @@ def _extract(img, scale, kern, min_peak, probe, half, bgw, sat, kmax, costs, mer
               count2, cols, np.log(line_w), np.log(line_c), True, costs, choice)
         _refine(img, scale, kern, choice, pos2, con2, wid2, count2, line_w, half, fit_extra,
                 half, half + bgw, merge, tol, diffuse, sat, iters, low_con, window, reach,
-                balance, faint, alt_centre, alt_peak, alt_width, alt_flg)
+                balance, faint, alt_centre, alt_peak, alt_width, alt_flg, False)
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
