@@ -31,6 +31,12 @@ three steps, none of which commits to a row on its own:
    LOW_CONTRAST; a step farther than ``window_px`` is WIDENED. A row off the
    path is HELD where the line's place is covered by a bright highlight (the
    other camera repairs it on the laser plane), else a HOLE.
+4. The second track (``second_track``): the cheapest path over the
+   candidates the first one leaves, refined the same way
+   (``LineDetection.alternative``). Where one camera's best path follows a
+   line-shaped highlight, only the other camera can tell; the frame route
+   chooses between the two tracks on the laser plane
+   (``stages.frame.profile.choose_tracks``).
 
 Grey levels are in 8-bit units whatever the bit depth.
 """
@@ -132,6 +138,11 @@ class ClassicalParams:
     #: ``low_contrast_grey``) and of a clipped one.
     weak_cost: float = 0.005
     saturated_cost: float = 0.005
+    #: A clipped candidate costs ``saturated_cost`` only where an unclipped
+    #: one stands within this distance (px): a saturated line with no
+    #: better-shaped rival near it is the line, and a per-row cost on it
+    #: would make a gap cheaper than the line over a long clipped stretch.
+    saturated_near_px: float = 10.0
     #: A candidate more than this factor brighter than the line's median
     #: contrast (from a first path) costs ``bright_cost`` per unit of log
     #: ratio beyond: a highlight is mostly brighter than the line.
@@ -144,6 +155,10 @@ class ClassicalParams:
     #: A row off the path is HELD when the smoothed row at the line's place
     #: stands ``low_contrast_grey`` above the darkest pixel this far around.
     held_reach_px: int = 40
+    #: Also find the second-best track (the cheapest path that keeps off
+    #: the best one), which ``stages.frame.profile`` chooses on the laser
+    #: plane where the other camera says the best one is wrong.
+    second_track: bool = True
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -159,6 +174,9 @@ class LineDetection:
     flags: np.ndarray    # uint16 (rows,), stages.frame.detect.flags
     line_width_px: float = float("nan")   # the line's smoothed FWHM the track used
     seed_row: int = -1                     # where the track started
+    #: The second-best track (``ClassicalParams.second_track``), for the
+    #: frame route to choose between on the laser plane; None if not made.
+    alternative: "LineDetection | None" = None
 
 
 def to_grey8(image: np.ndarray) -> np.ndarray:
@@ -291,13 +309,17 @@ def _row_candidates(s, row, pre, min_peak, probe, bg_inner, bg_outer, sat, mark,
 
     A branch-free pass marks each local maximum with how far it stands
     above the row ``probe`` px to its lower side; only blocks with a mark of
-    ``pre`` or more are read one by one (noise rarely passes).
+    ``pre`` or more are read one by one (noise rarely passes). A clipped
+    maximum is always read: the top of a saturated line is a plateau wider
+    than ``2 * probe``, on which the probe stays and the mark is nil.
     """
     n = s.shape[0]
     kmax = pos.shape[0]
     for i in range(probe, n - probe):
         peak = (s[i] >= s[i - 1]) & (s[i] > s[i + 1])
-        mark[i] = (s[i] - min(s[i - probe], s[i + probe])) if peak else np.float32(0.0)
+        m = s[i] - min(s[i - probe], s[i + probe])
+        m = max(m, pre) if row[i] >= sat else m
+        mark[i] = m if peak else np.float32(0.0)
     count = 0
     for b0 in range(probe, n - probe, _BLOCK):
         b1 = min(b0 + _BLOCK, n - probe)
@@ -379,6 +401,16 @@ def _handover(pos, count, r, k, j, free):
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
+def _unclipped_near(pos, clip, count, r, k, near):
+    """Whether row r has an unclipped candidate within ``near`` px of
+    candidate k."""
+    for q in range(count[r]):
+        if not clip[r, q] and abs(pos[r, q] - pos[r, k]) <= near:
+            return True
+    return False
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def _path(pos, lcon, lwid, clip, count, cols, log_line_w, log_line_c, use_width, c, choice):
     """Step 2: the cheapest path over all rows (Viterbi). ``choice[r]`` is
     the candidate of row r on it, -1 where the path is in a gap.
@@ -387,7 +419,8 @@ def _path(pos, lcon, lwid, clip, count, cols, log_line_w, log_line_c, use_width,
     log width_free, width_cost, log width_step, width_step_cost,
     log contrast_step, contrast_step_cost, weak_cost, saturated_cost,
     log min_peak, log low_contrast, log bright_free, bright_cost, entry, jump_knee,
-    step_free_widths, handover_factor, reacquire_rows, reacquire_cost.
+    step_free_widths, handover_factor, reacquire_rows, reacquire_cost,
+    saturated_near_px.
 
     A row is on one of its candidates or in a gap. A step from the row
     before costs its jump; a step farther than the line's width is onto
@@ -436,6 +469,7 @@ def _path(pos, lcon, lwid, clip, count, cols, log_line_w, log_line_c, use_width,
     old_k = -1
     long_rows = int(c[21])
     long_cost = c[22]
+    sat_near = c[23]
     unary = np.zeros(kmax)
     for r in range(rows):
         n = count[r]
@@ -473,7 +507,9 @@ def _path(pos, lcon, lwid, clip, count, cols, log_line_w, log_line_c, use_width,
                 u += b_cost * max(lcon[r, k] - log_line_c - b_free, 0.0)
             if lcon[r, k] < log_low:
                 u += weak * (log_low - lcon[r, k]) / (log_low - log_min)
-            if clip[r, k]:
+            if clip[r, k] and _unclipped_near(pos, clip, count, r, k, sat_near):
+                # A clipped peak is a highlight only against a line-shaped
+                # rival nearby; alone it is the line (a saturated one).
                 u += sat_cost
             unary[k] = u
         gaps = gap * (r - 1)          # gap rows up to row r-1, from row 0
@@ -632,8 +668,9 @@ def _centre(row, s, r, pos, con, wid, count, k, line_w, half, fit_extra, bg_inne
 @njit(cache=True, nogil=True, fastmath=_FAST)
 def _refine(img, scale, kern, choice, pos, con, wid, count, line_w, half, fit_extra,
             bg_inner, bg_outer, merge, tol, diffuse, sat, iters, low_con, window, reach,
-            balance, faint, centre, peak, width, flg):
-    """Step 3: centres and flags of every row from the path."""
+            balance, faint, centre, peak, width, flg, off_path=True):
+    """Step 3: centres and flags of every row from the path (without
+    ``off_path``, rows off it are HOLE without the HELD test)."""
     rows, cols = img.shape
     hk = kern.shape[0] // 2
     row = np.zeros(cols, np.float32)
@@ -642,6 +679,10 @@ def _refine(img, scale, kern, choice, pos, con, wid, count, line_w, half, fit_ex
     prev = -1.0
     for r in range(rows):
         k = choice[r]
+        if k < 0 and not off_path:
+            centre[r] = np.nan
+            flg[r] = HOLE
+            continue
         # Only the columns the checks read are loaded and smoothed.
         col = int(expect[r]) if expect[r] >= 0 else cols // 2
         span = (reach if k < 0 else 3 * half + bg_outer + fit_extra) + 2
@@ -674,9 +715,10 @@ def _refine(img, scale, kern, choice, pos, con, wid, count, line_w, half, fit_ex
 @njit(cache=True, nogil=True, fastmath=_FAST)
 def _extract(img, scale, kern, min_peak, probe, half, bgw, sat, kmax, costs, merge, tol, diffuse,
              iters, low_con, window, reach, span_ratio, balance, faint, centre, peak, width, flg,
-             info):
+             info, second, alt_centre, alt_peak, alt_width, alt_flg):
     """The three steps on one image; ``info`` gets the line's smoothed FWHM
-    (px) and the path's first row."""
+    (px) and the path's first row. With ``second``, the ``alt_`` arrays get
+    the second track (``_off_track``)."""
     rows, cols = img.shape
     pos = np.zeros((rows, kmax), np.int64)
     con = np.zeros((rows, kmax), np.float32)
@@ -699,16 +741,22 @@ def _extract(img, scale, kern, min_peak, probe, half, bgw, sat, kmax, costs, mer
             cs[n] = con[r, choice[r]]
             n += 1
     if n < 3:
+        # Clipped all along: a saturated line is the line, its own width
+        # and contrast are the line's (a fixed narrow width would make the
+        # width term push the path off it into a gap).
+        n = 0
         for r in range(rows):
             if choice[r] >= 0:
+                ws[n] = wid[r, choice[r]]
+                cs[n] = con[r, choice[r]]
                 n += 1
         if n < 3:
             for r in range(rows):
                 centre[r] = np.nan
                 flg[r] = HOLE
             return
-        line_w = 2.0 * half / 0.85 / 2.0
-        line_c = 255.0
+        line_w = np.sort(ws[:n])[n // 2]
+        line_c = np.sort(cs[:n])[n // 2]
     else:
         line_w = np.sort(ws[:n])[n // 2]
         line_c = np.sort(cs[:n])[n // 2]
@@ -727,6 +775,41 @@ def _extract(img, scale, kern, min_peak, probe, half, bgw, sat, kmax, costs, mer
     _refine(img, scale, kern, choice, pos, con, wid, count, line_w, half, fit_extra, half,
             half + bgw, merge, tol, diffuse, sat, iters, low_con, window, reach,
             balance, faint, centre, peak, width, flg)
+    if second:
+        # The second track: the cheapest path over the candidates the first
+        # one leaves (none within a line width of it), on the same costs.
+        pos2, con2, wid2, clip2, count2 = _off_track(pos, con, wid, clip, count, choice,
+                                                     line_w)
+        _path(pos2, np.log(np.maximum(con2, 1e-3)), np.log(np.maximum(wid2, 0.3)), clip2,
+              count2, cols, np.log(line_w), np.log(line_c), True, costs, choice)
+        _refine(img, scale, kern, choice, pos2, con2, wid2, count2, line_w, half, fit_extra,
+                half, half + bgw, merge, tol, diffuse, sat, iters, low_con, window, reach,
+                balance, faint, alt_centre, alt_peak, alt_width, alt_flg, False)
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def _off_track(pos, con, wid, clip, count, choice, apart):
+    """The candidates of every row but those within ``apart`` px of the
+    path's (all of a row's where the path is in a gap)."""
+    rows, kmax = pos.shape
+    pos2 = np.zeros_like(pos)
+    con2 = np.zeros_like(con)
+    wid2 = np.zeros_like(wid)
+    clip2 = np.zeros_like(clip)
+    count2 = np.zeros_like(count)
+    for r in range(rows):
+        m = 0
+        for k in range(count[r]):
+            if choice[r] >= 0 and abs(pos[r, k] - pos[r, choice[r]]) <= apart:
+                continue
+            pos2[r, m] = pos[r, k]
+            con2[r, m] = con[r, k]
+            wid2[r, m] = wid[r, k]
+            clip2[r, m] = clip[r, k]
+            m += 1
+        count2[r] = m
+    return pos2, con2, wid2, clip2, count2
+
 
 def _costs(p: ClassicalParams) -> np.ndarray:
     """The path's cost parameters in the order ``_path`` reads them."""
@@ -736,7 +819,7 @@ def _costs(p: ClassicalParams) -> np.ndarray:
                      p.weak_cost, p.saturated_cost, np.log(p.min_peak_grey),
                      np.log(p.low_contrast_grey), np.log(p.bright_free_ratio), p.bright_cost,
                      p.entry_cost, p.jump_knee_px, p.step_free_widths, p.handover_factor,
-                     p.reacquire_rows, p.reacquire_cost],
+                     p.reacquire_rows, p.reacquire_cost, p.saturated_near_px],
                     np.float64)
 
 
@@ -771,6 +854,8 @@ def detect_line(image: np.ndarray, params: ClassicalParams = ClassicalParams()) 
     width = np.zeros(rows)
     flg = np.zeros(rows, np.uint16)
     info = np.array([np.nan, -1.0])
+    second = params.second_track
+    alt = (np.full(rows, np.nan), np.zeros(rows), np.zeros(rows), np.full(rows, HOLE, np.uint16))
     if image.shape[1] >= 8:
         _extract(image, np.float32(scale), gaussian_kernel(params.smooth_sigma_px).astype(np.float32),
                  params.min_peak_grey, params.probe_px, params.fit_half_px, params.background_px,
@@ -778,7 +863,10 @@ def detect_line(image: np.ndarray, params: ClassicalParams = ClassicalParams()) 
                  params.double_merge_px, params.width_tolerance, params.diffuse_ratio,
                  params.fit_iterations, params.low_contrast_grey, params.window_px,
                  params.held_reach_px, params.fit_span, params.double_balance,
-                 params.merged_ratio, centre, peak, width, flg, info)
+                 params.merged_ratio, centre, peak, width, flg, info, second, *alt)
     else:
         flg[:] = HOLE
-    return LineDetection(centre, peak, width, flg, float(info[0]), int(info[1]))
+    det = LineDetection(centre, peak, width, flg, float(info[0]), int(info[1]))
+    if second:
+        det.alternative = LineDetection(*alt, float(info[0]), int(info[1]))
+    return det
