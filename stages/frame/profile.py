@@ -11,8 +11,9 @@ are dropped as outliers -> turntable frame.
 
 After the two detector calls, the whole route is one compiled kernel
 (``_frame_kernel``, numba, without the GIL; run once more for every stretch
-``choose_tracks`` tries): two frames run truly at once on two threads. The numpy functions of ``rectify``, ``triangulate`` and
-``laserplane`` are the reference it is held to (``tests/stages/frame``).
+``choose_tracks`` tries): two frames run truly at once on two threads. The
+numpy functions of ``rectify``, ``triangulate`` and ``laserplane`` are the
+reference it is held to (``tests/stages/frame``).
 """
 from __future__ import annotations
 
