@@ -65,7 +65,12 @@ def test_sigint_exits_130_with_a_message_and_leaves_nothing_staged(tmp_path):
     import time
 
     scans, results = tmp_path / "scans", tmp_path / "r"
-    _ok(cli("simulate", scans, "--parts", "0", "--frames", "120"))
+    # A full turn of the demo rig: two blocks of frames (storage.profiles'
+    # FRAMES_PER_CHUNK), so that the first block's flags land while the
+    # second block's frames are still being processed. With one block the
+    # staged store lives a few milliseconds and the poll below can miss it
+    # (here the window is about 0.6 s with two blocks).
+    _ok(cli("simulate", scans, "--parts", "0", "--frames", "400"))
     proc = subprocess.Popen([sys.executable, "-m", "flows.cli", "run", str(scans), "--results",
                              str(results)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)
@@ -75,7 +80,7 @@ def test_sigint_exits_130_with_a_message_and_leaves_nothing_staged(tmp_path):
     deadline = time.monotonic() + 300
     while not list(results.glob("profiles/*/*/.staging-*/flags/c/*")):
         assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
-        time.sleep(0.05)
+        time.sleep(0.01)
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=300)
     assert proc.returncode == 130, (out, err)
