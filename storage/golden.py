@@ -48,9 +48,11 @@ def write_golden(results: Results, product: str, detector: str,
     held = None
     try:
         with interrupts_deferred():  # see storage.atomic
-            root = zarr.open_group(base.zarr_store(*staging), mode="w")
+            # held before anything goes in: see storage.profiles
             if base.local:
+                base.makedirs(*staging)
                 held = hold_staging(base.path(*staging))
+            root = zarr.open_group(base.zarr_store(*staging), mode="w-")
             digest = hashlib.sha256()
             for name in sorted(arrays):
                 value = np.ascontiguousarray(arrays[name])

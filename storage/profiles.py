@@ -188,7 +188,12 @@ class ProfileWriter:
     def _open(self, attrs: dict) -> "ProfileWriter":
         self.root.makedirs(*self.final_parts[:-1])
         self.remove_stale()
-        root = zarr.open_group(self.root.zarr_store(*self.staging_parts), mode="w")
+        # The staging folder is held before anything goes into it: another
+        # run's remove_stale takes an unheld one for a killed run's.
+        if self.root.local:
+            self.root.makedirs(*self.staging_parts)
+            self._held = hold_staging(self.root.path(*self.staging_parts))
+        root = zarr.open_group(self.root.zarr_store(*self.staging_parts), mode="w-")
         for name, (shape, dtype, fill) in _ARRAYS.items():
             tail = shape(self.rows)
             root.create_array(name, shape=(self.frames,) + tail, chunks=(self.block,) + tail,
@@ -196,8 +201,6 @@ class ProfileWriter:
         root.attrs.update({"format": PROFILES_FORMAT, "complete": False,
                            "frames_per_chunk": self.block,
                            "frame_info_fields": list(FRAME_INFO_FIELDS), **attrs})
-        if self.root.local:
-            self._held = hold_staging(self.root.path(*self.staging_parts))
         return self
 
     def _root(self, mode: str = "r+") -> zarr.Group:
