@@ -245,15 +245,31 @@ def _load_span(img, r, scale, a, b, row):
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
 def _smooth_span(row, kern, a, b, s):
-    """``s[a:b]``: ``row`` convolved with the kernel, its ends repeated."""
+    """``s[a:b]``: ``row`` convolved with the kernel, its ends repeated
+    (summed in float64). Away from the row's ends, by shifted views (see
+    ``_smooth_row``), in the same order of terms."""
     n = row.shape[0]
     hk = kern.shape[0] // 2
-    for i in range(a, b):
+    lo = max(a, hk)
+    hi = max(min(b, n - hk), lo)
+    for i in list(range(a, min(lo, b))) + list(range(max(hi, a), b)):
         acc = 0.0
         for k in range(kern.shape[0]):
             j = min(max(i + k - hk, 0), n - 1)
             acc += kern[k] * row[j]
         s[i] = acc
+    m = hi - lo
+    if m <= 0:
+        return
+    acc = np.zeros(m)
+    for k in range(kern.shape[0]):
+        w = np.float64(kern[k])
+        shifted = row[lo - hk + k:lo - hk + k + m]
+        for i in range(m):
+            acc[i] += w * shifted[i]
+    out = s[lo:hi]
+    for i in range(m):
+        out[i] = acc[i]
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
@@ -279,12 +295,16 @@ def _fwhm_span(s, i, outer, a, b):
 @njit(cache=True, nogil=True, fastmath=_FAST)
 def _smooth_row(img, r, scale, kern, pad, s):
     """Row r in 8-bit grey units, smoothed by the kernel into ``s`` (its end
-    pixels repeated): one branch-free pass the compiler vectorises."""
+    pixels repeated): one branch-free pass the compiler vectorises. Each
+    loop reads shifted views at indices from 0: an index ``i + k`` or
+    ``i - k`` makes numba check it for wraparound, which keeps the loop
+    scalar (six times slower)."""
     cols = img.shape[1]
     hk = kern.shape[0] // 2
     x = img[r]
+    inner = pad[hk:hk + cols]
     for i in range(cols):
-        pad[hk + i] = x[i] * scale
+        inner[i] = x[i] * scale
     for i in range(hk):
         pad[i] = pad[hk]
         pad[hk + cols + i] = pad[hk + cols - 1]
@@ -292,8 +312,9 @@ def _smooth_row(img, r, scale, kern, pad, s):
         s[i] = 0.0
     for k in range(kern.shape[0]):
         w = kern[k]
+        shifted = pad[k:k + cols]
         for i in range(cols):
-            s[i] += w * pad[i + k]
+            s[i] += w * shifted[i]
 
 
 #: Pixels per block of the candidate scan: a block is read one by one only
@@ -315,19 +336,33 @@ def _row_candidates(s, row, pre, min_peak, probe, bg_inner, bg_outer, sat, mark,
     """
     n = s.shape[0]
     kmax = pos.shape[0]
-    for i in range(probe, n - probe):
-        peak = (s[i] >= s[i - 1]) & (s[i] > s[i + 1])
-        m = s[i] - min(s[i - probe], s[i + probe])
-        m = max(m, pre) if row[i] >= sat else m
-        mark[i] = m if peak else np.float32(0.0)
+    # Shifted views indexed from 0 (see ``_smooth_row``): mark[probe + i].
+    m2 = n - 2 * probe
+    here = s[probe:probe + m2]
+    before = s[probe - 1:probe - 1 + m2]
+    after = s[probe + 1:probe + 1 + m2]
+    far_before = s[0:m2]
+    far_after = s[2 * probe:2 * probe + m2]
+    raw = row[probe:probe + m2]
+    out = mark[probe:probe + m2]
+    for i in range(m2):
+        si = here[i]
+        a = far_before[i]
+        b = far_after[i]
+        m = si - (a if a < b else b)
+        m = pre if (raw[i] >= sat) and (m < pre) else m
+        peak = (si >= before[i]) & (si > after[i])
+        out[i] = m if peak else np.float32(0.0)
     count = 0
-    for b0 in range(probe, n - probe, _BLOCK):
-        b1 = min(b0 + _BLOCK, n - probe)
-        top = np.float32(0.0)
-        for i in range(b0, b1):
-            top = max(top, mark[i])
-        if top < pre:
+    for b0 in range(0, m2, _BLOCK):
+        block = out[b0:min(b0 + _BLOCK, m2)]
+        passing = 0
+        for i in range(block.shape[0]):
+            passing += block[i] >= pre
+        if passing == 0:
             continue
+        b0 += probe
+        b1 = min(b0 + _BLOCK, n - probe)
         for i in range(b0, b1):
             if mark[i] < pre:
                 continue
