@@ -239,37 +239,53 @@ def _fwhm(s, i, outer):
 @njit(cache=True, nogil=True, fastmath=_FAST)
 def _load_span(img, r, scale, a, b, row):
     """``row[a:b]`` (clipped to the image): row r in 8-bit grey units."""
-    for i in range(max(a, 0), min(b, img.shape[1])):
-        row[i] = img[r, i] * scale
+    a = max(a, 0)
+    b = max(min(b, img.shape[1]), a)
+    src = img[r, a:b]
+    dst = row[a:b]
+    for i in range(b - a):
+        dst[i] = src[i] * scale
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
-def _smooth_span(row, kern, a, b, s):
-    """``s[a:b]``: ``row`` convolved with the kernel, its ends repeated
-    (summed in float64). Away from the row's ends, by shifted views (see
-    ``_smooth_row``), in the same order of terms."""
+def _smooth_at(row, kern, i):
+    """``row`` convolved with the kernel at i, its ends repeated (float64)."""
     n = row.shape[0]
     hk = kern.shape[0] // 2
-    lo = max(a, hk)
+    acc = 0.0
+    for k in range(kern.shape[0]):
+        j = min(max(i + k - hk, 0), n - 1)
+        acc += kern[k] * row[j]
+    return acc
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def _smooth_span(row, kern, a, b, s, acc):
+    """``s[a:b]``: ``row`` convolved with the kernel, its ends repeated
+    (summed in float64 in ``acc``, a scratch row). Away from the row's ends
+    by shifted views (see ``_smooth_row``), in the same order of terms."""
+    n = row.shape[0]
+    hk = kern.shape[0] // 2
+    lo = min(max(a, hk), b)
     hi = max(min(b, n - hk), lo)
-    for i in list(range(a, min(lo, b))) + list(range(max(hi, a), b)):
-        acc = 0.0
-        for k in range(kern.shape[0]):
-            j = min(max(i + k - hk, 0), n - 1)
-            acc += kern[k] * row[j]
-        s[i] = acc
+    for i in range(a, lo):
+        s[i] = _smooth_at(row, kern, i)
+    for i in range(hi, b):
+        s[i] = _smooth_at(row, kern, i)
     m = hi - lo
     if m <= 0:
         return
-    acc = np.zeros(m)
+    sums = acc[:m]
+    for i in range(m):
+        sums[i] = 0.0
     for k in range(kern.shape[0]):
         w = np.float64(kern[k])
         shifted = row[lo - hk + k:lo - hk + k + m]
         for i in range(m):
-            acc[i] += w * shifted[i]
+            sums[i] += w * shifted[i]
     out = s[lo:hi]
     for i in range(m):
-        out[i] = acc[i]
+        out[i] = sums[i]
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
@@ -484,6 +500,10 @@ def _path(pos, lcon, lwid, clip, count, cols, log_line_w, log_line_c, use_width,
     else:
         e_cap = 0.5 * (cap / (a2 * knee) + knee)
     span = int(np.ceil(free + e_cap)) + 1
+    # The jump from a remembered place to each column within ``span`` of it.
+    jump_by = np.empty(2 * span + 1)
+    for d in range(-span, span + 1):
+        jump_by[d + span] = _jump(d, free, a2, knee, cap)
     rows, kmax = pos.shape
     inf = 1e30
     cost = np.full((rows, kmax), inf)
@@ -518,9 +538,20 @@ def _path(pos, lcon, lwid, clip, count, cols, log_line_w, log_line_c, use_width,
                 if base < best_mem:
                     best_mem, best_row, best_k = base, q, j
                 p0 = pos[q, j]
-                for p in range(max(p0 - span, 0), min(p0 + span + 1, cols)):
-                    v = base + _jump(p - p0, free, a2, knee, cap)
-                    if v < reach[p]:
+                lo = max(p0 - span, 0)
+                hi = min(p0 + span + 1, cols)
+                # Views indexed from 0 (see ``_smooth_row``).
+                jumps = jump_by[lo - (p0 - span):hi - (p0 - span)]
+                near = reach[lo:hi]
+                better = False
+                for t in range(hi - lo):
+                    better |= base + jumps[t] < near[t]
+                if not better:
+                    continue
+                for t in range(hi - lo):
+                    v = base + jumps[t]
+                    if v < near[t]:
+                        p = lo + t
                         reach[p] = v
                         reach_row[p] = q
                         reach_k[p] = j
@@ -710,6 +741,7 @@ def _refine(img, scale, kern, choice, pos, con, wid, count, line_w, half, fit_ex
     hk = kern.shape[0] // 2
     row = np.zeros(cols, np.float32)
     s = np.zeros(cols, np.float32)
+    acc = np.zeros(cols)
     expect = _expected_columns(choice, pos)
     prev = -1.0
     for r in range(rows):
@@ -724,7 +756,7 @@ def _refine(img, scale, kern, choice, pos, con, wid, count, line_w, half, fit_ex
         a = max(col - span, 0)
         b = min(col + span + 1, cols)
         _load_span(img, r, scale, a - hk, b + hk, row)
-        _smooth_span(row, kern, a, b, s)
+        _smooth_span(row, kern, a, b, s, acc)
         if k < 0:
             centre[r] = np.nan
             flg[r] = HELD if expect[r] >= 0 and _held(s, col, a, b, low_con) else HOLE
@@ -748,6 +780,17 @@ def _refine(img, scale, kern, choice, pos, con, wid, count, line_w, half, fit_ex
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
+def _log_of(x, count, floor):
+    """``log(max(x, floor))`` of each row's candidates (0 beyond ``count``):
+    the path reads no others, and most rows have one of ``max_candidates``."""
+    out = np.zeros(x.shape)
+    for r in range(x.shape[0]):
+        for k in range(count[r]):
+            out[r, k] = np.log(max(np.float64(x[r, k]), floor))
+    return out
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def _extract(img, scale, kern, min_peak, probe, half, bgw, sat, kmax, costs, merge, tol, diffuse,
              iters, low_con, window, reach, span_ratio, balance, faint, centre, peak, width, flg,
              info, second, alt_centre, alt_peak, alt_width, alt_flg):
@@ -762,8 +805,8 @@ def _extract(img, scale, kern, min_peak, probe, half, bgw, sat, kmax, costs, mer
     count = np.zeros(rows, np.int64)
     _candidates(img, scale, kern, min_peak, probe, half, half + bgw, sat, pos, con, wid, clip,
                 count)
-    lcon = np.log(np.maximum(con, 1e-3))
-    lwid = np.log(np.maximum(wid, 0.3))
+    lcon = _log_of(con, count, 1e-3)
+    lwid = _log_of(wid, count, 0.3)
     choice = np.full(rows, -1, np.int64)
     # A first path without the width term gives the line's width ...
     _path(pos, lcon, lwid, clip, count, cols, 0.0, 0.0, False, costs, choice)
@@ -815,7 +858,7 @@ def _extract(img, scale, kern, min_peak, probe, half, bgw, sat, kmax, costs, mer
         # one leaves (none within a line width of it), on the same costs.
         pos2, con2, wid2, clip2, count2 = _off_track(pos, con, wid, clip, count, choice,
                                                      line_w)
-        _path(pos2, np.log(np.maximum(con2, 1e-3)), np.log(np.maximum(wid2, 0.3)), clip2,
+        _path(pos2, _log_of(con2, count2, 1e-3), _log_of(wid2, count2, 0.3), clip2,
               count2, cols, np.log(line_w), np.log(line_c), True, costs, choice)
         _refine(img, scale, kern, choice, pos2, con2, wid2, count2, line_w, half, fit_extra,
                 half, half + bgw, merge, tol, diffuse, sat, iters, low_con, window, reach,
