@@ -251,9 +251,9 @@ def _load_span(img, r, scale, a, b, row):
 def _smooth_at(row, kern, i):
     """``row`` convolved with the kernel at i, its ends repeated (float64)."""
     n = row.shape[0]
-    hk = kern.shape[0] // 2
+    hk = len(kern) // 2
     acc = 0.0
-    for k in range(kern.shape[0]):
+    for k in range(len(kern)):
         j = min(max(i + k - hk, 0), n - 1)
         acc += kern[k] * row[j]
     return acc
@@ -265,7 +265,7 @@ def _smooth_span(row, kern, a, b, s, acc):
     (summed in float64 in ``acc``, a scratch row). Away from the row's ends
     by shifted views (see ``_smooth_row``), in the same order of terms."""
     n = row.shape[0]
-    hk = kern.shape[0] // 2
+    hk = len(kern) // 2
     lo = min(max(a, hk), b)
     hi = max(min(b, n - hk), lo)
     for i in range(a, lo):
@@ -278,7 +278,7 @@ def _smooth_span(row, kern, a, b, s, acc):
     sums = acc[:m]
     for i in range(m):
         sums[i] = 0.0
-    for k in range(kern.shape[0]):
+    for k in range(len(kern)):
         w = np.float64(kern[k])
         shifted = row[lo - hk + k:lo - hk + k + m]
         for i in range(m):
@@ -311,12 +311,15 @@ def _fwhm_span(s, i, outer, a, b):
 @njit(cache=True, nogil=True, fastmath=_FAST)
 def _smooth_row(img, r, scale, kern, pad, s):
     """Row r in 8-bit grey units, smoothed by the kernel into ``s`` (its end
-    pixels repeated): one branch-free pass the compiler vectorises. Each
-    loop reads shifted views at indices from 0: an index ``i + k`` or
-    ``i - k`` makes numba check it for wraparound, which keeps the loop
-    scalar (six times slower)."""
+    pixels repeated): one branch-free pass the compiler vectorises. The
+    kernel is a tuple, whose length numba compiles in: the sum over its
+    taps is unrolled and kept in registers (the same terms in the same
+    order as a pass per tap). The copy in reads a shifted view indexed from
+    0: an index ``i + k`` or ``i - k`` of a runtime ``k`` makes numba check
+    it for wraparound, which keeps a loop scalar (six times slower)."""
     cols = img.shape[1]
-    hk = kern.shape[0] // 2
+    nk = len(kern)
+    hk = nk // 2
     x = img[r]
     inner = pad[hk:hk + cols]
     for i in range(cols):
@@ -325,12 +328,10 @@ def _smooth_row(img, r, scale, kern, pad, s):
         pad[i] = pad[hk]
         pad[hk + cols + i] = pad[hk + cols - 1]
     for i in range(cols):
-        s[i] = 0.0
-    for k in range(kern.shape[0]):
-        w = kern[k]
-        shifted = pad[k:k + cols]
-        for i in range(cols):
-            s[i] += w * shifted[i]
+        acc = np.float32(0.0)
+        for k in range(nk):
+            acc += kern[k] * pad[i + k]
+        s[i] = acc
 
 
 #: Pixels per block of the candidate scan: a block is read one by one only
@@ -409,7 +410,7 @@ def _candidates(img, scale, kern, min_peak, probe, bg_inner, bg_outer, sat,
                 pos, con, wid, clip, count):
     """Step 1 over the whole image: every row's candidates (see above)."""
     rows, cols = img.shape
-    hk = kern.shape[0] // 2
+    hk = len(kern) // 2
     pad = np.zeros(cols + 2 * hk, np.float32)
     s = np.zeros(cols, np.float32)
     mark = np.zeros(cols, np.float32)
@@ -738,7 +739,7 @@ def _refine(img, scale, kern, choice, pos, con, wid, count, line_w, half, fit_ex
     """Step 3: centres and flags of every row from the path (without
     ``off_path``, rows off it are HOLE without the HELD test)."""
     rows, cols = img.shape
-    hk = kern.shape[0] // 2
+    hk = len(kern) // 2
     row = np.zeros(cols, np.float32)
     s = np.zeros(cols, np.float32)
     acc = np.zeros(cols)
@@ -935,7 +936,8 @@ def detect_line(image: np.ndarray, params: ClassicalParams = ClassicalParams()) 
     second = params.second_track
     alt = (np.full(rows, np.nan), np.zeros(rows), np.zeros(rows), np.full(rows, HOLE, np.uint16))
     if image.shape[1] >= 8:
-        _extract(image, np.float32(scale), gaussian_kernel(params.smooth_sigma_px).astype(np.float32),
+        kern = tuple(np.float32(w) for w in gaussian_kernel(params.smooth_sigma_px))
+        _extract(image, np.float32(scale), kern,
                  params.min_peak_grey, params.probe_px, params.fit_half_px, params.background_px,
                  params.saturation_grey, params.max_candidates, _costs(params),
                  params.double_merge_px, params.width_tolerance, params.diffuse_ratio,
