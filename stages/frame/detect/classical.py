@@ -682,9 +682,11 @@ def _held(s, col, a, b, low_con):
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
 def _centre(row, s, r, pos, con, wid, count, k, line_w, half, fit_extra, bg_inner, bg_outer,
-            merge, tol, diffuse, sat, iters, balance, faint):
+            merge, tol, diffuse, sat, iters, balance, faint, kern, a_s, b_s, acc):
     """The subpixel centre of candidate k of a row (the thesis's cases 2
-    and 6 on it): (centre, amplitude, sigma, flags); centre NaN if none."""
+    and 6 on it): (centre, amplitude, sigma, flags); centre NaN if none.
+    Only a clipped top and a failed fit read the smoothed row, which is
+    then made over [a_s, b_s) (``_smooth_span``): most rows need none."""
     cols = row.shape[0]
     f = 0
     c0 = float(pos[k])
@@ -713,6 +715,7 @@ def _centre(row, s, r, pos, con, wid, count, k, line_w, half, fit_extra, bg_inne
         top = max(top, row[i])
     if top >= sat:
         # A clipped top: centred from its plateau and flanks.
+        _smooth_span(row, kern, a_s, b_s, s, acc)
         bg = _local_bg(s, int(c0), bg_inner, bg_outer)
         c = clipped_centre_guided(row, s, c0, bg, 3 * half)
         a = top
@@ -725,6 +728,8 @@ def _centre(row, s, r, pos, con, wid, count, k, line_w, half, fit_extra, bg_inne
     else:
         c, a, sg, b = fit_gaussian(row, c0, fit_half + fit_extra, s0, sat, iters)
     if not np.isfinite(c):
+        if top < sat:
+            _smooth_span(row, kern, a_s, b_s, s, acc)
         bg = _local_bg(s, int(c0), bg_inner, bg_outer)
         c = centroid(row, c0, fit_half, bg)
         a = s[int(c0)] - bg
@@ -751,20 +756,20 @@ def _refine(img, scale, kern, choice, pos, con, wid, count, line_w, half, fit_ex
             centre[r] = np.nan
             flg[r] = HOLE
             continue
-        # Only the columns the checks read are loaded and smoothed.
+        # Only the columns the checks read are loaded (and smoothed where read).
         col = int(expect[r]) if expect[r] >= 0 else cols // 2
         span = (reach if k < 0 else 3 * half + bg_outer + fit_extra) + 2
         a = max(col - span, 0)
         b = min(col + span + 1, cols)
         _load_span(img, r, scale, a - hk, b + hk, row)
-        _smooth_span(row, kern, a, b, s, acc)
         if k < 0:
+            _smooth_span(row, kern, a, b, s, acc)
             centre[r] = np.nan
             flg[r] = HELD if expect[r] >= 0 and _held(s, col, a, b, low_con) else HOLE
             continue
         c, amp, sg, f = _centre(row, s, r, pos[r], con[r], wid[r], count[r], k, line_w, half,
                                 fit_extra, bg_inner, bg_outer, merge, tol, diffuse, sat, iters,
-                                balance, faint)
+                                balance, faint, kern, a, b, acc)
         if not np.isfinite(c):
             centre[r] = np.nan
             flg[r] = HOLE
