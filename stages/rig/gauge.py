@@ -11,6 +11,21 @@ contour in the view enumerated (centres voted for along the edge normals,
 radii from the points around each centre) and fitted with Fitzgibbon's
 direct least squares (``cv2.fitEllipseDirect``).
 
+The two contours chosen are then located on the image's grey levels, not on
+their gradient maxima: a blurred step beside a shading slope (an inner wall
+shaded with depth) has its gradient maximum displaced by about
+slope x blur^2 / step, and two edges a few px apart (a rim's) push each
+other's maxima apart; a tenth of a px of the small cylinder's top radius is
+half a percent of its height. Profiles across each contour, averaged over
+sectors, are fitted with blurred steps that have a level and a slope on
+either side (:func:`refine_edge` for the bottom, which gives the blur too;
+:func:`refine_beside_rim` for the top, a rim's two edges fitted on all
+sectors at once with one width, since they are concentric circles in the
+top view), each sector weighted by its fit's precision, and circles fitted
+to the located points (in the top view every circle of the cylinder is
+one). Profiles that would reach the other contour or the wall's silhouette
+(:func:`silhouette_lines`) are left out.
+
 Which two contours are the top and the bottom is decided by geometry, not
 by edge strength: in the virtual top view the image of a circle at height z
 is a circle with centre pp + f P / (Z - z) and radius f r / (Z - z) (pp the
@@ -189,6 +204,21 @@ class GaugeParams:
         many standard errors (over the sector's profiles) strong.
     rim_outer_agree_px:
         Sectors' outer steps within this (px) of their median are one edge.
+    edge_refine_passes:
+        Times the profiles across an isolated contour are taken and its
+        edge located on them (:func:`refine_edge`), each pass around the
+        ellipse the one before found.
+    edge_outlier_mads:
+        A sector whose located edge lies farther off the ellipse through
+        all sectors than this many robust standard deviations (1.4826 MAD)
+        of the sectors' is left out.
+    edge_mad_floor_px:
+        ... the deviation taken as at least this (px): sectors that agree
+        to a hundredth of a px are not thinned by the rule.
+    edge_se_floor_px:
+        Located edge points are weighted by their sector's inverse variance
+        (the fit's standard error of the step's position), the error taken
+        as at least this (px), so that no few sectors carry the fit.
     """
 
     smooth_sigma_px: float = 1.0
@@ -243,6 +273,10 @@ class GaugeParams:
     rim_outer_sigma_px: float = 0.5
     rim_outer_snr: float = 4.0
     rim_outer_agree_px: float = 1.0
+    edge_refine_passes: int = 2
+    edge_outlier_mads: float = 3.0
+    edge_mad_floor_px: float = 0.02
+    edge_se_floor_px: float = 0.005
 
 
 @dataclass(frozen=True)
@@ -305,7 +339,9 @@ class GaugeResult:
     bottom, top:
         The fitted contours in the virtual top view.
     points:
-        Edge points used for (bottom, top); where the top is a rim's outer
+        Points used for (bottom, top): the bottom's are its edge located on
+        the grey levels (:func:`refine_edge`, one per profile angle kept;
+        its gradient maxima where that failed); where the top is a rim's outer
         edge located from the image's profiles (:func:`outer_rim_edge`), the
         top's are the edge points within ``refine_inlier_px`` of it (often
         none: the edge was too weak for the edge threshold).
@@ -493,6 +529,38 @@ def fit_ellipse(points: np.ndarray) -> Ellipse:
     """Fitzgibbon's direct least-squares ellipse through (n >= 5, 2) points (px)."""
     (cx, cy), (w, h), angle = cv2.fitEllipseDirect(np.asarray(points, np.float32).reshape(-1, 1, 2))
     return Ellipse(float(cx), float(cy), float(w) / 2, float(h) / 2, float(np.radians(angle)))
+
+
+def fit_circle_weighted(points: np.ndarray, weights: np.ndarray) -> Ellipse:
+    """A circle through (n, 2) points (px) with a weight per point, as an
+    Ellipse with equal semi-axes: the algebraic fit, then Gauss-Newton on
+    the geometric distances.
+
+    Located edge points (:func:`refine_edge`, :func:`refine_beside_rim`)
+    are fitted with circles, not ellipses: in the virtual top view every
+    circle of the cylinder is a circle, and where a sector's step is weak
+    (a floor a few grey levels from the outer wall beside it, under a
+    texture) an ellipse's two extra degrees of freedom follow it, while a
+    circle is held by the rest of the contour."""
+    pts = np.asarray(points, np.float64)
+    w = np.asarray(weights, np.float64)
+    w = w / w.sum()
+    mean = w @ pts
+    d = pts - mean
+    A = np.column_stack([2 * d, np.ones(len(d))]) * np.sqrt(w)[:, None]
+    sol = np.linalg.lstsq(A, (d ** 2).sum(axis=1) * np.sqrt(w), rcond=None)[0]
+    c = sol[:2]
+    r = float(np.sqrt(sol[2] + c @ c))
+    for _ in range(10):
+        v = d - c
+        rho = np.maximum(np.hypot(v[:, 0], v[:, 1]), 1e-12)
+        res = rho - r
+        J = np.column_stack([-v / rho[:, None], -np.ones(len(d))])
+        step = np.linalg.lstsq(J * np.sqrt(w)[:, None], -res * np.sqrt(w), rcond=None)[0]
+        c, r = c + step[:2], r + float(step[2])
+        if np.abs(step).max() < 1e-9:
+            break
+    return Ellipse(float(mean[0] + c[0]), float(mean[1] + c[1]), r, r, 0.0)
 
 
 def fit_circle(points: np.ndarray) -> tuple[np.ndarray, float, float]:
@@ -1001,18 +1069,45 @@ def _erf(x: np.ndarray) -> np.ndarray:
     return sign * (1.0 - poly * np.exp(-x * x))
 
 
+#: Bounds of a fitted blur's logarithm (px): a fit that runs beyond them has
+#: lost the edge, and its basis would overflow.
+_LOG_SIGMA = (np.log(0.05), np.log(50.0))
+
+
+def _steps_basis(t: np.ndarray, positions: np.ndarray, sigma: float) -> np.ndarray:
+    """The linear part of the blurred piecewise-linear profile model.
+
+    A profile that is linear on each side of each step (a constant level
+    plus a slope: the walls' shading with depth, a floor's or table's
+    gradient), seen through a Gaussian blur of ``sigma``: columns 1, t, and
+    per step t_j its jump Phi(u) and its change of slope sigma (u Phi(u) +
+    phi(u)) (the blurred ramp that starts at t_j), u = (t - t_j) / sigma.
+    """
+    cols = [np.ones_like(t), t]
+    for p in positions:
+        u = (t - p) / sigma
+        cdf = 0.5 * (1 + _erf(u / np.sqrt(2)))
+        pdf = np.exp(-0.5 * u * u) / np.sqrt(2 * np.pi)
+        cols += [cdf, sigma * (u * cdf + pdf)]
+    return np.column_stack(cols)
+
+
 def _steps_fit(t: np.ndarray, profile: np.ndarray, t0: np.ndarray, sigma0: float,
                iterations: int = 30, fixed_sigma: bool = False
                ) -> tuple[np.ndarray, float, float] | None:
-    """Fit ``c + sum_j A_j Phi((t - t_j) / sigma)`` to a profile: positions
-    t_j and blur sigma by Gauss-Newton, the levels c, A_j by linear least
-    squares at each step (variable projection). Returns (t_j, sigma, rms)."""
+    """Fit the blurred piecewise-linear model (:func:`_steps_basis`) to a
+    profile: step positions t_j and blur sigma by Levenberg-Marquardt, the
+    levels and slopes by linear least squares at each step (variable
+    projection). Returns (t_j, sigma, rms, standard errors of t_j).
+
+    The slopes are what makes the positions unbiased: a blurred step of
+    height A beside a slope s on one side has its gradient maximum (and a
+    flat-sided step model's best fit) displaced by about s sigma^2 / A, a
+    tenth of a px for a wall shaded by 2 grey levels per px against a step
+    of 50 at a blur of 1.5 px."""
     def solve(x):
-        pos, sig = x[:-1], np.exp(x[-1])
-        if fixed_sigma:
-            sig = sigma0
-        basis = np.column_stack([np.ones_like(t)] + [0.5 * (1 + _erf((t - p) / (sig * np.sqrt(2))))
-                                                     for p in pos])
+        sig = sigma0 if fixed_sigma else np.exp(np.clip(x[-1], *_LOG_SIGMA))
+        basis = _steps_basis(t, x[:-1], sig)
         coef = np.linalg.lstsq(basis, profile, rcond=None)[0]
         return profile - basis @ coef
 
@@ -1023,15 +1118,15 @@ def _steps_fit(t: np.ndarray, profile: np.ndarray, t0: np.ndarray, sigma0: float
         J = np.zeros((len(t), len(x)))
         for k in range(len(x) - int(fixed_sigma)):
             dx = np.zeros_like(x)
-            dx[k] = 1e-4
-            J[:, k] = (solve(x + dx) - r) / 1e-4
+            dx[k] = 1e-5
+            J[:, k] = (solve(x + dx) - r) / 1e-5
         H = J.T @ J
         g = J.T @ r
         step = -np.linalg.solve(H + lam * np.diag(np.diag(H) + 1e-12), g)
         r_new = solve(x + step)
         if r_new @ r_new < r @ r:
             x, r, lam = x + step, r_new, lam * 0.3
-            if np.abs(step).max() < 1e-4:
+            if np.abs(step).max() < 1e-5:
                 break
         else:
             lam *= 10
@@ -1039,14 +1134,164 @@ def _steps_fit(t: np.ndarray, profile: np.ndarray, t0: np.ndarray, sigma0: float
                 break
     if not np.all(np.isfinite(x)):
         return None
-    sigma = sigma0 if fixed_sigma else float(np.exp(x[-1]))
-    return x[:-1], sigma, float(np.sqrt(np.mean(r ** 2)))
+    sigma = sigma0 if fixed_sigma else float(np.exp(np.clip(x[-1], *_LOG_SIGMA)))
+    # The positions' standard errors from the curvature at the solution.
+    free = len(x) - int(fixed_sigma)
+    J = np.zeros((len(t), free))
+    for k in range(free):
+        dx = np.zeros_like(x)
+        dx[k] = 1e-5
+        J[:, k] = (solve(x + dx) - r) / 1e-5
+    dof = max(len(t) - free - 2 - 2 * len(t0), 1)
+    try:
+        cov = np.linalg.inv(J.T @ J) * float(r @ r) / dof
+        se = np.sqrt(np.maximum(np.diag(cov)[:len(t0)], 0.0))
+    except np.linalg.LinAlgError:
+        se = np.full(len(t0), np.inf)
+    return x[:-1], sigma, float(np.sqrt(np.mean(r ** 2))), se
+
+
+def _joint_basis(t: np.ndarray, positions: np.ndarray, sigma: float) -> np.ndarray:
+    """:func:`_steps_basis` for many profiles at once, each with its own
+    step positions: positions (k, j) -> basis (k, len(t), columns).
+
+    One step: levels 1, t, its jump Phi and its change of slope (the blurred
+    ramp). Two steps (a rim's edges): the slope changes half at each, so the
+    rim between them takes the mean of its sides' slopes; a rim a few px
+    wide has no slope of its own that its edges' positions would not trade
+    against."""
+    u = (t[None, None, :] - positions[:, :, None]) / sigma
+    cdf = 0.5 * (1 + _erf(u / np.sqrt(2)))
+    ramp = sigma * (u * cdf + np.exp(-0.5 * u * u) / np.sqrt(2 * np.pi))
+    k = positions.shape[0]
+    cols = [np.ones((k, len(t))), np.broadcast_to(t, (k, len(t)))]
+    cols += [cdf[:, j] for j in range(positions.shape[1])]
+    cols.append(ramp.mean(axis=1))
+    return np.stack(cols, axis=-1)
+
+
+def _joint_residuals(t: np.ndarray, profiles: np.ndarray, positions: np.ndarray,
+                     sigma: float) -> np.ndarray:
+    """Residuals (k, len(t)) of the profiles after their levels and slopes
+    are fitted by least squares beside the given steps."""
+    basis = _joint_basis(t, positions, sigma)
+    bt = np.swapaxes(basis, 1, 2)
+    normal = bt @ basis + 1e-9 * np.eye(basis.shape[-1])
+    coef = np.linalg.solve(normal, (bt @ profiles[:, :, None]))
+    return profiles - (basis @ coef)[:, :, 0]
+
+
+def joint_steps_fit(t: np.ndarray, profiles: np.ndarray, offset0: float | None,
+                    sigma0: float, fit_sigma: bool = True, iterations: int = 40
+                    ) -> tuple[np.ndarray, float | None, float, np.ndarray] | None:
+    """One edge in every sector's profile, fitted jointly.
+
+    Each profile (k, len(t)) has a blurred step at its own position p_k; with
+    ``offset0`` given, a second one (a rim's other edge) at p_k + w, the
+    offset w shared by all sectors: a rim's two edges are concentric circles
+    in the top view (both lie in the top plane), so its width is one
+    number, and a narrow rim's, which a single profile cannot tell from its
+    edges' blur and contrast, is fitted on all of them together. The blur
+    is shared too (fitted, or held at ``sigma0``). Levels and slopes either
+    side (:func:`_joint_basis`) are solved per sector by linear least squares
+    at each step (variable projection); positions, offset and blur by
+    Levenberg-Marquardt.
+
+    Returns
+    -------
+    (p (k,), w or None, sigma, rms (k,), standard error of p (k,)) or None
+    where the fit diverged.
+    """
+    k = profiles.shape[0]
+    two = offset0 is not None
+    x = np.concatenate([np.zeros(k), [offset0] if two else [], [np.log(sigma0)]])
+
+    def unpack(x):
+        p = x[:k]
+        pos = np.column_stack([p, p + x[k]]) if two else p[:, None]
+        return pos, (np.exp(np.clip(x[-1], *_LOG_SIGMA)) if fit_sigma else sigma0)
+
+    def res(x):
+        return _joint_residuals(t, profiles, *unpack(x))
+
+    r = res(x)
+    n_glob = int(two) + int(fit_sigma)
+    lam, h = 1e-3, 1e-5
+    for _ in range(iterations):
+        # Sparse Jacobian: p_k moves only sector k's residuals.
+        jp = (res(np.concatenate([x[:k] + h, x[k:]])) - r) / h          # (k, n)
+        jg = []
+        for g in range(n_glob):
+            dx = np.zeros_like(x)
+            dx[k + g] = h
+            jg.append((res(x + dx) - r) / h)
+        jg = np.stack(jg, axis=-1) if jg else np.zeros(r.shape + (0,))   # (k, n, g)
+        H = np.zeros((k + n_glob, k + n_glob))
+        H[np.arange(k), np.arange(k)] = (jp * jp).sum(axis=1)
+        cross = np.einsum("kn,kng->kg", jp, jg)
+        H[:k, k:] = cross
+        H[k:, :k] = cross.T
+        H[k:, k:] = np.einsum("kng,knh->gh", jg, jg)
+        grad = np.concatenate([(jp * r).sum(axis=1), np.einsum("kng,kn->g", jg, r)])
+        step = -np.linalg.solve(H + lam * np.diag(np.diag(H) + 1e-12), grad)
+        full = np.zeros_like(x)
+        full[:k + n_glob] = step
+        r_new = res(x + full)
+        if (r_new ** 2).sum() < (r ** 2).sum():
+            x, r, lam = x + full, r_new, lam * 0.3
+            if np.abs(full).max() < 1e-5:
+                break
+        else:
+            lam *= 10
+            if lam > 1e6:
+                break
+    if not np.all(np.isfinite(x)):
+        return None
+    sigma = float(np.exp(np.clip(x[-1], *_LOG_SIGMA))) if fit_sigma else sigma0
+    # Each position's standard error, from its own curvature.
+    jp = (res(np.concatenate([x[:k] + h, x[k:]])) - r) / h
+    dof = max(profiles.shape[1] - 2 - 3 * (1 + int(two)), 1)
+    se = np.sqrt((r ** 2).sum(axis=1) / dof / np.maximum((jp ** 2).sum(axis=1), 1e-12))
+    return x[:k], (float(x[k]) if two else None), sigma, np.sqrt((r ** 2).mean(axis=1)), se
+
+
+def silhouette_lines(top: Ellipse, bottom: Ellipse) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
+    """The wall's silhouette in the top view: the two circles' outer common
+    tangents, each as the segment between its points of contact (px).
+
+    A cylinder seen from above is outlined by its top circle, its foot
+    circle and the two generators of the wall that join them; near where a
+    generator leaves a circle it runs within a px or two of it, over some
+    tens of degrees of the circle, a second edge beside the circle's own
+    (the outer wall against the table). None where one circle holds the
+    other (no wall seen from outside)."""
+    c1, c2 = np.array([top.cx, top.cy]), np.array([bottom.cx, bottom.cy])
+    r1, r2 = top.radius, bottom.radius
+    d = float(np.hypot(*(c2 - c1)))
+    if d <= abs(r1 - r2) + 1e-9:
+        return ()
+    u = (c2 - c1) / d
+    cos_a = (r1 - r2) / d
+    sin_a = np.sqrt(max(1.0 - cos_a * cos_a, 0.0))
+    out = []
+    for sign in (1.0, -1.0):
+        n = np.array([u[0] * cos_a - sign * u[1] * sin_a, sign * u[0] * sin_a + u[1] * cos_a])
+        out.append((c1 + r1 * n, c2 + r2 * n))
+    return tuple(out)
+
+
+def _segment_distances(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    ab = b - a
+    f = np.clip(((points - a) @ ab) / max(float(ab @ ab), 1e-12), 0.0, 1.0)
+    return np.hypot(*(points - a - f[:, None] * ab).T)
 
 
 def _profiles(image: np.ndarray, camera: PlaneCamera, contour: Ellipse, t: np.ndarray,
-              avoid: Ellipse, params: GaugeParams):
+              avoid: Ellipse, params: GaugeParams, segments=()):
     """Image profiles across a top-view contour: points (720, 2), outward
-    normals, profiles (720, len(t)) and which angles are usable."""
+    normals, profiles (720, len(t)) and which angles are usable (those whose
+    profile keeps ``crossing_exclusion_px`` from ``avoid`` and from the
+    ``segments``, (a, b) pairs: the wall's silhouette)."""
     img = np.asarray(image, np.float32)
     if image.dtype == np.uint16:
         img = img / 256.0
@@ -1059,6 +1304,9 @@ def _profiles(image: np.ndarray, camera: PlaneCamera, contour: Ellipse, t: np.nd
     samples = q[:, None, :] + t[None, :, None] * normal[:, None, :]
     keep = avoid.distances(samples.reshape(-1, 2)).reshape(len(q), len(t)).min(axis=1) > \
         params.crossing_exclusion_px
+    for a, b in segments:
+        keep &= _segment_distances(samples.reshape(-1, 2), a, b).reshape(len(q), len(t)).min(
+            axis=1) > params.crossing_exclusion_px
     uv = from_top_view(samples.reshape(-1, 2), camera)
     ok = np.isfinite(uv).all(axis=1)
     uv = np.where(ok[:, None], uv, 0.0)
@@ -1067,28 +1315,119 @@ def _profiles(image: np.ndarray, camera: PlaneCamera, contour: Ellipse, t: np.nd
     return q, normal, prof, keep
 
 
-def edge_blur(image: np.ndarray, camera: PlaneCamera, contour: Ellipse, avoid: Ellipse,
-              params: GaugeParams = GaugeParams()) -> float | None:
-    """The blur (1 sigma, px) of an isolated contour's edge: the median over
-    sectors of a single blurred step fitted across it."""
+@dataclass(frozen=True)
+class RefinedEdge:
+    """A contour located on the image's grey levels (:func:`refine_edge`).
+
+    Attributes
+    ----------
+    ellipse:
+        The contour fitted to the located edge points (px, top view).
+    points:
+        (n, 2) located edge points (px, top view), one per profile angle
+        kept.
+    sigma_px:
+        The edge's blur (1 sigma, px): the median of the sectors' fits.
+    sectors:
+        Sectors whose fits were kept.
+    """
+
+    ellipse: Ellipse
+    points: np.ndarray
+    sigma_px: float
+    sectors: int
+
+
+def _sector_outliers(points: np.ndarray, sector: np.ndarray, ellipse: Ellipse,
+                     params: GaugeParams) -> np.ndarray:
+    """Which points' sectors lie off the ellipse fitted through all of them
+    (a specular spot or a texture across the edge moves a sector's step):
+    the sector's mean signed distance beyond ``edge_outlier_mads`` robust
+    standard deviations (1.4826 MAD) of the sectors'."""
+    d = _signed_distances(ellipse, points)
+    ids, inv = np.unique(sector, return_inverse=True)
+    mean = np.bincount(inv, d) / np.bincount(inv)
+    med = float(np.median(mean))
+    mad = 1.4826 * float(np.median(np.abs(mean - med)))
+    bad = np.abs(mean - med) > params.edge_outlier_mads * max(mad, params.edge_mad_floor_px)
+    return bad[inv]
+
+
+def _signed_distances(ellipse: Ellipse, points: np.ndarray) -> np.ndarray:
+    """:meth:`Ellipse.distances` signed, positive outside (px)."""
+    c, s = np.cos(ellipse.angle), np.sin(ellipse.angle)
+    x = (points[:, 0] - ellipse.cx) * c + (points[:, 1] - ellipse.cy) * s
+    y = -(points[:, 0] - ellipse.cx) * s + (points[:, 1] - ellipse.cy) * c
+    return np.sign((x / ellipse.a) ** 2 + (y / ellipse.b) ** 2 - 1) * ellipse.distances(points)
+
+
+def refine_edge(image: np.ndarray, camera: PlaneCamera, contour: Ellipse, avoid: Ellipse,
+                params: GaugeParams = GaugeParams(), segments=()) -> RefinedEdge | None:
+    """An isolated contour located on the image's grey levels, not on its
+    gradient maxima.
+
+    The gradient maximum of a blurred step is displaced by a shading slope
+    beside it (about s sigma^2 / A for a slope s on one side of a step A,
+    sigma the blur and the edge smoothing together): a tenth of a px on an
+    inner wall shaded with depth, which the small cylinder's height feels
+    at once. Here the image is sampled across the contour (``rim_margin_px``
+    either side, top-view normals mapped into the image), the profiles
+    averaged over ``rim_sectors`` sectors (texture averages out along the
+    contour, the edge does not), and in each sector one blurred step with a
+    level and a slope on either side is fitted (:func:`_steps_fit`): its
+    position is the edge's, whatever the shading. Sectors whose fit fails
+    (a blur outside ``rim_sigma_range_px``, a move beyond
+    ``rim_max_shift_px``) or lies off the others (:func:`_sector_outliers`)
+    are left out; the ellipse is refitted to the located points, and the
+    profiles taken again around it ``edge_refine_passes`` times.
+
+    Returns
+    -------
+    RefinedEdge or None
+        None where fewer than ``min_coverage`` of the profile angles gave a
+        fit to trust.
+    """
     t = np.arange(-params.rim_margin_px, params.rim_margin_px + 1e-9, params.rim_step_px)
-    _, _, prof, keep = _profiles(image, camera, contour, t, avoid, params)
-    per = 720 // params.rim_sectors
-    sigmas = []
-    for k in range(params.rim_sectors):
-        idx = np.arange(k * per, (k + 1) * per)
-        idx = idx[keep[idx]]
-        if len(idx) < per // 2:
-            continue
-        fit = _steps_fit(t, prof[idx].mean(axis=0), np.array([0.0]), params.rim_sigma0_px)
-        if fit is not None and abs(fit[0][0]) < 1.0 and \
-                params.rim_sigma_range_px[0] <= fit[1] <= params.rim_sigma_range_px[1]:
+    n_angles, sectors = 720, params.rim_sectors
+    per = n_angles // sectors
+    out = None
+    for _ in range(params.edge_refine_passes):
+        q, normal, prof, keep = _profiles(image, camera, contour, t, avoid, params, segments)
+        shift = np.full(n_angles, np.nan)
+        weight = np.zeros(n_angles)
+        sigmas = []
+        for k in range(sectors):
+            idx = np.arange(k * per, (k + 1) * per)
+            idx = idx[keep[idx]]
+            if len(idx) < per // 2:
+                continue
+            fit = _steps_fit(t, prof[idx].mean(axis=0), np.array([0.0]), params.rim_sigma0_px)
+            if fit is None or abs(fit[0][0]) > params.rim_max_shift_px or \
+                    not params.rim_sigma_range_px[0] <= fit[1] <= params.rim_sigma_range_px[1]:
+                continue
+            shift[idx] = fit[0][0]
+            weight[idx] = 1.0 / max(float(fit[3][0]), params.edge_se_floor_px) ** 2
             sigmas.append(fit[1])
-    return float(np.median(sigmas)) if len(sigmas) >= params.rim_sectors // 3 else None
+        good = np.isfinite(shift)
+        if good.sum() < params.min_coverage * n_angles:
+            return out
+        points = q[good] + shift[good, None] * normal[good]
+        sector, wts = np.flatnonzero(good) // per, weight[good]
+        ellipse = fit_circle_weighted(points, wts)
+        bad = _sector_outliers(points, sector, ellipse, params)
+        if (~bad).sum() < params.min_coverage * n_angles:
+            return out
+        if bad.any():
+            points, sector, wts = points[~bad], sector[~bad], wts[~bad]
+            ellipse = fit_circle_weighted(points, wts)
+        out = RefinedEdge(ellipse, points, float(np.median(sigmas)), len(np.unique(sector)))
+        contour = ellipse
+    return out
 
 
 def outer_rim_edge(image: np.ndarray, camera: PlaneCamera, contour: Ellipse, avoid: Ellipse,
-                   params: GaugeParams = GaugeParams()) -> tuple[Ellipse, float] | None:
+                   params: GaugeParams = GaugeParams(), segments=()
+                   ) -> tuple[Ellipse, float] | None:
     """The rim's outer edge outside a top contour that is the rim's inner one.
 
     A rim (bright or dark) is brighter or darker than everything around it,
@@ -1112,7 +1451,7 @@ def outer_rim_edge(image: np.ndarray, camera: PlaneCamera, contour: Ellipse, avo
     """
     t = np.arange(-params.rim_margin_px, params.rim_max_px + params.rim_margin_px + 1e-9,
                   params.rim_step_px)
-    q, normal, prof, keep = _profiles(image, camera, contour, t, avoid, params)
+    q, normal, prof, keep = _profiles(image, camera, contour, t, avoid, params, segments)
     smooth = cv2.GaussianBlur(prof.astype(np.float32), (0, 0), sigmaX=params.rim_outer_sigma_px
                               / params.rim_step_px, sigmaY=1e-6).astype(np.float64)
     deriv = np.gradient(smooth, params.rim_step_px, axis=1)
@@ -1154,99 +1493,112 @@ def outer_rim_edge(image: np.ndarray, camera: PlaneCamera, contour: Ellipse, avo
 def refine_beside_rim(image: np.ndarray, camera: PlaneCamera, contour: Ellipse,
                       sibling_offset_px: float | None, avoid: Ellipse,
                       params: GaugeParams = GaugeParams(),
-                      sigma_px: float | None = None) -> Ellipse | None:
-    """The top contour re-located where a rim's other edge lies close beside it.
+                      sigma_px: float | None = None, segments=()) -> Ellipse | None:
+    """The top contour located on the image's grey levels, a rim's other
+    edge beside it or not.
 
     Two blurred edges a few px apart push each other's gradient maxima apart
-    (or pull them together), so the edge points of the top lie off the true
-    outline by up to a px, which the height feels at once. Here the image is
-    sampled across the contour, profiles averaged over sectors, and two
-    blurred steps fitted to each (positions, levels and one blur); the outer
-    step's position moves the contour.
+    (or pull them together), and a shading slope beside an edge moves its
+    maximum too, so the edge points of the top lie off the true outline by
+    up to a px, which the height feels at once. Here the image is sampled
+    across the contour, profiles averaged over sectors, and the steps fitted
+    to all sectors together (:func:`joint_steps_fit`: a position per sector,
+    the rim's width and the blur shared, levels and slopes per sector); the
+    outer step's position moves the contour.
 
     Parameters
     ----------
     sibling_offset_px:
         Where the rim's other edge lies, radially from ``contour`` (px, top
         view; negative inside); None where no other edge was resolved (a rim
-        narrower than the blur, or none): then a second step just inside is
-        kept only where it fits clearly better than a single one.
+        narrower than the blur, or none): then two steps at most
+        ``rim_unresolved_max_px`` apart (the other inside or outside) are
+        kept only where they fit clearly better than a single one
+        (``rim_two_step_gain`` of its RMS residual), and the single step is
+        located otherwise.
     avoid:
         The other chosen contour: sectors whose profiles would cross it are
         left out.
+    sigma_px:
+        The blur measured elsewhere (the bottom's edge), where the fit starts.
 
     Returns
     -------
     Ellipse or None
-        None where too few sectors gave a fit to trust, or, no other edge
-        resolved, where most sectors show no unresolved rim (two steps at
-        most ``rim_unresolved_max_px`` apart that fit clearly better than
-        one): the contour is then kept as found.
+        None where too few sectors gave a fit to trust: the contour is then
+        kept as found.
     """
     resolved = sibling_offset_px is not None
-    if not resolved:
-        sibling_offset_px = -params.rim_line_guess_px
-    n_angles, sectors = 720, params.rim_sectors
-    reach = abs(sibling_offset_px)
-    lo = (-reach if resolved and sibling_offset_px < 0 or not resolved else 0.0) - params.rim_margin_px
-    hi = (reach if resolved and sibling_offset_px > 0 or not resolved else 0.0) + params.rim_margin_px
+    guess = params.rim_line_guess_px
+    reach = abs(sibling_offset_px) if resolved else guess
+    lo = (-reach if not resolved or sibling_offset_px < 0 else 0.0) - params.rim_margin_px
+    hi = (reach if not resolved or sibling_offset_px > 0 else 0.0) + params.rim_margin_px
     t = np.arange(lo, hi + 1e-9, params.rim_step_px)
-    q, normal, prof, keep = _profiles(image, camera, contour, t, avoid, params)
-    fixed = sigma_px is not None
-    sigma0 = sigma_px if fixed else params.rim_sigma0_px
-    shift = np.full(n_angles, np.nan)
+    q, normal, prof, keep = _profiles(image, camera, contour, t, avoid, params, segments)
+    # The blur where it was measured on the bottom's isolated edge: beside a
+    # rim a few px wide, a wider rim and a sharper blur fit the profiles
+    # almost as well as the truth (the rim's width and the blur trade
+    # against each other), and the top moves by a fraction of a px.
+    fit_sigma = sigma_px is None
+    sigma0 = params.rim_sigma0_px if fit_sigma else sigma_px
+    n_angles, sectors = 720, params.rim_sectors
     per = n_angles // sectors
-    usable = two_steps = 0
-    for k in range(sectors):
-        idx = np.arange(k * per, (k + 1) * per)
-        idx = idx[keep[idx]]
-        if len(idx) < per // 2:
-            continue
-        mean = prof[idx].mean(axis=0)
-        fit = _steps_fit(t, mean, np.array([0.0, sibling_offset_px]), sigma0, fixed_sigma=fixed)
-        if fit is None:
-            continue
-        pos, sigma, rms2 = fit
-        usable += 1
-        if not resolved:
-            # A line narrower than the blur, bright (its other step inside the
-            # edge found) or dark (outside it): two steps only where they
-            # explain the profile clearly better than one.
-            other = _steps_fit(t, mean, np.array([0.0, -sibling_offset_px]), sigma0,
-                               fixed_sigma=fixed)
-            if other is not None and other[2] < rms2:
-                pos, sigma, rms2 = other
-            one = _steps_fit(t, mean, np.array([0.0]), sigma0, fixed_sigma=fixed)
-            # A second step farther out than an unresolved rim's width is a
-            # shading slope or texture beside the edge (a rim that wide would
-            # have been found as a contour of its own).
-            narrow = abs(pos[0] - pos[1]) <= params.rim_unresolved_max_px
-            if one is not None and not (narrow and rms2 < params.rim_two_step_gain * one[2]):
-                if params.rim_sigma_range_px[0] <= one[1] <= params.rim_sigma_range_px[1] and \
-                        abs(one[0][0]) <= params.rim_max_shift_px:
-                    shift[idx] = one[0][0]
-                continue
-            two_steps += 1
-        outer = pos[int(np.argmin(np.abs(pos)))] if resolved else float(pos.max())
-        if not (params.rim_sigma_range_px[0] <= sigma <= params.rim_sigma_range_px[1]) or \
-                abs(outer) > params.rim_max_shift_px:
-            continue
-        shift[idx] = outer
-    if not resolved and two_steps < params.min_coverage * usable:
-        # No rim around most of the contour: a single step's fitted position
-        # is biased by the shading slopes beside it (the model's sides are
-        # flat), while the gradient maxima the contour came from are not
-        # moved by a rim, so the contour is kept as found.
+    idx = [np.arange(k * per, (k + 1) * per) for k in range(sectors)]
+    idx = [i[keep[i]] for i in idx]
+    used = np.array([len(i) >= per // 2 for i in idx])
+    if used.sum() * per < params.min_coverage * n_angles:
         return None
-    good = np.isfinite(shift)
-    if good.sum() < params.min_coverage * n_angles:
-        return None
-    # Sectors that disagree with the rest (a texture, a spot) are dropped.
-    med = float(np.median(shift[good]))
-    good &= np.abs(np.nan_to_num(shift, nan=1e9) - med) <= params.rim_max_shift_px / 2
-    if good.sum() < params.min_coverage * n_angles:
-        return None
-    return fit_ellipse(q[good] + shift[good, None] * normal[good])
+    means = np.stack([prof[i].mean(axis=0) for i, u in zip(idx, used) if u])
+
+    def locate(means):
+        if resolved:
+            fit = joint_steps_fit(t, means, sibling_offset_px, sigma0, fit_sigma)
+        else:
+            one = joint_steps_fit(t, means, None, sigma0, fit_sigma)
+            fit = one
+            # A rim narrower than the blur, bright or dark, its other step
+            # inside the edge found or outside it.
+            # Two steps where they fit clearly better than one in most
+            # sectors: a rim runs all round, while a few sectors' second
+            # step (the wall's silhouette just outside the top where it
+            # leaves the top circle, a texture) is no rim.
+            for start in (-guess, guess):
+                two = joint_steps_fit(t, means, start, sigma0, fit_sigma)
+                if two is None or abs(two[1]) > params.rim_unresolved_max_px:
+                    continue
+                better = one is None or np.mean(two[3] < params.rim_two_step_gain * one[3]) >= \
+                    params.min_coverage
+                if better and (fit is one or np.mean(two[3] ** 2) < np.mean(fit[3] ** 2)):
+                    fit = two
+        if fit is None or not params.rim_sigma_range_px[0] <= fit[2] <= \
+                params.rim_sigma_range_px[1]:
+            return None
+        # The top is the outer of the two steps.
+        return fit[0] + max(fit[1] or 0.0, 0.0), fit[4]
+
+    sector_of = np.flatnonzero(used)
+    located = locate(means)
+    for _ in range(3):
+        if located is None:
+            return None
+        outer, se = located
+        ok = np.abs(outer) <= params.rim_max_shift_px
+        if ok.sum() * per < params.min_coverage * n_angles:
+            return None
+        points = np.concatenate([q[idx[s]] + outer[j] * normal[idx[s]]
+                                 for j, s in enumerate(sector_of) if ok[j]])
+        which = np.concatenate([np.full(len(idx[s]), j) for j, s in enumerate(sector_of) if ok[j]])
+        ellipse = fit_circle_weighted(points, 1.0 / np.maximum(se[which],
+                                                                params.edge_se_floor_px) ** 2)
+        # Sectors that disagree with the rest (a texture, a spot across the
+        # edge) are left out, and the shared width fitted again without them.
+        drop = ~ok
+        drop[np.unique(which[_sector_outliers(points, which, ellipse, params)])] = True
+        if not drop.any() or (~drop).sum() * per < params.min_coverage * n_angles:
+            break
+        means, sector_of = means[~drop], sector_of[~drop]
+        located = locate(means)
+    return ellipse
 
 
 # -- measurement ------------------------------------------------------------------------------
@@ -1403,24 +1755,33 @@ def gauge(image: np.ndarray, camera: PlaneCamera, params: GaugeParams = GaugePar
         offset = min((e.radius - top.radius for e in beside), key=abs)
     # The top is the outer boundary: a rim's outer edge too weak to be found
     # as a contour may still lie outside the one taken as the top.
-    outer = outer_rim_edge(image, camera, top, bottom, params)
+    # Profiles across either contour keep off the wall's silhouette (a
+    # second edge beside each circle where a generator leaves it).
+    segments = silhouette_lines(top, bottom)
+    outer = outer_rim_edge(image, camera, top, bottom, params, segments)
     rim_outer = 0.0
     if outer is not None:
         top, offset, rim_outer = outer[0], -outer[1], outer[1]
         mt = top.distances(pts) < params.refine_inlier_px
-    # The blur, from the bottom's edge: beside a rim narrower than the blur
-    # the two steps cannot be told from a wider blur otherwise.
-    sigma = edge_blur(image, camera, bottom, top, params)
-    moved = refine_beside_rim(image, camera, top, offset, bottom, params, sigma)
+    # The bottom on the grey levels across it (its gradient maxima lie off
+    # the edge beside a shaded wall), and the blur with it: beside a rim
+    # narrower than the blur the two steps cannot be told from a wider blur
+    # otherwise.
+    located = refine_edge(image, camera, bottom, top, params, segments)
+    sigma = None
+    bottom_pts = pts[mb]
+    if located is not None:
+        bottom, bottom_pts, sigma = located.ellipse, located.points, located.sigma_px
+    moved = refine_beside_rim(image, camera, top, offset, bottom, params, sigma, segments)
     if moved is not None:
         top = moved
-    m = measure_cylinder(bottom, top, pts[mb], camera, params)
+    m = measure_cylinder(bottom, top, bottom_pts, camera, params)
     check_plausible(m)
-    rms = tuple(float(np.sqrt(np.mean(e.distances(pts[mk]) ** 2))) if mk.any() else float("nan")
-                for e, mk in ((bottom, mb), (top, mt)))
+    rms = tuple(float(np.sqrt(np.mean(e.distances(p) ** 2))) if len(p) else float("nan")
+                for e, p in ((bottom, bottom_pts), (top, pts[mt])))
     return GaugeResult(m["diameter_mm"], m["height_mm"], m["height_first_mm"],
                        m["height_second_mm"], m["case"], m["abcd_px"], m["scale_mm_per_px"],
-                       m["distance_mm"], bottom, top, (int(mb.sum()), int(mt.sum())), rms,
+                       m["distance_mm"], bottom, top, (len(bottom_pts), int(mt.sum())), rms,
                        m["circle_rms_mm"], tuple(contours), i_top, i_bottom, rim_outer)
 
 

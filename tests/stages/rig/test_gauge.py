@@ -3,6 +3,7 @@ three displacement cases, and renders of open cylinders at the thesis's five
 positions on a quarter-size thesis camera (1028x752 px)."""
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 
@@ -400,3 +401,76 @@ def test_a_textured_drum_is_measured():
         result = gauge(image, view.camera)
         assert accuracy(result.diameter_mm, 495.0) >= 99.5, view.describe()
         assert accuracy(result.height_mm, 370.0) >= 99.5, view.describe()
+
+
+def shaded_disc(rng, size=480, rim_px=0.0, blur=None):
+    """A blurred disc of known radius whose inside is shaded radially (a wall
+    shaded with depth), optionally with a dark ring ``rim_px`` wide just
+    inside its edge, on a flat surround; an undistorted, untilted camera, so
+    the top view is the image. Returns (camera, image, centre, radius, blur)."""
+    radius = rng.uniform(120.0, 200.0)
+    centre = size / 2 + rng.uniform(-3.0, 3.0, 2)
+    blur = rng.uniform(0.6, 1.5) if blur is None else blur
+    edge = rng.uniform(130.0, 170.0)                               # inside, at the edge
+    outside = edge + rng.choice([-1.0, 1.0]) * rng.uniform(40.0, 80.0)
+    slope = rng.choice([-1.0, 1.0]) * rng.uniform(1.5, 3.0)       # grey levels per px inward
+    n = 4                                                          # supersampling per side
+    u = (np.arange(size * n) + 0.5) / n - 0.5
+    rho = np.hypot(*np.meshgrid(u - centre[0], u - centre[1]))
+    # The shading over a band 20 px wide (a small cylinder's wall), flat within.
+    inside = edge + slope * np.clip(radius - rim_px - rho, 0.0, 20.0)
+    grey = np.where(rho > radius, outside, inside)
+    if rim_px > 0:
+        grey = np.where((rho <= radius) & (rho > radius - rim_px), min(outside, edge) - 40.0, grey)
+    grey = grey.reshape(size, n, size, n).mean(axis=(1, 3))
+    image = cv2.GaussianBlur(grey.astype(np.float32), (0, 0), blur)
+    image = np.clip(np.rint(image + rng.normal(0.0, 1.0, image.shape)), 0, 255).astype(np.uint8)
+    cam = plane_camera((size, size), 1000.0, 500.0, dist=(0.0,) * 5, principal_offset_px=(0.5, 0.5))
+    return cam, image, centre, radius, blur
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_an_edge_beside_a_shading_slope_is_located_on_the_grey_levels(seed):
+    """A blurred step with a slope on one side has its gradient maximum
+    displaced by about slope x sigma^2 / step (0.05-0.2 px here), which a
+    small cylinder's height feels at once (0.09 px of its top radius is
+    0.5 % of its height): the bottom was fitted to those maxima. The edge
+    is located on the profiles across it, with a level and a slope either
+    side of the step."""
+    from stages.rig.gauge import edge_points, refine_edge
+    rng = np.random.default_rng([18, 31, seed])
+    cam, image, centre, radius, _ = shaded_disc(rng)
+    # The contour as the gauge finds it: the gradient maxima along the edge.
+    pts = edge_points(image)
+    pts = pts[np.abs(np.hypot(*(pts - centre).T) - radius) < 2.0]
+    maxima = fit_ellipse(pts)
+    assert abs(maxima.radius - radius) > 0.04            # the scene shows the bias
+    far = Ellipse(centre[0], centre[1], 3 * radius, 3 * radius, 0.0)
+    located = refine_edge(image, cam, maxima, far)
+    assert located is not None
+    assert abs(located.ellipse.radius - radius) < 0.02, (located.ellipse, radius)
+    assert np.hypot(located.ellipse.cx - centre[0], located.ellipse.cy - centre[1]) < 0.03
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_a_narrow_dark_rims_outer_edge_is_located_jointly(seed):
+    """A dark ring 1.5-3 px wide inside a blurred disc's edge, the inside
+    shaded: fitted sector by sector, two steps that close trade their
+    positions against each other and the blur, and the top landed 0.1-0.5 px
+    off (the small cylinder's height 1-3 % off). Fitted on all sectors at
+    once (one width, the blur measured elsewhere) the outer edge is found
+    to a few hundredths of a px."""
+    from stages.rig.gauge import refine_beside_rim, refine_edge
+    rng = np.random.default_rng([18, 37, seed])
+    rim = rng.uniform(1.5, 3.0)
+    cam, image, centre, radius, blur = shaded_disc(rng, rim_px=rim)
+    start = Ellipse(centre[0] + 0.3, centre[1] - 0.2, radius + 0.8, radius + 0.8, 0.0)
+    far = Ellipse(centre[0], centre[1], 3 * radius, 3 * radius, 0.0)
+    # The blur as the gauge takes it, from an isolated edge (the bottom's)
+    # seen through the same optics.
+    cam2, alone, centre2, radius2, _ = shaded_disc(rng, blur=blur)
+    sigma = refine_edge(alone, cam2, Ellipse(*centre2, radius2, radius2, 0.0),
+                        Ellipse(*centre2, 3 * radius2, 3 * radius2, 0.0)).sigma_px
+    top = refine_beside_rim(image, cam, start, -rim - 0.8, far, GaugeParams(), sigma)
+    assert top is not None
+    assert abs(top.radius - radius) < 0.04, (top, radius, rim, blur)
