@@ -176,8 +176,9 @@ class GaugeParams:
     rim_line_guess_px:
         Where (px inside the top) an unresolved rim's other step is first put.
     rim_two_step_gain:
-        Two steps replace one where their RMS residual is below this
-        fraction of one step's.
+        Beside a top with no other edge resolved, two steps (an unresolved
+        rim) replace one where their RMS residual is below this fraction of
+        one step's in at least ``min_coverage`` of the sectors.
     rim_unresolved_max_px:
         Widest (px) a rim that was not resolved as a contour of its own is
         taken to be: two steps farther apart are no such rim.

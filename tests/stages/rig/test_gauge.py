@@ -474,3 +474,42 @@ def test_a_narrow_dark_rims_outer_edge_is_located_jointly(seed):
     top = refine_beside_rim(image, cam, start, -rim - 0.8, far, GaugeParams(), sigma)
     assert top is not None
     assert abs(top.radius - radius) < 0.04, (top, radius, rim, blur)
+
+
+def test_silhouette_lines_touch_both_circles():
+    """The wall's silhouette in the top view: the outer common tangents of
+    the top and foot circles, none where one circle holds the other."""
+    from stages.rig.gauge import silhouette_lines
+    rng = np.random.default_rng([18, 41])
+    for _ in range(5):
+        r1, r2 = rng.uniform(150, 250), rng.uniform(100, 150)
+        a = rng.uniform(0, 2 * np.pi)
+        c1 = rng.uniform(0, 100, 2)
+        c2 = c1 + (r1 - r2 + rng.uniform(5, 100)) * np.array([np.cos(a), np.sin(a)])
+        top, foot = Ellipse(*c1, r1, r1, 0.0), Ellipse(*c2, r2, r2, 0.0)
+        lines = silhouette_lines(top, foot)
+        assert len(lines) == 2
+        for a, b in lines:
+            assert abs(np.hypot(*(a - c1)) - r1) < 1e-9 and abs(np.hypot(*(b - c2)) - r2) < 1e-9
+            # Tangent at both points: the segment is perpendicular to both radii.
+            assert abs((b - a) @ (a - c1)) < 1e-6 * r1 * np.hypot(*(b - a))
+            assert abs((b - a) @ (b - c2)) < 1e-6 * r2 * np.hypot(*(b - a))
+    assert silhouette_lines(Ellipse(0, 0, 200, 200, 0), Ellipse(5, 0, 180, 180, 0)) == ()
+
+
+def test_weighted_circle_fit():
+    """Points with no weight do not move the circle; equal weights give the
+    least-squares circle."""
+    from stages.rig.gauge import fit_circle_weighted
+    rng = np.random.default_rng([18, 43])
+    phi = rng.uniform(0, 2 * np.pi, 400)
+    pts = np.column_stack([1500 + 210 * np.cos(phi), 900 + 210 * np.sin(phi)])
+    pts += rng.normal(0, 0.01, pts.shape)
+    w = np.ones(len(pts))
+    pts[:40] += 3.0 * np.column_stack([np.cos(phi[:40]), np.sin(phi[:40])])
+    w[:40] = 1e-9
+    e = fit_circle_weighted(pts, w)
+    assert abs(e.cx - 1500) < 3e-3 and abs(e.cy - 900) < 3e-3 and abs(e.a - 210) < 3e-3
+    assert e.a == e.b
+    full = fit_circle_weighted(pts, np.ones(len(pts)))
+    assert full.a > 210.1
