@@ -84,18 +84,78 @@ def running_nanmedian_rows(values: np.ndarray, half: int) -> np.ndarray:
     return out
 
 
+@njit(cache=True, nogil=True)
+def _select(buf, m, k):
+    """Puts the ``k``-th smallest of ``buf[:m]`` at ``buf[k]``, the smaller
+    ones before it and the larger after (Hoare's selection, in place)."""
+    lo, hi = 0, m - 1
+    while lo < hi:
+        a, b, c = buf[lo], buf[(lo + hi) // 2], buf[hi]
+        pivot = max(min(a, b), min(max(a, b), c))  # median of three
+        i, j = lo, hi
+        while i <= j:
+            while buf[i] < pivot:
+                i += 1
+            while buf[j] > pivot:
+                j -= 1
+            if i <= j:
+                buf[i], buf[j] = buf[j], buf[i]
+                i += 1
+                j -= 1
+        if k <= j:
+            hi = j
+        elif k >= i:
+            lo = i
+        else:
+            return
+
+
+@njit(cache=True, nogil=True)
+def _nanmedian_rows(v, out):
+    # Per row: its non-NaN values (infinities included, sorting where
+    # np.sort puts them), the two middle ones of the finite count found by
+    # selection, not a sort: the same values, in linear time.
+    buf = np.empty(v.shape[1])
+    for r in range(v.shape[0]):
+        m = 0
+        n = 0
+        for j in range(v.shape[1]):
+            x = v[r, j]
+            if x == x:
+                buf[m] = x
+                m += 1
+                if np.isfinite(x):
+                    n += 1
+        if n == 0:
+            out[r] = np.nan
+            continue
+        lo, hi = (n - 1) // 2, n // 2
+        _select(buf, m, lo)
+        low = buf[lo]
+        if hi == lo:
+            out[r] = 0.5 * (low + low)
+        else:
+            high = buf[hi]  # the smallest of those after the lower middle
+            for j in range(hi + 1, m):
+                if buf[j] < high:
+                    high = buf[j]
+            out[r] = 0.5 * (low + high)
+
+
 def nanmedian_axis(values: np.ndarray, axis: int, keepdims: bool = False) -> np.ndarray:
-    """``np.nanmedian(values, axis)`` of a 2D array by one sort (NaN sorts
-    last), without numpy's per-slice Python loop over arrays that hold NaN
-    (which dominates on a part's map, where every slice has some); NaN
-    where a slice has no finite value."""
+    """``np.nanmedian(values, axis)`` of a 2D array, slice by slice in numba
+    by selection (numpy's nanmedian loops in Python over slices that hold
+    NaN, which on a part's map is every one, and a sort of the whole map
+    costs more than the medians); NaN where a slice has no finite value."""
     v = np.asarray(values, dtype=np.float64)
     if v.ndim != 2:
         raise ValueError(f"expected a 2D array, got shape {v.shape}")
-    s = np.sort(v, axis=axis)
-    n = np.isfinite(v).sum(axis=axis, keepdims=True)
-    lo = np.clip((n - 1) // 2, 0, None)
-    hi = np.clip(n // 2, 0, None)
-    med = 0.5 * (np.take_along_axis(s, lo, axis) + np.take_along_axis(s, hi, axis))
-    med = np.where(n > 0, med, np.nan)
-    return med if keepdims else np.squeeze(med, axis=axis)
+    if axis not in (0, 1, -1, -2):
+        raise ValueError(f"axis must be 0 or 1 for a 2D array, got {axis}")
+    along_rows = axis in (1, -1)
+    rows = np.ascontiguousarray(v if along_rows else v.T)
+    med = np.empty(rows.shape[0])
+    _nanmedian_rows(rows, med)
+    if keepdims:
+        return med[:, None] if along_rows else med[None, :]
+    return med

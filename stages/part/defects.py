@@ -154,13 +154,19 @@ def find_defects(dev: np.ndarray, z_mm: np.ndarray, angle_deg: np.ndarray,
         (frames, n_z) int32 label image (0: no defect).
     """
     dev = check_map(dev)
+    # Both detectors detrend the same map: done once, and each handed it.
+    detrended = detrend_map(dev) if (params.detrend or (scratch is not None
+                                                        and scratch.detrend)) else None
     scratches: list[Defect] = []
     s_labels = np.zeros(dev.shape, dtype=np.int32)
     if scratch is not None:
-        scratches, s_labels = find_scratches(dev, z_mm, angle_deg, arc_mm_per_frame,
-                                             z_step_mm, scratch, wrap)
-    blobs, b_labels = find_dents_bumps(dev, z_mm, angle_deg, arc_mm_per_frame, z_step_mm,
-                                       params, wrap, exclude=s_labels > 0)
+        scratches, s_labels = find_scratches(detrended if scratch.detrend else dev, z_mm,
+                                             angle_deg, arc_mm_per_frame, z_step_mm,
+                                             replace(scratch, detrend=False), wrap)
+    blobs, b_labels = find_dents_bumps(detrended if params.detrend else dev, z_mm, angle_deg,
+                                       arc_mm_per_frame, z_step_mm,
+                                       replace(params, detrend=False), wrap,
+                                       exclude=s_labels > 0)
     offset = len(scratches)
     labels = s_labels.copy()
     put = (b_labels > 0) & (labels == 0)

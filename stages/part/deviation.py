@@ -13,7 +13,7 @@ import numpy as np
 from stages.jit import njit  # numba's, compiled on first call
 from scipy.spatial import cKDTree
 
-from stages.part.register import GoldenReference, apply_transform
+from stages.part.register import GoldenReference, apply_transform, frame_bins
 from stages.part.unwrap import RangeImage, binned_median
 
 
@@ -119,6 +119,25 @@ def _interp_dev(ids, z, rho, g, z0, dz, out):
         out[i] = rho[i] - ref
 
 
+@njit(cache=True, nogil=True)
+def _frame_grid(z, rho, frame_bin, frame_ids, z0, dz, n_z, z_out, ids_out, rho_out, pos_out):
+    """The points on the grid, in order: height bin ``floor((z - z0) /
+    dz)`` inside ``[0, n_z)``, angle bin their profile's; their height,
+    flat bin id, radius and position among the inputs (``grid_ids_polar``
+    and its mask applied, in one pass). Returns how many."""
+    n = 0
+    for i in range(z.shape[0]):
+        j = np.int64(np.floor((z[i] - z0) / dz))
+        if j < 0 or j >= n_z:
+            continue
+        z_out[n] = z[i]
+        ids_out[n] = frame_bin[frame_ids[i]] * n_z + j
+        rho_out[n] = rho[i]
+        pos_out[n] = i
+        n += 1
+    return n
+
+
 def _on_grid(points: np.ndarray, golden: GoldenReference, transform: np.ndarray | None,
              frame_ids: np.ndarray | None = None, with_index: bool = False):
     """The heights, bin ids and radii of the finite points that fall on the
@@ -128,7 +147,8 @@ def _on_grid(points: np.ndarray, golden: GoldenReference, transform: np.ndarray 
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     ok = np.isfinite(p).all(axis=1)
     index = np.arange(p.shape[0]) if with_index else None
-    if not ok.all():
+    every = bool(ok.all())
+    if not every:
         p = p[ok]
         if frame_ids is not None:
             frame_ids = np.asarray(frame_ids).reshape(-1)[ok]
@@ -138,10 +158,24 @@ def _on_grid(points: np.ndarray, golden: GoldenReference, transform: np.ndarray 
     theta, rho, z = np.empty(n), np.empty(n), np.empty(n)
     t = np.eye(4) if transform is None else np.asarray(transform, dtype=np.float64)
     _polar(np.ascontiguousarray(p), np.ascontiguousarray(t), theta, rho, z)
-    ids, inside = golden.grid_ids_polar(theta, z, frame_ids)
+    if frame_ids is None or not np.size(frame_ids):
+        ids, inside = golden.grid_ids_polar(theta, z, frame_ids)
+        if with_index:
+            return z[inside], ids[inside], rho[inside], index[inside]
+        return z[inside], ids[inside], rho[inside]
+    # Profiles stacked by frame (``GoldenReference.grid_ids_polar``), the
+    # per-point part of it compiled: no temporaries of the points' size.
+    frame_ids = np.ascontiguousarray(frame_ids, dtype=np.int64)
+    n_a, n_z = golden.radius.shape
+    bins = frame_bins(theta, frame_ids, golden.angle_step_rad, n_a)
+    z_out, rho_out = np.empty(n), np.empty(n)
+    ids_out, pos = np.empty(n, np.int64), np.empty(n, np.int64)
+    m = _frame_grid(z, rho, bins, frame_ids, float(golden.z0_mm), float(golden.z_step_mm),
+                    int(n_z), z_out, ids_out, rho_out, pos)
+    out = (z_out[:m], ids_out[:m], rho_out[:m])
     if with_index:
-        return z[inside], ids[inside], rho[inside], index[inside]
-    return z[inside], ids[inside], rho[inside]
+        return out + ((pos[:m] if every else index[pos[:m]]),)
+    return out
 
 
 @dataclass(frozen=True)

@@ -216,8 +216,9 @@ def inspect_part(xyz: np.ndarray, angles_rad: np.ndarray, golden: GoldenReferenc
     reg = register(pts, golden, params.register)
     gp = grid_points(pts, golden, reg.transform, frame_ids, _per_point(edge_rows, xyz))
     # the height from the points themselves (only z of the registered part)
+    row_mm = row_spacing_mm(xyz)
     height_mm = profile_height_mm(pts @ reg.transform[2, :3] + reg.transform[2, 3], frame_ids,
-                                  row_spacing_mm(xyz))
+                                  row_mm)
     del pts, frame_ids
     dev_map, radius = maps_from_points(gp, golden)
     dev = dev_map.dev_mm
@@ -231,7 +232,6 @@ def inspect_part(xyz: np.ndarray, angles_rad: np.ndarray, golden: GoldenReferenc
     defects, labels = find_defects(dev_judged, golden.z_mm, angle_deg, arc, golden.z_step_mm,
                                    params.defects, params.scratches, wrap=full)
     order, starts = gp.by_angle(radius.shape[0])
-    row_mm = row_spacing_mm(xyz)
     # A scratch narrower than a bin: measured again on its points, at row step.
     defects = [refine_scratch(d, gp.z_mm, gp.dev_mm, order, starts, angle_deg, arc, row_mm,
                               params.scratches, wrap=full) if d.kind == "scratch" else d

@@ -441,6 +441,7 @@ def register(points: np.ndarray, golden: GoldenReference,
     g_nrm = golden.normals.astype(np.float64)
     t = np.eye(4) if init is None else np.asarray(init, dtype=np.float64).copy()
     iterations = 0
+    tree = None  # the golden's KD-tree, built once for the fit and the score
     if params.dof == "tilt_shift":
         tree = cKDTree(g_pts)
         fit = src[::max(1, -(-len(src) // max(params.fit_points, 100)))]
@@ -472,7 +473,7 @@ def register(points: np.ndarray, golden: GoldenReference,
                 o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=n_iter))
             t = np.asarray(res.transformation).copy()
             iterations += n_iter
-    fitness, rmse = _score(apply_transform(t, src), g_pts, g_nrm, params)
+    fitness, rmse = _score(apply_transform(t, src), g_pts, g_nrm, params, tree)
     rz, tilt, shift = _decompose(t)
     reg = Registration(t, fitness, rmse, rz, tilt, shift, iterations)
     _accept(reg, params)
@@ -480,8 +481,9 @@ def register(points: np.ndarray, golden: GoldenReference,
 
 
 def _score(src: np.ndarray, g_pts: np.ndarray, g_nrm: np.ndarray,
-           params: RegisterParams) -> tuple[float, float]:
-    d, idx = cKDTree(g_pts).query(src, distance_upper_bound=params.neighbour_mm, workers=-1)
+           params: RegisterParams, tree: cKDTree | None = None) -> tuple[float, float]:
+    tree = cKDTree(g_pts) if tree is None else tree
+    d, idx = tree.query(src, distance_upper_bound=params.neighbour_mm, workers=-1)
     near = np.isfinite(d)
     r = np.einsum("ij,ij->i", src[near] - g_pts[idx[near]], g_nrm[idx[near]])
     r = r[np.abs(r) < params.inlier_mm]

@@ -16,6 +16,7 @@ import numpy as np
 from scipy import ndimage
 
 from stages.filters import running_nanmedian_rows
+from stages.jit import njit  # numba's, compiled on first call
 from stages.part.unwrap import binned_median
 
 from stages.part.segmentation import (Defect, MAD_TO_SIGMA, angle_at, as_defect, band_noise_scale,
@@ -101,18 +102,55 @@ def scratch_local(dev: np.ndarray, z_step_mm: float,
     return filled - base
 
 
+@njit(cache=True, nogil=True)
+def _line_average(local, nf, wrap, out):
+    """``line_average`` in one pass: the moving sums of the values (NaN as
+    0) and of the valid count along axis 0, as scipy's ``uniform_filter1d``
+    forms them (a running sum over the extended line, each step adding the
+    incoming sample less the outgoing one, divided by the size at each
+    output), so the values are the same; all columns of a row at once."""
+    n, m = local.shape
+    s1 = nf // 2
+    num = np.zeros(m)
+    den = np.zeros(m)
+    for e in range(nf):  # the first window, from the extended line's start
+        k = e - s1
+        k = k % n if wrap else min(max(k, 0), n - 1)
+        for j in range(m):
+            v = local[k, j]
+            if np.isfinite(v):
+                num[j] += v
+                den[j] += 1.0
+            else:
+                num[j] += 0.0
+                den[j] += 0.0
+    for i in range(n):
+        if i > 0:
+            k_in = i + nf - 1 - s1
+            k_out = i - 1 - s1
+            if wrap:
+                k_in, k_out = k_in % n, k_out % n
+            else:
+                k_in = min(max(k_in, 0), n - 1)
+                k_out = min(max(k_out, 0), n - 1)
+            for j in range(m):
+                a, b = local[k_in, j], local[k_out, j]
+                fa, fb = np.isfinite(a), np.isfinite(b)
+                num[j] += (a if fa else 0.0) - (b if fb else 0.0)
+                den[j] += (1.0 if fa else 0.0) - (1.0 if fb else 0.0)
+        for j in range(m):
+            d = den[j] / nf
+            out[i, j] = (num[j] / nf) / d if d >= 0.5 else np.nan
+
+
 def line_average(local: np.ndarray, line_mm: float, arc_mm_per_frame: float,
                  wrap: bool = True) -> np.ndarray:
     """NaN-aware moving average along the frames over ``line_mm`` (NaN
     where under half the window has data)."""
     nf = max(1, int(round(line_mm / arc_mm_per_frame)))
-    valid = np.isfinite(local)
-    mode = "wrap" if wrap else "nearest"
-    num = ndimage.uniform_filter1d(np.where(valid, local, 0.0), nf, axis=0, mode=mode)
-    den = ndimage.uniform_filter1d(valid.astype(np.float64), nf, axis=0, mode=mode)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        out = num / den
-    out[~(den >= 0.5)] = np.nan
+    values = np.ascontiguousarray(local, dtype=np.float64)
+    out = np.empty(values.shape)
+    _line_average(values, nf, bool(wrap), out)
     return out
 
 
@@ -142,8 +180,21 @@ def _across(resp: np.ndarray, width: int) -> np.ndarray:
     out = np.full(resp.shape, np.nan)
     n = resp.shape[1] - width + 1
     if n > 0:
-        out[:, :n] = sum(resp[:, k:k + n] for k in range(width)) / width
+        _across_into(np.ascontiguousarray(resp, dtype=np.float64), width, out)
     return out
+
+
+@njit(cache=True, nogil=True)
+def _across_into(resp, width, out):
+    # The sum in the order Python's ``sum`` of the shifted slices takes
+    # (0, then bin k, k + 1, ...), divided once: the same values.
+    n = resp.shape[1] - width + 1
+    for i in range(resp.shape[0]):
+        for j in range(n):
+            acc = 0.0
+            for k in range(width):
+                acc = acc + resp[i, j + k]
+            out[i, j] = acc / width
 
 
 def _spread(values: np.ndarray, width: int) -> np.ndarray:
@@ -151,10 +202,41 @@ def _spread(values: np.ndarray, width: int) -> np.ndarray:
     at or before it that cover it (NaN ignored)."""
     if width <= 1:
         return values
-    filled = np.where(np.isfinite(values), values, -np.inf)
-    out = ndimage.maximum_filter1d(filled, width, axis=1, mode="constant", cval=-np.inf,
-                                   origin=(width - 1) // 2)
-    return np.where(np.isfinite(out), out, np.nan)
+    out = np.empty(values.shape)
+    _spread_into(np.ascontiguousarray(values, dtype=np.float64), width, out)
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _spread_into(values, width, out):
+    # Bin j takes the largest finite value of bins j - width + 1 .. j (those
+    # before the first count as -inf), NaN where there is none.
+    for i in range(values.shape[0]):
+        for j in range(values.shape[1]):
+            best = -np.inf
+            for k in range(max(j - width + 1, 0), j + 1):
+                v = values[i, k]
+                if np.isfinite(v) and v > best:
+                    best = v
+            out[i, j] = best if np.isfinite(best) else np.nan
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _scores(resp, grooves, sigma, scale, grow_floor, seed_floor, k_high, depth, score):
+    """A line response's depth (-resp for grooves, else |resp|) and its
+    score: depth over ``sigma * scale`` of its height bin where the depth
+    reaches the grow floor (else 0), at most ``k_high`` where it does not
+    reach the seed floor; the operations of the array expressions they
+    replace, in their order."""
+    for i in range(resp.shape[0]):
+        for j in range(resp.shape[1]):
+            d = -resp[i, j] if grooves else abs(resp[i, j])
+            u = d / (sigma * scale[j])
+            sc = u if d >= grow_floor else 0.0
+            if not d >= seed_floor:
+                sc = sc if (sc != sc or sc <= k_high) else k_high
+            depth[i, j] = d
+            score[i, j] = sc
 
 
 def _run_through(on: np.ndarray, i: int) -> tuple[int, int]:
@@ -272,14 +354,14 @@ def find_scratches(dev: np.ndarray, z_mm: np.ndarray, angle_deg: np.ndarray,
             sigma = MAD_TO_SIGMA * float(np.median(np.abs(finite - np.median(finite))))
             if not sigma > 0:
                 continue
-            depth = -resp if grooves else np.abs(resp)
-            scale = band_noise_scale(resp, stride=stride) if params.per_height_noise else 1.0
-            with np.errstate(invalid="ignore"):
-                u = depth / (sigma * scale)
-                # Seeds need the seed floor's depth, growth the grow floor's.
-                score = np.where(depth >= params.grow_floor_mm, u, 0.0)
-                score = np.where(depth >= params.seed_floor_mm, score,
-                                 np.minimum(score, params.k_high))
+            scale = (band_noise_scale(resp, stride=stride)[0] if params.per_height_noise
+                     else np.ones(resp.shape[1]))
+            # Depth over its noise; seeds need the seed floor's depth, growth
+            # the grow floor's (one compiled pass).
+            depth, score = np.empty(resp.shape), np.empty(resp.shape)
+            _scores(np.ascontiguousarray(resp, dtype=np.float64), grooves, sigma,
+                    np.ascontiguousarray(scale, dtype=np.float64), params.grow_floor_mm,
+                    params.seed_floor_mm, params.k_high, depth, score)
             labels = hysteresis(_spread(score, width), params.k_high, params.k_low, wrap)
             reach = max(1, int(round(length / arc_mm_per_frame))) // 2 + 1
             depth_bins = _spread(depth, width)
