@@ -16,6 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import least_squares, linprog
 
+from stages.jit import njit  # numba's, compiled on first call
+
 
 @dataclass(frozen=True)
 class FormParams:
@@ -310,6 +312,19 @@ def measure_form(radius: np.ndarray, angle_deg: np.ndarray, z_mm: np.ndarray,
                       z_min_mm=z_lo, z_max_mm=z_hi, bands=tuple(bands))
 
 
+@njit(cache=True, nogil=True)
+def _frame_extremes(z, ids, top, bottom):
+    # Each profile's highest and lowest finite point, in one pass.
+    for i in range(z.shape[0]):
+        v = z[i]
+        if np.isfinite(v):
+            k = ids[i]
+            if v > top[k]:
+                top[k] = v
+            if v < bottom[k]:
+                bottom[k] = v
+
+
 def profile_height_mm(z_mm: np.ndarray, frame_ids: np.ndarray, row_mm: float,
                       min_frames: int = 8) -> float:
     """A part's height from its profiles (mm), not from its map's bins.
@@ -332,18 +347,17 @@ def profile_height_mm(z_mm: np.ndarray, frame_ids: np.ndarray, row_mm: float,
     min_frames:
         Fewest profiles with points for a height (NaN otherwise).
     """
-    z = np.asarray(z_mm, np.float64)
-    ids = np.asarray(frame_ids, np.int64)
-    ok = np.isfinite(z)
-    z, ids = z[ok], ids[ok]
+    z = np.ascontiguousarray(z_mm, np.float64)
+    ids = np.ascontiguousarray(frame_ids, np.int64)
     if z.size == 0:
         return float("nan")
     n = int(ids.max()) + 1
     top = np.full(n, -np.inf)
     bottom = np.full(n, np.inf)
-    np.maximum.at(top, ids, z)
-    np.minimum.at(bottom, ids, z)
+    _frame_extremes(z, ids, top, bottom)
     has = np.isfinite(top)
+    if not has.any():
+        return float("nan")
     if has.sum() < min_frames or not np.isfinite(row_mm):
         return float("nan")
     return float(np.median(top[has]) - np.median(bottom[has]) + row_mm)
