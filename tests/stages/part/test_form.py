@@ -137,3 +137,27 @@ def test_height_from_the_profiles_resolves_below_a_bin():
         got = np.array(got)
         assert abs(got.mean() - height) < 0.05, (height, got.mean())
         assert np.abs(got - height).max() < row, height  # one row at most
+
+
+def test_profile_height_uses_each_profiles_finite_extremes():
+    # Per profile its highest and lowest finite point (NaN and infinities
+    # left out, profiles without a point skipped), as numpy's ufunc.at gives.
+    from stages.part.form import profile_height_mm
+
+    rng = np.random.default_rng(17)
+    for trial in range(60):
+        n = int(rng.integers(50, 400))
+        z = rng.normal(0, 50, n)
+        z[rng.random(n) < 0.3] = np.nan
+        z[rng.random(n) < 0.02] = np.inf
+        ids = np.sort(rng.integers(0, 30, n))
+        ok = np.isfinite(z)
+        top = np.full(30, -np.inf)
+        bottom = np.full(30, np.inf)
+        np.maximum.at(top, ids[ok], z[ok])
+        np.minimum.at(bottom, ids[ok], z[ok])
+        has = np.isfinite(top)
+        want = (float(np.median(top[has]) - np.median(bottom[has]) + 0.2) if has.sum() >= 8
+                else float("nan"))
+        got = profile_height_mm(z, ids, 0.2)
+        assert got == want or (np.isnan(got) and np.isnan(want)), trial

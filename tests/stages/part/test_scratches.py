@@ -100,3 +100,48 @@ def test_refine_scratch_measures_the_groove_on_its_points():
     centre_deg = ang[(first + last) // 2] + 0.5 * (360.0 / n_frames)
     assert abs(d.angle_deg - centre_deg) * (arc / (360.0 / n_frames)) < 1.0   # mm
     assert 0.1 <= d.width_mm <= 0.4
+
+
+def _reference_line_average(local, line_mm, arc, wrap):
+    from scipy import ndimage
+    nf = max(1, int(round(line_mm / arc)))
+    valid = np.isfinite(local)
+    mode = "wrap" if wrap else "nearest"
+    num = ndimage.uniform_filter1d(np.where(valid, local, 0.0), nf, axis=0, mode=mode)
+    den = ndimage.uniform_filter1d(valid.astype(np.float64), nf, axis=0, mode=mode)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = num / den
+    out[~(den >= 0.5)] = np.nan
+    return out
+
+
+def _reference_spread(values, width):
+    from scipy import ndimage
+    filled = np.where(np.isfinite(values), values, -np.inf)
+    out = ndimage.maximum_filter1d(filled, width, axis=1, mode="constant", cval=-np.inf,
+                                   origin=(width - 1) // 2)
+    return np.where(np.isfinite(out), out, np.nan)
+
+
+def test_line_filters_equal_scipys():
+    # The compiled moving average along the frames and the spread across
+    # heights give scipy's values exactly: short and long windows, windows
+    # longer than the map, the seam wrapped or not, gaps of any share.
+    from stages.part.scratches import _across, _spread, line_average
+
+    rng = np.random.default_rng(21)
+    for trial in range(120):
+        frames, bins = int(rng.integers(1, 70)), int(rng.integers(1, 9))
+        local = rng.normal(size=(frames, bins)) * 10 ** rng.uniform(-3, 0)
+        local[rng.random(local.shape) < rng.uniform(0, 0.8)] = np.nan
+        line_mm = float(rng.uniform(0.3, 40.0))
+        for wrap in (True, False):
+            np.testing.assert_array_equal(line_average(local, line_mm, 1.0, wrap),
+                                          _reference_line_average(local, line_mm, 1.0, wrap))
+        for width in (2, 3, 4):
+            np.testing.assert_array_equal(_spread(local, width), _reference_spread(local, width))
+            n = bins - width + 1
+            want = np.full(local.shape, np.nan)
+            if n > 0:
+                want[:, :n] = sum(local[:, k:k + n] for k in range(width)) / width
+            np.testing.assert_array_equal(_across(local, width), want)
