@@ -18,7 +18,6 @@ from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
-import open3d as o3d
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
@@ -278,7 +277,17 @@ def apply_transform(transform: np.ndarray, points: np.ndarray) -> np.ndarray:
     return p @ transform[:3, :3].T + transform[:3, 3]
 
 
-def _pcd(points: np.ndarray) -> o3d.geometry.PointCloud:
+def _o3d():
+    """open3d, imported where a cloud is first thinned or fitted: its import
+    is most of a second, which a caller can spend while it does other work
+    (``flows.part`` imports it beside the frames)."""
+    import open3d
+
+    return open3d
+
+
+def _pcd(points: np.ndarray) -> "open3d.geometry.PointCloud":
+    o3d = _o3d()
     return o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, np.float64)))
 
 
@@ -288,7 +297,8 @@ def _finite(points: np.ndarray) -> np.ndarray:
     return p if ok.all() else p[ok]
 
 
-def _outward_normals(pcd: o3d.geometry.PointCloud, params: GoldenParams) -> np.ndarray:
+def _outward_normals(pcd: "open3d.geometry.PointCloud", params: GoldenParams) -> np.ndarray:
+    o3d = _o3d()
     pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(params.normal_radius_mm,
                                                               params.normal_max_nn))
     n = np.asarray(pcd.normals)
@@ -462,6 +472,7 @@ def register(points: np.ndarray, golden: GoldenReference,
                 if moved < params.tol:
                     break
     else:
+        o3d = _o3d()
         target = _pcd(g_pts)
         target.normals = o3d.utility.Vector3dVector(g_nrm)
         source = _pcd(src)
