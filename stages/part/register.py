@@ -18,7 +18,6 @@ from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
-import open3d as o3d
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
@@ -278,7 +277,17 @@ def apply_transform(transform: np.ndarray, points: np.ndarray) -> np.ndarray:
     return p @ transform[:3, :3].T + transform[:3, 3]
 
 
-def _pcd(points: np.ndarray) -> o3d.geometry.PointCloud:
+def _o3d():
+    """open3d, imported where a cloud is first thinned or fitted: its import
+    is most of a second, which a caller can spend while it does other work
+    (``flows.part`` imports it beside the frames)."""
+    import open3d
+
+    return open3d
+
+
+def _pcd(points: np.ndarray) -> "open3d.geometry.PointCloud":
+    o3d = _o3d()
     return o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, np.float64)))
 
 
@@ -288,7 +297,8 @@ def _finite(points: np.ndarray) -> np.ndarray:
     return p if ok.all() else p[ok]
 
 
-def _outward_normals(pcd: o3d.geometry.PointCloud, params: GoldenParams) -> np.ndarray:
+def _outward_normals(pcd: "open3d.geometry.PointCloud", params: GoldenParams) -> np.ndarray:
+    o3d = _o3d()
     pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(params.normal_radius_mm,
                                                               params.normal_max_nn))
     n = np.asarray(pcd.normals)
@@ -441,6 +451,7 @@ def register(points: np.ndarray, golden: GoldenReference,
     g_nrm = golden.normals.astype(np.float64)
     t = np.eye(4) if init is None else np.asarray(init, dtype=np.float64).copy()
     iterations = 0
+    tree = None  # the golden's KD-tree, built once for the fit and the score
     if params.dof == "tilt_shift":
         tree = cKDTree(g_pts)
         fit = src[::max(1, -(-len(src) // max(params.fit_points, 100)))]
@@ -461,6 +472,7 @@ def register(points: np.ndarray, golden: GoldenReference,
                 if moved < params.tol:
                     break
     else:
+        o3d = _o3d()
         target = _pcd(g_pts)
         target.normals = o3d.utility.Vector3dVector(g_nrm)
         source = _pcd(src)
@@ -472,7 +484,7 @@ def register(points: np.ndarray, golden: GoldenReference,
                 o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=n_iter))
             t = np.asarray(res.transformation).copy()
             iterations += n_iter
-    fitness, rmse = _score(apply_transform(t, src), g_pts, g_nrm, params)
+    fitness, rmse = _score(apply_transform(t, src), g_pts, g_nrm, params, tree)
     rz, tilt, shift = _decompose(t)
     reg = Registration(t, fitness, rmse, rz, tilt, shift, iterations)
     _accept(reg, params)
@@ -480,8 +492,9 @@ def register(points: np.ndarray, golden: GoldenReference,
 
 
 def _score(src: np.ndarray, g_pts: np.ndarray, g_nrm: np.ndarray,
-           params: RegisterParams) -> tuple[float, float]:
-    d, idx = cKDTree(g_pts).query(src, distance_upper_bound=params.neighbour_mm, workers=-1)
+           params: RegisterParams, tree: cKDTree | None = None) -> tuple[float, float]:
+    tree = cKDTree(g_pts) if tree is None else tree
+    d, idx = tree.query(src, distance_upper_bound=params.neighbour_mm, workers=-1)
     near = np.isfinite(d)
     r = np.einsum("ij,ij->i", src[near] - g_pts[idx[near]], g_nrm[idx[near]])
     r = r[np.abs(r) < params.inlier_mm]
