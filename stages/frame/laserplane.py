@@ -9,7 +9,7 @@ import numpy as np
 CONSENSUS_ANCHORS = 18
 #: A point within this distance of a candidate plane supports it (mm): the
 #: profile's own plane tolerance (``ProfileParams.plane_tolerance_mm``).
-CONSENSUS_TOLERANCE_MM = 0.15
+CONSENSUS_TOLERANCE_MM = 0.02
 
 
 def _triples(m: int) -> np.ndarray:

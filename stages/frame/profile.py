@@ -43,11 +43,32 @@ class ProfileParams:
     """Parameters of the per-frame profile (mm, px)."""
 
     plane_tolerance_mm: float = 0.15
+    #: ... and the two cameras agree with the plane within this (px): the
+    #: right camera's column against the one the plane predicts from the
+    #: left's. A column a few tenths of a px off is a radial error of about
+    #: 0.1 mm on the thesis rig but moves the stereo point only some um off
+    #: the plane, far inside ``plane_tolerance_mm``.
+    plane_tolerance_px: float = 0.2
     min_plane_points: int = 50
     spike_half_rows: int = 5
     spike_tolerance_mm: float = 0.5
     repair_half_rows: int = 10
     repair_tolerance_mm: float = 1.5
+    #: A point from one camera's ray on the plane (a repair) lies within
+    #: this of the depth the good points around it suggest, in px of that
+    #: camera's column (the depth a column error of this much makes).
+    repair_tolerance_px: float = 0.2
+    #: Where the cameras disagree on the plane and both rays are within
+    #: ``repair_tolerance_px`` of the surface around, the camera whose
+    #: centre is less pulled by stray light (``LineDetection.doubt``, px)
+    #: by at least this margin is taken; otherwise the row is a hole.
+    doubt_margin_px: float = 0.1
+    #: ... and where only one is near the surface around but farther than
+    #: ``repair_tolerance_px`` (the surface curves across a long stretch
+    #: one camera lost), it is taken if within ``judge_reach_px`` and the
+    #: other camera's ray ``judge_ratio`` times as far.
+    judge_reach_px: float = 1.5
+    judge_ratio: float = 3.0
     reference_band_mm: float = 8.0
     #: The detector's floor (grey) below which a partly lit row at a hole's
     #: edge goes undetected (``ClassicalParams.min_peak_grey``).
@@ -192,10 +213,17 @@ def stretches(det: LineDetection, alt: LineDetection, min_rows: int) -> list[tup
 def splice(det: LineDetection, alt: LineDetection, a: int, b: int) -> LineDetection:
     """``det`` with rows ``[a, b)`` taken from ``alt``."""
     out = LineDetection(det.centre.copy(), det.peak.copy(), det.width.copy(), det.flags.copy(),
-                        det.line_width_px, det.seed_row, det.alternative)
-    for name in ("centre", "peak", "width", "flags"):
-        getattr(out, name)[a:b] = getattr(alt, name)[a:b]
+                        det.line_width_px, det.seed_row, det.alternative, _doubt(det).copy())
+    for name in ("centre", "peak", "width", "flags", "doubt"):
+        getattr(out, name)[a:b] = (_doubt(alt) if name == "doubt" else getattr(alt, name))[a:b]
     return out
+
+
+def _doubt(det: LineDetection) -> np.ndarray:
+    """A detection's ``doubt`` (px), 0 where its detector gives none."""
+    if det.doubt is None:
+        return np.zeros(det.centre.size)
+    return np.nan_to_num(np.asarray(det.doubt, np.float64), nan=0.0)
 
 
 def choose_tracks(det_l: LineDetection, det_r: LineDetection,
@@ -252,8 +280,10 @@ def _route(det_l: LineDetection, det_r: LineDetection, geo: "FrameGeometry",
     centres = np.full((2, size), np.nan)
     peaks = np.zeros((2, size))
     flags = np.zeros((2, size), np.uint16)
+    doubts = np.zeros((2, size))
     for cam, det in enumerate((det_l, det_r)):
         centres[cam, :det.centre.size] = det.centre
+        doubts[cam, :det.centre.size] = _doubt(det)
         peaks[cam, :det.centre.size] = det.peak
         flags[cam, :det.centre.size] = det.flags
     n = geo.rows
@@ -264,12 +294,15 @@ def _route(det_l: LineDetection, det_r: LineDetection, geo: "FrameGeometry",
     ref = np.empty(3)
     edges = np.empty(n, np.float32)
     m, p = geo.rmap, params
-    _frame_kernel(centres, peaks, flags, sizes, n, m.step_px, m.K, m.dist, m.rot, m.proj,
+    _frame_kernel(centres, peaks, flags, doubts, sizes, n, m.step_px, m.K, m.dist, m.rot, m.proj,
                   m.window, m.grid, geo.Q, geo.proj, geo.R1, geo.R_cw, geo.t_cw, edge,
                   float(p.plane_tolerance_mm), int(p.min_plane_points), int(p.spike_half_rows),
                   float(p.spike_tolerance_mm), int(p.repair_half_rows),
                   float(p.repair_tolerance_mm), float(p.reference_band_mm),
-                  float(p.edge_floor_grey), float(p.view_share), MAX_STEP_PX, pts, out_flags,
+                  float(p.edge_floor_grey), float(p.view_share), MAX_STEP_PX,
+                  float(p.plane_tolerance_px), float(p.repair_tolerance_px),
+                  float(p.doubt_margin_px), float(p.judge_reach_px), float(p.judge_ratio),
+                  pts, out_flags,
                   u_rect, plane, ref,
                   edges)
     return FrameProfile(pts, out_flags, u_rect[:, 0], u_rect[:, 1], plane, ref, edges)
@@ -436,6 +469,35 @@ def _rectified_rows(u, v, flags, n_rows, max_step_px, out_u, out_f):
             out_f[t_i] = flags[a] | flags[b]
         else:
             out_f[t_i] = flags[q]
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _rectified_values(u, v, values, n_rows, out):
+    """Per rectified row, the larger of ``values`` at the two stored rows
+    around it (as ``_rectified_rows`` brackets them; 0 where fewer than two
+    stored rows have a point)."""
+    size = u.shape[0]
+    out[:] = 0.0
+    m = 0
+    for r in range(size):
+        if np.isfinite(u[r]):
+            m += 1
+    if m < 2:
+        return
+    idx0 = np.empty(m, np.int64)
+    m = 0
+    for r in range(size):
+        if np.isfinite(u[r]):
+            idx0[m] = r
+            m += 1
+    order = np.argsort(v[idx0], kind="mergesort")
+    idx = idx0[order]
+    vv = v[idx]
+    target = np.arange(n_rows).astype(np.float64)
+    pos = np.searchsorted(vv, target, side="right") - 1
+    for t_i in range(n_rows):
+        p = min(max(min(pos[t_i], m - 2), 0), m - 2)
+        out[t_i] = max(values[idx[p]], values[idx[p + 1]])
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -639,10 +701,12 @@ def _gap_edges(valid, n_cams, e_rb, e_dir, e_edge, e_count, centres, step, K, di
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _frame_kernel(centres, peaks, det_flags, sizes, n, step, K, dist, rot, proj, window, grid,
-                  Q, pp, R1, R_cw, t_cw, edge, plane_tol, min_plane_points, spike_half,
-                  spike_tol, repair_half, repair_tol, band_mm, edge_floor, view_share, max_step_px,
-                  pts, out_flags, u_rect, plane, ref, edges):
+def _frame_kernel(centres, peaks, det_flags, det_doubt, sizes, n, step, K, dist, rot, proj,
+                  window, grid, Q, pp, R1, R_cw, t_cw, edge, plane_tol, min_plane_points,
+                  spike_half, spike_tol, repair_half, repair_tol, band_mm, edge_floor, view_share,
+                  max_step_px, plane_tol_px, repair_tol_px, doubt_margin, judge_reach, judge_ratio,
+                  pts, out_flags, u_rect,
+                  plane, ref, edges):
     size = centres.shape[1]   # the longer camera's stored rows (the other NaN-padded)
     # -- each camera's gap edges, rectified points, resampled rows
     e_rb = np.zeros((2, size), np.int64)
@@ -651,6 +715,7 @@ def _frame_kernel(centres, peaks, det_flags, sizes, n, step, K, dist, rot, proj,
     e_count = np.zeros(2, np.int64)
     cols = np.empty((2, n))
     fl2 = np.empty((2, n), np.uint16)
+    doubt2 = np.empty((2, n))
     u = np.empty(size)
     v = np.empty(size)
     for cam in range(2):
@@ -662,6 +727,7 @@ def _frame_kernel(centres, peaks, det_flags, sizes, n, step, K, dist, rot, proj,
                                         proj, window, grid)
         _rectified_rows(u[:rows], v[:rows], det_flags[cam, :rows], n, max_step_px, cols[cam],
                         fl2[cam])
+        _rectified_values(u[:rows], v[:rows], det_doubt[cam, :rows], n, doubt2[cam])
     ul, ur = cols[0], cols[1]
     fl, fr = fl2[0], fl2[1]
     # -- stereo (stereo_points), trusted pairs
@@ -696,9 +762,20 @@ def _frame_kernel(centres, peaks, det_flags, sizes, n, step, K, dist, rot, proj,
         right_ok = np.empty(n, np.bool_)
         good = np.empty(n, np.bool_)
         depth = stereo[:, 2].copy()
+        from_left = np.empty((n, 3))
+        from_right = np.empty((n, 3))
+        _ray_plane(ul, 0, pp[0], pp[1], pp[2], pp[3], pp[4], plane, from_left)
+        _ray_plane(ur, 1, pp[0], pp[1], pp[2], pp[3], pp[4], plane, from_right)
+        # The depth one px of each camera's column makes on the plane.
+        px_l = np.empty((n, 3))
+        px_r = np.empty((n, 3))
+        _ray_plane(ul + 1.0, 0, pp[0], pp[1], pp[2], pp[3], pp[4], plane, px_l)
+        _ray_plane(ur + 1.0, 1, pp[0], pp[1], pp[2], pp[3], pp[4], plane, px_r)
         for r in range(n):
             resid = abs(stereo[r, 0] * nx + stereo[r, 1] * ny + stereo[r, 2] * nz - pd)
-            off[r] = both[r] and resid > plane_tol
+            # The right column the plane predicts from the left one.
+            pred = pp[0] * (from_left[r, 0] - pp[4]) / from_left[r, 2] + pp[3]
+            off[r] = both[r] and (resid > plane_tol or not abs(ur[r] - pred) <= plane_tol_px)
             left_ok[r] = np.isfinite(ul[r]) and (fl[r] & _HELD_SAT) == 0 and not off[r]
             right_ok[r] = np.isfinite(ur[r]) and (fr[r] & _HELD_SAT) == 0 and not off[r]
             good[r] = left_ok[r] and right_ok[r] and both[r]
@@ -711,10 +788,6 @@ def _frame_kernel(centres, peaks, det_flags, sizes, n, step, K, dist, rot, proj,
         for r in range(n):
             for c in range(3):
                 xyz[r, c] = stereo[r, c] if good[r] else np.nan
-        from_left = np.empty((n, 3))
-        from_right = np.empty((n, 3))
-        _ray_plane(ul, 0, pp[0], pp[1], pp[2], pp[3], pp[4], plane, from_left)
-        _ray_plane(ur, 1, pp[0], pp[1], pp[2], pp[3], pp[4], plane, from_right)
         # the depth the good points around each row suggest (_depth_near)
         med = _running_median_of(depth, good, repair_half)
         k = 0
@@ -732,12 +805,34 @@ def _frame_kernel(centres, peaks, det_flags, sizes, n, step, K, dist, rot, proj,
                     k += 1
             near = np.interp(np.arange(n).astype(np.float64), ok_r, ok_v)
         for r in range(n):
+            # How far each camera's ray on the plane lies from the surface
+            # around (px of its column; NaN where either is unknown).
+            dev_l = abs(from_left[r, 2] - near[r]) / abs(px_l[r, 2] - from_left[r, 2])
+            dev_r = abs(from_right[r, 2] - near[r]) / abs(px_r[r, 2] - from_right[r, 2])
+            near_l = (abs(from_left[r, 2] - near[r]) <= repair_tol and dev_l <= repair_tol_px)
+            near_r = (abs(from_right[r, 2] - near[r]) <= repair_tol and dev_r <= repair_tol_px)
+            # Where the other camera is blinded, no ray competes: within
+            # reach of the surface around (which a long blinded stretch
+            # leaves to interpolation) is all the evidence there is.
             only_l = (left_ok[r] and not good[r] and not right_ok[r]
                       and (fr[r] & _HELD_SAT) > 0
-                      and abs(from_left[r, 2] - near[r]) <= repair_tol)
+                      and abs(from_left[r, 2] - near[r]) <= repair_tol and dev_l <= judge_reach)
             only_r = (right_ok[r] and not good[r] and not left_ok[r]
                       and (fl[r] & _HELD_SAT) > 0
-                      and abs(from_right[r, 2] - near[r]) <= repair_tol)
+                      and abs(from_right[r, 2] - near[r]) <= repair_tol and dev_r <= judge_reach)
+            if off[r] and ((fl[r] | fr[r]) & _HELD_SAT) == 0:
+                # The cameras disagree on the plane: one of them is off the
+                # line. The one whose ray meets the surface around is
+                # right; where both do, the one less pulled by stray light.
+                if near_l and near_r:
+                    if doubt2[1, r] - doubt2[0, r] >= doubt_margin:
+                        only_l = True
+                    elif doubt2[0, r] - doubt2[1, r] >= doubt_margin:
+                        only_r = True
+                elif near_l or (dev_l <= judge_reach and dev_r >= judge_ratio * dev_l):
+                    only_l = True
+                elif near_r or (dev_r <= judge_reach and dev_l >= judge_ratio * dev_r):
+                    only_r = True
             if only_l:
                 xyz[r, 0], xyz[r, 1], xyz[r, 2] = from_left[r, 0], from_left[r, 1], from_left[r, 2]
             if only_r:

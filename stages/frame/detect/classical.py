@@ -177,6 +177,9 @@ class LineDetection:
     #: The second-best track (``ClassicalParams.second_track``), for the
     #: frame route to choose between on the laser plane; None if not made.
     alternative: "LineDetection | None" = None
+    #: How far stray light may pull the centre (px): the Gaussian fit's
+    #: centre against the centroid of the peak's top half (NaN off the line).
+    doubt: "np.ndarray | None" = None
 
 
 def to_grey8(image: np.ndarray) -> np.ndarray:
@@ -666,9 +669,23 @@ def _centre(row, s, r, pos, con, wid, count, k, line_w, half, fit_extra, bg_inne
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
+def _doubt(row, c, amp, line_w):
+    """How far the fitted centre ``c`` lies from the centroid of the peak's
+    top half (px). On a clean line both are its centre; stray light under
+    the line (a highlight's flank, a merged peak) pulls the two apart."""
+    cols = row.shape[0]
+    ic = min(max(int(np.rint(c)), 1), cols - 2)
+    top = max(row[ic - 1], max(row[ic], row[ic + 1]))
+    level = top - 0.5 * amp
+    hw = max(int(np.ceil(0.5 * line_w)), 1)
+    t = centroid(row, c, hw, level)
+    return abs(c - t) if np.isfinite(t) else np.inf
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def _refine(img, scale, kern, choice, pos, con, wid, count, line_w, half, fit_extra,
             bg_inner, bg_outer, merge, tol, diffuse, sat, iters, low_con, window, reach,
-            balance, faint, centre, peak, width, flg, off_path=True):
+            balance, faint, centre, peak, width, flg, doubt, off_path=True):
     """Step 3: centres and flags of every row from the path (without
     ``off_path``, rows off it are HOLE without the HELD test)."""
     rows, cols = img.shape
@@ -710,12 +727,13 @@ def _refine(img, scale, kern, choice, pos, con, wid, count, line_w, half, fit_ex
         peak[r] = amp
         width[r] = sg
         flg[r] = f
+        doubt[r] = _doubt(row, c, amp, line_w)
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
 def _extract(img, scale, kern, min_peak, probe, half, bgw, sat, kmax, costs, merge, tol, diffuse,
              iters, low_con, window, reach, span_ratio, balance, faint, centre, peak, width, flg,
-             info, second, alt_centre, alt_peak, alt_width, alt_flg):
+             info, second, alt_centre, alt_peak, alt_width, alt_flg, doubt, alt_doubt):
     """The three steps on one image; ``info`` gets the line's smoothed FWHM
     (px) and the path's first row. With ``second``, the ``alt_`` arrays get
     the second track (``_off_track``)."""
@@ -774,7 +792,7 @@ def _extract(img, scale, kern, min_peak, probe, half, bgw, sat, kmax, costs, mer
     fit_extra = max(half, int(np.ceil(span_ratio * line_w))) - half
     _refine(img, scale, kern, choice, pos, con, wid, count, line_w, half, fit_extra, half,
             half + bgw, merge, tol, diffuse, sat, iters, low_con, window, reach,
-            balance, faint, centre, peak, width, flg)
+            balance, faint, centre, peak, width, flg, doubt)
     if second:
         # The second track: the cheapest path over the candidates the first
         # one leaves (none within a line width of it), on the same costs.
@@ -784,7 +802,7 @@ def _extract(img, scale, kern, min_peak, probe, half, bgw, sat, kmax, costs, mer
               count2, cols, np.log(line_w), np.log(line_c), True, costs, choice)
         _refine(img, scale, kern, choice, pos2, con2, wid2, count2, line_w, half, fit_extra,
                 half, half + bgw, merge, tol, diffuse, sat, iters, low_con, window, reach,
-                balance, faint, alt_centre, alt_peak, alt_width, alt_flg, False)
+                balance, faint, alt_centre, alt_peak, alt_width, alt_flg, alt_doubt, False)
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
@@ -856,6 +874,8 @@ def detect_line(image: np.ndarray, params: ClassicalParams = ClassicalParams()) 
     info = np.array([np.nan, -1.0])
     second = params.second_track
     alt = (np.full(rows, np.nan), np.zeros(rows), np.zeros(rows), np.full(rows, HOLE, np.uint16))
+    doubt = np.full(rows, np.nan)
+    alt_doubt = np.full(rows, np.nan)
     if image.shape[1] >= 8:
         _extract(image, np.float32(scale), gaussian_kernel(params.smooth_sigma_px).astype(np.float32),
                  params.min_peak_grey, params.probe_px, params.fit_half_px, params.background_px,
@@ -863,10 +883,11 @@ def detect_line(image: np.ndarray, params: ClassicalParams = ClassicalParams()) 
                  params.double_merge_px, params.width_tolerance, params.diffuse_ratio,
                  params.fit_iterations, params.low_contrast_grey, params.window_px,
                  params.held_reach_px, params.fit_span, params.double_balance,
-                 params.merged_ratio, centre, peak, width, flg, info, second, *alt)
+                 params.merged_ratio, centre, peak, width, flg, info, second, *alt, doubt,
+                 alt_doubt)
     else:
         flg[:] = HOLE
-    det = LineDetection(centre, peak, width, flg, float(info[0]), int(info[1]))
+    det = LineDetection(centre, peak, width, flg, float(info[0]), int(info[1]), doubt=doubt)
     if second:
-        det.alternative = LineDetection(*alt, float(info[0]), int(info[1]))
+        det.alternative = LineDetection(*alt, float(info[0]), int(info[1]), doubt=alt_doubt)
     return det

@@ -92,11 +92,16 @@ class ProfileParams:
     """Parameters of the per-frame profile (mm, px)."""
 
     plane_tolerance_mm: float = 0.15
+    plane_tolerance_px: float = 0.2
     min_plane_points: int = 50
     spike_half_rows: int = 5
     spike_tolerance_mm: float = 0.5
     repair_half_rows: int = 10
     repair_tolerance_mm: float = 1.5
+    repair_tolerance_px: float = 0.2
+    doubt_margin_px: float = 0.1
+    judge_reach_px: float = 1.5
+    judge_ratio: float = 3.0
     reference_band_mm: float = 8.0
     #: The detector's floor (grey) below which a partly lit row at a hole's
     #: edge goes undetected (``ClassicalParams.min_peak_grey``).
@@ -266,7 +271,7 @@ def _route(left: np.ndarray, det_l: LineDetection, det_r: LineDetection, rect: R
            world: tuple[np.ndarray, np.ndarray], params: ProfileParams) -> FrameProfile:
     """Everything after the detector."""
     n = rect.rows
-    cols_rect, flags_rect = {}, {}
+    cols_rect, flags_rect, doubt_rect = {}, {}, {}
     camera_edges: dict[str, list] = {}
     centres: dict[str, np.ndarray] = {}
     for camera, det in (("left", det_l), ("right", det_r)):
@@ -277,6 +282,7 @@ def _route(left: np.ndarray, det_l: LineDetection, det_r: LineDetection, rect: R
         raw_rows = np.arange(det.centre.size, dtype=np.float64)
         u, v = rectify_points(rect, camera, det.centre, raw_rows)
         cols_rect[camera], flags_rect[camera] = rectified_rows(u, v, det.flags, n)
+        doubt_rect[camera] = _rectified_doubt(u, v, det, n)
     ul, ur = cols_rect["left"], cols_rect["right"]
     fl, fr = flags_rect["left"], flags_rect["right"]
     stereo = stereo_points(rect, ul, ur)
@@ -288,7 +294,14 @@ def _route(left: np.ndarray, det_l: LineDetection, det_r: LineDetection, rect: R
     out_flags = (fl | fr).astype(np.uint16) & ~np.uint16(F.HELD | F.SATURATED)
     if plane is not None:
         resid = np.abs(plane_residual(stereo, plane))
-        off = both & (resid > params.plane_tolerance_mm)
+        from_left = ray_plane_points(rect, "left", ul, plane)
+        from_right = ray_plane_points(rect, "right", ur, plane)
+        # The right column the plane predicts from the left one.
+        f, cx_r, baseline = rect.P1[0, 0], rect.P2[0, 2], rect.baseline_mm
+        pred = f * (from_left[:, 0] - baseline) / from_left[:, 2] + cx_r
+        with np.errstate(invalid="ignore"):
+            off = both & ((resid > params.plane_tolerance_mm)
+                          | ~(np.abs(ur - pred) <= params.plane_tolerance_px))
         # A row off the plane with no flag to say which camera is wrong is
         # dropped (OUTLIER), not guessed; a flagged camera is replaced.
         left_ok = np.isfinite(ul) & (fl & UNTRUSTED == 0) & ~off
@@ -301,8 +314,6 @@ def _route(left: np.ndarray, det_l: LineDetection, det_r: LineDetection, rect: R
         good &= ~spike
         off |= spike
         xyz = np.where(good[:, None], stereo, np.nan)
-        from_left = ray_plane_points(rect, "left", ul, plane)
-        from_right = ray_plane_points(rect, "right", ur, plane)
         # Repair only where the other camera is blinded (its line is there but
         # hidden by a highlight); where it sees no line at all the row is at
         # a hole's edge, and a lone point there is not to be trusted.
@@ -311,9 +322,35 @@ def _route(left: np.ndarray, det_l: LineDetection, det_r: LineDetection, rect: R
         # The plane is poorly held about the line itself (the points are
         # nearly collinear): a repaired point must stay near the depth of
         # the good points around it, or it is not kept.
-        for cand, pts_c in ((only_l, from_left), (only_r, from_right)):
-            near = _depth_near(stereo[:, 2], good, params.repair_half_rows)
-            cand &= np.abs(pts_c[:, 2] - near) <= params.repair_tolerance_mm
+        near = _depth_near(stereo[:, 2], good, params.repair_half_rows)
+        close, devs = [], []
+        for camera, u_c, pts_c in (("left", ul, from_left), ("right", ur, from_right)):
+            per_px = np.abs(ray_plane_points(rect, camera, u_c + 1.0, plane)[:, 2] - pts_c[:, 2])
+            dev = np.abs(pts_c[:, 2] - near)
+            devs.append(dev / per_px)
+            with np.errstate(invalid="ignore"):
+                close.append((dev <= params.repair_tolerance_mm)
+                             & (dev / per_px <= params.repair_tolerance_px))
+        near_l, near_r = close
+        with np.errstate(invalid="ignore"):
+            dev_l, dev_r = devs
+            clear_l = (dev_l <= params.judge_reach_px) & (dev_r >= params.judge_ratio * dev_l)
+            clear_r = (dev_r <= params.judge_reach_px) & (dev_l >= params.judge_ratio * dev_r)
+            only_l &= (np.abs(from_left[:, 2] - near) <= params.repair_tolerance_mm) \
+                & (dev_l <= params.judge_reach_px)
+            only_r &= (np.abs(from_right[:, 2] - near) <= params.repair_tolerance_mm) \
+                & (dev_r <= params.judge_reach_px)
+        # Off the plane: the camera whose ray meets the surface around, or
+        # where both do, the one less pulled by stray light.
+        judge = off & ((fl | fr) & UNTRUSTED == 0)
+        dl, dr = doubt_rect["left"], doubt_rect["right"]
+        both_near = near_l & near_r
+        by_doubt_l = both_near & (dr - dl >= params.doubt_margin_px)
+        by_doubt_r = both_near & (dl - dr >= params.doubt_margin_px)
+        take_l = ~both_near & (near_l | clear_l)
+        take_r = ~both_near & ~take_l & (near_r | clear_r)
+        only_l |= judge & (by_doubt_l | take_l)
+        only_r |= judge & (by_doubt_r | take_r)
         xyz[only_l] = from_left[only_l]
         xyz[only_r] = from_right[only_r]
         out_flags[only_l | only_r] |= F.REPAIRED
@@ -329,6 +366,20 @@ def _route(left: np.ndarray, det_l: LineDetection, det_r: LineDetection, rect: R
     edges = gap_edges(rect, camera_edges, centres, np.isfinite(pts[:, 0]))
     return FrameProfile(pts, out_flags, ul.astype(np.float32), ur.astype(np.float32), plane_arr,
                         ref, edges)
+
+
+def _rectified_doubt(u: np.ndarray, v: np.ndarray, det: LineDetection, n: int) -> np.ndarray:
+    """Per rectified row, the larger ``doubt`` of the two stored rows around
+    it (as ``rectified_rows`` brackets them)."""
+    doubt = np.zeros(u.size) if det.doubt is None else np.nan_to_num(det.doubt, nan=0.0)
+    idx = np.flatnonzero(np.isfinite(u))
+    if idx.size < 2:
+        return np.zeros(n)
+    order = np.argsort(v[idx], kind="stable")
+    idx, vv = idx[order], v[idx][order]
+    p = np.clip(np.searchsorted(vv, np.arange(n, dtype=np.float64), side="right") - 1,
+                0, idx.size - 2)
+    return np.maximum(doubt[idx[p]], doubt[idx[p + 1]])
 
 
 def _reference(xyz: np.ndarray, xyz_rect: np.ndarray, band_mm: float, edge: float) -> np.ndarray:
