@@ -181,3 +181,53 @@ def test_camera_gap_edges_read_the_partly_lit_rows():
     peak[49], peak[71] = 100.0, 100.0
     edges = {d: e for _, d, e in camera_gap_edges(det, 12.0)}
     assert edges[1] == pytest.approx(49.5 + floor) and edges[-1] == pytest.approx(70.5 - floor)
+
+
+def biased(det, rows: slice, bias_px: float):
+    """A detection with its centres moved by ``bias_px`` over ``rows``: the
+    pull of a highlight one camera sees beside its line."""
+    out = type(det)(det.centre.copy(), det.peak, det.width, det.flags, det.line_width_px,
+                    det.seed_row)
+    out.doubt = getattr(det, "doubt", None)
+    out.centre[rows] += bias_px
+    return out
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_one_camera_off_by_a_fraction_of_a_px_gives_no_wrong_points(seed):
+    """One camera's centre a few tenths of a px to several px off over a
+    stretch of rows: its stereo points lie within some um of the laser plane
+    (0.015 mm per 0.3 px on the thesis rig, inside the old 0.15 mm
+    tolerance), yet 0.1 mm or more off the surface. The cameras' agreement
+    with the plane is judged in px, and such rows are taken from the other
+    camera's ray or dropped, never kept wrong. Stretch, bias, camera and
+    frame are drawn at random."""
+    rng = np.random.default_rng([seed, 15])
+    ren, rect, world = thesis_scan()
+    k = int(rng.integers(ren.rig.pulses_per_rev))
+    images, _ = ren.render(k)
+    dets = {cam: detector(images[cam]) for cam in ("left", "right")}
+    cam = ("left", "right")[int(rng.integers(2))]
+    found = np.flatnonzero(np.isfinite(dets[cam].centre))
+    length = int(rng.integers(10, 300))
+    start = int(rng.integers(found[0], found[-1] - length))
+    bias = float(rng.uniform(0.3, 3.0)) * (1 if rng.random() < 0.5 else -1)
+    dets[cam] = biased(dets[cam], slice(start, start + length), bias)
+    prof = frame_profile(images["left"], images["right"], rect, world, lambda img: dets[
+        "left" if img is images["left"] else "right"])
+    theta = np.array([2 * np.pi * k / ren.rig.pulses_per_rev])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        err = radial_errors(prof.xyz[None], theta, ren.vibration[k:k + 1], ren.drum)[0]
+    ok = np.isfinite(err)
+    where = f"{cam} rows {start}..{start + length} off by {bias:+.2f} px, frame {k}"
+    assert np.max(np.abs(err[ok])) < 0.1, where
+    clean = frame_profile(images["left"], images["right"], rect, world, detector)
+    assert ok.sum() >= 0.95 * np.isfinite(clean.xyz[:, 0]).sum(), where
+
+
+@lru_cache(maxsize=None)
+def thesis_scan():
+    """The thesis rig (0.3 px of column is about 0.1 mm of depth), clean."""
+    ren = make_renderer(preset("thesis", frames=2500), default_drum(), Ambient.clean(), 3)
+    return ren, stereo_rectification(ren.calib, ren.windows), turntable_frame(ren.calib)
