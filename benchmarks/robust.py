@@ -13,7 +13,10 @@ the cross-camera repair). Per layout:
 - RMS radial error (um) of the points;
 - crisp run: per camera, the longest run of rows where the true line is
   crisp (its peak at least ``CRISP_SNR`` times the background noise under
-  it, not clipped) and the detector gives no centre within 1 px of it;
+  it, not clipped) and the detector gives no centre within 1 px of it
+  (its best track); "route" is the same on the tracks the frame route
+  chose (``frame_tracks``: the best, spliced with the second where the
+  other camera says so on the laser plane);
 - detector coverage: per camera, the share of truth rows with a centre
   within 1 px.
 
@@ -31,7 +34,7 @@ from functools import lru_cache
 import numpy as np
 
 from stages.evaluate import radial_errors
-from stages.frame.profile import frame_profile
+from stages.frame.profile import frame_tracks
 from stages.frame.rectify import stereo_rectification
 from stages.geometry import turntable_frame
 from stages.render.presets import default_drum, preset
@@ -68,12 +71,12 @@ def evaluate_layout(layout_seed: int, detector, frames: int = 2,
     ks = [int(round(i * pulses / max(frames, 1))) % pulses for i in range(frames)]
     n_pts = n_vis = 0
     errs = []
-    crisp_run = 0
+    crisp_run = route_run = 0
     det_hit = det_rows = 0
     det_s = 0.0
     for k in ks:
         images, truth = ren.render(k, extra=True)
-        prof = frame_profile(images["left"], images["right"], rect, world, detector)
+        prof, *tracks = frame_tracks(images["left"], images["right"], rect, world, detector)
         theta = np.array([2 * np.pi * k / pulses])
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
@@ -81,7 +84,7 @@ def evaluate_layout(layout_seed: int, detector, frames: int = 2,
         errs.append(e[np.isfinite(e)])
         n_pts += int(np.isfinite(prof.xyz[:, 0]).sum())
         n_vis += int(np.isfinite(truth["points_left"][:, 0]).sum())
-        for camera in ("left", "right"):
+        for camera, track in zip(("left", "right"), tracks):
             t0 = time.perf_counter()
             det = detector(images[camera])
             det_s += time.perf_counter() - t0
@@ -91,6 +94,8 @@ def evaluate_layout(layout_seed: int, detector, frames: int = 2,
             crisp = has & (truth[f"peak_{camera}"] >= CRISP_SNR * truth[f"noise_{camera}"]) \
                 & ~truth[f"clipped_{camera}"]
             crisp_run = max(crisp_run, longest_run(crisp & ~hit))
+            on = has & (np.abs(track.centre - c) <= 1.0)
+            route_run = max(route_run, longest_run(crisp & ~on))
             det_hit += int(hit.sum())
             det_rows += int(has.sum())
     e = np.concatenate(errs)
@@ -98,7 +103,7 @@ def evaluate_layout(layout_seed: int, detector, frames: int = 2,
             "gross": float(np.mean(np.abs(e) >= GROSS_MM)) if e.size else 1.0,
             "n_gross": int(np.sum(np.abs(e) >= GROSS_MM)), "points": int(e.size),
             "rms_um": float(np.sqrt(np.mean(e ** 2)) * 1000) if e.size else float("nan"),
-            "crisp_run": crisp_run, "det_coverage": det_hit / max(det_rows, 1),
+            "crisp_run": crisp_run, "route_run": route_run, "det_coverage": det_hit / max(det_rows, 1),
             "detect_ms": det_s * 1000 / (2 * len(ks))}
 
 
@@ -109,6 +114,7 @@ def summary(results: list[dict]) -> dict:
             "coverage_worst": float(cov.min()),
             "gross": sum(r["n_gross"] for r in results) / max(pts, 1),
             "crisp_run_max": max(r["crisp_run"] for r in results),
+            "route_run_max": max(r["route_run"] for r in results),
             "det_coverage_median": float(np.median([r["det_coverage"] for r in results])),
             "det_coverage_worst": float(min(r["det_coverage"] for r in results))}
 
@@ -127,7 +133,8 @@ def main() -> None:
         r = evaluate_layout(seed, detector, args.frames)
         results.append(r)
         print(f"layout {seed}: coverage {r['coverage'] * 100:6.2f} %, gross {r['gross'] * 100:.3f} %"
-              f", RMS {r['rms_um']:6.1f} um, crisp run {r['crisp_run']:4d}, detector coverage "
+              f", RMS {r['rms_um']:6.1f} um, crisp run {r['crisp_run']:4d} (route "
+              f"{r['route_run']:4d}), detector coverage "
               f"{r['det_coverage'] * 100:6.2f} %, {r['detect_ms']:.1f} ms/image", flush=True)
     print("worst layouts (by coverage):")
     for r in sorted(results, key=lambda r: r["coverage"])[:args.worst]:
@@ -137,7 +144,8 @@ def main() -> None:
     print(f"{s['layouts']} layouts x {args.frames} frames, detector {args.detector}: coverage "
           f"median {s['coverage_median'] * 100:.2f} % (goal >= 99), worst "
           f"{s['coverage_worst'] * 100:.2f} % (goal >= 97); gross {s['gross'] * 100:.3f} % "
-          f"(goal <= 0.1); longest crisp missed run {s['crisp_run_max']} rows (goal < 8); "
+          f"(goal <= 0.1); longest crisp missed run {s['crisp_run_max']} rows (goal < 8; on "
+          f"the tracks the frame route chose {s['route_run_max']}); "
           f"detector coverage median {s['det_coverage_median'] * 100:.2f} %, worst "
           f"{s['det_coverage_worst'] * 100:.2f} %")
 

@@ -154,6 +154,17 @@ def frame_profile(left: np.ndarray, right: np.ndarray, rect: Rectification,
         ``frame_geometry(rect, world)``, made once per part by the caller
         (made here when absent).
     """
+    return frame_tracks(left, right, rect, world, detector, params, geometry)[0]
+
+
+def frame_tracks(left: np.ndarray, right: np.ndarray, rect: Rectification,
+                 world: tuple[np.ndarray, np.ndarray], detector: Detector,
+                 params: ProfileParams = ProfileParams(),
+                 geometry: "FrameGeometry | None" = None
+                 ) -> tuple[FrameProfile, LineDetection, LineDetection]:
+    """``frame_profile`` with the two tracks it was made from (each
+    camera's best track, spliced with its second where ``choose_tracks``
+    took that)."""
     geo = geometry if geometry is not None else frame_geometry(rect, world)
     best_l, best_r = detector(left), detector(right)
     edge = float(edge_row(left, best_l.centre) + rect.windows["left"][1])
@@ -165,10 +176,10 @@ def frame_profile(left: np.ndarray, right: np.ndarray, rect: Rectification,
 
     det_l, det_r = choose_tracks(best_l, best_r, points, params)
     if det_l is best_l and det_r is best_r:
-        return first
+        return first, det_l, det_r
     if det_l is not best_l:
         edge = float(edge_row(left, det_l.centre) + rect.windows["left"][1])
-    return _route(det_l, det_r, geo, params, edge)
+    return _route(det_l, det_r, geo, params, edge), det_l, det_r
 
 
 def profile_points(prof: FrameProfile, step_mm: float = 0.5) -> tuple:
@@ -176,13 +187,17 @@ def profile_points(prof: FrameProfile, step_mm: float = 0.5) -> tuple:
     profile: repairs are the points that are not stereo; steps count
     consecutive points (gaps between them skipped) whose radial x differs
     by more than ``step_mm``; lost counts the rows without a point where
-    the cameras disagree (OUTLIER, BLINDED) or only one sees a line, the
-    most another track could win."""
+    the cameras disagree (OUTLIER, BLINDED) or only one sees a line, and
+    the rows repaired where they disagreed (OUTLIER): the most another
+    track could win as stereo points."""
     ok = np.isfinite(prof.xyz[:, 0])
     x = prof.xyz[ok, 0].astype(np.float64)
     steps = int(np.sum(np.abs(np.diff(x)) > step_mm))
     one = np.isfinite(prof.u_left) != np.isfinite(prof.u_right)
-    lost = ~ok & ((prof.flags & (F.OUTLIER | F.BLINDED) > 0) | one)
+    # A row judged between disagreeing cameras (OUTLIER, then perhaps
+    # repaired from one) is lost to stereo as well.
+    lost = (~ok & ((prof.flags & (F.OUTLIER | F.BLINDED) > 0) | one)) \
+        | (prof.flags & F.OUTLIER > 0)
     return (int((ok & (prof.flags & F.REPAIRED == 0)).sum()), int(ok.sum()), steps,
             np.asarray(prof.plane, np.float64).copy(), int(lost.sum()))
 
@@ -265,7 +280,8 @@ def choose_tracks(det_l: LineDetection, det_r: LineDetection,
             n = points(*trial)
             untrusted = int(np.sum(alts[cam].flags[a:b] & UNTRUSTED > 0))
             stereo = n[0] - base[0]
-            gain = stereo + min(n[1] - n[0] - (base[1] - base[0]), untrusted)
+            # Repairs the stretch turns into stereo points are no loss.
+            gain = stereo + max(min(n[1] - n[0] - (base[1] - base[0]), untrusted), 0)
             if (gain >= params.track_gain * (b - a) and n[2] <= base[2]
                     and same_plane(n[3], base[3], params)):
                 dets, base = trial, n
