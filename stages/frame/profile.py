@@ -849,6 +849,12 @@ def _frame_kernel(centres, peaks, det_flags, det_doubt, sizes, n, step, K, dist,
                     only_l = True
                 elif near_r or (dev_r <= judge_reach and dev_l >= judge_ratio * dev_r):
                     only_r = True
+                # ... and where the surface around cannot tell (a long
+                # stretch), the one less pulled by stray light.
+                elif dev_l <= judge_reach and doubt2[1, r] - doubt2[0, r] >= doubt_margin:
+                    only_l = True
+                elif dev_r <= judge_reach and doubt2[0, r] - doubt2[1, r] >= doubt_margin:
+                    only_r = True
             if only_l:
                 xyz[r, 0], xyz[r, 1], xyz[r, 2] = from_left[r, 0], from_left[r, 1], from_left[r, 2]
             if only_r:

@@ -349,6 +349,11 @@ def _route(left: np.ndarray, det_l: LineDetection, det_r: LineDetection, rect: R
         by_doubt_r = both_near & (dl - dr >= params.doubt_margin_px)
         take_l = ~both_near & (near_l | clear_l)
         take_r = ~both_near & ~take_l & (near_r | clear_r)
+        with np.errstate(invalid="ignore"):
+            rest = ~both_near & ~take_l & ~take_r
+            take_l |= rest & (dev_l <= params.judge_reach_px) & (dr - dl >= params.doubt_margin_px)
+            take_r |= rest & ~take_l & (dev_r <= params.judge_reach_px) \
+                & (dl - dr >= params.doubt_margin_px)
         only_l |= judge & (by_doubt_l | take_l)
         only_r |= judge & (by_doubt_r | take_r)
         xyz[only_l] = from_left[only_l]

@@ -112,3 +112,16 @@ def test_saturated_line_of_the_horus_photograph_is_kept():
     ref = reference_centres(clean, 60.0, int(np.ceil(3 * det.line_width_px)))
     has = np.isfinite(ref)
     assert np.mean(np.abs(det.centre[has] - ref[has]) <= 1.0) >= 0.9
+
+
+def test_the_second_track_is_taken_where_the_other_camera_repairs_the_best():
+    """Layout 1042: the left camera's best track follows a straight
+    highlight beside the line for 382 crisp rows; its second track is on the
+    line. The right camera's ray on the laser plane repaired those rows, so
+    the frame route saw nothing lost and never tried the second track
+    (coverage 96.98 % over 2 frames); rows repaired where the cameras
+    disagree count as lost to stereo, and the swap turns them into stereo
+    points."""
+    r = evaluate_layout(1042, detect_line, frames=1)
+    assert r["route_run"] < 8 and r["crisp_run"] > 300, r
+    assert r["coverage"] > 0.99 and r["gross"] < 0.002, r
