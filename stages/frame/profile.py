@@ -487,6 +487,47 @@ def _rectified_rows(u, v, flags, n_rows, max_step_px, out_u, out_f):
             out_f[t_i] = flags[q]
 
 
+#: A blinded row continues the profile (``_blinded_chain``) from a point at
+#: most this many rows before it (after it, going backwards).
+CHAIN_GAP_ROWS = 3
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _blinded_chain(good, depth, left_ok, right_ok, fl, fr, from_left, from_right, px_l, px_r,
+                   tol_px, gap_rows, take_l, take_r):
+    """Adds to ``take_l``/``take_r`` the rows where one camera is blinded
+    (HELD, SATURATED) and the other's ray on the plane continues the
+    profile: within ``tol_px`` (px of its column) of the depth of the last
+    point kept (good, taken, or continued), at most ``gap_rows`` before it;
+    grown downwards, then upwards, so that a ray that steps away from the
+    surface (onto a highlight) is not followed."""
+    n = good.shape[0]
+    for direction in (1, -1):
+        last_r = -(10 ** 9)
+        last_z = 0.0
+        for i in range(n):
+            r = i if direction == 1 else n - 1 - i
+            if good[r]:
+                last_r, last_z = r, depth[r]
+                continue
+            if take_l[r]:
+                last_r, last_z = r, from_left[r, 2]
+                continue
+            if take_r[r]:
+                last_r, last_z = r, from_right[r, 2]
+                continue
+            if abs(r - last_r) > gap_rows:
+                continue
+            if left_ok[r] and not right_ok[r] and (fr[r] & _HELD_SAT) > 0:
+                if abs(from_left[r, 2] - last_z) <= tol_px * abs(px_l[r, 2] - from_left[r, 2]):
+                    take_l[r] = True
+                    last_r, last_z = r, from_left[r, 2]
+            elif right_ok[r] and not left_ok[r] and (fl[r] & _HELD_SAT) > 0:
+                if abs(from_right[r, 2] - last_z) <= tol_px * abs(px_r[r, 2] - from_right[r, 2]):
+                    take_r[r] = True
+                    last_r, last_z = r, from_right[r, 2]
+
+
 @njit(cache=True, nogil=True, error_model="numpy")
 def _rectified_values(u, v, values, n_rows, out):
     """Per rectified row, the larger of ``values`` at the two stored rows
@@ -820,6 +861,8 @@ def _frame_kernel(centres, peaks, det_flags, det_doubt, sizes, n, step, K, dist,
                     ok_r[k], ok_v[k] = r, med[r]
                     k += 1
             near = np.interp(np.arange(n).astype(np.float64), ok_r, ok_v)
+        take_l = np.zeros(n, np.bool_)
+        take_r = np.zeros(n, np.bool_)
         for r in range(n):
             # How far each camera's ray on the plane lies from the surface
             # around (px of its column; NaN where either is unknown).
@@ -855,6 +898,16 @@ def _frame_kernel(centres, peaks, det_flags, det_doubt, sizes, n, step, K, dist,
                     only_l = True
                 elif dev_r <= judge_reach and doubt2[0, r] - doubt2[1, r] >= doubt_margin:
                     only_r = True
+            take_l[r] = only_l
+            take_r[r] = only_r
+        # Deep in a long blinded stretch the surface around is far and its
+        # interpolation says little: there a ray that continues the profile
+        # row by row from the points kept so far is taken.
+        _blinded_chain(good, depth, left_ok, right_ok, fl, fr, from_left, from_right, px_l,
+                       px_r, repair_tol_px, CHAIN_GAP_ROWS, take_l, take_r)
+        for r in range(n):
+            only_l = take_l[r]
+            only_r = take_r[r]
             if only_l:
                 xyz[r, 0], xyz[r, 1], xyz[r, 2] = from_left[r, 0], from_left[r, 1], from_left[r, 2]
             if only_r:

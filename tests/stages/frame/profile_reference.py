@@ -102,6 +102,7 @@ class ProfileParams:
     doubt_margin_px: float = 0.1
     judge_reach_px: float = 1.5
     judge_ratio: float = 3.0
+    chain_gap_rows: int = 3
     reference_band_mm: float = 8.0
     #: The detector's floor (grey) below which a partly lit row at a hole's
     #: edge goes undetected (``ClassicalParams.min_peak_grey``).
@@ -356,6 +357,28 @@ def _route(left: np.ndarray, det_l: LineDetection, det_r: LineDetection, rect: R
                 & (dl - dr >= params.doubt_margin_px)
         only_l |= judge & (by_doubt_l | take_l)
         only_r |= judge & (by_doubt_r | take_r)
+        # Blinded rows whose ray continues the profile from the points kept.
+        per = [np.abs(ray_plane_points(rect, cam, u_c + 1.0, plane)[:, 2] - pts_c[:, 2])
+               for cam, u_c, pts_c in (("left", ul, from_left), ("right", ur, from_right))]
+        cand_l = left_ok & ~right_ok & (fr & UNTRUSTED > 0)
+        cand_r = right_ok & ~left_ok & (fl & UNTRUSTED > 0)
+        for order in (range(n), range(n - 1, -1, -1)):
+            last_r, last_z = -10 ** 9, 0.0
+            for r in order:
+                if good[r]:
+                    last_r, last_z = r, stereo[r, 2]
+                elif only_l[r]:
+                    last_r, last_z = r, from_left[r, 2]
+                elif only_r[r]:
+                    last_r, last_z = r, from_right[r, 2]
+                elif abs(r - last_r) <= params.chain_gap_rows:
+                    for cand, take, pts_c, p_c in ((cand_l, only_l, from_left, per[0]),
+                                                   (cand_r, only_r, from_right, per[1])):
+                        if cand[r] and abs(pts_c[r, 2] - last_z) \
+                                <= params.repair_tolerance_px * p_c[r]:
+                            take[r] = True
+                            last_r, last_z = r, pts_c[r, 2]
+                            break
         xyz[only_l] = from_left[only_l]
         xyz[only_r] = from_right[only_r]
         out_flags[only_l | only_r] |= F.REPAIRED
