@@ -125,3 +125,14 @@ def test_the_second_track_is_taken_where_the_other_camera_repairs_the_best():
     r = evaluate_layout(1042, detect_line, frames=1)
     assert r["route_run"] < 8 and r["crisp_run"] > 300, r
     assert r["coverage"] > 0.99 and r["gross"] < 0.002, r
+
+
+def test_a_long_blinded_stretch_is_repaired_from_the_other_camera():
+    """Layout 1048: a clipped highlight blinds the right camera for about
+    800 rows over which the surface's depth changes by millimetres. The
+    depth interpolated between the good points at the stretch's ends
+    rejected the left camera's (correct) rays on the laser plane: coverage
+    70.3 % on this frame. The rays that continue the profile row by row
+    from the kept points are taken."""
+    r = evaluate_layout(1048, detect_line, frames=1)
+    assert r["coverage"] > 0.85 and r["gross"] < 0.015, r
