@@ -119,9 +119,9 @@ def test_the_second_track_is_taken_where_the_other_camera_repairs_the_best():
     highlight beside the line for 382 crisp rows; its second track is on the
     line. The right camera's ray on the laser plane repaired those rows, so
     the frame route saw nothing lost and never tried the second track
-    (coverage 96.98 % over 2 frames); rows repaired where the cameras
-    disagree count as lost to stereo, and the swap turns them into stereo
-    points."""
+    (coverage 96.98 % over 2 frames once the cameras' disagreement was judged
+    in px); rows repaired where the cameras disagree count as lost to
+    stereo, and the swap turns them into stereo points."""
     r = evaluate_layout(1042, detect_line, frames=1)
     assert r["route_run"] < 8 and r["crisp_run"] > 300, r
     assert r["coverage"] > 0.99 and r["gross"] < 0.002, r
@@ -132,7 +132,7 @@ def test_a_long_blinded_stretch_is_repaired_from_the_other_camera():
     800 rows over which the surface's depth changes by millimetres. The
     depth interpolated between the good points at the stretch's ends
     rejected the left camera's (correct) rays on the laser plane: coverage
-    70.3 % on this frame. The rays that continue the profile row by row
-    from the kept points are taken."""
+    70.3 % on this frame without the row-by-row continuation. The rays that
+    continue the profile row by row from the kept points are taken."""
     r = evaluate_layout(1048, detect_line, frames=1)
     assert r["coverage"] > 0.85 and r["gross"] < 0.015, r
