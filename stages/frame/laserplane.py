@@ -7,8 +7,10 @@ import numpy as np
 #: Points per consensus anchor set: planes through every triple of this many
 #: points spread over the line are scored (dimensionless).
 CONSENSUS_ANCHORS = 18
-#: A point within this distance of a candidate plane supports it (mm): the
-#: profile's own plane tolerance (``ProfileParams.plane_tolerance_mm``).
+#: A point within this distance of a candidate plane supports it (mm). A
+#: camera's column a px off moves a stereo point only about 0.05 mm off the
+#: sheet on the thesis rig: a looser tolerance lets a camera that follows a
+#: highlight over a long stretch support (and tilt) the plane.
 CONSENSUS_TOLERANCE_MM = 0.02
 
 
