@@ -51,7 +51,9 @@ class interrupts_deferred:
     def __enter__(self) -> "interrupts_deferred":
         self._held: list[int] = []
         self._previous = None
-        if threading.current_thread() is threading.main_thread():
+        if (threading.current_thread() is threading.main_thread()
+                and signal.getsignal(signal.SIGINT) is not signal.SIG_IGN):
+            # (An ignored SIGINT, as under ``nohup ... &``, stays ignored.)
             self._previous = signal.signal(signal.SIGINT, lambda sig, frame: self._held.append(sig))
         return self
 
@@ -62,7 +64,7 @@ class interrupts_deferred:
         if self._held:  # raised even over an error under way: the user asked to stop
             if callable(self._previous):
                 self._previous(signal.SIGINT, None)
-            else:  # SIG_DFL or SIG_IGN: what the caller asked for
+            else:  # SIG_DFL: what the caller asked for
                 signal.raise_signal(signal.SIGINT)
 
 

@@ -71,9 +71,12 @@ def test_sigint_exits_130_with_a_message_and_leaves_nothing_staged(tmp_path):
     # staged store lives a few milliseconds and the poll below can miss it
     # (here the window is about 0.6 s with two blocks).
     _ok(cli("simulate", scans, "--parts", "0", "--frames", "400"))
+    # SIGINT at its default in the child, as at a terminal, even where the
+    # suite runs with it ignored (a shell's background job without job control).
     proc = subprocess.Popen([sys.executable, "-m", "flows.cli", "run", str(scans), "--results",
                              str(results)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
+                            text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     # Interrupt once frames are being written into the staged store: blocks
     # of flags land while frames are processed (the points wait for the
     # vibration correction, just before the commit).

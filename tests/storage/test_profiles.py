@@ -58,7 +58,19 @@ def test_a_run_removes_the_staged_stores_a_killed_run_left_of_its_part(tmp_path)
     assert other.exists() and writer.staging.exists()
 
 
-def test_ctrl_c_during_a_main_thread_write_leaves_no_staged_store(tmp_path, monkeypatch):
+@pytest.fixture
+def sigint_raises():
+    """SIGINT raises KeyboardInterrupt in this process, as at a terminal, even
+    where the suite was started with SIGINT ignored (a shell's background
+    job without job control, ``nohup ... &``)."""
+    import signal
+
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, previous)
+
+
+def test_ctrl_c_during_a_main_thread_write_leaves_no_staged_store(tmp_path, monkeypatch, sigint_raises):
     """Zarr does a write's I/O on its own event-loop thread: a Ctrl-C while
     the main thread waits for it must not let the abort run before the write
     ends (the write would make the staged folder again after the abort)."""
@@ -89,7 +101,7 @@ def test_ctrl_c_during_a_main_thread_write_leaves_no_staged_store(tmp_path, monk
     assert not writer.staging.exists()
 
 
-def test_deferred_interrupt_is_raised_when_the_block_ends():
+def test_deferred_interrupt_is_raised_when_the_block_ends(sigint_raises):
     import signal
 
     from storage.atomic import interrupts_deferred
@@ -101,6 +113,23 @@ def test_deferred_interrupt_is_raised_when_the_block_ends():
             done.append("rest of the block")
     assert done == ["rest of the block"]
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+def test_an_ignored_interrupt_stays_ignored_in_a_deferred_block():
+    import signal
+
+    from storage.atomic import interrupts_deferred
+
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        with interrupts_deferred():
+            # Not taken over by the block: a held interrupt would be one the
+            # user's shell meant this process never to get.
+            assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+            signal.raise_signal(signal.SIGINT)
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def test_a_second_commit_of_the_same_store_keeps_the_one_in_place(tmp_path):
