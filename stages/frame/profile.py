@@ -445,20 +445,15 @@ def _camera_gap_edges(centre, peak, min_peak_grey, full, max_partial_rows, ref0,
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _rectified_rows(u, v, flags, n_rows, max_step_px, out_u, out_f):
-    """``rectified_rows`` into ``out_u``, ``out_f``."""
+def _rows_by_v(u, v, n_rows):
+    """The stored rows with a point, sorted by their rectified row ``v``
+    (stably), their ``v``, and for each rectified row 0 .. ``n_rows - 1``
+    the index among them of the last at or above it (-1 if none)."""
     size = u.shape[0]
     m = 0
     for r in range(size):
         if np.isfinite(u[r]):
             m += 1
-    out_u[:] = np.nan
-    if m < 2:
-        fmax = 0
-        for r in range(size):
-            fmax = max(fmax, flags[r])
-        out_f[:] = fmax
-        return
     idx0 = np.empty(m, np.int64)
     m = 0
     for r in range(size):
@@ -468,8 +463,24 @@ def _rectified_rows(u, v, flags, n_rows, max_step_px, out_u, out_f):
     order = np.argsort(v[idx0], kind="mergesort")
     idx = idx0[order]
     vv = v[idx]
+    pos = np.searchsorted(vv, np.arange(n_rows).astype(np.float64), side="right") - 1
+    return idx, vv, pos
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _rectified_rows(u, v, flags, n_rows, max_step_px, out_u, out_f):
+    """``rectified_rows`` into ``out_u``, ``out_f``."""
+    size = u.shape[0]
+    idx, vv, pos = _rows_by_v(u, v, n_rows)
+    m = idx.shape[0]
+    out_u[:] = np.nan
+    if m < 2:
+        fmax = 0
+        for r in range(size):
+            fmax = max(fmax, flags[r])
+        out_f[:] = fmax
+        return
     target = np.arange(n_rows).astype(np.float64)
-    pos = np.searchsorted(vv, target, side="right") - 1
     near = np.rint(np.interp(target, vv, idx.astype(np.float64)))
     for t_i in range(n_rows):
         tv = target[t_i]
@@ -533,25 +544,11 @@ def _rectified_values(u, v, values, n_rows, out):
     """Per rectified row, the larger of ``values`` at the two stored rows
     around it (as ``_rectified_rows`` brackets them; 0 where fewer than two
     stored rows have a point)."""
-    size = u.shape[0]
     out[:] = 0.0
-    m = 0
-    for r in range(size):
-        if np.isfinite(u[r]):
-            m += 1
+    idx, _, pos = _rows_by_v(u, v, n_rows)
+    m = idx.shape[0]
     if m < 2:
         return
-    idx0 = np.empty(m, np.int64)
-    m = 0
-    for r in range(size):
-        if np.isfinite(u[r]):
-            idx0[m] = r
-            m += 1
-    order = np.argsort(v[idx0], kind="mergesort")
-    idx = idx0[order]
-    vv = v[idx]
-    target = np.arange(n_rows).astype(np.float64)
-    pos = np.searchsorted(vv, target, side="right") - 1
     for t_i in range(n_rows):
         p = min(max(min(pos[t_i], m - 2), 0), m - 2)
         out[t_i] = max(values[idx[p]], values[idx[p + 1]])
