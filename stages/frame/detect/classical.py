@@ -292,26 +292,6 @@ def _smooth_span(row, kern, a, b, s, acc):
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
-def _local_bg_span(s, i, inner, outer, a, b):
-    """The darkest smoothed value ``inner`` to ``outer`` px either side of i,
-    within the smoothed span [a, b)."""
-    m = 1e30
-    for j in range(max(i - outer, a), i - inner + 1):
-        m = min(m, s[j])
-    for j in range(i + inner, min(i + outer + 1, b)):
-        m = min(m, s[j])
-    if m == 1e30:
-        m = s[i]
-    return m
-
-
-@njit(cache=True, nogil=True, fastmath=_FAST)
-def _fwhm_span(s, i, outer, a, b):
-    """``_fwhm`` of the peak at i on the smoothed span [a, b)."""
-    return _fwhm(s[a:b], i - a, outer)
-
-
-@njit(cache=True, nogil=True, fastmath=_FAST)
 def _smooth_row(img, r, scale, kern, pad, s):
     """Row r in 8-bit grey units, smoothed by the kernel into ``s`` (its end
     pixels repeated): one branch-free pass the compiler vectorises. The
