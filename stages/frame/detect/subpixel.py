@@ -18,36 +18,56 @@ _FAST = {"reassoc", "contract", "arcp"}
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
-def _solve_into(a, b, x):
-    """Solve the small system ``a x = b`` in place (Gaussian elimination with
-    partial pivoting; ``a`` and ``b`` are overwritten). False if singular."""
-    n = b.shape[0]
-    for i in range(n):
-        p = i
-        for r in range(i + 1, n):
-            if abs(a[r, i]) > abs(a[p, i]):
-                p = r
-        if abs(a[p, i]) < 1e-12:
-            return False
-        if p != i:
-            for c in range(n):
-                t = a[i, c]
-                a[i, c] = a[p, c]
-                a[p, c] = t
-            t = b[i]
-            b[i] = b[p]
-            b[p] = t
-        for r in range(i + 1, n):
-            f = a[r, i] / a[i, i]
-            for c in range(i, n):
-                a[r, c] -= f * a[i, c]
-            b[r] -= f * b[i]
-    for i in range(n - 1, -1, -1):
-        acc = b[i]
-        for c in range(i + 1, n):
-            acc -= a[i, c] * x[c]
-        x[i] = acc / a[i, i]
-    return True
+def _solve_sym5(m00, m01, m02, m03, m04, m11, m12, m13, m14, m22, m23, m24, m33, m34, m44,
+                v0, v1, v2, v3, v4):
+    """Solve the symmetric positive definite 5x5 system ``M x = v`` (the
+    upper triangle of ``M`` given) by its LDL^T factors, all in scalars: no
+    array is made and no pivot searched (the normal equations of a
+    least-squares fit need none). Returns ``(ok, x0, ..., x4)``; ``ok`` is
+    False if a pivot is not positive (the system is singular)."""
+    tiny = 1e-12
+    d0 = m00
+    if not d0 > tiny:
+        return False, 0.0, 0.0, 0.0, 0.0, 0.0
+    l10 = m01 / d0
+    l20 = m02 / d0
+    l30 = m03 / d0
+    l40 = m04 / d0
+    d1 = m11 - l10 * m01
+    if not d1 > tiny:
+        return False, 0.0, 0.0, 0.0, 0.0, 0.0
+    u21 = m12 - l20 * m01
+    u31 = m13 - l30 * m01
+    u41 = m14 - l40 * m01
+    l21 = u21 / d1
+    l31 = u31 / d1
+    l41 = u41 / d1
+    d2 = m22 - l20 * m02 - l21 * u21
+    if not d2 > tiny:
+        return False, 0.0, 0.0, 0.0, 0.0, 0.0
+    u32 = m23 - l30 * m02 - l31 * u21
+    u42 = m24 - l40 * m02 - l41 * u21
+    l32 = u32 / d2
+    l42 = u42 / d2
+    d3 = m33 - l30 * m03 - l31 * u31 - l32 * u32
+    if not d3 > tiny:
+        return False, 0.0, 0.0, 0.0, 0.0, 0.0
+    u43 = m34 - l40 * m03 - l41 * u31 - l42 * u32
+    l43 = u43 / d3
+    d4 = m44 - l40 * m04 - l41 * u41 - l42 * u42 - l43 * u43
+    if not d4 > tiny:
+        return False, 0.0, 0.0, 0.0, 0.0, 0.0
+    z0 = v0
+    z1 = v1 - l10 * z0
+    z2 = v2 - l20 * z0 - l21 * z1
+    z3 = v3 - l30 * z0 - l31 * z1 - l32 * z2
+    z4 = v4 - l40 * z0 - l41 * z1 - l42 * z2 - l43 * z3
+    x4 = z4 / d4
+    x3 = z3 / d3 - l43 * x4
+    x2 = z2 / d2 - l32 * x3 - l42 * x4
+    x1 = z1 / d1 - l21 * x2 - l31 * x3 - l41 * x4
+    x0 = z0 / d0 - l10 * x1 - l20 * x2 - l30 * x3 - l40 * x4
+    return True, x0, x1, x2, x3, x4
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
@@ -77,9 +97,6 @@ def fit_gaussian(row, c0, half, s0, saturation, iterations):
     c = c0
     s = s0
     g = 0.0
-    m = np.empty((5, 5))
-    v = np.empty(5)
-    step = np.empty(5)
     for _ in range(iterations):
         # The normal equations J^T J step = J^T r of the five parameters
         # (amplitude, centre, sigma, background, slope), accumulated as
@@ -133,38 +150,21 @@ def fit_gaussian(row, c0, half, s0, saturation, iterations):
         if used < 6:
             return np.nan, 0.0, 0.0, 0.0
         d = 1.0 + 1e-6
-        m[0, 0] = s00 * d
-        m[1, 1] = s11 * d
-        m[2, 2] = s22 * d
-        m[3, 3] = s33 * d
-        m[4, 4] = s44 * d
-        m[0, 1] = m[1, 0] = s01
-        m[0, 2] = m[2, 0] = s02
-        m[0, 3] = m[3, 0] = s03
-        m[0, 4] = m[4, 0] = s04
-        m[1, 2] = m[2, 1] = s12
-        m[1, 3] = m[3, 1] = s13
-        m[1, 4] = m[4, 1] = s14
-        m[2, 3] = m[3, 2] = s23
-        m[2, 4] = m[4, 2] = s24
-        m[3, 4] = m[4, 3] = s34
-        v[0] = r0
-        v[1] = r1
-        v[2] = r2
-        v[3] = r3
-        v[4] = r4
-        if not _solve_into(m, v, step) or not np.isfinite(step[1]):
+        ok, t0, t1, t2, t3, t4 = _solve_sym5(s00 * d, s01, s02, s03, s04, s11 * d, s12, s13, s14,
+                                             s22 * d, s23, s24, s33 * d, s34, s44 * d,
+                                             r0, r1, r2, r3, r4)
+        if not ok or not np.isfinite(t1):
             return np.nan, 0.0, 0.0, 0.0
-        a += step[0]
-        c += step[1]
-        s += step[2]
-        b += step[3]
-        g += step[4]
+        a += t0
+        c += t1
+        s += t2
+        b += t3
+        g += t4
         if s < 0.3 or s > half or a <= 0 or abs(c - c0) > half:
             return np.nan, 0.0, 0.0, 0.0
         # Converged when the centre, width and amplitude all stand still: on
         # a row symmetric about the start the centre never moves at all.
-        if abs(step[1]) < 1e-4 and abs(step[2]) < 1e-3 and abs(step[0]) < 1e-3 * a:
+        if abs(t1) < 1e-4 and abs(t2) < 1e-3 and abs(t0) < 1e-3 * a:
             break
     return c, a, s, b
 

@@ -15,7 +15,7 @@ from scipy.special import ndtr
 
 from stages.frame.detect import flags as F
 from stages.frame.detect.classical import ClassicalParams, LineDetection, detect_line
-from stages.frame.detect.subpixel import centroid, clipped_centre, fit_gaussian
+from stages.frame.detect.subpixel import _solve_sym5, centroid, clipped_centre, fit_gaussian
 
 ROWS, COLS = 60, 80
 BG = 20.0
@@ -401,6 +401,27 @@ def test_fit_gaussian_ignores_saturated_pixels():
         row = np.minimum(10.0 + 300.0 * np.exp(-0.5 * ((x - c) / 2.0) ** 2), 250.0)
         got, amp, sig, _ = fit_gaussian(row, float(np.rint(c)), 6, 1.5, 250.0, 20)
         assert abs(got - c) < 0.01 and abs(sig - 2.0) < 0.01, (phase, got, sig)
+
+
+def test_the_fit_solves_its_normal_equations_like_a_general_solver():
+    # Normal equations of random least-squares problems, with columns of
+    # scales as different as the fit's (amplitude, centre, sigma,
+    # background, slope): the scalar LDL^T solve equals numpy's.
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        n = int(rng.integers(6, 40))
+        j = rng.standard_normal((n, 5)) * 10.0 ** rng.uniform(-2, 3, 5)
+        m = j.T @ j
+        v = rng.standard_normal(5) * 10.0 ** rng.uniform(-2, 3)
+        ok, *x = _solve_sym5(*m[np.triu_indices(5)], *v)
+        assert ok
+        want = np.linalg.solve(m, v)
+        assert np.allclose(x, want, rtol=1e-6, atol=1e-9 * np.abs(want).max())
+    # A singular system (two equal columns) is refused, not solved.
+    j = rng.standard_normal((10, 5))
+    j[:, 3] = j[:, 1]
+    ok, *_ = _solve_sym5(*(j.T @ j)[np.triu_indices(5)], *np.ones(5))
+    assert not ok
 
 
 def test_centroid_is_symmetric():
