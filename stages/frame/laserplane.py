@@ -60,6 +60,18 @@ def _consensus(pts: np.ndarray, anchors: int, tol: float, cameras: np.ndarray | 
     return np.abs(pts @ normal[best] - dist[best]) <= tol
 
 
+def plane_normal(centred: np.ndarray) -> np.ndarray:
+    """The unit normal of the least-squares plane through (k, 3) points
+    about their centroid: the eigenvector of their scatter matrix with the
+    smallest eigenvalue (the SVD's last right singular vector, from a 3x3
+    problem). Its sign is fixed, its largest component positive: an SVD's
+    sign is arbitrary, and a stored plane should not flip from frame to
+    frame with it."""
+    _, vec = np.linalg.eigh(centred.T @ centred)
+    normal = vec[:, 0]
+    return normal if normal[np.argmax(np.abs(normal))] >= 0 else -normal
+
+
 def fit_plane(points: np.ndarray, iterations: int = 3, clip_sigma: float = 3.0,
               min_points: int = 50, cameras: np.ndarray | None = None,
               view_share: float = 0.25, anchors: int = CONSENSUS_ANCHORS,
@@ -86,8 +98,7 @@ def fit_plane(points: np.ndarray, iterations: int = 3, clip_sigma: float = 3.0,
         if sel.shape[0] < min_points:
             return None
         centre = sel.mean(axis=0)
-        _, _, vt = np.linalg.svd(sel - centre, full_matrices=False)
-        normal = vt[2]
+        normal = plane_normal(sel - centre)
         dist = float(normal @ centre)
         resid = np.abs(pts @ normal - dist)
         mad = np.median(resid[keep]) * 1.4826 + 1e-6

@@ -574,36 +574,78 @@ def _consensus_keep(pts, m, baseline, view_share, keep):
     r1 /= np.sqrt(r1 @ r1)
     angle = np.arccos(min(max(r0 @ r1, -1.0), 1.0))
     s_min = np.sin(view_share * angle)
-    best, bn, bd = -1, np.zeros(3), 0.0
+    # The points as three contiguous columns: the support count over them
+    # is one vectorised pass per plane. The triples' vectors are scalars
+    # (no small arrays made per triple).
+    xs = pts[:m, 0].copy()
+    ys = pts[:m, 1].copy()
+    zs = pts[:m, 2].copy()
+    best, b0, b1, b2, bd = -1, 0.0, 0.0, 0.0, 0.0
     for i in range(na):
         for j in range(i + 1, na):
             for k in range(j + 1, na):
                 if idx[i] == idx[j] or idx[j] == idx[k]:
                     continue
-                a, b, c = pts[idx[i]], pts[idx[j]], pts[idx[k]]
-                u, v = b - a, c - a
-                nrm = np.cross(u, v)
-                norm = np.sqrt(nrm @ nrm)
-                span = max(np.sqrt(u @ u), np.sqrt(v @ v))
+                p, q, w = idx[i], idx[j], idx[k]
+                u0, u1, u2 = xs[q] - xs[p], ys[q] - ys[p], zs[q] - zs[p]
+                v0, v1, v2 = xs[w] - xs[p], ys[w] - ys[p], zs[w] - zs[p]
+                n0 = u1 * v2 - u2 * v1
+                n1 = u2 * v0 - u0 * v2
+                n2 = u0 * v1 - u1 * v0
+                norm = np.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+                span = max(np.sqrt(u0 * u0 + u1 * u1 + u2 * u2),
+                           np.sqrt(v0 * v0 + v1 * v1 + v2 * v2))
                 if not norm > 1e-3 * span * span:
                     continue
-                nrm = nrm / norm
-                if abs(r0 @ nrm) < s_min or abs(r1 @ nrm) < s_min:
+                n0, n1, n2 = n0 / norm, n1 / norm, n2 / norm
+                if (abs(r0[0] * n0 + r0[1] * n1 + r0[2] * n2) < s_min
+                        or abs(r1[0] * n0 + r1[1] * n1 + r1[2] * n2) < s_min):
                     continue
-                d = nrm @ a
+                d = n0 * xs[p] + n1 * ys[p] + n2 * zs[p]
                 support = 0
-                for q in range(m):
-                    if abs(pts[q, 0] * nrm[0] + pts[q, 1] * nrm[1] + pts[q, 2] * nrm[2]
-                           - d) <= CONSENSUS_TOLERANCE_MM:
-                        support += 1
+                for t in range(m):
+                    support += abs(xs[t] * n0 + ys[t] * n1 + zs[t] * n2 - d) \
+                        <= CONSENSUS_TOLERANCE_MM
                 if support > best:
-                    best, bn, bd = support, nrm, d
+                    best, b0, b1, b2, bd = support, n0, n1, n2, d
     if best < 0:
         return False
-    for q in range(m):
-        keep[q] = abs(pts[q, 0] * bn[0] + pts[q, 1] * bn[1] + pts[q, 2] * bn[2]
-                      - bd) <= CONSENSUS_TOLERANCE_MM
+    for t in range(m):
+        keep[t] = abs(xs[t] * b0 + ys[t] * b1 + zs[t] * b2 - bd) <= CONSENSUS_TOLERANCE_MM
     return True
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _plane_normal(pts, m, keep, c0, c1, c2):
+    """``laserplane.plane_normal`` of the kept rows of ``pts[:m]`` about
+    their centroid (c0, c1, c2): the scatter matrix summed in place (no
+    copy of the points, no SVD of a (k, 3) matrix)."""
+    sxx = sxy = sxz = syy = syz = szz = 0.0
+    for i in range(m):
+        if keep[i]:
+            dx = pts[i, 0] - c0
+            dy = pts[i, 1] - c1
+            dz = pts[i, 2] - c2
+            sxx += dx * dx
+            sxy += dx * dy
+            sxz += dx * dz
+            syy += dy * dy
+            syz += dy * dz
+            szz += dz * dz
+    s = np.empty((3, 3))
+    s[0, 0], s[0, 1], s[0, 2] = sxx, sxy, sxz
+    s[1, 0], s[1, 1], s[1, 2] = sxy, syy, syz
+    s[2, 0], s[2, 1], s[2, 2] = sxz, syz, szz
+    _, vec = np.linalg.eigh(s)
+    nx, ny, nz = vec[0, 0], vec[1, 0], vec[2, 0]
+    big = nx
+    if abs(ny) > abs(big):
+        big = ny
+    if abs(nz) > abs(big):
+        big = nz
+    if big < 0:
+        nx, ny, nz = -nx, -ny, -nz
+    return nx, ny, nz
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -634,16 +676,7 @@ def _fit_plane(pts, m, iterations, clip_sigma, min_points, plane, baseline, view
         if k < min_points:
             return False
         c0, c1, c2 = c0 / k, c1 / k, c2 / k
-        sel = np.empty((k, 3))
-        k = 0
-        for i in range(m):
-            if keep[i]:
-                sel[k, 0] = pts[i, 0] - c0
-                sel[k, 1] = pts[i, 1] - c1
-                sel[k, 2] = pts[i, 2] - c2
-                k += 1
-        _, _, vt = np.linalg.svd(sel, full_matrices=False)
-        nx, ny, nz = vt[2, 0], vt[2, 1], vt[2, 2]
+        nx, ny, nz = _plane_normal(pts, m, keep, c0, c1, c2)
         dist = nx * c0 + ny * c1 + nz * c2
         k = 0
         for i in range(m):

@@ -6,7 +6,7 @@ import pytest
 
 from stages.camera import project
 from stages.geometry import turntable_frame, world_to_camera
-from stages.frame.laserplane import fit_plane, plane_residual
+from stages.frame.laserplane import fit_plane, plane_normal, plane_residual
 from stages.frame.rectify import rectified_rows, rectify_points, stereo_rectification
 from stages.render.presets import preset
 from stages.render.rig import rig_calibration
@@ -180,6 +180,29 @@ def test_fit_plane_recovers_a_plane_through_outliers():
     assert abs(d - dist) < 0.01
     resid = np.abs(plane_residual(np.delete(pts, np.append(out, 5), axis=0), (n, d)))
     assert resid.max() < 6 * 0.02
+
+
+def test_the_plane_normal_is_the_svds_with_a_fixed_sign():
+    # Random sheets at random attitudes, noise and extents: the scatter
+    # matrix's smallest eigenvector is the SVD's normal to rounding, and its
+    # sign does not depend on which way the points (or the SVD) face.
+    rng = np.random.default_rng(11)
+    for _ in range(50):
+        normal = rng.standard_normal(3)
+        normal /= np.linalg.norm(normal)
+        e1 = np.cross(normal, rng.standard_normal(3))
+        e1 /= np.linalg.norm(e1)
+        e2 = np.cross(normal, e1)
+        n = int(rng.integers(20, 3000))
+        ext = rng.uniform(1, 300, 2)
+        pts = (rng.uniform(-1, 1, (n, 1)) * ext[0] * e1 + rng.uniform(-1, 1, (n, 1)) * ext[1] * e2
+               + rng.normal(0, rng.uniform(1e-4, 0.1), (n, 1)) * normal + rng.uniform(-500, 500, 3))
+        c = pts - pts.mean(axis=0)
+        got = plane_normal(c)
+        svd = np.linalg.svd(c, full_matrices=False)[2][2]
+        assert abs(abs(got @ svd) - 1.0) < 1e-9
+        assert got[np.argmax(np.abs(got))] > 0
+        assert plane_normal(-c[::-1]) @ got > 1 - 1e-9
 
 
 def test_fit_plane_needs_enough_points():
