@@ -468,10 +468,10 @@ def _rows_by_v(u, v, n_rows):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _rectified_rows(u, v, flags, n_rows, max_step_px, out_u, out_f):
-    """``rectified_rows`` into ``out_u``, ``out_f``."""
+def _rectified_rows(u, flags, n_rows, max_step_px, idx, vv, pos, out_u, out_f):
+    """``rectified_rows`` into ``out_u``, ``out_f`` (the stored rows by
+    rectified row: ``_rows_by_v``)."""
     size = u.shape[0]
-    idx, vv, pos = _rows_by_v(u, v, n_rows)
     m = idx.shape[0]
     out_u[:] = np.nan
     if m < 2:
@@ -540,12 +540,11 @@ def _blinded_chain(good, depth, left_ok, right_ok, fl, fr, from_left, from_right
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _rectified_values(u, v, values, n_rows, out):
+def _rectified_values(values, n_rows, idx, pos, out):
     """Per rectified row, the larger of ``values`` at the two stored rows
-    around it (as ``_rectified_rows`` brackets them; 0 where fewer than two
-    stored rows have a point)."""
+    around it (as ``_rectified_rows`` brackets them, from the same
+    ``_rows_by_v``; 0 where fewer than two stored rows have a point)."""
     out[:] = 0.0
-    idx, _, pos = _rows_by_v(u, v, n_rows)
     m = idx.shape[0]
     if m < 2:
         return
@@ -812,9 +811,10 @@ def _frame_kernel(centres, peaks, det_flags, det_doubt, sizes, n, step, K, dist,
         for r in range(rows):
             u[r], v[r] = rectify_mapped(cam, centres[cam, r], float(r), step, K, dist, rot,
                                         proj, window, grid)
-        _rectified_rows(u[:rows], v[:rows], det_flags[cam, :rows], n, max_step_px, cols[cam],
-                        fl2[cam])
-        _rectified_values(u[:rows], v[:rows], det_doubt[cam, :rows], n, doubt2[cam])
+        idx, vv, pos = _rows_by_v(u[:rows], v[:rows], n)
+        _rectified_rows(u[:rows], det_flags[cam, :rows], n, max_step_px, idx, vv, pos,
+                        cols[cam], fl2[cam])
+        _rectified_values(det_doubt[cam, :rows], n, idx, pos, doubt2[cam])
     ul, ur = cols[0], cols[1]
     fl, fr = fl2[0], fl2[1]
     # -- stereo (stereo_points), trusted pairs
