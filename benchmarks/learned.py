@@ -2,11 +2,16 @@
 
     .venv/bin/python benchmarks/learned.py [--models all] [--frames-per-scan 6]
                                            [--profile-frames 24] [--work DIR]
+                                           [--layout thesis|random]
 
 Thesis preset. Training scans: three drums (seeds 31-33), the first with
 the default highlight layout and two with varied ones (layout seeds 1, 2).
 Held-back test scans: two other drums (seeds 41, 42) with layouts 7 and 8,
-which no training scan has. Trains every model kind with its
+which no training scan has. With ``--layout random`` every scan has its
+own random layout (``stages.render.rig.random_layout``): training layouts
+2001-2003, test layouts 2011-2012, none of them among the layouts of
+``benchmarks/robust.py`` (1001-1100), on which a model trained here can be
+judged (``robust.py --model ARTIFACT``). Trains every model kind with its
 cross-validated grid search, prints the window-level and detector-level
 table (MAE, RMSE, MSLE, R2, within 1 and 2 px, rows/s) with the classical
 detector on the same rows, the per-special-case table (like the thesis's
@@ -43,11 +48,15 @@ from storage.scans.folder import read_truth  # noqa: E402
 from storage.scans.open import open_scans  # noqa: E402
 
 
-def sim(out: Path, seed: int, frames: int, layout: int | None) -> Path:
+#: Layout seeds of the scans with ``--layout random``: (training, test).
+RANDOM_LAYOUTS = ((2001, 2002, 2003), (2011, 2012))
+
+
+def sim(out: Path, seed: int, frames: int, layout: int | None, kind: str = "thesis") -> Path:
     if out.exists():
         return next(p for p in sorted(out.iterdir()) if p.is_dir())
     (path,) = simulate_lot(out, parts=1, seed=seed, preset_name="thesis", frames=frames,
-                           golden=False, defects=False, layout_seed=layout)
+                           golden=False, defects=False, layout_seed=layout, layout=kind)
     return path
 
 
@@ -77,6 +86,8 @@ def main() -> None:
     ap.add_argument("--frames-per-scan", type=int, default=6)
     ap.add_argument("--profile-frames", type=int, default=24)
     ap.add_argument("--work", type=Path, default=None)
+    ap.add_argument("--layout", choices=("thesis", "random"), default="thesis",
+                    help="the scans' highlight layouts (see the module's docstring)")
     ap.add_argument("--reuse", action="store_true",
                     help="evaluate the models already trained in the work folder")
     args = ap.parse_args()
@@ -84,9 +95,18 @@ def main() -> None:
     kinds = list(MODEL_KINDS) if args.models == "all" else args.models.split(",")
     n = args.frames_per_scan
     t0 = time.perf_counter()
-    train_scans = [sim(work / "train-31", 31, n, None), sim(work / "train-32", 32, n, 1),
-                   sim(work / "train-33", 33, n, 2)]
-    test_scans = [sim(work / "test-41", 41, n, 7), sim(work / "test-42", 42, n, 8)]
+    if args.layout == "random":
+        (t1, t2, t3), (e1, e2) = RANDOM_LAYOUTS
+        train_scans = [sim(work / f"train-r{t}", 31 + i, n, t, "random")
+                       for i, t in enumerate((t1, t2, t3))]
+        test_scans = [sim(work / f"test-r{e}", 41 + i, n, e, "random")
+                      for i, e in enumerate((e1, e2))]
+        test_set = f"seeds 41,42 random layouts {e1},{e2}"
+    else:
+        train_scans = [sim(work / "train-31", 31, n, None), sim(work / "train-32", 32, n, 1),
+                       sim(work / "train-33", 33, n, 2)]
+        test_scans = [sim(work / "test-41", 41, n, 7), sim(work / "test-42", 42, n, 8)]
+        test_set = "seeds 41,42 layouts 7,8"
     print(f"work {work}; scans simulated in {time.perf_counter() - t0:.0f} s")
     window = WindowParams()
     ts = build_training_set([str(s) for s in train_scans], n, window, "truth", seed=0)
@@ -112,7 +132,7 @@ def main() -> None:
               f"{tr.train_rows} rows, {tr.seconds:.0f} s, {tr.best_params}")
     win_rows = evaluate_windows(fitted, test)
     det_rows = evaluate_detectors(artifacts, [str(s) for s in test_scans], frames_per_scan=n)
-    write_evaluation(models_dir, [{**r, "test_set": "seeds 41,42 layouts 7,8",
+    write_evaluation(models_dir, [{**r, "test_set": test_set,
                                    "artifact": str(artifacts.get(r["model"], ""))}
                                   for r in win_rows + det_rows])
     head = (f"{'model':10s} {'level':9s} {'n':>7s} {'MAE':>6s} {'RMSE':>6s} {'MSLE':>8s} "

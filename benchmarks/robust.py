@@ -1,6 +1,7 @@
 """The frame route on random scene layouts (``stages.render.rig.random_layout``).
 
     .venv/bin/python benchmarks/robust.py [--layouts 50] [--frames 2] [--detector classical]
+                                          [--model ARTIFACT]
 
 Each layout (seeds fixed below) renders ``--frames`` frames of the thesis
 rig, spread over the revolution, and runs the whole per-frame route
@@ -28,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from pathlib import Path
 import warnings
 from functools import lru_cache
 
@@ -125,9 +127,18 @@ def main() -> None:
     ap.add_argument("--layouts", type=int, default=50)
     ap.add_argument("--frames", type=int, default=2, help="frames per layout")
     ap.add_argument("--detector", default="classical")
+    ap.add_argument("--model", default=None,
+                    help="a learned detector's model folder (from `stereolaser train` or "
+                         "benchmarks/learned.py) instead of --detector")
     ap.add_argument("--worst", type=int, default=8)
     args = ap.parse_args()
-    detector = get_detector(args.detector).build()
+    if args.model:
+        from flows.learn import spec_for
+        spec = spec_for(Path(args.model))
+        args.detector = spec.name
+    else:
+        spec = get_detector(args.detector)
+    detector = spec.build()
     results = []
     for seed in LAYOUT_SEEDS[:args.layouts]:
         r = evaluate_layout(seed, detector, args.frames)
