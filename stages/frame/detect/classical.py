@@ -490,11 +490,13 @@ def _path(pos, lcon, lwid, clip, count, cols, log_line_w, log_line_c, use_width,
         jump_by[d + span] = _jump(d, free, a2, knee, cap)
     rows, kmax = pos.shape
     inf = 1e30
-    cost = np.full((rows, kmax), inf)
+    # Only a row's first ``count`` entries are read, each after it is
+    # written: no fill needed.
+    cost = np.empty((rows, kmax))
     # Where a row's candidate came from: the row and candidate before it
     # (row -1: the path never met the line before).
-    from_row = np.full((rows, kmax), -1, np.int64)
-    from_k = np.full((rows, kmax), -1, np.int64)
+    from_row = np.empty((rows, kmax), np.int64)
+    from_k = np.empty((rows, kmax), np.int64)
     reach = np.full(cols, inf)
     reach_row = np.full(cols, -1, np.int64)
     reach_k = np.full(cols, -1, np.int64)
