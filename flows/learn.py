@@ -212,7 +212,7 @@ def spec_for(artifact: Path) -> DetectorSpec:
     meta = read_model_meta(artifact)
     params = LearnedParams(str(artifact), meta["model_sha256"], meta["model"],
                            WindowParams(**meta["window"]))
-    return DetectorSpec(f"learned-{meta['model']}", "1",
+    return DetectorSpec(f"learned-{meta['model']}", "2",
                         f"learned ({meta['model']}) centre in a {params.window.window_px} px "
                         f"window on the classical track; trained on {meta['training_set']['rows']}"
                         f" rows ({meta['training_set']['labels']} labels); {artifact}",

@@ -74,7 +74,7 @@ def test_train_detector_cli_registers_evaluates_and_runs(scans, tmp_path, monkey
 
     monkeypatch.setenv("STEREOLASER_MODELS", str(models))
     res = runner.invoke(app, ["detectors"])
-    assert res.exit_code == 0 and "learned-tree-1-" in res.output
+    assert res.exit_code == 0 and "learned-tree-2-" in res.output
     (spec,) = [s for s in register_models() if s.name == "learned-tree"]
     assert spec.key.split("-")[-1] != ""
     res = runner.invoke(app, ["run", str(test_dir[0]), "--results", str(tmp_path / "r"),

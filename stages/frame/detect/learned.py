@@ -117,8 +117,25 @@ class LearnedParams:
 
 
 def detect_learned(image: np.ndarray, model: Any, params: LearnedParams) -> LineDetection:
-    """The classical extractor's path for context, the model for each row's centre."""
+    """The classical extractor's path for context, the model for each row's
+    centre. The classical detection's second track and its ``doubt`` travel
+    with it (the second track's centres the model's too): the frame route
+    chooses between the two tracks on the laser plane and judges rows where
+    the cameras disagree by the doubt, as it does for the classical
+    detector; without them a highlight one camera's track followed could
+    not be traded for the line."""
     track = detect_line(image, params.tracker)
+    sm = smooth_rows(image, params.window.smooth_sigma_px)
+    det = _on_track(track, sm, model, params)
+    if track.alternative is not None:
+        det.alternative = _on_track(track.alternative, sm, model, params)
+    return det
+
+
+def _on_track(track: LineDetection, sm: np.ndarray, model: Any,
+              params: LearnedParams) -> LineDetection:
+    """The model's centre in each row's window on one track (``sm``: the
+    image's smoothed rows)."""
     found = np.flatnonzero(np.isfinite(track.centre))
     centre = np.full(track.centre.shape, np.nan)
     flags = track.flags.copy()
@@ -133,14 +150,13 @@ def detect_learned(image: np.ndarray, model: Any, params: LearnedParams) -> Line
         held = held[:0]
     rows = np.sort(np.concatenate([found, held]))
     if rows.size:
-        sm = smooth_rows(image, params.window.smooth_sigma_px)
         X, start = windows(sm, rows, guess[rows], params.window.window_px)
         pred = np.asarray(model.predict(X), dtype=np.float64).reshape(-1)
         ok = np.isfinite(pred) & (pred >= -0.5) & (pred <= params.window.window_px - 0.5)
         centre[rows[ok]] = start[ok] + pred[ok]
         flags[rows[~ok]] |= F.OUTLIER
     return LineDetection(centre, track.peak, track.width, flags, track.line_width_px,
-                         track.seed_row)
+                         track.seed_row, doubt=track.doubt)
 
 
 class LearnedFactory:

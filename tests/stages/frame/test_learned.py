@@ -72,6 +72,32 @@ def test_learned_detector_keeps_the_tracks_rows_and_flags():
     assert np.abs(det.centre[ok] - c[ok]).max() < 0.6
 
 
+def test_learned_detector_carries_the_second_track_and_the_doubt():
+    # A line and, beside it, a brighter line-shaped highlight over some rows:
+    # the classical detector's second track is the other of the two, and
+    # the frame route needs it (and the doubt) from a learned detector too.
+    rng = np.random.default_rng(3)
+    for seed in range(4):
+        img, c = line_image(seed=seed)
+        a = int(rng.integers(20, 120))
+        off = float(rng.choice([-1, 1]) * rng.uniform(15, 30))
+        x = np.arange(img.shape[1])[None, :]
+        glare = 200.0 * np.exp(-0.5 * ((x - (c[a:a + 60, None] + off)) / 1.6) ** 2)
+        img[a:a + 60] = np.clip(img[a:a + 60] + glare, 0, 255).astype(np.uint8)
+        ref = detect_line(img)
+        det = detect_learned(img, PeakModel(), LearnedParams("unused", "0" * 64, "peak"))
+        assert ref.alternative is not None and det.alternative is not None
+        alt, ralt = det.alternative, ref.alternative
+        assert np.array_equal(np.isfinite(alt.centre), np.isfinite(ralt.centre))
+        ok = np.isfinite(alt.centre)
+        # The model's centres on the second track (a PeakModel is not the
+        # Gaussian fit: near it, not equal).
+        assert np.abs(alt.centre[ok] - ralt.centre[ok]).max() < 0.6
+        assert not np.array_equal(alt.centre[ok], ralt.centre[ok])
+        np.testing.assert_array_equal(det.doubt, ref.doubt)
+        np.testing.assert_array_equal(alt.doubt, ralt.doubt)
+
+
 def test_a_prediction_outside_the_window_is_no_centre():
     class Wild:
         def predict(self, X):
