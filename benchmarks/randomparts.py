@@ -63,7 +63,8 @@ PER_KIND = 2
 def draw_defects(seed: int, first_deg: float, last_deg: float, radius_mm: float
                  ) -> tuple[Defect, ...]:
     """``PER_KIND`` dents and bumps at places inside [first_deg, last_deg]
-    (a margin of their length kept from the ends), at least 30 mm apart."""
+    (design angles, as the defects table gives them; a margin of their
+    length kept from the ends), at least 30 mm apart."""
     rng = np.random.default_rng([seed, 17])
     out: list[Defect] = []
     for kind in ("dent", "bump"):
@@ -106,8 +107,11 @@ def run_layout(layout: int, pulses: int, frames: int, work: Path) -> dict:
     rig = preset("thesis", pulses_per_rev=pulses, frames=frames)
     drum = default_drum()
     amb = Ambient.random(layout)
-    last_deg = 360.0 * (frames - 1) / pulses
-    injected = draw_defects(layout, 0.0, last_deg, drum.radius_mm)
+    # Frame k sees the drum turned by 360 k / pulses deg: the laser meets
+    # its design angle -360 k / pulses, so the frames cover the angles from
+    # 360 - that arc up to 360.
+    arc_deg = 360.0 * (frames - 1) / pulses
+    injected = draw_defects(layout, 360.0 - arc_deg, 360.0, drum.radius_mm)
     lot = f"L-R{layout}"
     plans = [PartPlan(f"G-{layout}", drum, amb, layout * 10 + 1, True),
              PartPlan(f"C-{layout}", drum, amb, layout * 10 + 2),
