@@ -82,6 +82,14 @@ class ProfileParams:
     #: few rows apart (``camera_gap_edges``' partly lit rows), and a lone
     #: point there is not to be trusted.
     lone_run_rows: int = 10
+    #: A ray is taken (a repair) only where its camera's line is steady:
+    #: the robust row-to-row scatter of its column over twice
+    #: ``repair_half_rows`` rows on each side (``_steady``) at most this
+    #: (px). A stereo point has the other camera to check its noise; a
+    #: repair has none, and 0.2 px of column is about 0.1 mm on the thesis
+    #: rig (a clean line scatters by 0.01 to 0.04 px, a faint or broken one
+    #: by tenths).
+    repair_noise_px: float = 0.1
     reference_band_mm: float = 8.0
     #: The detector's floor (grey) below which a partly lit row at a hole's
     #: edge goes undetected (``ClassicalParams.min_peak_grey``).
@@ -331,7 +339,8 @@ def _route(det_l: LineDetection, det_r: LineDetection, geo: "FrameGeometry",
                   float(p.edge_floor_grey), float(p.view_share), MAX_STEP_PX,
                   float(p.plane_tolerance_px), float(p.repair_tolerance_px),
                   float(p.doubt_margin_px), float(p.judge_reach_px), float(p.judge_ratio),
-                  float(p.plane_error_px), int(p.lone_run_rows), pts, out_flags,
+                  float(p.plane_error_px), int(p.lone_run_rows), float(p.repair_noise_px),
+                  pts, out_flags,
                   u_rect, plane, ref,
                   edges)
     return FrameProfile(pts, out_flags, u_rect[:, 0], u_rect[:, 1], plane, ref, edges)
@@ -509,6 +518,41 @@ def _rectified_rows(u, v, flags, n_rows, max_step_px, out_u, out_f):
             out_f[t_i] = flags[a] | flags[b]
         else:
             out_f[t_i] = flags[q]
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _steady(u, half, max_px, out):
+    """Clears ``out[r]`` where a camera's rectified column ``u`` is not
+    steady around row r: the robust scatter of its second differences
+    (1.4826 times their median magnitude over sqrt(1.5), a single row's
+    noise) above ``max_px`` over the ``half`` rows up to r or over those
+    from r on (each side alone: a window across the end of a noisy stretch
+    would be steady by its other half). A side with fewer than ``half // 2``
+    of them known (the line ends there) is not judged; with neither, the
+    row is not steady."""
+    n = u.shape[0]
+    d2 = np.full(n, np.nan)
+    for r in range(1, n - 1):
+        d2[r] = abs(u[r] - 0.5 * (u[r - 1] + u[r + 1]))
+    buf = np.empty(half + 1)
+    for r in range(n):
+        if not out[r]:
+            continue
+        judged = False
+        for lo, hi in ((max(r - half, 0), r + 1), (r, min(r + half + 1, n))):
+            m = 0
+            for q in range(lo, hi):
+                if np.isfinite(d2[q]):
+                    buf[m] = d2[q]
+                    m += 1
+            if m < half // 2:
+                continue
+            judged = True
+            if 1.4826 * np.median(buf[:m]) / np.sqrt(1.5) > max_px:
+                out[r] = False
+                break
+        if not judged:
+            out[r] = False
 
 
 #: The laser plane's standard error is judged by leaving out, one at a
@@ -874,7 +918,7 @@ def _frame_kernel(centres, peaks, det_flags, det_doubt, sizes, n, step, K, dist,
                   window, grid, Q, pp, R1, R_cw, t_cw, edge, plane_tol, min_plane_points,
                   spike_half, spike_tol, repair_half, repair_tol, band_mm, edge_floor, view_share,
                   max_step_px, plane_tol_px, repair_tol_px, doubt_margin, judge_reach, judge_ratio,
-                  plane_err_px, run_rows, pts, out_flags, u_rect,
+                  plane_err_px, run_rows, noise_px, pts, out_flags, u_rect,
                   plane, ref, edges):
     size = centres.shape[1]   # the longer camera's stored rows (the other NaN-padded)
     # -- each camera's gap edges, rectified points, resampled rows
@@ -978,6 +1022,8 @@ def _frame_kernel(centres, peaks, det_flags, det_doubt, sizes, n, step, K, dist,
         sure_r = np.empty(n, np.bool_)
         _plane_sure(stereo, good, plane, from_left, px_l, 0.0, plane_err_px, sure_l)
         _plane_sure(stereo, good, plane, from_right, px_r, pp[4], plane_err_px, sure_r)
+        _steady(ul, 2 * repair_half, noise_px, sure_l)
+        _steady(ur, 2 * repair_half, noise_px, sure_r)
         blind_l = np.empty(n, np.bool_)
         blind_r = np.empty(n, np.bool_)
         _blind(ul, fl, ur, run_rows, blind_l)

@@ -106,6 +106,7 @@ class ProfileParams:
     plane_error_px: float = 0.1
     plane_blocks: int = 12
     lone_run_rows: int = 10
+    repair_noise_px: float = 0.1
     reference_band_mm: float = 8.0
     #: The detector's floor (grey) below which a partly lit row at a hole's
     #: edge goes undetected (``ClassicalParams.min_peak_grey``).
@@ -366,6 +367,9 @@ def _route(left: np.ndarray, det_l: LineDetection, det_r: LineDetection, rect: R
         # Only where the plane is known well enough for a ray's point.
         sure_l = _plane_sure(rect, stereo, good, plane, "left", ul, from_left, params)
         sure_r = _plane_sure(rect, stereo, good, plane, "right", ur, from_right, params)
+        # ... and where the camera's line is steady.
+        sure_l &= _steady(ul, 2 * params.repair_half_rows, params.repair_noise_px)
+        sure_r &= _steady(ur, 2 * params.repair_half_rows, params.repair_noise_px)
         only_l &= sure_l
         only_r &= sure_r
         # Blinded rows whose ray continues the profile from the points kept.
@@ -405,6 +409,25 @@ def _route(left: np.ndarray, det_l: LineDetection, det_r: LineDetection, rect: R
     edges = gap_edges(rect, camera_edges, centres, np.isfinite(pts[:, 0]))
     return FrameProfile(pts, out_flags, ul.astype(np.float32), ur.astype(np.float32), plane_arr,
                         ref, edges)
+
+
+def _steady(u: np.ndarray, half: int, max_px: float) -> np.ndarray:
+    """Where the robust scatter of ``u``'s second differences (a single
+    row's noise) is at most ``max_px`` over the ``half`` rows up to each row
+    and over those from it on (a side with fewer than ``half // 2`` known
+    not judged; at least one judged)."""
+    n = u.size
+    d2 = np.full(n, np.nan)
+    d2[1:-1] = np.abs(u[1:-1] - 0.5 * (u[:-2] + u[2:]))
+    out = np.zeros(n, bool)
+    for r in range(n):
+        sides = []
+        for w in (d2[max(r - half, 0):r + 1], d2[r:r + half + 1]):
+            w = w[np.isfinite(w)]
+            if w.size >= half // 2:
+                sides.append(1.4826 * np.median(w) / np.sqrt(1.5) <= max_px)
+        out[r] = bool(sides) and all(sides)
+    return out
 
 
 def _runs_on(u: np.ndarray, rows: int) -> np.ndarray:
