@@ -521,7 +521,7 @@ def _rectified_rows(u, v, flags, n_rows, max_step_px, out_u, out_f):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _steady(u, half, max_px, out):
+def _steady(u, half, max_px, skip, out):
     """Clears ``out[r]`` where a camera's rectified column ``u`` is not
     steady around row r: the robust scatter of its second differences
     (1.4826 times their median magnitude over sqrt(1.5), a single row's
@@ -529,14 +529,15 @@ def _steady(u, half, max_px, out):
     from r on (each side alone: a window across the end of a noisy stretch
     would be steady by its other half). A side with fewer than ``half // 2``
     of them known (the line ends there) is not judged; with neither, the
-    row is not steady."""
+    row is not steady. Rows where ``skip`` (good stereo points, which are
+    never repaired) or ``u`` is NaN are left as they are."""
     n = u.shape[0]
     d2 = np.full(n, np.nan)
     for r in range(1, n - 1):
         d2[r] = abs(u[r] - 0.5 * (u[r - 1] + u[r + 1]))
     buf = np.empty(half + 1)
     for r in range(n):
-        if not out[r]:
+        if not out[r] or skip[r] or not np.isfinite(u[r]):
             continue
         judged = False
         for lo, hi in ((max(r - half, 0), r + 1), (r, min(r + half + 1, n))):
@@ -1022,8 +1023,8 @@ def _frame_kernel(centres, peaks, det_flags, det_doubt, sizes, n, step, K, dist,
         sure_r = np.empty(n, np.bool_)
         _plane_sure(stereo, good, plane, from_left, px_l, 0.0, plane_err_px, sure_l)
         _plane_sure(stereo, good, plane, from_right, px_r, pp[4], plane_err_px, sure_r)
-        _steady(ul, 2 * repair_half, noise_px, sure_l)
-        _steady(ur, 2 * repair_half, noise_px, sure_r)
+        _steady(ul, 2 * repair_half, noise_px, good, sure_l)
+        _steady(ur, 2 * repair_half, noise_px, good, sure_r)
         blind_l = np.empty(n, np.bool_)
         blind_r = np.empty(n, np.bool_)
         _blind(ul, fl, ur, run_rows, blind_l)
