@@ -11,9 +11,7 @@ its product and detector (``storage.golden``) -> rows for ``parts``,
 from __future__ import annotations
 
 import hashlib
-import importlib
 import math
-import threading
 from collections import Counter
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -174,28 +172,6 @@ def _error_row(manifest, reader, detector: str, message: str) -> dict:
             "error": message, "source": str(reader.source), "code_version": code_version()}
 
 
-#: Libraries only the part stages use, which a run imports on a thread beside
-#: its frames (most of a second of start-up otherwise spent before them).
-PART_STAGE_LIBRARIES = ("open3d",)
-
-
-def _import_beside(modules: tuple[str, ...]) -> threading.Thread:
-    """Import ``modules`` on a thread of their own while the caller goes on.
-    Python's import lock makes a use of one while it is being imported wait
-    for it (never import it twice); one that fails to import here fails
-    again, with its error, where it is used, so the error is not kept."""
-    def work() -> None:
-        for name in modules:
-            try:
-                importlib.import_module(name)
-            except Exception:  # raised again at its use
-                pass
-
-    thread = threading.Thread(target=work, name="stereolaser-imports", daemon=True)
-    thread.start()
-    return thread
-
-
 def product_spec(name: str):
     return default_product(name)
 
@@ -280,12 +256,8 @@ def run_part(reader, results: str | Path, detector: DetectorSpec, scheduler: str
                                      or {})
         if unlike:
             raise InvalidScan(str(reader.source), [unlike])
-        imports = _import_beside(PART_STAGE_LIBRARIES)
-        try:
-            store = process_part(reader, results, detector, scheduler=scheduler,
-                                 progress=progress, fingerprint=state.fingerprint)
-        finally:
-            imports.join()  # not left importing as the process exits
+        store = process_part(reader, results, detector, scheduler=scheduler,
+                             progress=progress, fingerprint=state.fingerprint)
         xyz, angles, attrs, edge_rows = _profiles(store, edges=True)
         found = read_golden(results, manifest.product, key)
         if found is None:

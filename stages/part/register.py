@@ -6,8 +6,9 @@ The drum is nearly a surface of revolution: free ICP would slide the part
 around the axis into whatever dimple lattice matches best. The encoder
 already knows the angle, so the coarse pose is the identity in the part frame
 and the fine fit estimates only tilt (about X and Y) and shift
-(``dof="tilt_shift"``, point-to-plane Gauss-Newton with Tukey weights,
-normals and scores from open3d). ``dof="full"`` runs open3d's 6-dof
+(``dof="tilt_shift"``, point-to-plane Gauss-Newton with Tukey weights on
+the golden's normals; the part's cloud thinned by ``stages.part.voxels``,
+so that inspecting a part needs no open3d). ``dof="full"`` runs open3d's 6-dof
 point-to-plane ICP with a Tukey kernel and refuses a turn about the axis
 beyond ``max_rz_deg``. A fit that fails acceptance raises
 :class:`RegistrationError` with the reason instead of returning a bad pose.
@@ -22,6 +23,7 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from stages.part.unwrap import binned_median
+from stages.part.voxels import voxel_thin
 
 
 class RegistrationError(RuntimeError):
@@ -35,7 +37,9 @@ class RegisterParams:
     Attributes
     ----------
     voxel_mm:
-        Voxel size the part cloud is thinned to before fitting (mm).
+        Voxel size the part cloud is thinned to before fitting (mm): one
+        mean per voxel (``stages.part.voxels.voxel_thin``), in the order in
+        which the voxels first come among the part's points.
     fit_points:
         At most this many of the thinned points, evenly strided, drive the
         tilt-and-shift steps (five unknowns need no more); all of them are
@@ -444,7 +448,8 @@ def register(points: np.ndarray, golden: GoldenReference,
     """
     if params.dof not in ("tilt_shift", "full"):
         raise ValueError(f"dof must be 'tilt_shift' or 'full', got {params.dof!r}")
-    src = np.asarray(_pcd(_finite(points)).voxel_down_sample(params.voxel_mm).points)
+    # The voxels and means of open3d's thinning, compiled (no open3d in `run`).
+    src = voxel_thin(_finite(points), params.voxel_mm)
     if len(src) < 100:
         raise RegistrationError(f"only {len(src)} part points after thinning to {params.voxel_mm} mm")
     g_pts = golden.points.astype(np.float64)
