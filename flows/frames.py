@@ -29,7 +29,7 @@ from stages.geometry import turntable_frame
 from stages.frame.profile import FrameGeometry, ProfileParams, frame_geometry, frame_profile
 from stages.frame.rectify import Rectification, stereo_rectification
 from stages.frame.vibration import estimate_shifts, steady_window_frames
-from storage.profiles import ProfileWriter, open_profiles, profile_path
+from storage.profiles import ProfileWriter, blank_array, open_profiles, profile_path
 
 from flows.schedulers import compute, scheduler_context
 
@@ -77,11 +77,12 @@ def _frame_task(reader, setup: FrameSetup, k: int) -> dict[str, np.ndarray]:
 
 def _block_task(writer: ProfileWriter, start: int, frames: list[dict]) -> dict[str, np.ndarray]:
     """Write one block's chunk of every per-frame array but the points
-    (which wait for the vibration correction); hand back the points and
-    the per-frame scalars."""
+    (which wait for the vibration correction); hand back the points, the
+    per-frame scalars and the edge rows (the part stages' inputs)."""
     block = {name: np.stack([f[name] for f in frames]) for name in frames[0]}
     writer.write_block(start, {name: v for name, v in block.items() if name != "xyz"})
-    return {"xyz": block["xyz"], "frame_info": block["frame_info"]}
+    return {"xyz": block["xyz"], "frame_info": block["frame_info"],
+            "edge_rows": block["edge_rows"]}
 
 
 def _points_task(writer: ProfileWriter, start: int, xyz: np.ndarray) -> int:
@@ -105,6 +106,19 @@ def current_profiles(results: str | Path, manifest: ScanManifest, detector: Dete
     return path if same else None
 
 
+@dataclass(frozen=True)
+class PartProfiles:
+    """A part's profile store and, when this run wrote it, its ``xyz`` and
+    ``edge_rows`` as the store holds them and the attributes this run gave
+    it, so that the part stages need not read it back; None where the
+    store was current (made before) and is to be read."""
+
+    store: Path
+    xyz: np.ndarray | None = None
+    edge_rows: np.ndarray | None = None
+    attrs: dict | None = None
+
+
 def process_part(reader, results: str | Path, detector: DetectorSpec,
                  scheduler: str = "threads", params: ProfileParams = ProfileParams(),
                  progress: Callable[[int], None] | None = None,
@@ -118,19 +132,29 @@ def process_part(reader, results: str | Path, detector: DetectorSpec,
     Raises whatever a frame raised (a ``FrameError`` names the file); the
     staged store is removed and nothing is left under the final name.
     """
+    return profile_part(reader, results, detector, scheduler, params, progress,
+                        fingerprint).store
+
+
+def profile_part(reader, results: str | Path, detector: DetectorSpec,
+                 scheduler: str = "threads", params: ProfileParams = ProfileParams(),
+                 progress: Callable[[int], None] | None = None,
+                 fingerprint: str | None = None) -> PartProfiles:
+    """``process_part``, and with the store it made its ``xyz``,
+    ``edge_rows`` and attributes (``PartProfiles``)."""
     manifest = reader.manifest
     fingerprint = fingerprint or reader.fingerprint()
     current = current_profiles(results, manifest, detector, params, fingerprint)
     if current is not None:
         if progress:
             progress(len(reader.frames))
-        return current
+        return PartProfiles(current)
     setup = frame_setup(manifest, detector, params)
     frames = reader.frames
     writer = ProfileWriter(results, detector.key, manifest.lot_id, manifest.part_id,
                            manifest.frames, setup.rect.rows)
     try:
-        writer.open({
+        opened = {
             "part_id": manifest.part_id, "lot_id": manifest.lot_id, "product": manifest.product,
             "detector": detector.key,
             "detector_params": detector.params.to_dict(),
@@ -142,7 +166,8 @@ def process_part(reader, results: str | Path, detector: DetectorSpec,
             "manifest_sha256": hashlib.sha256(
                 canonical_json(manifest.to_dict()).encode()).hexdigest(),
             "angles_rad": [manifest.angle_rad(k) for k in range(manifest.frames)],
-        })
+        }
+        writer.open(opened)
         with scheduler_context(scheduler) as kw:
             r, w, s = dask.delayed(reader), dask.delayed(writer), dask.delayed(setup)
             starts = list(range(0, len(frames), writer.block))
@@ -156,28 +181,34 @@ def process_part(reader, results: str | Path, detector: DetectorSpec,
                 done += got
                 if progress:
                     progress(int(sum(g["xyz"].shape[0] for g in got)))
+            counts = [g["xyz"].shape[0] for g in done]
             info = np.concatenate([g["frame_info"] for g in done])
             full_turn = manifest.frames == manifest.encoder.pulses_per_rev
             k_left = manifest.calibration.left.K
             shifts = estimate_shifts(
                 info[:, FRAME_INFO_REFERENCE], k_left[0, 0], k_left[1, 2], circular=full_turn,
                 half_window=steady_window_frames(manifest.encoder.pulses_per_rev))
-            points = []
+            # The corrected points, and the edge rows, as the store holds
+            # them: handed to the part stages, which need not read them back.
+            xyz_all = blank_array("xyz", manifest.frames, setup.rect.rows)
+            edge_rows = blank_array("edge_rows", manifest.frames, setup.rect.rows)
             for b, g in zip(starts, done):
                 n = g["xyz"].shape[0]
-                xyz = (g["xyz"] - shifts[b:b + n, None, :]).astype(np.float32)
-                points.append(xyz)
+                xyz_all[b:b + n] = g["xyz"] - shifts[b:b + n, None, :]
+                edge_rows[b:b + n] = g["edge_rows"]
                 g.clear()  # the uncorrected points are not needed any more
-            compute([dask.delayed(_points_task)(w, b, xyz) for b, xyz in zip(starts, points)],
-                    **kw)
+            compute([dask.delayed(_points_task)(w, b, xyz_all[b:b + g_n])
+                     for b, g_n in zip(starts, counts)], **kw)
         writer.add_array("vibration_mm", shifts.astype(np.float64))
         checks = info[:, FRAME_INFO_CHECKSUMS].astype(np.uint32)
-        valid = sum(int(np.isfinite(p[..., 0]).any(axis=1).sum()) for p in points) / len(frames)
-        # A store another run made from the same inputs meanwhile is kept.
-        return writer.commit({
-            "inputs_sha256": hashlib.sha256(checks.tobytes()).hexdigest(),
-            "valid_fraction": float(valid),
-        }, same_as=("scan_fingerprint", "detector", "profile_params", "code_version"))
+        valid = int(np.isfinite(xyz_all[..., 0]).any(axis=1).sum()) / len(frames)
+        committed = {"inputs_sha256": hashlib.sha256(checks.tobytes()).hexdigest(),
+                     "valid_fraction": float(valid)}
+        # A store another run made from the same inputs meanwhile is kept
+        # (its arrays are these: the same inputs, detector, code).
+        store = writer.commit(committed, same_as=("scan_fingerprint", "detector",
+                                                  "profile_params", "code_version"))
+        return PartProfiles(store, xyz_all, edge_rows, {**opened, **committed})
     except BaseException:
         writer.abort()
         raise

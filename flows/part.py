@@ -2,9 +2,9 @@
 its own so that one failing part becomes a row with verdict "error" and the
 others finish.
 
-Route of a part: ``flows.frames.process_part`` (one Dask task per frame) ->
-``storage.profiles`` -> ``stages.part.inspect.inspect_part`` against the golden of
-its product and detector (``storage.golden``) -> rows for ``parts``,
+Route of a part: ``flows.frames.profile_part`` (one Dask task per frame) ->
+``storage.profiles`` (and the points, in memory) ->
+``stages.part.inspect.inspect_part`` against the golden of its product and detector (``storage.golden``) -> rows for ``parts``,
 ``defects`` and ``holes`` (``storage.tables``) and a defect map PNG
 (``storage.maps``). After the parts, the lot's row in ``lots``.
 """
@@ -36,7 +36,7 @@ from storage.scans.check import FrameCheck, check_frames
 from storage.tables import (prune_part_rows, read_committed, read_partition, replace_partition,
                             upsert_part_rows)
 
-from flows.frames import process_part
+from flows.frames import PartProfiles, profile_part
 
 
 @dataclass
@@ -62,10 +62,15 @@ class PartResult:
         return text + (" (current, skipped)" if self.skipped else "")
 
 
-def _profiles(store: Path, edges: bool = False
+def _profiles(made: PartProfiles | Path, edges: bool = False
               ) -> tuple[np.ndarray, np.ndarray, dict, np.ndarray | None]:
-    """A store's ``xyz``, frame angles and attributes, and with ``edges`` its
-    ``edge_rows`` (None otherwise, and for stores of 0.2, which have none)."""
+    """A part's ``xyz``, frame angles and attributes, and with ``edges`` its
+    ``edge_rows`` (None otherwise, and for stores of 0.2, which have none):
+    those the frame flow just wrote, or read from the store (a path)."""
+    if isinstance(made, PartProfiles) and made.xyz is not None:
+        return (made.xyz, np.asarray(made.attrs["angles_rad"]), made.attrs,
+                made.edge_rows if edges else None)
+    store = made.store if isinstance(made, PartProfiles) else made
     root = open_profiles(store)
     edge_rows = (read_whole(root, "edge_rows", store) if edges and "edge_rows" in root
                  else None)
@@ -136,8 +141,8 @@ def make_golden(readers: list, results: str | Path, detector: DetectorSpec,
         raise ValueError(f"golden scans must be of one product, got {sorted(products)}")
     clouds, sources, step, row_dz, first = [], [], None, [], None
     for reader in readers:
-        store = process_part(reader, results, detector, scheduler=scheduler)
-        xyz, angles, attrs, edge_rows = _profiles(store, edges=first is None)
+        made = profile_part(reader, results, detector, scheduler=scheduler)
+        xyz, angles, attrs, edge_rows = _profiles(made, edges=first is None)
         sector = scan_sector_deg(angles)
         if warn is not None and sector < 360.0 - 180.0 / reader.manifest.encoder.pulses_per_rev:
             warn(f"{reader.source}: a partial turn ({sector:.0f} deg of 360, "
@@ -256,9 +261,9 @@ def run_part(reader, results: str | Path, detector: DetectorSpec, scheduler: str
                                      or {})
         if unlike:
             raise InvalidScan(str(reader.source), [unlike])
-        store = process_part(reader, results, detector, scheduler=scheduler,
-                             progress=progress, fingerprint=state.fingerprint)
-        xyz, angles, attrs, edge_rows = _profiles(store, edges=True)
+        made = profile_part(reader, results, detector, scheduler=scheduler,
+                            progress=progress, fingerprint=state.fingerprint)
+        xyz, angles, attrs, edge_rows = _profiles(made, edges=True)
         found = read_golden(results, manifest.product, key)
         if found is None:
             raise LookupError(f"no golden reference for product {manifest.product!r} and "

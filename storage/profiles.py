@@ -282,6 +282,14 @@ class ProfileWriter:
         self._held = None
 
 
+def blank_array(name: str, frames: int, rows: int) -> np.ndarray:
+    """Per-frame array ``name`` of a store of ``frames`` frames as it is
+    before any write: its shape, dtype and fill value (a caller that fills
+    in what it writes holds what the store holds)."""
+    shape, dtype, fill = _ARRAYS[name]
+    return np.full((frames, *shape(rows)), fill, dtype)
+
+
 def open_store(path: str | os.PathLike):
     """A read-only Zarr store for a local path or an fsspec URL."""
     return Root(path).zarr_store(read_only=True)

@@ -147,3 +147,27 @@ def test_frames_are_written_in_blocks(scan, tmp_path, monkeypatch):
     files = [p for p in store.rglob("*") if p.is_file()]
     chunks = [p for p in files if "/c/" in str(p) and "vibration_mm" not in str(p)]
     assert len(chunks) == 5 * 2, sorted(str(p) for p in chunks)   # 5 arrays x 2 blocks
+
+
+def test_profiles_handed_on_are_those_stored(scan, tmp_path):
+    # The part stages take the points from the frame flow, not from the
+    # store: they must be the very arrays and attributes the store holds.
+    from flows.frames import profile_part
+    from flows.part import _profiles
+
+    reader = open_scans(scan)[0]
+    made = profile_part(reader, tmp_path, get_detector("classical"), scheduler="threads")
+    root = open_profiles(made.store)
+    for name, value in (("xyz", made.xyz), ("edge_rows", made.edge_rows)):
+        stored = root[name][:]
+        assert value.dtype == stored.dtype and value.shape == stored.shape
+        np.testing.assert_array_equal(value, stored)
+    for key in ("angles_rad", "scan_fingerprint", "valid_fraction", "inputs_sha256"):
+        assert made.attrs[key] == root.attrs[key]
+    # Made before: handed on empty, and read from the store.
+    again = profile_part(reader, tmp_path, get_detector("classical"))
+    assert again.store == made.store and again.xyz is None
+    xyz, angles, attrs, edges = _profiles(again, edges=True)
+    np.testing.assert_array_equal(xyz, made.xyz)
+    np.testing.assert_array_equal(edges, made.edge_rows)
+    np.testing.assert_array_equal(angles, made.attrs["angles_rad"])
