@@ -19,6 +19,7 @@ import numpy as np
 from scipy import ndimage
 
 from stages.filters import nanmedian_axis
+from stages.jit import njit
 
 KINDS = ("dent", "bump", "scratch")
 #: MAD to sigma for a normal distribution.
@@ -230,14 +231,62 @@ def hysteresis(score: np.ndarray, high: float, low: float, wrap: bool) -> np.nda
     numpy.ndarray
         (frames, n_z) int32 labels 1..n, 0 elsewhere.
     """
-    with np.errstate(invalid="ignore"):
-        grow = score > low
-        seed = score > high
-    labels = label_periodic(grow, wrap)
-    keep = np.unique(labels[seed & (labels > 0)])
-    lut = np.zeros(labels.max() + 1, dtype=np.int32)
-    lut[keep] = np.arange(1, keep.size + 1, dtype=np.int32)
-    return lut[labels]
+    score = np.ascontiguousarray(score, dtype=np.float64)
+    labels = np.zeros(score.shape, np.int32)
+    if score.size:
+        _grow_from_seeds(score, float(high), float(low), bool(wrap), labels)
+    return labels
+
+
+@njit(cache=True, nogil=True)
+def _flood(grow, labels, stack, f0, z0, value, wrap):
+    """Give ``value`` to the 8-connected (frames periodic with ``wrap``)
+    pixels of ``grow`` reachable from (f0, z0) whose label is not yet
+    ``value``; ``stack`` holds at least every pixel."""
+    n_f, n_z = grow.shape
+    top = 0
+    labels[f0, z0] = value
+    stack[0] = f0 * n_z + z0
+    top = 1
+    while top > 0:
+        top -= 1
+        f = stack[top] // n_z
+        z = stack[top] % n_z
+        for df in (-1, 0, 1):
+            g = f + df
+            if g < 0 or g >= n_f:
+                if not wrap:
+                    continue
+                g %= n_f
+            for dz in (-1, 0, 1):
+                y = z + dz
+                if y < 0 or y >= n_z or (df == 0 and dz == 0):
+                    continue
+                if grow[g, y] and labels[g, y] != value:
+                    labels[g, y] = value
+                    stack[top] = g * n_z + y
+                    top += 1
+
+
+@njit(cache=True, nogil=True)
+def _grow_from_seeds(score, high, low, wrap, labels):
+    """``hysteresis`` in two passes: every component reached from a seed is
+    marked (-1), then the marked ones are numbered 1, 2, ... in the order
+    of their first pixel (row-major), the order ``label_periodic``'s labels
+    and the lookup of the seeded ones give."""
+    n_f, n_z = score.shape
+    grow = score > low           # NaN is below both
+    stack = np.empty(n_f * n_z, np.int64)
+    for f in range(n_f):
+        for z in range(n_z):
+            if score[f, z] > high and grow[f, z] and labels[f, z] == 0:
+                _flood(grow, labels, stack, f, z, -1, wrap)
+    n = 0
+    for f in range(n_f):
+        for z in range(n_z):
+            if labels[f, z] == -1:
+                n += 1
+                _flood(grow, labels, stack, f, z, n, wrap)
 
 
 def label_periodic(mask: np.ndarray, wrap: bool) -> np.ndarray:
