@@ -13,12 +13,13 @@ are written once, corrected; then the store is committed.
 from __future__ import annotations
 
 import hashlib
+import uuid
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
-import dask
 import numpy as np
+from dask.delayed import Delayed
 
 from schemas.scan import ScanManifest
 from schemas.canonical import canonical_json
@@ -88,6 +89,40 @@ def _block_task(writer: ProfileWriter, start: int, frames: list[dict]) -> dict[s
 def _points_task(writer: ProfileWriter, start: int, xyz: np.ndarray) -> int:
     writer.write_block(start, {"xyz": xyz})
     return xyz.shape[0]
+
+
+class _FrameGraph:
+    """A part's tasks as a plain Dask graph, one task per frame, one per
+    block: ``dask.delayed`` per frame would merge a graph layer per task
+    (most of a second of the caller's time for each wave of 512 frames, with
+    the workers idle); the tasks and what they compute are the same. Keys
+    are the part's own (a token per graph), so that graphs of several parts
+    on one distributed scheduler never share one."""
+
+    def __init__(self, reader, setup: "FrameSetup", writer: ProfileWriter):
+        self.token = uuid.uuid4().hex
+        self.reader, self.setup, self.writer = (f"{name}-{self.token}"
+                                                for name in ("reader", "setup", "writer"))
+        self.data = {self.reader: reader, self.setup: setup, self.writer: writer}
+
+    def block(self, start: int, frames) -> Delayed:
+        """The block task of frames ``frames`` (stored from ``start`` on)
+        over one task per frame."""
+        dsk = dict(self.data)
+        keys = []
+        for k in frames:
+            key = (f"frame-{self.token}", int(k))
+            dsk[key] = (_frame_task, self.reader, self.setup, int(k))
+            keys.append(key)
+        key = (f"block-{self.token}", int(start))
+        dsk[key] = (_block_task, self.writer, int(start), keys)
+        return Delayed(key, dsk)
+
+    def points(self, start: int, xyz: np.ndarray) -> Delayed:
+        """The task that writes a block's corrected points."""
+        key = (f"points-{self.token}", int(start))
+        return Delayed(key, {self.writer: self.data[self.writer],
+                             key: (_points_task, self.writer, int(start), xyz)})
 
 
 def current_profiles(results: str | Path, manifest: ScanManifest, detector: DetectorSpec,
@@ -169,13 +204,11 @@ def profile_part(reader, results: str | Path, detector: DetectorSpec,
         }
         writer.open(opened)
         with scheduler_context(scheduler) as kw:
-            r, w, s = dask.delayed(reader), dask.delayed(writer), dask.delayed(setup)
+            graph = _FrameGraph(reader, setup, writer)
             starts = list(range(0, len(frames), writer.block))
             done: list[dict] = []
             for i in range(0, len(starts), WAVE_BLOCKS):
-                wave = [dask.delayed(_block_task)(
-                            w, b, [dask.delayed(_frame_task)(r, s, k)
-                                   for k in frames[b:b + writer.block]])
+                wave = [graph.block(b, frames[b:b + writer.block])
                         for b in starts[i:i + WAVE_BLOCKS]]
                 got = compute(wave, **kw)
                 done += got
@@ -197,8 +230,8 @@ def profile_part(reader, results: str | Path, detector: DetectorSpec,
                 xyz_all[b:b + n] = g["xyz"] - shifts[b:b + n, None, :]
                 edge_rows[b:b + n] = g["edge_rows"]
                 g.clear()  # the uncorrected points are not needed any more
-            compute([dask.delayed(_points_task)(w, b, xyz_all[b:b + g_n])
-                     for b, g_n in zip(starts, counts)], **kw)
+            compute([graph.points(b, xyz_all[b:b + g_n]) for b, g_n in zip(starts, counts)],
+                    **kw)
         writer.add_array("vibration_mm", shifts.astype(np.float64))
         checks = info[:, FRAME_INFO_CHECKSUMS].astype(np.uint32)
         valid = int(np.isfinite(xyz_all[..., 0]).any(axis=1).sum()) / len(frames)
