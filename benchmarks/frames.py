@@ -2,6 +2,7 @@
 
     .venv/bin/python benchmarks/frames.py [--frames 40] [--speed-frames 1000]
         [--speed-only] [--speed-scan SCAN_DIR] [--work DIR] [--repeats 2]
+        [--part-run ARCHIVE GOLDEN_RESULTS]
 
 Accuracy (thesis preset, with the default ambient highlights): RMS radial
 error of profile points, share of points with |error| >= 0.1 mm, coverage
@@ -83,6 +84,10 @@ def main() -> None:
     ap.add_argument("--vibration-frames", type=int, default=240)
     ap.add_argument("--speed-only", action="store_true",
                     help="only the speed figures (and where the time goes)")
+    ap.add_argument("--part-run", nargs=2, type=Path, metavar=("ARCHIVE", "GOLDEN_RESULTS"),
+                    help="also time a whole-process `stereolaser run` of this archive (e.g. "
+                         "a 2500-frame turn) against the golden under GOLDEN_RESULTS/golden, "
+                         "beside the same floor, --repeats times")
     args = ap.parse_args()
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores")
     with tempfile.TemporaryDirectory() as tmp:
@@ -92,6 +97,8 @@ def main() -> None:
         work = args.work or tmp
         work.mkdir(parents=True, exist_ok=True)
         speed(work, args.speed_frames, args.speed_scan, args.repeats, args.scaling_frames)
+        if args.part_run:
+            part_run(work, *args.part_run, args.repeats)
 
 
 def accuracy_figures(tmp: Path, args) -> None:
@@ -255,6 +262,31 @@ def speed(work: Path, n: int, source: Path | None = None, repeats: int = 2,
               f"{n / wall / (0.5 * (floor + floor_after)):.3f} x the floor; {tail}")
     breakdown(reader, min(n, 40))
     codecs(reader, min(n, 40))
+
+
+def part_run(work: Path, archive: Path, golden_results: Path, repeats: int) -> None:
+    """A whole-process ``stereolaser run`` of ``archive`` (a fresh results
+    folder holding only the golden of ``golden_results``), beside the
+    floor's rate measured just before and after it."""
+    files = sorted((work / "zstd3-files").glob("*.zst"))
+    codec = Zstd(level=3)
+    frames = len(open_scans(archive)[0].frames)
+
+    def floor_one(path: Path) -> None:
+        codec.decode(path.read_bytes())
+
+    for rep in range(repeats):
+        fresh = work / "part-run"
+        shutil.rmtree(fresh, ignore_errors=True)
+        shutil.copytree(golden_results / "golden", fresh / "golden")
+        before = _rate(len(files) // 2, floor_one, files, 2)
+        wall, peak, tail = _cli(["run", str(archive), "--results", str(fresh), "--no-progress"])
+        after = _rate(len(files) // 2, floor_one, files, 2)
+        floor = 0.5 * (before + after)
+        print(f"[{rep + 1}/{repeats}] whole-process run of {archive.name} ({frames} frames): "
+              f"{wall:.1f} s, {frames / wall:.1f} frames/s, peak RSS {peak:.2f} GiB; floor "
+              f"{before:.0f} / {after:.0f} frames/s = {frames / wall / floor:.3f} x the floor; "
+              f"{tail}")
 
 
 def breakdown(reader, n: int) -> None:
