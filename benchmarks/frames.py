@@ -85,7 +85,7 @@ def main() -> None:
     ap.add_argument("--speed-only", action="store_true",
                     help="only the speed figures (and where the time goes)")
     ap.add_argument("--part-run", nargs=2, type=Path, metavar=("ARCHIVE", "GOLDEN_RESULTS"),
-                    help="also time a whole-process `stereolaser run` of this archive (e.g. "
+                    help="also time a whole-process `stereolaser run` of this one-scan archive (e.g. "
                          "a 2500-frame turn) against the golden under GOLDEN_RESULTS/golden, "
                          "beside the same floor, --repeats times")
     args = ap.parse_args()
