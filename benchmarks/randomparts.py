@@ -1,6 +1,6 @@
 """Defects and holes on parts scanned under random highlight layouts.
 
-    .venv/bin/python benchmarks/randomparts.py [--layouts 3] [--pulses 2500]
+    .venv/bin/python benchmarks/randomparts.py [--layouts 3] [--skip 0] [--pulses 2500]
                                                [--frames 300] [--work DIR]
 
 The issue's goal at 2500 pulses on random layouts: every dent of 0.03 mm
@@ -139,6 +139,7 @@ def run_layout(layout: int, pulses: int, frames: int, work: Path) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--layouts", type=int, default=3)
+    ap.add_argument("--skip", type=int, default=0, help="start at this layout of the list")
     ap.add_argument("--pulses", type=int, default=2500)
     ap.add_argument("--frames", type=int, default=300)
     ap.add_argument("--work", type=Path, default=None)
@@ -146,7 +147,7 @@ def main() -> None:
     work = args.work or Path(tempfile.mkdtemp(prefix="randomparts-"))
     print(f"work {work}; thesis preset, {args.pulses} pulses, {args.frames} frames a part")
     total = {"defects": 0, "found": 0, "false": 0, "holes": 0, "verdicts_wrong": 0}
-    for layout in LAYOUT_SEEDS[:args.layouts]:
+    for layout in LAYOUT_SEEDS[args.skip:args.skip + args.layouts]:
         t0 = time.perf_counter()
         r = run_layout(layout, args.pulses, args.frames, work)
         print(f"layout {layout} ({time.perf_counter() - t0:.0f} s): verdicts {r['verdicts']}")
