@@ -11,7 +11,7 @@ half-size one unless ``--full``). Accuracy % =
 view. A view the gauge refuses (no consistent pair of contours) counts as a
 failure and is listed.
 
-Run: ``PYTHONPATH=. .venv/bin/python benchmarks/gauge.py [--looks 10] [--jobs 2]
+Run: ``PYTHONPATH=. .venv/bin/python benchmarks/gauge.py [--looks 10] [--first-look 0] [--jobs 2]
 [--full] [--cylinders C1,C2,C3] [--positions left,...] [--views C3/right/1,...]
 [--worst 10] [--json OUT.jsonl]``
 """
@@ -85,6 +85,9 @@ def worst(row: dict) -> float:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--looks", type=int, default=10, help="random views per cylinder and position")
+    ap.add_argument("--first-look", type=int, default=0,
+                    help="number of the first look (looks first..first+looks-1): fresh looks "
+                         "beside the default 0..9")
     ap.add_argument("--jobs", type=int, default=1, help="worker processes")
     ap.add_argument("--full", action="store_true", help="every cylinder on the full sensor")
     ap.add_argument("--worst", type=int, default=10, help="worst views printed")
@@ -100,10 +103,11 @@ def main() -> None:
         chosen = [c[:5] + (1.0,) for c in chosen]
     positions = [p for p in POSITIONS if p in args.positions.split(",")]
     # Look by look, so that a run cut short has seen every cylinder and position.
-    tasks = [(c, p, k) for k in range(args.looks) for c in chosen for p in positions]
+    looks = range(args.first_look, args.first_look + args.looks)
+    tasks = [(c, p, k) for k in looks for c in chosen for p in positions]
     if args.views:
         wanted = {tuple(v.split("/")) for v in args.views.split(",")}
-        tasks = [(c, p, k) for c in chosen for p in POSITIONS for k in range(max(args.looks, 100))
+        tasks = [(c, p, k) for c in chosen for p in POSITIONS for k in range(max(looks.stop, 100))
                  if (c[0].split()[0], p, str(k)) in wanted]
         chosen = [c for c in chosen if any(t[0] == c for t in tasks)]
         positions = [p for p in positions if any(t[1] == p for t in tasks)]

@@ -174,14 +174,21 @@ class GaugeParams:
     rim_max_shift_px:
         Largest move (px) of the top by the fit; sectors beyond it are dropped.
     rim_line_guess_px:
-        Where (px inside the top) an unresolved rim's other step is first put.
+        Beside a top with no other edge resolved, how much farther (px) than
+        ``rim_margin_px`` the profiles reach either side (an unresolved
+        rim's other edge lies within them).
     rim_two_step_gain:
-        Beside a top with no other edge resolved, two steps (an unresolved
-        rim) replace one where their RMS residual is below this fraction of
+        Beside a top with no other edge resolved, a rim's two edges (an
+        unresolved rim, :func:`rim_box_fit`) replace one step where their
+        RMS residual is below this fraction of
         one step's in at least ``min_coverage`` of the sectors.
     rim_unresolved_max_px:
         Widest (px) a rim that was not resolved as a contour of its own is
-        taken to be: two steps farther apart are no such rim.
+        taken to be: a wider box is no such rim.
+    rim_width_starts_px, rim_level_start_contrasts:
+        Widths (px) and grey levels (these many below the darkest and above
+        the brightest level beside it) an unresolved rim's fit
+        (:func:`rim_box_fit`) searches for its start.
     weak_edge_fraction, weak_edge_noise_factor:
         ``edge_fraction`` and ``edge_noise_factor`` of the second, weaker
         edge threshold, used where no pair fits at the first.
@@ -264,6 +271,8 @@ class GaugeParams:
     rim_line_guess_px: float = 1.5
     rim_two_step_gain: float = 0.7
     rim_unresolved_max_px: float = 3.0
+    rim_width_starts_px: tuple[float, ...] = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0)
+    rim_level_start_contrasts: tuple[float, ...] = (10.0, 30.0, 60.0, 100.0)
     weak_edge_fraction: float = 0.05
     weak_edge_noise_factor: float = 3.0
     ransac_reach_px: float = 30.0
@@ -1256,6 +1265,153 @@ def joint_steps_fit(t: np.ndarray, profiles: np.ndarray, offset0: float | None,
     return x[:k], (float(x[k]) if two else None), sigma, np.sqrt((r ** 2).mean(axis=1)), se
 
 
+def _sectors_lm(res, x: np.ndarray, k: int, n_glob: int, iterations: int,
+                h: float = 1e-5) -> tuple[np.ndarray, np.ndarray]:
+    """Levenberg-Marquardt on residuals (k, n) whose first k parameters are
+    one per sector (parameter j moves only row j's residuals) and the next
+    ``n_glob`` are shared by all sectors; any after them are held. The
+    Jacobian is taken by forward differences of step ``h``, the sectors'
+    columns all at once. Returns (x, residuals at x)."""
+    r = res(x)
+    lam = 1e-3
+    for _ in range(iterations):
+        jp = (res(np.concatenate([x[:k] + h, x[k:]])) - r) / h          # (k, n)
+        jg = []
+        for g in range(n_glob):
+            dx = np.zeros_like(x)
+            dx[k + g] = h
+            jg.append((res(x + dx) - r) / h)
+        jg = np.stack(jg, axis=-1) if jg else np.zeros(r.shape + (0,))   # (k, n, g)
+        H = np.zeros((k + n_glob, k + n_glob))
+        H[np.arange(k), np.arange(k)] = (jp * jp).sum(axis=1)
+        cross = np.einsum("kn,kng->kg", jp, jg)
+        H[:k, k:] = cross
+        H[k:, :k] = cross.T
+        H[k:, k:] = np.einsum("kng,knh->gh", jg, jg)
+        grad = np.concatenate([(jp * r).sum(axis=1), np.einsum("kng,kn->g", jg, r)])
+        step = -np.linalg.solve(H + lam * np.diag(np.diag(H) + 1e-12), grad)
+        full = np.zeros_like(x)
+        full[:k + n_glob] = step
+        r_new = res(x + full)
+        if (r_new ** 2).sum() < (r ** 2).sum():
+            x, r, lam = x + full, r_new, lam * 0.3
+            if np.abs(full).max() < 1e-5:
+                break
+        else:
+            lam *= 10
+            if lam > 1e6:
+                break
+    return x, r
+
+
+def _box_residuals(t: np.ndarray, profiles: np.ndarray, outer: np.ndarray, width: float,
+                   level: float, sigma: float) -> np.ndarray:
+    """Residuals (k, len(t)) of the profiles after the rim-box model's levels
+    and slopes are fitted by least squares (:func:`rim_box_fit`).
+
+    Per sector: a level and a slope inside, the rim from outer - width to
+    outer at the grey level ``level`` (shared), a level outside and the
+    change of slope (half at each edge, as in :func:`_joint_basis`), all
+    blurred by ``sigma``. The rim's level is where the inside's line, jumped
+    at the rim's inner edge, stands at the rim's middle: with c0 + c1 t + c2
+    Phi_in + c3 Phi_out + c4 ramp the model, c2 = level - c0 - c1 m
+    (m = outer - width / 2), so that the inside's columns become 1 - Phi_in
+    and t - m Phi_in and level Phi_in is known."""
+    inner = outer - width
+    u_in = (t[None, :] - inner[:, None]) / sigma
+    u_out = (t[None, :] - outer[:, None]) / sigma
+    cdf_in = 0.5 * (1 + _erf(u_in / np.sqrt(2)))
+    cdf_out = 0.5 * (1 + _erf(u_out / np.sqrt(2)))
+    ramp = 0.5 * sigma * (u_in * cdf_in + np.exp(-0.5 * u_in * u_in) / np.sqrt(2 * np.pi)
+                          + u_out * cdf_out + np.exp(-0.5 * u_out * u_out) / np.sqrt(2 * np.pi))
+    mid = (outer - 0.5 * width)[:, None]
+    basis = np.stack([1 - cdf_in, t[None, :] - mid * cdf_in, cdf_out, ramp], axis=-1)
+    target = profiles - level * cdf_in
+    bt = np.swapaxes(basis, 1, 2)
+    normal = bt @ basis + 1e-9 * np.eye(basis.shape[-1])
+    coef = np.linalg.solve(normal, bt @ target[:, :, None])
+    return target - (basis @ coef)[:, :, 0]
+
+
+def rim_box_fit(t: np.ndarray, profiles: np.ndarray, sigma0: float, fit_sigma: bool,
+                widths: tuple[float, ...], contrasts: tuple[float, ...], shifts: np.ndarray,
+                max_width: float, starts: int = 3, iterations: int = 40
+                ) -> tuple[np.ndarray, float, float, float, np.ndarray, np.ndarray] | None:
+    """A rim of any width, down to far below the blur, at the outer edge of a
+    step, fitted on all sectors' profiles (k, len(t)) at once.
+
+    The top's edge is the rim's outer edge; the rim is a ring of one finish
+    in the top plane, so its width and its grey level are each one number
+    all round (and the blur, fitted or held at ``sigma0``). Only the outer
+    edge's position is the sector's own, with the levels and slopes inside
+    and outside it (:func:`_box_residuals`). A rim narrower than the blur
+    moves a profile much as a move of the step would (a line's blurred
+    image is the step's derivative), so one sector cannot tell where its
+    outer edge lies; the width and the level shared by every sector,
+    whose insides and outsides differ (inner wall or floor inside, table or
+    outer wall outside), can.
+
+    For the same reason the fit has far-apart minima (a dark rim at the
+    edge against a bright one a little inside, a line of no width): it is
+    started where a search finds the profiles best fitted, over the
+    ``widths`` (px), levels ``contrasts`` below the darkest and above the
+    brightest grey level of the profiles' ends, and each sector's outer
+    edge at ``shifts`` (px; given a width and a level the sectors are
+    independent). The best ``starts`` of the search are refined by
+    Levenberg-Marquardt (the outer edges, the width, the level and, if
+    ``fit_sigma``, the blur).
+
+    Returns
+    -------
+    (outer (k,), width, level, sigma, rms (k,), standard error of outer (k,))
+    of the best fit, or None where every start diverged or the best left the
+    width outside 0..``max_width``.
+    """
+    k, n_s = profiles.shape[0], len(shifts)
+    ends = np.concatenate([profiles[:, :4], profiles[:, -4:]], axis=1)
+    dark, bright = float(ends.min()), float(ends.max())
+    levels = [dark - c for c in contrasts] + [bright + c for c in contrasts]
+    # The search: every sector at every shift at once, for each width and level.
+    rep = np.repeat(profiles, n_s, axis=0)
+    pos = np.tile(np.asarray(shifts, np.float64), k)
+    found = []
+    for w in widths:
+        for level in levels:
+            sse = (_box_residuals(t, rep, pos, w, level, sigma0) ** 2).sum(axis=1).reshape(k, n_s)
+            found.append((float(sse.min(axis=1).sum()), w, level,
+                          np.asarray(shifts, np.float64)[sse.argmin(axis=1)]))
+    found.sort(key=lambda f: f[0])
+    n_glob = 2 + int(fit_sigma)
+
+    def unpack(x):
+        sig = np.exp(np.clip(x[k + 2], *_LOG_SIGMA))
+        return x[:k], float(np.exp(np.clip(x[k], -8.0, 3.0))), float(x[k + 1]), sig
+
+    def res(x):
+        return _box_residuals(t, profiles, *unpack(x))
+
+    best = None
+    for _, w0, level0, p0 in found[:starts]:
+        x0 = np.concatenate([p0, [np.log(w0), level0, np.log(sigma0)]])
+        x, r = _sectors_lm(res, x0, k, n_glob, iterations)
+        if not np.all(np.isfinite(x)):
+            continue
+        sse = float((r ** 2).sum())
+        if best is None or sse < best[0]:
+            best = (sse, x, r)
+    if best is None:
+        return None
+    _, x, r = best
+    outer, width, level, sigma = unpack(x)
+    if not width <= max_width:
+        return None
+    h = 1e-5
+    jp = (_box_residuals(t, profiles, outer + h, width, level, sigma) - r) / h
+    dof = max(profiles.shape[1] - 1 - 4, 1)
+    se = np.sqrt((r ** 2).sum(axis=1) / dof / np.maximum((jp ** 2).sum(axis=1), 1e-12))
+    return outer, width, level, float(sigma), np.sqrt((r ** 2).mean(axis=1)), se
+
+
 def silhouette_lines(top: Ellipse, bottom: Ellipse) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
     """The wall's silhouette in the top view: the two circles' outer common
     tangents, each as the segment between its points of contact (px).
@@ -1512,11 +1668,12 @@ def refine_beside_rim(image: np.ndarray, camera: PlaneCamera, contour: Ellipse,
     sibling_offset_px:
         Where the rim's other edge lies, radially from ``contour`` (px, top
         view; negative inside); None where no other edge was resolved (a rim
-        narrower than the blur, or none): then two steps at most
-        ``rim_unresolved_max_px`` apart (the other inside or outside) are
-        kept only where they fit clearly better than a single one
-        (``rim_two_step_gain`` of its RMS residual), and the single step is
-        located otherwise.
+        narrower than the blur, or none): then a rim at most
+        ``rim_unresolved_max_px`` wide, of one width and grey level all round
+        (:func:`rim_box_fit`), is kept only where it fits clearly better than
+        a single step (``rim_two_step_gain`` of its RMS residual in at least
+        ``min_coverage`` of the sectors), and the single step is located
+        otherwise.
     avoid:
         The other chosen contour: sectors whose profiles would cross it are
         left out.
@@ -1554,28 +1711,35 @@ def refine_beside_rim(image: np.ndarray, camera: PlaneCamera, contour: Ellipse,
     def locate(means):
         if resolved:
             fit = joint_steps_fit(t, means, sibling_offset_px, sigma0, fit_sigma)
+            if fit is None or not params.rim_sigma_range_px[0] <= fit[2] <= \
+                    params.rim_sigma_range_px[1]:
+                return None
+            # The top is the outer of the two steps.
+            return fit[0] + max(fit[1], 0.0), fit[4]
+        one = joint_steps_fit(t, means, None, sigma0, fit_sigma)
+        # A rim narrower than the blur, bright or dark, anywhere in the
+        # merged edge: a box of one width and one grey level all round at
+        # the outer edge of a step. It replaces the single step where it
+        # fits clearly better in most sectors: a rim runs all round, while
+        # a few sectors' second step (the wall's silhouette just outside
+        # the top where it leaves the top circle, a texture) is no rim;
+        # and without a rim the box has nothing to hold its width or level
+        # (a box at the outside's level slides the outer edge outward),
+        # so it must earn its place.
+        shifts = np.arange(-params.rim_max_shift_px, params.rim_max_shift_px + 1e-9,
+                           params.rim_step_px)
+        box = rim_box_fit(t, means, sigma0, fit_sigma, params.rim_width_starts_px,
+                          params.rim_level_start_contrasts, shifts, params.rim_unresolved_max_px)
+        if box is not None and (one is None or np.mean(box[4] < params.rim_two_step_gain * one[3])
+                                >= params.min_coverage):
+            outer, sigma, se = box[0], box[3], box[5]
+        elif one is not None:
+            outer, sigma, se = one[0], one[2], one[4]
         else:
-            one = joint_steps_fit(t, means, None, sigma0, fit_sigma)
-            fit = one
-            # A rim narrower than the blur, bright or dark, its other step
-            # inside the edge found or outside it.
-            # Two steps where they fit clearly better than one in most
-            # sectors: a rim runs all round, while a few sectors' second
-            # step (the wall's silhouette just outside the top where it
-            # leaves the top circle, a texture) is no rim.
-            for start in (-guess, guess):
-                two = joint_steps_fit(t, means, start, sigma0, fit_sigma)
-                if two is None or abs(two[1]) > params.rim_unresolved_max_px:
-                    continue
-                better = one is None or np.mean(two[3] < params.rim_two_step_gain * one[3]) >= \
-                    params.min_coverage
-                if better and (fit is one or np.mean(two[3] ** 2) < np.mean(fit[3] ** 2)):
-                    fit = two
-        if fit is None or not params.rim_sigma_range_px[0] <= fit[2] <= \
-                params.rim_sigma_range_px[1]:
             return None
-        # The top is the outer of the two steps.
-        return fit[0] + max(fit[1] or 0.0, 0.0), fit[4]
+        if not params.rim_sigma_range_px[0] <= sigma <= params.rim_sigma_range_px[1]:
+            return None
+        return outer, se
 
     sector_of = np.flatnonzero(used)
     located = locate(means)

@@ -513,3 +513,60 @@ def test_weighted_circle_fit():
     assert e.a == e.b
     full = fit_circle_weighted(pts, np.ones(len(pts)))
     assert full.a > 210.1
+
+
+def rimmed_disc(rng, rim_px, blur, size=480):
+    """A blurred disc with a ring ``rim_px`` wide inside its edge, darker or
+    brighter than both its sides, the inside shaded radially and both sides'
+    grey levels changing around the circle (a cylinder's top has floor or
+    inner wall inside, table or outer wall outside); an undistorted,
+    untilted camera, so the top view is the image. Returns (camera, image,
+    centre, radius)."""
+    radius = rng.uniform(120.0, 200.0)
+    centre = size / 2 + rng.uniform(-3.0, 3.0, 2)
+    n = 4                                                          # supersampling per side
+    u = (np.arange(size * n) + 0.5) / n - 0.5
+    dx, dy = np.meshgrid(u - centre[0], u - centre[1])
+    rho, phi = np.hypot(dx, dy), np.arctan2(dy, dx)
+    edge = 140.0 + rng.uniform(20.0, 40.0) * np.cos(phi - rng.uniform(0, 2 * np.pi))
+    outside = (edge.mean() + rng.choice([-1.0, 1.0]) * rng.uniform(40.0, 70.0)
+               + rng.uniform(10.0, 25.0) * np.cos(phi - rng.uniform(0, 2 * np.pi)))
+    slope = rng.choice([-1.0, 1.0]) * rng.uniform(1.0, 2.5)       # grey levels per px inward
+    inside = edge + slope * np.clip(radius - rim_px - rho, 0.0, 20.0)
+    grey = np.where(rho > radius, outside, inside)
+    if rng.uniform() < 0.5:
+        ring = max(edge.max(), outside.max()) + rng.uniform(20.0, 50.0)
+    else:
+        ring = min(edge.min(), outside.min()) - rng.uniform(20.0, 50.0)
+    grey = np.where((rho <= radius) & (rho > radius - rim_px), ring, grey)
+    grey = grey.reshape(size, n, size, n).mean(axis=(1, 3))
+    image = cv2.GaussianBlur(grey.astype(np.float32), (0, 0), blur)
+    image = np.clip(np.rint(image + rng.normal(0.0, 1.0, image.shape)), 0, 255).astype(np.uint8)
+    cam = plane_camera((size, size), 1000.0, 500.0, dist=(0.0,) * 5, principal_offset_px=(0.5, 0.5))
+    return cam, image, centre, radius
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_a_rim_narrower_than_the_blur_is_told_from_the_step(seed):
+    """A ring 1-2.5 px wide under a blur of 1-1.5 px, dark or bright, inside
+    a disc's edge: its two edges merge with the step into one blurred edge,
+    and no contour of its own is found. Fitted as two free steps, or one,
+    the top landed on the merged edge (up to half a px or more off: a small
+    cylinder 1 px off its top read 93.5 % of its height). A box of one
+    width and grey level all round at the step's outer edge, the blur
+    measured on an isolated edge, puts the top within a few hundredths of
+    a px."""
+    from stages.rig.gauge import refine_beside_rim, refine_edge
+    rng = np.random.default_rng([18, 53, seed])
+    rim, blur = rng.uniform(1.0, 2.5), rng.uniform(1.0, 1.5)
+    cam, image, centre, radius = rimmed_disc(rng, rim, blur)
+    # The contour as the gauge finds it, on the merged edge.
+    start = Ellipse(centre[0] + 0.3, centre[1] - 0.2, radius - 0.5 * rim, radius - 0.5 * rim, 0.0)
+    far = Ellipse(centre[0], centre[1], 3 * radius, 3 * radius, 0.0)
+    cam2, alone, centre2, radius2, _ = shaded_disc(rng, blur=blur)
+    sigma = refine_edge(alone, cam2, Ellipse(*centre2, radius2, radius2, 0.0),
+                        Ellipse(*centre2, 3 * radius2, 3 * radius2, 0.0)).sigma_px
+    top = refine_beside_rim(image, cam, start, None, far, GaugeParams(), sigma)
+    assert top is not None
+    assert abs(top.radius - radius) < 0.04, (top, radius, rim, blur)
+    assert np.hypot(top.cx - centre[0], top.cy - centre[1]) < 0.04, (top, centre, rim, blur)
