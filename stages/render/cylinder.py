@@ -362,6 +362,12 @@ def _outline_box(camera: PlaneCamera, cylinder: CylinderSpec, centre_xy: np.ndar
     return max(int(c0), 0), max(int(r0), 0), min(int(c1), w), min(int(r1), h)
 
 
+#: How far (normalised image coordinates) a contour point's pixel may
+#: undistort from its own ray and still count as in view (about 0.1 px at the
+#: thesis's focal length; a folded point lands tenths off).
+FOLD_TOLERANCE = 1e-4
+
+
 def _fits(camera: PlaneCamera, cylinder: CylinderSpec, centre_xy: np.ndarray,
           margin_px: float) -> bool:
     r = cylinder.diameter_mm / 2
@@ -375,6 +381,14 @@ def _fits(camera: PlaneCamera, cylinder: CylinderSpec, centre_xy: np.ndarray,
     if np.any(cam[:, 2] <= 0):
         return False
     uv = project(cam, camera.K, camera.dist)
+    # Beyond the radius where the distortion polynomial turns, the forward
+    # projection folds points back into the image, but the lens shows them
+    # nowhere (each pixel's ray is the inverse's, inside the fold): a
+    # contour there is out of view. Its pixels undistort to another ray.
+    ideal = cam[:, :2] / cam[:, 2:3]
+    back = undistort_normalised(uv, camera.K, camera.dist)
+    if not np.all(np.abs(back - ideal) <= FOLD_TOLERANCE):
+        return False
     w, h = camera.image_size
     return bool(np.all(np.isfinite(uv)) and uv[:, 0].min() >= margin_px
                 and uv[:, 1].min() >= margin_px and uv[:, 0].max() <= w - 1 - margin_px

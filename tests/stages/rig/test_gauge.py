@@ -147,6 +147,27 @@ def test_positions_and_distance():
         thesis_positions(cam, CylinderSpec(400.0, 100.0))
 
 
+def test_positions_keep_the_contours_inside_the_lens_fold():
+    """With strong barrel distortion the polynomial turns before the image's
+    edge, and the forward projection folds points beyond it back into the
+    image, where the lens shows other rays: the drum's top was put beyond
+    the fold at the left position (its top circle half outside the field)
+    and the gauge found one contour. Every contour point of every position
+    now undistorts back to its own ray."""
+    from stages.render.boards import undistort_normalised
+    from stages.render.cylinder import camera_centre
+    cyl = CylinderSpec(495.0, 370.0)
+    cam = plane_camera((2056, 1504), 8.0 / THESIS_PIXEL_MM * 0.5, 1060.62,
+                       dist=(-0.08, -0.085, 0.0, 0.0, 0.0))
+    up = 1.0 if camera_centre(cam)[2] > 0 else -1.0
+    for name, centre in thesis_positions(cam, cyl, fill=0.95).items():
+        for z in (0.0, up * cyl.height_mm):
+            pts = circle_points(centre, cyl.diameter_mm / 2, z) @ cam.R.T + cam.t
+            ideal = pts[:, :2] / pts[:, 2:3]
+            back = undistort_normalised(project(pts, cam.K, cam.dist), cam.K, cam.dist)
+            assert np.abs(back - ideal).max() < 1e-4, (name, z)
+
+
 def test_nothing_measurable():
     cam = camera()
     with pytest.raises(GaugeError, match="edge points"):
