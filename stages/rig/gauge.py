@@ -1121,27 +1121,17 @@ def _steps_fit(t: np.ndarray, profile: np.ndarray, t0: np.ndarray, sigma0: float
         coef = np.linalg.lstsq(basis, profile, rcond=None)[0]
         return profile - basis @ coef
 
-    x = np.concatenate([np.asarray(t0, np.float64), [np.log(sigma0)]])
-    r = solve(x)
-    lam = 1e-3
-    for _ in range(iterations):
+    def normal_equations(x, r):
+        # Dense forward differences; a held blur's column stays zero.
         J = np.zeros((len(t), len(x)))
         for k in range(len(x) - int(fixed_sigma)):
             dx = np.zeros_like(x)
             dx[k] = 1e-5
             J[:, k] = (solve(x + dx) - r) / 1e-5
-        H = J.T @ J
-        g = J.T @ r
-        step = -np.linalg.solve(H + lam * np.diag(np.diag(H) + 1e-12), g)
-        r_new = solve(x + step)
-        if r_new @ r_new < r @ r:
-            x, r, lam = x + step, r_new, lam * 0.3
-            if np.abs(step).max() < 1e-5:
-                break
-        else:
-            lam *= 10
-            if lam > 1e6:
-                break
+        return J.T @ J, J.T @ r
+
+    x = np.concatenate([np.asarray(t0, np.float64), [np.log(sigma0)]])
+    x, r = _levenberg_marquardt(solve, normal_equations, x, iterations)
     if not np.all(np.isfinite(x)):
         return None
     sigma = sigma0 if fixed_sigma else float(np.exp(np.clip(x[-1], *_LOG_SIGMA)))
@@ -1224,37 +1214,9 @@ def joint_steps_fit(t: np.ndarray, profiles: np.ndarray, offset0: float | None,
     def res(x):
         return _joint_residuals(t, profiles, *unpack(x))
 
-    r = res(x)
     n_glob = int(two) + int(fit_sigma)
-    lam, h = 1e-3, 1e-5
-    for _ in range(iterations):
-        # Sparse Jacobian: p_k moves only sector k's residuals.
-        jp = (res(np.concatenate([x[:k] + h, x[k:]])) - r) / h          # (k, n)
-        jg = []
-        for g in range(n_glob):
-            dx = np.zeros_like(x)
-            dx[k + g] = h
-            jg.append((res(x + dx) - r) / h)
-        jg = np.stack(jg, axis=-1) if jg else np.zeros(r.shape + (0,))   # (k, n, g)
-        H = np.zeros((k + n_glob, k + n_glob))
-        H[np.arange(k), np.arange(k)] = (jp * jp).sum(axis=1)
-        cross = np.einsum("kn,kng->kg", jp, jg)
-        H[:k, k:] = cross
-        H[k:, :k] = cross.T
-        H[k:, k:] = np.einsum("kng,knh->gh", jg, jg)
-        grad = np.concatenate([(jp * r).sum(axis=1), np.einsum("kng,kn->g", jg, r)])
-        step = -np.linalg.solve(H + lam * np.diag(np.diag(H) + 1e-12), grad)
-        full = np.zeros_like(x)
-        full[:k + n_glob] = step
-        r_new = res(x + full)
-        if (r_new ** 2).sum() < (r ** 2).sum():
-            x, r, lam = x + full, r_new, lam * 0.3
-            if np.abs(full).max() < 1e-5:
-                break
-        else:
-            lam *= 10
-            if lam > 1e6:
-                break
+    h = 1e-5
+    x, r = _sectors_lm(res, x, k, n_glob, iterations, h)
     if not np.all(np.isfinite(x)):
         return None
     sigma = float(np.exp(np.clip(x[-1], *_LOG_SIGMA))) if fit_sigma else sigma0
@@ -1265,16 +1227,41 @@ def joint_steps_fit(t: np.ndarray, profiles: np.ndarray, offset0: float | None,
     return x[:k], (float(x[k]) if two else None), sigma, np.sqrt((r ** 2).mean(axis=1)), se
 
 
-def _sectors_lm(res, x: np.ndarray, k: int, n_glob: int, iterations: int,
-                h: float = 1e-5) -> tuple[np.ndarray, np.ndarray]:
-    """Levenberg-Marquardt on residuals (k, n) whose first k parameters are
-    one per sector (parameter j moves only row j's residuals) and the next
-    ``n_glob`` are shared by all sectors; any after them are held. The
-    Jacobian is taken by forward differences of step ``h``, the sectors'
-    columns all at once. Returns (x, residuals at x)."""
+def _levenberg_marquardt(res, normal_equations, x: np.ndarray, iterations: int
+                         ) -> tuple[np.ndarray, np.ndarray]:
+    """Levenberg-Marquardt: ``normal_equations(x, r)`` gives J^T J and
+    J^T r for the first len(J^T r) parameters (any after them are held);
+    a step that lowers the squared residual is taken and the damping
+    lowered, else the damping raised, until a step below 1e-5 is taken or
+    the damping passes 1e6. Returns (x, residuals at x)."""
     r = res(x)
     lam = 1e-3
     for _ in range(iterations):
+        H, g = normal_equations(x, r)
+        step = -np.linalg.solve(H + lam * np.diag(np.diag(H) + 1e-12), g)
+        full = np.zeros_like(x)
+        full[:len(step)] = step
+        r_new = res(x + full)
+        if (r_new ** 2).sum() < (r ** 2).sum():
+            x, r, lam = x + full, r_new, lam * 0.3
+            if np.abs(full).max() < 1e-5:
+                break
+        else:
+            lam *= 10
+            if lam > 1e6:
+                break
+    return x, r
+
+
+def _sectors_lm(res, x: np.ndarray, k: int, n_glob: int, iterations: int,
+                h: float = 1e-5) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_levenberg_marquardt` on residuals (k, n) whose first k
+    parameters are one per sector (parameter j moves only row j's
+    residuals) and the next ``n_glob`` are shared by all sectors; any after
+    them are held. The Jacobian is taken by forward differences of step
+    ``h``, the sectors' columns all at once (the normal equations are
+    sparse: each sector's own parameter meets only the shared ones)."""
+    def normal_equations(x, r):
         jp = (res(np.concatenate([x[:k] + h, x[k:]])) - r) / h          # (k, n)
         jg = []
         for g in range(n_glob):
@@ -1288,20 +1275,9 @@ def _sectors_lm(res, x: np.ndarray, k: int, n_glob: int, iterations: int,
         H[:k, k:] = cross
         H[k:, :k] = cross.T
         H[k:, k:] = np.einsum("kng,knh->gh", jg, jg)
-        grad = np.concatenate([(jp * r).sum(axis=1), np.einsum("kng,kn->g", jg, r)])
-        step = -np.linalg.solve(H + lam * np.diag(np.diag(H) + 1e-12), grad)
-        full = np.zeros_like(x)
-        full[:k + n_glob] = step
-        r_new = res(x + full)
-        if (r_new ** 2).sum() < (r ** 2).sum():
-            x, r, lam = x + full, r_new, lam * 0.3
-            if np.abs(full).max() < 1e-5:
-                break
-        else:
-            lam *= 10
-            if lam > 1e6:
-                break
-    return x, r
+        return H, np.concatenate([(jp * r).sum(axis=1), np.einsum("kng,kn->g", jg, r)])
+
+    return _levenberg_marquardt(res, normal_equations, x, iterations)
 
 
 def _box_residuals(t: np.ndarray, profiles: np.ndarray, outer: np.ndarray, width: float,
