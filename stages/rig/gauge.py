@@ -25,8 +25,9 @@ top view; a rim narrower than the blur, whose edges merge with the step
 into one blurred edge, as a box of one width and one grey level all round
 at the step's outer edge, :func:`rim_box_fit`), each sector weighted by
 its fit's precision, and circles fitted to the located points (in the
-top view every circle of the cylinder is one). Profiles that would reach the other contour or the wall's silhouette
-(:func:`silhouette_lines`) are left out.
+top view every circle of the cylinder is one). Profiles that would reach
+the other contour or the wall's silhouette (:func:`silhouette_lines`) are
+left out.
 
 Which two contours are the top and the bottom is decided by geometry, not
 by edge strength: in the virtual top view the image of a circle at height z
