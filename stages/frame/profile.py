@@ -28,7 +28,7 @@ from stages.frame.detect import flags as F
 from stages.frame.detect.classical import LineDetection
 from stages.frame.rectify import (Rectification, RectificationMap, rectification_map,
                                   rectify_mapped)
-from stages.filters import _running_nanmedian, _select
+from stages.filters import _running_nanmedian
 from stages.frame.laserplane import CONSENSUS_ANCHORS, CONSENSUS_TOLERANCE_MM
 from stages.frame.vibration import edge_row
 
@@ -521,23 +521,6 @@ def _rectified_rows(u, flags, n_rows, max_step_px, idx, vv, pos, out_u, out_f):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _median_in_place(buf, m):
-    """``np.median(buf[:m])`` (m > 0, no NaN) by selection in ``buf`` itself,
-    which it reorders: the same value, without the copy np.median makes
-    (a row's steadiness takes two medians)."""
-    lo = (m - 1) // 2
-    _select(buf, m, lo)
-    low = buf[lo]
-    if m % 2 == 1:
-        return low
-    high = buf[lo + 1]
-    for j in range(lo + 2, m):
-        if buf[j] < high:
-            high = buf[j]
-    return (low + high) / 2
-
-
-@njit(cache=True, nogil=True, error_model="numpy")
 def _steady(u, half, max_px, skip, out):
     """Clears ``out[r]`` where a camera's rectified column ``u`` is not
     steady around row r: the robust scatter of its second differences
@@ -566,7 +549,7 @@ def _steady(u, half, max_px, skip, out):
             if m < half // 2:
                 continue
             judged = True
-            if 1.4826 * _median_in_place(buf, m) / np.sqrt(1.5) > max_px:
+            if 1.4826 * np.median(buf[:m]) / np.sqrt(1.5) > max_px:
                 out[r] = False
                 break
         if not judged:
@@ -633,13 +616,13 @@ def _plane_sure(stereo, good, plane, ray_pts, px_pts, origin_x, max_px, out):
             nv = -nv
         normals[bi] = nv
         offsets[bi] = nv @ mu
-    dev = np.empty(nb)
     for r in range(n):
         px, py, pz = ray_pts[r, 0], ray_pts[r, 1], ray_pts[r, 2]
         if not np.isfinite(px):
             out[r] = False
             continue
         mean = 0.0
+        dev = np.empty(nb)
         for bi in range(nb):
             dev[bi] = normals[bi, 0] * px + normals[bi, 1] * py + normals[bi, 2] * pz - offsets[bi]
             mean += dev[bi]
