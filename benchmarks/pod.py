@@ -27,6 +27,7 @@ sys.path.insert(0, str(ROOT))
 
 import numpy as np  # noqa: E402
 
+from benchmarks.randomparts import match  # noqa: E402
 from flows.part import make_golden, run_part  # noqa: E402
 from flows.simulate import simulate_part  # noqa: E402
 from stages.frame.detect.registry import get_detector  # noqa: E402
@@ -123,21 +124,11 @@ def report(work: Path, ovality: float) -> None:
     injected = dents()
     found = [f for f in read_table(res, "defects").to_pylist() if f["part_id"] == "D-POD"]
     r_mm = drum.radius_mm
-    used, by_depth = set(), {d: [] for d in DEPTHS}
-    for d in injected:
-        best, dist = None, 1e9
-        for i, f in enumerate(found):
-            if i in used or f["kind"] not in ("dent", "bump"):
-                continue
-            da = (f["angle_deg"] - d.angle_deg + 180) % 360 - 180
-            dd = float(np.hypot(np.radians(da) * r_mm, f["z_mm"] - d.z_mm))
-            if dd < dist:
-                best, dist = i, dd
-        hit = best is not None and dist < 5.0
-        if hit:
-            used.add(best)
-        by_depth[-d.depth_mm].append((hit, found[best]["depth_mm"] - d.depth_mm if hit else None,
-                                      dist if hit else None))
+    by_depth = {d: [] for d in DEPTHS}
+    pairs = match(injected, found, r_mm)
+    for d, f, dist in pairs:
+        hit = f is not None
+        by_depth[-d.depth_mm].append((hit, f["depth_mm"] - d.depth_mm if hit else None, dist))
     print("dent depth   found   mean depth error   mean position error")
     for depth, hits in by_depth.items():
         ok = [h for h in hits if h[0]]
@@ -145,7 +136,8 @@ def report(work: Path, ovality: float) -> None:
         perr = np.mean([h[2] for h in ok]) if ok else float("nan")
         print(f"{depth:.2f} mm     {len(ok)}/{len(hits)}     {derr:.4f} mm          "
               f"{perr:.2f} mm")
-    print(f"false defects on the dented part: {len(found) - len(used)}")
+    hits = sum(f is not None for _, f, _ in pairs)
+    print(f"false defects on the dented part: {len(found) - hits}")
     parts = {r["part_id"]: r for r in read_table(res, "parts").to_pylist()}
     oval = parts["D-OVAL"]
     oval_defects = [f for f in read_table(res, "defects").to_pylist() if f["part_id"] == "D-OVAL"]

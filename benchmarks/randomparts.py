@@ -86,7 +86,8 @@ def draw_defects(seed: int, first_deg: float, last_deg: float, radius_mm: float
 
 def match(injected: tuple[Defect, ...], found: list[dict], radius_mm: float) -> list:
     """Each injected defect's nearest found dent or bump within
-    ``MATCH_MM`` (each found one used once): (defect, found row or None)."""
+    ``MATCH_MM`` (each found one used once): (defect, found row or None,
+    distance mm or None)."""
     used, out = set(), []
     for d in injected:
         best, dist = None, MATCH_MM
@@ -99,7 +100,7 @@ def match(injected: tuple[Defect, ...], found: list[dict], radius_mm: float) -> 
                 best, dist = i, dd
         if best is not None:
             used.add(best)
-        out.append((d, found[best] if best is not None else None))
+        out.append((d, found[best], dist) if best is not None else (d, None, None))
     return out
 
 
@@ -130,7 +131,7 @@ def run_layout(layout: int, pulses: int, frames: int, work: Path) -> dict:
     found = read_table(res, "defects").to_pylist()
     holes = [h for h in read_table(res, "holes").to_pylist() if h["status"] != "ok"]
     pairs = match(injected, [f for f in found if f["part_id"] == f"D-{layout}"], drum.radius_mm)
-    hit_ids = {id(f) for _, f in pairs if f is not None}
+    hit_ids = {id(f) for _, f, _ in pairs if f is not None}
     false = [f for f in found if id(f) not in hit_ids]
     return {"layout": layout, "pairs": pairs, "false": false, "holes": holes,
             "verdicts": verdicts}
@@ -151,7 +152,7 @@ def main() -> None:
         t0 = time.perf_counter()
         r = run_layout(layout, args.pulses, args.frames, work)
         print(f"layout {layout} ({time.perf_counter() - t0:.0f} s): verdicts {r['verdicts']}")
-        for d, f in r["pairs"]:
+        for d, f, _ in r["pairs"]:
             got = (f"found as {f['kind']} {f['depth_mm']:+.3f} mm" if f is not None
                    else "MISSED")
             print(f"  {d.kind} {d.depth_mm:+.3f} mm {d.length_mm:.0f}x{d.width_mm:.0f} mm at "
@@ -165,7 +166,7 @@ def main() -> None:
         wrong = [(p, v) for p, v in r["verdicts"].items()
                  if v[0] != ("pass" if p.startswith("C-") else "fail")]
         total["defects"] += len(r["pairs"])
-        total["found"] += sum(f is not None for _, f in r["pairs"])
+        total["found"] += sum(f is not None for _, f, _ in r["pairs"])
         total["false"] += len(r["false"])
         total["holes"] += len(r["holes"])
         total["verdicts_wrong"] += len(wrong)
