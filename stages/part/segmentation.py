@@ -244,7 +244,6 @@ def _flood(grow, labels, stack, f0, z0, value, wrap):
     pixels of ``grow`` reachable from (f0, z0) whose label is not yet
     ``value``; ``stack`` holds at least every pixel."""
     n_f, n_z = grow.shape
-    top = 0
     labels[f0, z0] = value
     stack[0] = f0 * n_z + z0
     top = 1

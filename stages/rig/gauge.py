@@ -1098,11 +1098,26 @@ def _steps_basis(t: np.ndarray, positions: np.ndarray, sigma: float) -> np.ndarr
     """
     cols = [np.ones_like(t), t]
     for p in positions:
-        u = (t - p) / sigma
-        cdf = 0.5 * (1 + _erf(u / np.sqrt(2)))
-        pdf = np.exp(-0.5 * u * u) / np.sqrt(2 * np.pi)
-        cols += [cdf, sigma * (u * cdf + pdf)]
+        cols += list(_blurred_step((t - p) / sigma, sigma))
     return np.column_stack(cols)
+
+
+def _blurred_step(u: np.ndarray, sigma: float) -> tuple[np.ndarray, np.ndarray]:
+    """A unit step and a unit change of slope at u = 0 (u in blurs of
+    ``sigma`` from it), each seen through the blur: Phi(u) and
+    sigma (u Phi(u) + phi(u))."""
+    cdf = 0.5 * (1 + _erf(u / np.sqrt(2)))
+    pdf = np.exp(-0.5 * u * u) / np.sqrt(2 * np.pi)
+    return cdf, sigma * (u * cdf + pdf)
+
+
+def _fitted_residuals(basis: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """Residuals (k, n) of profiles ``target`` (k, n) after each is fitted
+    by least squares on its own basis (k, n, columns)."""
+    bt = np.swapaxes(basis, 1, 2)
+    normal = bt @ basis + 1e-9 * np.eye(basis.shape[-1])
+    coef = np.linalg.solve(normal, bt @ target[:, :, None])
+    return target - (basis @ coef)[:, :, 0]
 
 
 def _steps_fit(t: np.ndarray, profile: np.ndarray, t0: np.ndarray, sigma0: float,
@@ -1163,9 +1178,7 @@ def _joint_basis(t: np.ndarray, positions: np.ndarray, sigma: float) -> np.ndarr
     rim between them takes the mean of its sides' slopes; a rim a few px
     wide has no slope of its own that its edges' positions would not trade
     against."""
-    u = (t[None, None, :] - positions[:, :, None]) / sigma
-    cdf = 0.5 * (1 + _erf(u / np.sqrt(2)))
-    ramp = sigma * (u * cdf + np.exp(-0.5 * u * u) / np.sqrt(2 * np.pi))
+    cdf, ramp = _blurred_step((t[None, None, :] - positions[:, :, None]) / sigma, sigma)
     k = positions.shape[0]
     cols = [np.ones((k, len(t))), np.broadcast_to(t, (k, len(t)))]
     cols += [cdf[:, j] for j in range(positions.shape[1])]
@@ -1177,11 +1190,7 @@ def _joint_residuals(t: np.ndarray, profiles: np.ndarray, positions: np.ndarray,
                      sigma: float) -> np.ndarray:
     """Residuals (k, len(t)) of the profiles after their levels and slopes
     are fitted by least squares beside the given steps."""
-    basis = _joint_basis(t, positions, sigma)
-    bt = np.swapaxes(basis, 1, 2)
-    normal = bt @ basis + 1e-9 * np.eye(basis.shape[-1])
-    coef = np.linalg.solve(normal, (bt @ profiles[:, :, None]))
-    return profiles - (basis @ coef)[:, :, 0]
+    return _fitted_residuals(_joint_basis(t, positions, sigma), profiles)
 
 
 def joint_steps_fit(t: np.ndarray, profiles: np.ndarray, offset0: float | None,
@@ -1297,19 +1306,12 @@ def _box_residuals(t: np.ndarray, profiles: np.ndarray, outer: np.ndarray, width
     (m = outer - width / 2), so that the inside's columns become 1 - Phi_in
     and t - m Phi_in and level Phi_in is known."""
     inner = outer - width
-    u_in = (t[None, :] - inner[:, None]) / sigma
-    u_out = (t[None, :] - outer[:, None]) / sigma
-    cdf_in = 0.5 * (1 + _erf(u_in / np.sqrt(2)))
-    cdf_out = 0.5 * (1 + _erf(u_out / np.sqrt(2)))
-    ramp = 0.5 * sigma * (u_in * cdf_in + np.exp(-0.5 * u_in * u_in) / np.sqrt(2 * np.pi)
-                          + u_out * cdf_out + np.exp(-0.5 * u_out * u_out) / np.sqrt(2 * np.pi))
+    cdf_in, ramp_in = _blurred_step((t[None, :] - inner[:, None]) / sigma, sigma)
+    cdf_out, ramp_out = _blurred_step((t[None, :] - outer[:, None]) / sigma, sigma)
+    ramp = 0.5 * (ramp_in + ramp_out)
     mid = (outer - 0.5 * width)[:, None]
     basis = np.stack([1 - cdf_in, t[None, :] - mid * cdf_in, cdf_out, ramp], axis=-1)
-    target = profiles - level * cdf_in
-    bt = np.swapaxes(basis, 1, 2)
-    normal = bt @ basis + 1e-9 * np.eye(basis.shape[-1])
-    coef = np.linalg.solve(normal, bt @ target[:, :, None])
-    return target - (basis @ coef)[:, :, 0]
+    return _fitted_residuals(basis, profiles - level * cdf_in)
 
 
 def rim_box_fit(t: np.ndarray, profiles: np.ndarray, sigma0: float, fit_sigma: bool,
