@@ -37,7 +37,10 @@ top scaled about the principal point by s = (Z - h) / Z, 0 < s < 1. The top
 is the outermost contour that has such a partner; the bottom is the
 innermost partner. A pair that is concentric and only a rim's width apart
 is what a rolled or polished top edge looks like (its two edges), not a top
-and a bottom, and is rejected; where no pair fits the model the gauge says
+and a bottom, and is rejected. Only contours that an edge runs along for
+most of their length count (:func:`edge_support`): a textured floor gives
+hundreds of circles through its edges that pass the other tests, and some
+fit the model by chance inside the foot. Where no pair fits the model the gauge says
 so rather than measuring the wrong contours. Where the first search finds
 no pair, it is repeated with the model's family of bottoms searched, then
 once more on the edges at a weaker threshold (a texture lifts the global
@@ -230,6 +233,17 @@ class GaugeParams:
         Located edge points are weighted by their sector's inverse variance
         (the fit's standard error of the step's position), the error taken
         as at least this (px), so that no few sectors carry the fit.
+    support_arc_px:
+        Length (px) of the arcs a contour's circumference is cut into to
+        measure the fraction of it an edge runs along (:func:`edge_support`).
+    support_tie:
+        Bottom candidates whose support lies within this of the best
+        candidate's are taken as equally well supported (the innermost of
+        them is the foot).
+    min_support:
+        Least support of a closed contour (found, or taken as the top or the
+        bottom): a contour of the cylinder is an edge along most of its
+        length, a circle fitted through a texture's edges is bare between them.
     """
 
     smooth_sigma_px: float = 1.0
@@ -290,6 +304,9 @@ class GaugeParams:
     edge_outlier_mads: float = 3.0
     edge_mad_floor_px: float = 0.02
     edge_se_floor_px: float = 0.005
+    support_arc_px: float = 2.0
+    support_tie: float = 0.1
+    min_support: float = 0.5
 
 
 @dataclass(frozen=True)
@@ -610,6 +627,9 @@ class Contour:
         Fraction of the angle around its centre that its points cover.
     rms_px:
         RMS distance of its points to the ellipse (px).
+    support:
+        Fraction of its circumference along which an edge runs
+        (:func:`edge_support`).
     """
 
     index: int
@@ -617,10 +637,38 @@ class Contour:
     points: int
     coverage: float
     rms_px: float
+    support: float = 1.0
 
     def to_dict(self) -> dict:
         return {"index": self.index, **self.ellipse.to_dict(), "radius_px": self.ellipse.radius,
-                "points": self.points, "coverage": self.coverage, "rms_px": self.rms_px}
+                "points": self.points, "coverage": self.coverage, "rms_px": self.rms_px,
+                "support": self.support}
+
+
+def edge_support(points: np.ndarray, normals: np.ndarray, ellipse: Ellipse,
+                 params: GaugeParams = GaugeParams()) -> float:
+    """Fraction of an ellipse's circumference along which an edge runs.
+
+    The circumference is cut into arcs of ``support_arc_px``; an arc is
+    supported where an edge point lies within ``refine_inlier_px`` of the
+    ellipse with its normal across it (within arccos(align_cos) of the
+    radial direction). A contour's own edge, continuous, supports every arc
+    (Canny's points lie at most sqrt(2) px apart along it), except where
+    its contrast fades. A circle fitted through a texture's edges is
+    supported only where one of them happens to run along it for a few px:
+    those edges cross it as often, and the arcs between are bare.
+    """
+    if len(points) == 0:
+        return 0.0
+    d = points - np.array([ellipse.cx, ellipse.cy])
+    r = np.hypot(d[:, 0], d[:, 1])
+    near = ellipse.distances(points) < params.refine_inlier_px
+    near &= np.abs((d * normals).sum(axis=1)) >= params.align_cos * np.maximum(r, 1e-9)
+    arcs = max(int(2 * np.pi * ellipse.radius / params.support_arc_px), 8)
+    ang = np.arctan2(d[near, 1], d[near, 0])
+    hit = np.zeros(arcs, bool)
+    hit[((ang + np.pi) / (2 * np.pi) * arcs).astype(int) % arcs] = True
+    return float(hit.mean())
 
 
 def _centre_peaks(points: np.ndarray, normals: np.ndarray, params: GaugeParams) -> np.ndarray:
@@ -877,12 +925,12 @@ def _contour_at(points: np.ndarray, normals: np.ndarray, centre: np.ndarray, rad
         ellipse, mask = _refine(points, band, params)
     except cv2.error:
         return None
-    if not _acceptable(points, mask, ellipse, params):
+    if not _acceptable(points, normals, mask, ellipse, params):
         return None
     return ellipse, mask
 
 
-def _acceptable(points: np.ndarray, mask: np.ndarray, ellipse: Ellipse,
+def _acceptable(points: np.ndarray, normals: np.ndarray, mask: np.ndarray, ellipse: Ellipse,
                 params: GaugeParams) -> bool:
     n = int(mask.sum())
     if n < params.min_points or not np.isfinite([ellipse.a, ellipse.b, ellipse.cx]).all():
@@ -895,7 +943,12 @@ def _acceptable(points: np.ndarray, mask: np.ndarray, ellipse: Ellipse,
     if n < params.min_density * 2 * np.pi * ellipse.radius:
         return False
     rms = float(np.sqrt(np.mean(ellipse.distances(points[mask]) ** 2)))
-    return rms <= params.max_fit_rms_px and _coverage(points[mask], ellipse) >= params.min_coverage
+    if rms > params.max_fit_rms_px or _coverage(points[mask], ellipse) < params.min_coverage:
+        return False
+    # A circle through a texture's scattered edges covers the angle in coarse
+    # bins but is bare between them; left in, each would seed searches of
+    # its own (hundreds on a textured floor).
+    return edge_support(points[mask], normals[mask], ellipse, params) >= params.min_support
 
 
 def find_contours(points: np.ndarray, normals: np.ndarray,
@@ -968,7 +1021,8 @@ def find_contours(points: np.ndarray, normals: np.ndarray,
                 add(_contour_at(points, normals, centre, radius, params))
     found.sort(key=lambda c: -c[0].radius)
     return [(Contour(k, e, int(m.sum()), _coverage(points[m], e),
-                     float(np.sqrt(np.mean(e.distances(points[m]) ** 2)))), m)
+                     float(np.sqrt(np.mean(e.distances(points[m]) ** 2))),
+                     edge_support(points[m], normals[m], e, params)), m)
             for k, (e, m) in enumerate(found)]
 
 
@@ -984,14 +1038,25 @@ def choose_pair(contours: list[Contour], principal: tuple[float, float],
                 params: GaugeParams = GaugeParams()) -> tuple[int, int]:
     """The top and bottom among the contours, by the cylinder's geometry.
 
-    The top is the outermost contour with a partner that fits the model;
-    the bottom is its innermost such partner. A partner fits when its radius
-    ratio to the top lies in [min_ratio, max_ratio] and its centre within
-    the model tolerance of the top's centre scaled toward the principal
-    point by that ratio; a partner at most ``rim_max_px`` inside the top is
-    the rim's other edge and does not count, and a contour with a larger
-    one at most ``rim_max_px`` beside it is an edge inside a rim, never the
-    top (the top is the outer boundary).
+    Only contours that an edge runs along for at least ``min_support`` of
+    their circumference count (:attr:`Contour.support`): a circle fitted
+    through a texture's scattered edges (a textured floor or table gives
+    hundreds) is bare between them. The top is the outermost contour with a
+    partner that fits the model; the bottom is chosen among its partners.
+    A partner fits when its radius ratio to the top lies in
+    [min_ratio, max_ratio] and its centre within the model tolerance of the
+    top's centre scaled toward the principal point by that ratio; a partner
+    at most ``rim_max_px`` inside the top is the rim's other edge and does
+    not count, and a contour with a larger one at most ``rim_max_px``
+    beside it is an edge inside a rim, never the top (the top is the outer
+    boundary).
+
+    Of the partners, the best supported are kept (within ``support_tie`` of
+    the best): a texture circle that happens to fit the model is supported
+    along part of its length only, while the foot's edge runs all round.
+    Of those the innermost is the bottom, the foot (the thesis's inner
+    contour), and of its near twins (one foot's edge fitted twice) the best
+    supported.
 
     Returns
     -------
@@ -1005,7 +1070,8 @@ def choose_pair(contours: list[Contour], principal: tuple[float, float],
     if len(contours) < 2:
         raise GaugeError(f"found {len(contours)} elliptical contour(s); a top view of a cylinder "
                          "shows two (its rim and its foot)")
-    order = sorted(range(len(contours)), key=lambda k: -contours[k].ellipse.radius)
+    supported = [k for k in range(len(contours)) if contours[k].support >= params.min_support]
+    order = sorted(supported, key=lambda k: -contours[k].ellipse.radius)
     rims = []
     inner_edges = 0
     for i in order:
@@ -1048,6 +1114,8 @@ def choose_pair(contours: list[Contour], principal: tuple[float, float],
                 continue
             partners.append(j)
         if partners:
+            best = max(contours[k].support for k in partners)
+            partners = [k for k in partners if contours[k].support >= best - params.support_tie]
             # The innermost partner's group: partners within a rim's width of
             # it (radius and centre) are one foot's edge fitted twice (a
             # shading edge beside it, fitted a few px off over part of the
@@ -1058,16 +1126,24 @@ def choose_pair(contours: list[Contour], principal: tuple[float, float],
                      if contours[k].ellipse.radius - e.radius <= params.rim_max_px and
                      np.hypot(contours[k].ellipse.cx - e.cx, contours[k].ellipse.cy - e.cy)
                      <= params.rim_max_px]
-            return i, max(group, key=lambda k: (contours[k].points, -contours[k].ellipse.radius))
-    radii = ", ".join(f"{c.ellipse.radius:.1f}" for c in contours[:8])
-    why = (f"; {len(rims)} pair(s) at most {params.rim_max_px:g} px apart in radius, the two "
-           "edges of a rim, were left out" if rims else "")
+            return i, max(group, key=lambda k: (contours[k].support, contours[k].points,
+                                                -contours[k].ellipse.radius))
+    shown = [contours[k] for k in order] or list(contours)
+    radii = ", ".join(f"{c.ellipse.radius:.1f}" for c in shown[:8])
+    why = ""
+    if len(order) < len(contours):
+        why += (f"; {len(contours) - len(order)} contour(s) with an edge along less than "
+                f"{params.min_support:.0%} of their length (circles through a texture's "
+                "edges) were left out")
+    if rims:
+        why += (f"; {len(rims)} pair(s) at most {params.rim_max_px:g} px apart in radius, the two "
+                "edges of a rim, were left out")
     if inner_edges:
         why += (f"; {inner_edges} contour(s) within {params.rim_max_px:g} px inside a larger one "
                 "(edges inside a rim) were not taken as the top")
-    raise GaugeError(f"found {len(contours)} elliptical contours (radii {radii} px) but no pair "
-                     "that fits a cylinder's top and bottom (the bottom the top scaled toward "
-                     f"the principal point){why}")
+    raise GaugeError(f"found {len(contours)} elliptical contours ({len(order)} supported, radii "
+                     f"{radii} px) but no pair that fits a cylinder's top and bottom (the bottom "
+                     f"the top scaled toward the principal point){why}")
 
 
 # -- the top edge beside a rim ---------------------------------------------------------------

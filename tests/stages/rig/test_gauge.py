@@ -3,15 +3,17 @@ three displacement cases, and renders of open cylinders at the thesis's five
 positions on a quarter-size thesis camera (1028x752 px)."""
 from __future__ import annotations
 
+from dataclasses import replace
+
 import cv2
 import numpy as np
 import pytest
 
 from stages.camera import project
 from stages.rig.gauge import (Contour, Ellipse, GaugeError, GaugeParams, choose_pair,
-                              distance_to_plane, ellipse_in_image, fit_circle, fit_ellipse,
-                              from_top_view, gauge, measure_cylinder, overlay, thesis_case,
-                              to_top_view)
+                              distance_to_plane, edge_support, ellipse_in_image, fit_circle,
+                              fit_ellipse, from_top_view, gauge, measure_cylinder, overlay,
+                              thesis_case, to_top_view)
 from stages.render.boards import pixel_rays
 from stages.render.cylinder import (POSITIONS, THESIS_PIXEL_MM, CylinderLook, CylinderSpec,
                                     GaugeViewRanges, plane_camera, random_gauge_view,
@@ -422,6 +424,69 @@ def test_a_textured_drum_is_measured():
         result = gauge(image, view.camera)
         assert accuracy(result.diameter_mm, 495.0) >= 99.5, view.describe()
         assert accuracy(result.height_mm, 370.0) >= 99.5, view.describe()
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_a_textured_floor_gives_no_bottom(seed):
+    """The can on a bright floor with a dense texture (12 waves of 1-5 mm):
+    the texture's edges give hundreds of circles that pass the contour
+    tests, some of them fitting the model by chance inside the foot, and
+    the innermost of those was taken for the foot (the drum right of centre
+    read 85.4 x 72.5 % of its size). A contour is an edge that runs along
+    most of its length; a texture circle is bare between its edges."""
+    cyl = CylinderSpec(73.0, 125.0)
+    size = SIZE
+    ranges = GaugeViewRanges(rim_kinds=("absent",), texture=(10.0, 12.0), spot_gain=(0.0, 0.0))
+    rng = np.random.default_rng([18, 10, seed])
+    position = ("left", "right", "top", "bottom")[seed % 4]
+    view = random_gauge_view(rng, cyl, 351.94, 16.0 / THESIS_PIXEL_MM * SCALE, size, position,
+                             ranges)
+    look = replace(view.look, texture_waves=12, texture_wavelength_mm=(1.0, 5.0),
+                   table_texture=0.0)
+    image = render_cylinder(view.camera, cyl, view.centre_xy, look,
+                            seed=int(rng.integers(2 ** 31)))
+    result = gauge(image, view.camera)
+    assert accuracy(result.diameter_mm, 73.0) >= 99.5, view.describe()
+    assert accuracy(result.height_mm, 125.0) >= 99.5, view.describe()
+    bottom = result.contours[result.bottom_index]
+    assert bottom.support >= GaugeParams().min_support
+
+
+def test_edge_support_tells_a_contour_from_a_texture_circle():
+    """A full circle's edge supports its whole length; points on a third of
+    it, in short runs, a third; points off it or with normals along it none."""
+    rng = np.random.default_rng(5)
+    e = Ellipse(200.0, 150.0, 80.0, 80.0, 0.0)
+    phi = rng.uniform(0, 2 * np.pi, 4000)
+    ring = np.column_stack([200 + 80 * np.cos(phi), 150 + 80 * np.sin(phi)])
+    radial = np.column_stack([np.cos(phi), np.sin(phi)])
+    assert edge_support(ring, radial, e) == pytest.approx(1.0)
+    assert edge_support(ring, -radial, e) == pytest.approx(1.0)        # either polarity
+    runs = (phi % (2 * np.pi / 12)) < (2 * np.pi / 36)                  # a third, in 12 runs
+    # (each run also touches an arc at either end it covers only in part)
+    assert edge_support(ring[runs], radial[runs], e) == pytest.approx(1 / 3 + 12 / 251, abs=0.02)
+    tangent = np.column_stack([-np.sin(phi), np.cos(phi)])
+    assert edge_support(ring, tangent, e) == 0.0
+    off = np.column_stack([200 + 83 * np.cos(phi), 150 + 83 * np.sin(phi)])     # 3 px off
+    assert edge_support(off, radial, e) == 0.0
+    assert edge_support(np.zeros((0, 2)), np.zeros((0, 2)), e) == 0.0
+
+
+def test_choose_pair_leaves_out_unsupported_contours():
+    pp = (500.0, 400.0)
+    top, s = (700.0, 400.0, 200.0), 0.7
+    foot = (pp[0] + s * (top[0] - pp[0]), pp[1], s * top[2])
+    s2 = 0.5                                          # a texture circle on the model's line
+    texture = (pp[0] + s2 * (top[0] - pp[0]), pp[1], s2 * top[2])
+    cs = [Contour(0, Ellipse(*top[:2], top[2], top[2], 0.0), 2400, 1.0, 0.07, 1.0),
+          Contour(1, Ellipse(*foot[:2], foot[2], foot[2], 0.0), 1500, 1.0, 0.2, 0.93),
+          Contour(2, Ellipse(*texture[:2], texture[2], texture[2], 0.0), 600, 1.0, 0.45, 0.3)]
+    assert choose_pair(cs, pp) == (0, 1)
+    with pytest.raises(GaugeError, match="texture"):
+        choose_pair([cs[0], cs[2]], pp)
+    # Of two full contours that both fit, the innermost is the foot.
+    cs[2] = replace(cs[2], support=0.9)
+    assert choose_pair(cs, pp) == (0, 2)
 
 
 def shaded_disc(rng, size=480, rim_px=0.0, blur=None):
