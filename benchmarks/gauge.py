@@ -72,7 +72,8 @@ def one_view(task: tuple) -> dict:
                height_mm=result.height_mm, case=result.case,
                diameter_acc=accuracy(result.diameter_mm, diameter),
                height_acc=accuracy(result.height_mm, height),
-               contours=len(result.contours))
+               contours=len(result.contours),
+               support=[result.contours[k].support for k in (result.top_index, result.bottom_index)])
     return row
 
 

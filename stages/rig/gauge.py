@@ -35,7 +35,7 @@ is a circle with centre pp + f P / (Z - z) and radius f r / (Z - z) (pp the
 principal point, P the axis's offset from the nadir), so the bottom is the
 top scaled about the principal point by s = (Z - h) / Z, 0 < s < 1. The top
 is the outermost contour that has such a partner; the bottom is the
-innermost partner. A pair that is concentric and only a rim's width apart
+innermost of its best-supported partners. A pair that is concentric and only a rim's width apart
 is what a rolled or polished top edge looks like (its two edges), not a top
 and a bottom, and is rejected. Only contours that an edge runs along for
 most of their length count (:func:`edge_support`): a textured floor gives
