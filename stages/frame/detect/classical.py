@@ -120,6 +120,11 @@ class ClassicalParams:
     #: A step where the line ends at the old place just as it begins at the
     #: new one (a height step) costs this share of the jump.
     handover_factor: float = 0.1
+    #: ... where the two places are lit together on at most this many of
+    #: the line's smoothed FWHMs of rows: the step's edge is blurred as the
+    #: line is, so both places stay lit for about a line width of rows
+    #: across it. Where both stay lit longer, one of them is another track.
+    handover_widths: float = 1.0
     #: After this many rows without the line, it may resume anywhere for
     #: ``reacquire_cost`` (on another surface, past a step).
     reacquire_rows: int = 30
@@ -422,17 +427,27 @@ def _jump(d, free, a, knee, cap):
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
-def _handover(pos, count, r, k, j, free):
-    """Whether the step from candidate j of row r-1 to candidate k of row r
-    is a handover: row r has nothing at the old place, row r-1 nothing at
-    the new one."""
-    for q in range(count[r]):
-        if abs(pos[r, q] - pos[r - 1, j]) <= free:
-            return False
-    for q in range(count[r - 1]):
-        if abs(pos[r - 1, q] - pos[r, k]) <= free:
-            return False
-    return True
+def _runs(pos, count, free, before, after):
+    """How many rows each candidate's track has run (``before[r, k]``,
+    counting row r) and will run (``after[r, k]``): a track goes on from
+    row to row through any candidate within ``free`` px."""
+    rows = pos.shape[0]
+    for r in range(rows):
+        for k in range(count[r]):
+            n = 1
+            if r > 0:
+                for q in range(count[r - 1]):
+                    if abs(pos[r - 1, q] - pos[r, k]) <= free:
+                        n = max(n, before[r - 1, q] + 1)
+            before[r, k] = n
+    for r in range(rows - 1, -1, -1):
+        for k in range(count[r]):
+            n = 1
+            if r < rows - 1:
+                for q in range(count[r + 1]):
+                    if abs(pos[r + 1, q] - pos[r, k]) <= free:
+                        n = max(n, after[r + 1, q] + 1)
+            after[r, k] = n
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
@@ -455,7 +470,7 @@ def _path(pos, lcon, lwid, clip, count, cols, log_line_w, log_line_c, use_width,
     log contrast_step, contrast_step_cost, weak_cost, saturated_cost,
     log min_peak, log low_contrast, log bright_free, bright_cost, entry, jump_knee,
     step_free_widths, handover_factor, reacquire_rows, reacquire_cost,
-    saturated_near_px.
+    saturated_near_px, handover_widths.
 
     A row is on one of its candidates or in a gap. A step from the row
     before costs its jump; a step farther than the line's width is onto
@@ -478,6 +493,7 @@ def _path(pos, lcon, lwid, clip, count, cols, log_line_w, log_line_c, use_width,
     other = np.exp(log_line_w) if use_width else 4.0
     free = max(free, c[19] * other)
     handover = c[20]
+    overlap = max(int(np.ceil(c[24] * other)), 1)
     # How far from a remembered place the jump stays below its cap (px).
     if a2 * knee * knee >= cap:
         e_cap = np.sqrt(cap / a2)
@@ -512,6 +528,9 @@ def _path(pos, lcon, lwid, clip, count, cols, log_line_w, log_line_c, use_width,
     long_cost = c[22]
     sat_near = c[23]
     unary = np.zeros(kmax)
+    before = np.empty((rows, kmax), np.int64)
+    after = np.empty((rows, kmax), np.int64)
+    _runs(pos, count, free, before, after)
     for r in range(rows):
         n = count[r]
         # Remember the places where stretches of row r-2 end: a path may
@@ -592,10 +611,12 @@ def _path(pos, lcon, lwid, clip, count, cols, log_line_w, log_line_c, use_width,
                 for j in range(count[r - 1]):
                     d = pos[r, k] - pos[r - 1, j]
                     step = _jump(d, free, a2, knee, cap)
-                    if step > 0 and _handover(pos, count, r, k, j, free):
+                    if step > 0 and after[r - 1, j] <= overlap and before[r, k] <= overlap:
                         # The line ends at the old place just as it begins
-                        # at the new one: a height step, not a switch to
-                        # another track (where both places are lit at once).
+                        # at the new one, the two lit together on at most
+                        # ``overlap`` rows (the line's width across a
+                        # height step seen at a slant): a step, not a switch
+                        # to another track (where both stay lit).
                         step *= handover
                     t = cost[r - 1, j] + step
                     if abs(d) > other:
@@ -903,7 +924,8 @@ def _costs(p: ClassicalParams) -> np.ndarray:
                      p.weak_cost, p.saturated_cost, np.log(p.min_peak_grey),
                      np.log(p.low_contrast_grey), np.log(p.bright_free_ratio), p.bright_cost,
                      p.entry_cost, p.jump_knee_px, p.step_free_widths, p.handover_factor,
-                     p.reacquire_rows, p.reacquire_cost, p.saturated_near_px],
+                     p.reacquire_rows, p.reacquire_cost, p.saturated_near_px,
+                     p.handover_widths],
                     np.float64)
 
 

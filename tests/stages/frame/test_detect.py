@@ -243,6 +243,36 @@ def test_height_jump_widens_the_search_once():
     assert_on_line(det, c, band(0, ROWS), 0.05)
 
 
+@pytest.mark.parametrize("seed", range(8))
+def test_height_step_lit_on_both_sides_for_a_few_rows_is_followed(seed):
+    """A height step seen at a slant: the line fades at the old place over
+    the few rows on which it already rises at the new one (the Horus
+    photograph's bust, 17 and 28 px steps lit together on 4-6 rows). Where
+    only a step with nothing lit at both places counted as one, the path
+    stayed on the fading old place and then skipped 30 rows (the re-
+    acquisition's wait), cheaper than the jump (92.3 % of the photograph's
+    rows). Steps, overlaps and sides drawn over ranges fixed here."""
+    rng = np.random.default_rng(seed)
+    rows, cols, at = 240, 160, 100
+    step = rng.uniform(14.0, 40.0) * rng.choice([-1.0, 1.0])
+    overlap = int(rng.integers(2, 5))        # rows lit at both places (<= one FWHM)
+    c = 80.3 + 0.05 * np.arange(rows)
+    new = c + step
+    img = np.full((rows, cols), BG)
+    for r in range(rows):
+        # The old place fades over the overlap as the new one rises.
+        f = np.clip((r - at + 0.5) / overlap, 0.0, 1.0) if overlap else float(r >= at)
+        if r < at + overlap:
+            img[r] += PEAK * (1.0 - 0.7 * f) * pixel_gauss(c[r], SIGMA, cols)
+        if r >= at:
+            img[r] += PEAK * (0.3 + 0.7 * f) * pixel_gauss(new[r], SIGMA, cols)
+    det = detect_line(expose(img, seed), PARAMS)
+    after = np.arange(at + overlap, rows)
+    assert np.all(np.abs(det.centre[after] - new[after]) < 0.1), \
+        (step, overlap, np.flatnonzero(~(np.abs(det.centre[after] - new[after]) < 0.1))[:5] + at + overlap)
+    assert np.all(np.abs(det.centre[:at] - c[:at]) < 0.1), (step, overlap)
+
+
 def _resumed_line(rows=400, cols=200, gap=(80, 130), far=110.0, blob=None):
     """A line at ~40 px that stops at ``gap`` and resumes ``far`` px off (a
     second surface); ``blob``: (row0, row1, col) a short narrow spot in the gap."""
