@@ -101,7 +101,9 @@ def test_saturated_line_of_the_horus_photograph_is_kept():
     gap cheaper than the line there (84.5 % of reference rows within 1 px,
     ``benchmarks/horus.py``): a clipped peak pays only against an unclipped
     rival near it, and a plateau wider than the scan's probe is a
-    candidate."""
+    candidate. Two height steps lit together on a few rows were skipped
+    (92.3 %) until a step with both places lit on up to a line width of
+    rows counted as one."""
     import cv2
     from benchmarks.horus import reference_centres
     photo = cv2.imread(str(HORUS / "laser.png"))
@@ -111,7 +113,7 @@ def test_saturated_line_of_the_horus_photograph_is_kept():
     det = detect_line(red)
     ref = reference_centres(clean, 60.0, int(np.ceil(3 * det.line_width_px)))
     has = np.isfinite(ref)
-    assert np.mean(np.abs(det.centre[has] - ref[has]) <= 1.0) >= 0.9
+    assert np.mean(np.abs(det.centre[has] - ref[has]) <= 1.0) >= 0.97
 
 
 def test_the_second_track_is_taken_where_the_other_camera_repairs_the_best():
