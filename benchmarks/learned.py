@@ -3,6 +3,7 @@
     .venv/bin/python benchmarks/learned.py [--models all] [--frames-per-scan 6]
                                            [--profile-frames 24] [--work DIR]
                                            [--layout thesis|random]
+                                           [--target centre|correction]
 
 Thesis preset. Training scans: three drums (seeds 31-33), the first with
 the default highlight layout and two with varied ones (layout seeds 1, 2).
@@ -88,6 +89,8 @@ def main() -> None:
     ap.add_argument("--work", type=Path, default=None)
     ap.add_argument("--layout", choices=("thesis", "random"), default="thesis",
                     help="the scans' highlight layouts (see the module's docstring)")
+    ap.add_argument("--target", choices=("centre", "correction"), default="centre",
+                    help="what the models predict (stages.frame.detect.learned.WindowParams)")
     ap.add_argument("--reuse", action="store_true",
                     help="evaluate the models already trained in the work folder")
     args = ap.parse_args()
@@ -108,13 +111,13 @@ def main() -> None:
         test_scans = [sim(work / "test-41", 41, n, 7), sim(work / "test-42", 42, n, 8)]
         test_set = "seeds 41,42 layouts 7,8"
     print(f"work {work}; scans simulated in {time.perf_counter() - t0:.0f} s")
-    window = WindowParams()
+    window = WindowParams(target=args.target)
     ts = build_training_set([str(s) for s in train_scans], n, window, "truth", seed=0)
     test = build_training_set([str(s) for s in test_scans], n, window, "truth", seed=1)
     print(f"training rows {len(ts)} ({np.unique(ts.image).size} images), "
           f"test rows {len(test)} ({np.unique(test.image).size} images); "
           f"{thread_count()} threads; {os.cpu_count()} cores")
-    models_dir = work / "models"
+    models_dir = work / ("models" if args.target == "centre" else f"models-{args.target}")
     artifacts, fitted = {}, {}
     for kind in kinds:
         old = sorted(models_dir.glob(f"learned-{kind}-*"), key=lambda p: p.stat().st_mtime)

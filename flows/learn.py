@@ -24,7 +24,7 @@ from typing import Callable
 import numpy as np
 
 from stages.frame.detect import flags as F
-from stages.frame.detect.classical import detect_line
+from stages.frame.detect.classical import ClassicalParams, detect_line
 from stages.frame.detect.learned import (LearnedFactory, LearnedParams, WindowParams,
                                    detect_learned, regression_metrics, training_rows)
 from stages.frame.detect.registry import DetectorSpec, get_detector, register
@@ -43,6 +43,7 @@ class TrainingSet:
     cases: np.ndarray      # simulator case bits per row (0: none or unknown)
     sources: list[str] = field(default_factory=list)
     labels: str = "truth"
+    target: str = "centre"   # WindowParams.target: what y is
 
     def __len__(self) -> int:
         return int(self.y.size)
@@ -81,10 +82,14 @@ def build_training_set(scans: list[str | Path], frames_per_scan: int = 6,
     have) or a detector name whose centres are the labels (the thesis's way,
     for real scans)."""
     rng = np.random.default_rng(seed)
+    if window.target == "correction" and labels.startswith("classical"):
+        raise ValueError(f"labels {labels!r} would teach a correction of nil to the extractor "
+                         "they come from: use truth labels (simulated scans) or another detector")
     labeller = None if labels == "truth" else get_detector(labels).build()
     Xs, ys, imgs, cases, sources = [], [], [], [], []
     from storage.scans.open import open_scans
 
+    extractor = ClassicalParams()       # LearnedParams.tracker's default
     readers = [r for s in scans for r in open_scans(s)]
     for si, reader in enumerate(readers):
         truth = _truth_of(reader) if labeller is None else None
@@ -96,7 +101,9 @@ def build_training_set(scans: list[str | Path], frames_per_scan: int = 6,
             for ci, cam in enumerate(("left", "right")):
                 image = reader.read(cam, k)
                 centre, case = _labels(cam, k, image, truth, labeller)
-                X, y, rows = training_rows(image, centre, window, rng)
+                track = (detect_line(image, extractor).centre
+                         if window.target == "correction" else None)
+                X, y, rows = training_rows(image, centre, window, rng, track)
                 Xs.append(X)
                 ys.append(y)
                 imgs.append(np.full(y.size, (si * 1_000_000 + k) * 2 + ci, np.int64))
@@ -104,7 +111,7 @@ def build_training_set(scans: list[str | Path], frames_per_scan: int = 6,
     if not Xs:
         raise ValueError("no scans given")
     return TrainingSet(np.concatenate(Xs), np.concatenate(ys), np.concatenate(imgs),
-                       np.concatenate(cases), sources, labels)
+                       np.concatenate(cases), sources, labels, window.target)
 
 
 # --- models -----------------------------------------------------------------
@@ -119,7 +126,7 @@ def model_grid(kind: str, threads: int = 1):
     from sklearn.tree import DecisionTreeRegressor
 
     grids = {
-        "knn": (KNeighborsRegressor(weights="distance"), {"n_neighbors": [5, 15]}, 30_000),
+        "knn": (KNeighborsRegressor(weights="distance"), {"n_neighbors": [5, 15, 50]}, 30_000),
         "svr": (SVR(kernel="rbf", gamma="scale"), {"C": [3.0, 30.0], "epsilon": [0.05]}, 4_000),
         "tree": (DecisionTreeRegressor(random_state=0),
                  {"max_depth": [12, 20, 28], "min_samples_leaf": [2, 4]}, None),
@@ -152,8 +159,10 @@ class Trained:
 def train(kind: str, ts: TrainingSet, folds: int = 3, seed: int = 0,
           threads: int = 1) -> Trained:
     """Grid search with ``folds``-fold cross-validation grouped by image,
-    choosing by the share of rows within 1 px, then a refit on the
-    (possibly subsampled) training rows."""
+    choosing by the share of rows within 1 px (within 0.25 px for a
+    correction of the extractor's centre, which is there for its sub-pixel
+    precision: 0.25 px is about 0.1 mm of depth on the thesis rig), then a
+    refit on the (possibly subsampled) training rows."""
     from sklearn.metrics import make_scorer
     from sklearn.model_selection import GridSearchCV, GroupKFold
 
@@ -164,10 +173,12 @@ def train(kind: str, ts: TrainingSet, folds: int = 3, seed: int = 0,
     t0 = time.perf_counter()
     # Hyper-parameters are chosen by what the detector is judged on: the
     # share of rows within 1 px (the MAE is reported beside it).
+    tolerance = CORRECTION_TOLERANCE_PX if ts.target == "correction" else 1.0
     search = GridSearchCV(est, grid, cv=GroupKFold(n_splits=folds),
-                          scoring={"within_1px": make_scorer(_within_1px),
+                          scoring={"within": make_scorer(_within, tolerance=tolerance),
+                                   "within_1px": make_scorer(_within),
                                    "mae": "neg_mean_absolute_error"},
-                          refit="within_1px", n_jobs=threads)
+                          refit="within", n_jobs=threads)
     search.fit(ts.X[idx], ts.y[idx], groups=ts.image[idx])
     mae = float(-search.cv_results_["mean_test_mae"][search.best_index_])
     return Trained(kind, search.best_estimator_, dict(search.best_params_), mae,
@@ -175,8 +186,12 @@ def train(kind: str, ts: TrainingSet, folds: int = 3, seed: int = 0,
                    float(search.cv_results_["mean_test_within_1px"][search.best_index_]))
 
 
-def _within_1px(y_true: np.ndarray, y_pred: np.ndarray) -> float:
-    return float(np.mean(np.abs(np.asarray(y_pred) - np.asarray(y_true)) <= 1.0))
+#: The tolerance a correction model's hyper-parameters are chosen by (px).
+CORRECTION_TOLERANCE_PX = 0.25
+
+
+def _within(y_true: np.ndarray, y_pred: np.ndarray, tolerance: float = 1.0) -> float:
+    return float(np.mean(np.abs(np.asarray(y_pred) - np.asarray(y_true)) <= tolerance))
 
 
 def trainset_sha(ts: TrainingSet) -> str:
@@ -213,7 +228,9 @@ def spec_for(artifact: Path) -> DetectorSpec:
     params = LearnedParams(str(artifact), meta["model_sha256"], meta["model"],
                            WindowParams(**meta["window"]))
     return DetectorSpec(f"learned-{meta['model']}", "2",
-                        f"learned ({meta['model']}) centre in a {params.window.window_px} px "
+                        f"learned ({meta['model']}) "
+                        f"{'correction of the centre' if params.window.target == 'correction' else 'centre'}"
+                        f" in a {params.window.window_px} px "
                         f"window on the classical track; trained on {meta['training_set']['rows']}"
                         f" rows ({meta['training_set']['labels']} labels); {artifact}",
                         params, LearnedFactory(load_model))

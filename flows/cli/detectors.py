@@ -22,6 +22,9 @@ def train_detector(
                                    "real scans (the thesis's way)"),
         frames_per_scan: int = typer.Option(6, min=1, help="frames sampled per scan"),
         window_px: int = typer.Option(32, min=8, help="row window (px)"),
+        target: str = typer.Option("centre", help="what a model predicts: centre (the line's "
+                                   "place in the window) or correction (its offset from the "
+                                   "classical extractor's sub-pixel centre)"),
         folds: int = typer.Option(3, min=2, help="cross-validation folds, grouped by image"),
         seed: int = typer.Option(0)) -> None:
     """Train learned laser detectors on row windows (thesis chapter 8),
@@ -39,7 +42,10 @@ def train_detector(
     bad = [k for k in kinds if k not in MODEL_KINDS]
     if bad:
         fail_usage(f"unknown model kind(s) {bad}; choose from {list(MODEL_KINDS)} or all")
-    window = WindowParams(window_px=window_px)
+    try:
+        window = WindowParams(window_px=window_px, target=target)
+    except ValueError as exc:
+        fail_usage(str(exc))
     try:
         ts = build_training_set([str(s) for s in scans], frames_per_scan, window, labels, seed)
         test_ts = (build_training_set([str(s) for s in test], frames_per_scan, window, "truth",

@@ -85,3 +85,15 @@ def test_train_detector_cli_registers_evaluates_and_runs(scans, tmp_path, monkey
     assert res.exit_code == 1 and "no golden reference" in res.output
     store = tmp_path / "r" / "profiles" / spec.key
     assert any(store.rglob("*.zarr"))
+
+
+def test_train_detector_names_an_unknown_target(tmp_path):
+    res = CliRunner().invoke(app, ["train-detector", str(tmp_path / "none"), "--target", "offset"])
+    assert res.exit_code == 2, res.output
+    assert "unknown learned target 'offset'" in res.output
+
+
+def test_a_correction_set_refuses_the_extractors_own_labels(tmp_path):
+    from stages.frame.detect.learned import WindowParams
+    with pytest.raises(ValueError, match="correction of nil"):
+        build_training_set([tmp_path], 2, WindowParams(target="correction"), "classical")

@@ -2,7 +2,8 @@
 
 A model sees one row at a time: a window of ``window_px`` pixels of the
 Gaussian-smoothed row, min-max normalised, and predicts where in the window
-the line's centre is (px, float). The rest is the classical detector's:
+the line's centre is (px, float), or (``WindowParams.target``
+``"correction"``) how far it is from the extractor's sub-pixel centre. The rest is the classical detector's:
 its line extractor (the cheapest path through each row's candidates over
 the whole image, ``stages.frame.detect.classical``) picks each row's window
 and says which rows have no line (holes, blinded rows), and its flags
@@ -34,13 +35,33 @@ from stages.frame.detect.classical import (ClassicalParams, LineDetection, detec
                                      gaussian_kernel, to_grey8)
 
 
+#: What a model predicts (``WindowParams.target``).
+TARGETS = ("centre", "correction")
+
+
 @dataclass(frozen=True)
 class WindowParams:
-    """How a row becomes a feature vector."""
+    """How a row becomes a feature vector, and what the model predicts.
+
+    ``target``: ``"centre"``, the line's centre in the window (the model
+    finds the line itself; training windows are moved ``jitter_px`` off the
+    truth); or ``"correction"``, how far the line's centre is from the
+    extractor's sub-pixel centre (px), the window placed on that centre as
+    at run time and that centre's place in the window its last feature:
+    the model learns where the Gaussian fit is pulled (by a highlight on a
+    flank, a clipped top, a diffused band) and keeps the fit's precision
+    elsewhere. A model that finds the line alone is as precise as it can
+    place a peak from 32 grey levels; 0.2 px is 0.1 mm of depth on the
+    thesis rig."""
 
     window_px: int = 32
     smooth_sigma_px: float = 1.2
-    jitter_px: float = 8.0   # training only: the window's offset from the truth
+    jitter_px: float = 8.0   # training only, target "centre": the window's offset from the truth
+    target: str = "centre"
+
+    def __post_init__(self):
+        if self.target not in TARGETS:
+            raise ValueError(f"unknown learned target {self.target!r}; choose from {TARGETS}")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -84,14 +105,41 @@ def windows(smoothed: np.ndarray, rows: np.ndarray, centres: np.ndarray,
     return X, start
 
 
+def features(smoothed: np.ndarray, rows: np.ndarray, centres: np.ndarray,
+             params: WindowParams) -> tuple[np.ndarray, np.ndarray]:
+    """The model's input for windows on ``centres`` (see ``windows``); with
+    target ``correction`` one more column: where the centre lies in the
+    window, from its middle (px)."""
+    X, start = windows(smoothed, rows, centres, params.window_px)
+    if params.target == "correction":
+        where = (np.asarray(centres, np.float64) - start - params.window_px / 2).astype(np.float32)
+        X = np.concatenate([X, where[:, None]], axis=1)
+    return X, start
+
+
 def training_rows(image: np.ndarray, centre: np.ndarray, params: WindowParams,
-                  rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                  rng: np.random.Generator, track: np.ndarray | None = None
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(X, y, rows) of one image's rows that have a centre (truth or labels):
-    ``y`` is the centre's position inside the window (px)."""
-    rows = np.flatnonzero(np.isfinite(centre))
+    ``y`` is the centre's position inside the window (px); with target
+    ``correction``, the rows where the extractor's centres ``track`` have
+    one too, and ``y`` is the centre minus the track's (px)."""
+    width = params.window_px + (params.target == "correction")
+    if params.target == "correction":
+        if track is None:
+            raise ValueError("target 'correction' needs the extractor's centres (track)")
+        rows = np.flatnonzero(np.isfinite(centre) & np.isfinite(track))
+        # A track on something else (the route's business) teaches nothing
+        # about the fit's pull.
+        rows = rows[np.abs(centre[rows] - track[rows]) <= params.window_px / 4]
+    else:
+        rows = np.flatnonzero(np.isfinite(centre))
     if rows.size == 0:
-        return (np.zeros((0, params.window_px), np.float32), np.zeros(0, np.float32), rows)
+        return (np.zeros((0, width), np.float32), np.zeros(0, np.float32), rows)
     sm = smooth_rows(image, params.smooth_sigma_px)
+    if params.target == "correction":
+        X, _ = features(sm, rows, track[rows], params)
+        return X, (centre[rows] - track[rows]).astype(np.float32), rows
     guess = centre[rows] + rng.uniform(-params.jitter_px, params.jitter_px, rows.size)
     X, start = windows(sm, rows, guess, params.window_px)
     y = (centre[rows] - start).astype(np.float32)
@@ -150,10 +198,14 @@ def _on_track(track: LineDetection, sm: np.ndarray, model: Any,
         held = held[:0]
     rows = np.sort(np.concatenate([found, held]))
     if rows.size:
-        X, start = windows(sm, rows, guess[rows], params.window.window_px)
+        X, start = features(sm, rows, guess[rows], params.window)
         pred = np.asarray(model.predict(X), dtype=np.float64).reshape(-1)
-        ok = np.isfinite(pred) & (pred >= -0.5) & (pred <= params.window.window_px - 0.5)
-        centre[rows[ok]] = start[ok] + pred[ok]
+        if params.window.target == "correction":
+            at = guess[rows] + pred
+        else:
+            at = start + pred
+        ok = np.isfinite(pred) & (at >= start - 0.5) & (at <= start + params.window.window_px - 0.5)
+        centre[rows[ok]] = at[ok]
         flags[rows[~ok]] |= F.OUTLIER
     return LineDetection(centre, track.peak, track.width, flags, track.line_width_px,
                          track.seed_row, doubt=track.doubt)

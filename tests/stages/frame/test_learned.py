@@ -115,3 +115,64 @@ def test_params_key_ignores_the_path_not_the_model():
     b = LearnedParams("/b/model", "ab" * 32, "mlp").to_dict()
     c = LearnedParams("/a/model", "cd" * 32, "mlp").to_dict()
     assert a == b and a != c
+
+
+def _pulled_line(seed, rows=300, cols=120, highlight=True):
+    """A line with a broad highlight on one flank (if ``highlight``): the
+    Gaussian fit is pulled toward it. Offsets, widths and brightness drawn
+    over ranges fixed here."""
+    rng = np.random.default_rng(seed)
+    r = np.arange(rows)
+    c = 60.0 + 8.0 * np.sin(r / 50.0 + rng.uniform(0, 6))
+    x = np.arange(cols)[None, :]
+    off = rng.choice([-1, 1]) * rng.uniform(2.0, 4.5)
+    s = rng.uniform(2.5, 5.0)
+    amp = rng.uniform(60.0, 150.0) if highlight else 0.0
+    img = 10.0 + 150.0 * np.exp(-0.5 * ((x - c[:, None]) / 1.5) ** 2) \
+        + amp * np.exp(-0.5 * ((x - (c[:, None] + off)) / s) ** 2) + rng.normal(0, 1.0, (rows, cols))
+    return np.clip(img, 0, 255).astype(np.uint8), c
+
+
+def test_a_correction_model_learns_where_the_fit_is_pulled():
+    """Target ``correction``: the model learns the offset of the truth from
+    the extractor's sub-pixel centre, on windows placed as at run time. On
+    held-back images of the same kind it takes out most of a flank
+    highlight's pull, on each image, and on a clean line it adds next to
+    nothing. (With 8 training images with a highlight instead of 40, it made
+    some held-back images worse: a correction needs the variety it meets.)"""
+    from sklearn.neighbors import KNeighborsRegressor
+
+    p = WindowParams(target="correction")
+    Xs, ys = [], []
+    for seed in range(80):
+        # Lines with and without a highlight, as a training set must have.
+        img, c = _pulled_line(seed, highlight=seed % 2 == 0)
+        X, y, rows = training_rows(img, c, p, np.random.default_rng(seed), detect_line(img).centre)
+        assert X.shape[1] == p.window_px + 1 and rows.size > 0.9 * c.size
+        Xs.append(X)
+        ys.append(y)
+    model = KNeighborsRegressor(n_neighbors=50).fit(np.concatenate(Xs), np.concatenate(ys))
+    params = LearnedParams("unused", "0" * 64, "knn", p)
+    before, after = [], []
+    for seed in range(300, 306):
+        img, c = _pulled_line(seed)
+        ref = detect_line(img).centre
+        got = detect_learned(img, model, params).centre
+        ok = np.isfinite(ref)
+        assert np.isfinite(got[ok]).all()
+        before.append(np.mean(np.abs(ref[ok] - c[ok])))
+        after.append(np.mean(np.abs(got[ok] - c[ok])))
+    assert all(a < b for a, b in zip(after, before)), (before, after)
+    assert np.mean(before) > 0.1 and np.mean(after) < 0.5 * np.mean(before), (before, after)
+    img, c = line_image(seed=5)
+    ref, got = detect_line(img).centre, detect_learned(img, model, params).centre
+    ok = np.isfinite(ref)
+    assert np.mean(np.abs(got[ok] - c[ok])) < np.mean(np.abs(ref[ok] - c[ok])) + 0.05
+
+
+def test_a_correction_target_needs_the_extractors_centres():
+    img, c = line_image()
+    with pytest.raises(ValueError, match="track"):
+        training_rows(img, c, WindowParams(target="correction"), np.random.default_rng(0))
+    with pytest.raises(ValueError, match="target"):
+        WindowParams(target="offset")
