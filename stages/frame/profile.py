@@ -69,6 +69,27 @@ class ProfileParams:
     #: other camera's ray ``judge_ratio`` times as far.
     judge_reach_px: float = 1.5
     judge_ratio: float = 3.0
+    #: A point from one camera's ray is only as good as the laser plane
+    #: where the ray meets it: a repair is taken only where the plane's
+    #: standard error there (``PLANE_BLOCKS``) moves the point by at most
+    #: this much, in px of that camera's column. The good points mostly lie
+    #: at one depth, so the plane's tilt is known loosely, and a repair at
+    #: another depth (a flange) can be 0.1 mm off with a perfect column.
+    plane_error_px: float = 0.1
+    #: A camera that sees no line on a row lets the other's ray be taken
+    #: there (as where it is blinded) only if the other's line runs on for
+    #: this many rows either side: at a hole's edge the two lose the line a
+    #: few rows apart (``camera_gap_edges``' partly lit rows), and a lone
+    #: point there is not to be trusted.
+    lone_run_rows: int = 10
+    #: A ray is taken (a repair) only where its camera's line is steady:
+    #: the robust row-to-row scatter of its column over twice
+    #: ``repair_half_rows`` rows on each side (``_steady``) at most this
+    #: (px). A stereo point has the other camera to check its noise; a
+    #: repair has none, and 0.2 px of column is about 0.1 mm on the thesis
+    #: rig (a clean line scatters by 0.01 to 0.04 px, a faint or broken one
+    #: by tenths).
+    repair_noise_px: float = 0.1
     reference_band_mm: float = 8.0
     #: The detector's floor (grey) below which a partly lit row at a hole's
     #: edge goes undetected (``ClassicalParams.min_peak_grey``).
@@ -318,6 +339,7 @@ def _route(det_l: LineDetection, det_r: LineDetection, geo: "FrameGeometry",
                   float(p.edge_floor_grey), float(p.view_share), MAX_STEP_PX,
                   float(p.plane_tolerance_px), float(p.repair_tolerance_px),
                   float(p.doubt_margin_px), float(p.judge_reach_px), float(p.judge_ratio),
+                  float(p.plane_error_px), int(p.lone_run_rows), float(p.repair_noise_px),
                   pts, out_flags,
                   u_rect, plane, ref,
                   edges)
@@ -498,14 +520,152 @@ def _rectified_rows(u, flags, n_rows, max_step_px, idx, vv, pos, out_u, out_f):
             out_f[t_i] = flags[q]
 
 
+@njit(cache=True, nogil=True, error_model="numpy")
+def _steady(u, half, max_px, skip, out):
+    """Clears ``out[r]`` where a camera's rectified column ``u`` is not
+    steady around row r: the robust scatter of its second differences
+    (1.4826 times their median magnitude over sqrt(1.5), a single row's
+    noise) above ``max_px`` over the ``half`` rows up to r or over those
+    from r on (each side alone: a window across the end of a noisy stretch
+    would be steady by its other half). A side with fewer than ``half // 2``
+    of them known (the line ends there) is not judged; with neither, the
+    row is not steady. Rows where ``skip`` (good stereo points, which are
+    never repaired) or ``u`` is NaN are left as they are."""
+    n = u.shape[0]
+    d2 = np.full(n, np.nan)
+    for r in range(1, n - 1):
+        d2[r] = abs(u[r] - 0.5 * (u[r - 1] + u[r + 1]))
+    buf = np.empty(half + 1)
+    for r in range(n):
+        if not out[r] or skip[r] or not np.isfinite(u[r]):
+            continue
+        judged = False
+        for lo, hi in ((max(r - half, 0), r + 1), (r, min(r + half + 1, n))):
+            m = 0
+            for q in range(lo, hi):
+                if np.isfinite(d2[q]):
+                    buf[m] = d2[q]
+                    m += 1
+            if m < half // 2:
+                continue
+            judged = True
+            if 1.4826 * np.median(buf[:m]) / np.sqrt(1.5) > max_px:
+                out[r] = False
+                break
+        if not judged:
+            out[r] = False
+
+
+#: The laser plane's standard error is judged by leaving out, one at a
+#: time, this many blocks of consecutive good rows (a jackknife): a line's
+#: errors are alike over many rows (a highlight's pull, a subpixel bias),
+#: so the scatter of single points about the plane says little of how far
+#: the plane itself may be off.
+PLANE_BLOCKS = 12
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _plane_sure(stereo, good, plane, ray_pts, px_pts, origin_x, max_px, out):
+    """``out[r]``: whether the laser plane, as fitted through the good
+    stereo points, puts the point of one camera's ray (``ray_pts``, the
+    camera at ``(origin_x, 0, 0)``) within ``max_px`` of that camera's
+    column at one standard error. The plane's standard error at a point is
+    the delete-a-block jackknife's (``PLANE_BLOCKS``) of its signed distance
+    from the planes fitted without each block (total least squares);
+    moving the plane by e along its normal moves the ray's point by
+    e / cos(ray, normal). ``px_pts``: the ray's point one px of column on.
+    """
+    n = good.shape[0]
+    nb = PLANE_BLOCKS
+    m = 0
+    for r in range(n):
+        if good[r]:
+            m += 1
+    if m < 3 * nb:
+        out[:] = False
+        return
+    # Per block: count, sums and sums of products of the coordinates.
+    cnt = np.zeros(nb)
+    sm = np.zeros((nb, 3))
+    sp = np.zeros((nb, 3, 3))
+    k = 0
+    for r in range(n):
+        if good[r]:
+            bi = min(k * nb // m, nb - 1)
+            cnt[bi] += 1
+            for i in range(3):
+                sm[bi, i] += stereo[r, i]
+                for j in range(3):
+                    sp[bi, i, j] += stereo[r, i] * stereo[r, j]
+            k += 1
+    tc = cnt.sum()
+    ts = np.zeros(3)
+    tp = np.zeros((3, 3))
+    for bi in range(nb):
+        ts += sm[bi]
+        tp += sp[bi]
+    normals = np.empty((nb, 3))
+    offsets = np.empty(nb)
+    for bi in range(nb):
+        c = tc - cnt[bi]
+        mu = (ts - sm[bi]) / c
+        scat = (tp - sp[bi]) - c * np.outer(mu, mu)
+        _, vec = np.linalg.eigh(scat)
+        nv = vec[:, 0].copy()
+        if nv[0] * plane[0] + nv[1] * plane[1] + nv[2] * plane[2] < 0:
+            nv = -nv
+        normals[bi] = nv
+        offsets[bi] = nv @ mu
+    for r in range(n):
+        px, py, pz = ray_pts[r, 0], ray_pts[r, 1], ray_pts[r, 2]
+        if not np.isfinite(px):
+            out[r] = False
+            continue
+        mean = 0.0
+        dev = np.empty(nb)
+        for bi in range(nb):
+            dev[bi] = normals[bi, 0] * px + normals[bi, 1] * py + normals[bi, 2] * pz - offsets[bi]
+            mean += dev[bi]
+        mean /= nb
+        var = 0.0
+        for bi in range(nb):
+            var += (dev[bi] - mean) ** 2
+        var *= (nb - 1) / nb
+        r0, r1, r2 = px - origin_x, py, pz
+        norm = np.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
+        cos = abs(r0 * plane[0] + r1 * plane[1] + r2 * plane[2]) / norm
+        q0, q1, q2 = px_pts[r, 0] - px, px_pts[r, 1] - py, px_pts[r, 2] - pz
+        per_px = np.sqrt(q0 * q0 + q1 * q1 + q2 * q2)
+        out[r] = np.sqrt(var) / max(cos, 1e-9) <= max_px * per_px
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _blind(u, flags, u_other, run_rows, out):
+    """``out[r]``: whether a camera gives no ray on row r to judge the
+    other's by: its line is covered (HELD) or clipped (SATURATED) there, or
+    it has none while the other camera's line runs on for ``run_rows`` rows
+    either side (too faint for this camera, or hidden from it). Where
+    neither camera's line runs on, the row is at a hole's edge: the cameras
+    lose the line there a few rows apart, and a lone point is not trusted."""
+    n = u.shape[0]
+    lit = np.zeros(n + 1, np.int64)   # rows of the other camera with a line, cumulated
+    for r in range(n):
+        lit[r + 1] = lit[r] + (1 if np.isfinite(u_other[r]) else 0)
+    for r in range(n):
+        a = r - run_rows
+        b = r + run_rows + 1
+        runs = a >= 0 and b <= n and lit[b] - lit[a] == b - a
+        out[r] = (flags[r] & _HELD_SAT) > 0 or (not np.isfinite(u[r]) and runs)
+
+
 #: A blinded row continues the profile (``_blinded_chain``) from a point at
 #: most this many rows before it (after it, going backwards).
 CHAIN_GAP_ROWS = 3
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _blinded_chain(good, depth, left_ok, right_ok, fl, fr, from_left, from_right, px_l, px_r,
-                   tol_px, gap_rows, take_l, take_r):
+def _blinded_chain(good, depth, left_ok, right_ok, blind_l, blind_r, from_left, from_right,
+                   px_l, px_r, tol_px, gap_rows, take_l, take_r):
     """Adds to ``take_l``/``take_r`` the rows where one camera is blinded
     (HELD, SATURATED) and the other's ray on the plane continues the
     profile: within ``tol_px`` (px of its column) of the depth of the last
@@ -529,11 +689,11 @@ def _blinded_chain(good, depth, left_ok, right_ok, fl, fr, from_left, from_right
                 continue
             if abs(r - last_r) > gap_rows:
                 continue
-            if left_ok[r] and not right_ok[r] and (fr[r] & _HELD_SAT) > 0:
+            if left_ok[r] and not right_ok[r] and blind_r[r]:
                 if abs(from_left[r, 2] - last_z) <= tol_px * abs(px_l[r, 2] - from_left[r, 2]):
                     take_l[r] = True
                     last_r, last_z = r, from_left[r, 2]
-            elif right_ok[r] and not left_ok[r] and (fl[r] & _HELD_SAT) > 0:
+            elif right_ok[r] and not left_ok[r] and blind_l[r]:
                 if abs(from_right[r, 2] - last_z) <= tol_px * abs(px_r[r, 2] - from_right[r, 2]):
                     take_r[r] = True
                     last_r, last_z = r, from_right[r, 2]
@@ -791,7 +951,7 @@ def _frame_kernel(centres, peaks, det_flags, det_doubt, sizes, n, step, K, dist,
                   window, grid, Q, pp, R1, R_cw, t_cw, edge, plane_tol, min_plane_points,
                   spike_half, spike_tol, repair_half, repair_tol, band_mm, edge_floor, view_share,
                   max_step_px, plane_tol_px, repair_tol_px, doubt_margin, judge_reach, judge_ratio,
-                  pts, out_flags, u_rect,
+                  plane_err_px, run_rows, noise_px, pts, out_flags, u_rect,
                   plane, ref, edges):
     size = centres.shape[1]   # the longer camera's stored rows (the other NaN-padded)
     # -- each camera's gap edges, rectified points, resampled rows
@@ -891,6 +1051,17 @@ def _frame_kernel(centres, peaks, det_flags, det_doubt, sizes, n, step, K, dist,
                     ok_r[k], ok_v[k] = r, med[r]
                     k += 1
             near = np.interp(np.arange(n).astype(np.float64), ok_r, ok_v)
+        # Where the plane is known well enough to repair from each camera.
+        sure_l = np.empty(n, np.bool_)
+        sure_r = np.empty(n, np.bool_)
+        _plane_sure(stereo, good, plane, from_left, px_l, 0.0, plane_err_px, sure_l)
+        _plane_sure(stereo, good, plane, from_right, px_r, pp[4], plane_err_px, sure_r)
+        _steady(ul, 2 * repair_half, noise_px, good, sure_l)
+        _steady(ur, 2 * repair_half, noise_px, good, sure_r)
+        blind_l = np.empty(n, np.bool_)
+        blind_r = np.empty(n, np.bool_)
+        _blind(ul, fl, ur, run_rows, blind_l)
+        _blind(ur, fr, ul, run_rows, blind_r)
         take_l = np.zeros(n, np.bool_)
         take_r = np.zeros(n, np.bool_)
         for r in range(n):
@@ -904,10 +1075,10 @@ def _frame_kernel(centres, peaks, det_flags, det_doubt, sizes, n, step, K, dist,
             # reach of the surface around (which a long blinded stretch
             # leaves to interpolation) is all the evidence there is.
             only_l = (left_ok[r] and not good[r] and not right_ok[r]
-                      and (fr[r] & _HELD_SAT) > 0
+                      and blind_r[r]
                       and abs(from_left[r, 2] - near[r]) <= repair_tol and dev_l <= judge_reach)
             only_r = (right_ok[r] and not good[r] and not left_ok[r]
-                      and (fl[r] & _HELD_SAT) > 0
+                      and blind_l[r]
                       and abs(from_right[r, 2] - near[r]) <= repair_tol and dev_r <= judge_reach)
             if off[r] and ((fl[r] | fr[r]) & _HELD_SAT) == 0:
                 # The cameras disagree on the plane: one of them is off the
@@ -928,13 +1099,13 @@ def _frame_kernel(centres, peaks, det_flags, det_doubt, sizes, n, step, K, dist,
                     only_l = True
                 elif dev_r <= judge_reach and doubt2[0, r] - doubt2[1, r] >= doubt_margin:
                     only_r = True
-            take_l[r] = only_l
-            take_r[r] = only_r
+            take_l[r] = only_l and sure_l[r]
+            take_r[r] = only_r and sure_r[r]
         # Deep in a long blinded stretch the surface around is far and its
         # interpolation says little: there a ray that continues the profile
         # row by row from the points kept so far is taken.
-        _blinded_chain(good, depth, left_ok, right_ok, fl, fr, from_left, from_right, px_l,
-                       px_r, repair_tol_px, CHAIN_GAP_ROWS, take_l, take_r)
+        _blinded_chain(good, depth, left_ok & sure_l, right_ok & sure_r, blind_l, blind_r,
+                       from_left, from_right, px_l, px_r, repair_tol_px, CHAIN_GAP_ROWS, take_l, take_r)
         for r in range(n):
             only_l = take_l[r]
             only_r = take_r[r]

@@ -103,6 +103,10 @@ class ProfileParams:
     judge_reach_px: float = 1.5
     judge_ratio: float = 3.0
     chain_gap_rows: int = 3
+    plane_error_px: float = 0.1
+    plane_blocks: int = 12
+    lone_run_rows: int = 10
+    repair_noise_px: float = 0.1
     reference_band_mm: float = 8.0
     #: The detector's floor (grey) below which a partly lit row at a hole's
     #: edge goes undetected (``ClassicalParams.min_peak_grey``).
@@ -316,10 +320,13 @@ def _route(left: np.ndarray, det_l: LineDetection, det_r: LineDetection, rect: R
         off |= spike
         xyz = np.where(good[:, None], stereo, np.nan)
         # Repair only where the other camera is blinded (its line is there but
-        # hidden by a highlight); where it sees no line at all the row is at
+        # hidden by a highlight) or sees no line while this one's runs on
+        # either side; where both lose it within a few rows, the row is at
         # a hole's edge, and a lone point there is not to be trusted.
-        only_l = left_ok & ~good & ~right_ok & (fr & UNTRUSTED > 0)
-        only_r = right_ok & ~good & ~left_ok & (fl & UNTRUSTED > 0)
+        blind_l = (fl & UNTRUSTED > 0) | (~np.isfinite(ul) & _runs_on(ur, params.lone_run_rows))
+        blind_r = (fr & UNTRUSTED > 0) | (~np.isfinite(ur) & _runs_on(ul, params.lone_run_rows))
+        only_l = left_ok & ~good & ~right_ok & blind_r
+        only_r = right_ok & ~good & ~left_ok & blind_l
         # The plane is poorly held about the line itself (the points are
         # nearly collinear): a repaired point must stay near the depth of
         # the good points around it, or it is not kept.
@@ -357,11 +364,19 @@ def _route(left: np.ndarray, det_l: LineDetection, det_r: LineDetection, rect: R
                 & (dl - dr >= params.doubt_margin_px)
         only_l |= judge & (by_doubt_l | take_l)
         only_r |= judge & (by_doubt_r | take_r)
+        # Only where the plane is known well enough for a ray's point.
+        sure_l = _plane_sure(rect, stereo, good, plane, "left", ul, from_left, params)
+        sure_r = _plane_sure(rect, stereo, good, plane, "right", ur, from_right, params)
+        # ... and where the camera's line is steady.
+        sure_l &= _steady(ul, 2 * params.repair_half_rows, params.repair_noise_px)
+        sure_r &= _steady(ur, 2 * params.repair_half_rows, params.repair_noise_px)
+        only_l &= sure_l
+        only_r &= sure_r
         # Blinded rows whose ray continues the profile from the points kept.
         per = [np.abs(ray_plane_points(rect, cam, u_c + 1.0, plane)[:, 2] - pts_c[:, 2])
                for cam, u_c, pts_c in (("left", ul, from_left), ("right", ur, from_right))]
-        cand_l = left_ok & ~right_ok & (fr & UNTRUSTED > 0)
-        cand_r = right_ok & ~left_ok & (fl & UNTRUSTED > 0)
+        cand_l = left_ok & sure_l & ~right_ok & blind_r
+        cand_r = right_ok & sure_r & ~left_ok & blind_l
         for order in (range(n), range(n - 1, -1, -1)):
             last_r, last_z = -10 ** 9, 0.0
             for r in order:
@@ -394,6 +409,71 @@ def _route(left: np.ndarray, det_l: LineDetection, det_r: LineDetection, rect: R
     edges = gap_edges(rect, camera_edges, centres, np.isfinite(pts[:, 0]))
     return FrameProfile(pts, out_flags, ul.astype(np.float32), ur.astype(np.float32), plane_arr,
                         ref, edges)
+
+
+def _steady(u: np.ndarray, half: int, max_px: float) -> np.ndarray:
+    """Where the robust scatter of ``u``'s second differences (a single
+    row's noise) is at most ``max_px`` over the ``half`` rows up to each row
+    and over those from it on (a side with fewer than ``half // 2`` known
+    not judged; at least one judged)."""
+    n = u.size
+    d2 = np.full(n, np.nan)
+    d2[1:-1] = np.abs(u[1:-1] - 0.5 * (u[:-2] + u[2:]))
+    out = np.zeros(n, bool)
+    for r in range(n):
+        sides = []
+        for w in (d2[max(r - half, 0):r + 1], d2[r:r + half + 1]):
+            w = w[np.isfinite(w)]
+            if w.size >= half // 2:
+                sides.append(1.4826 * np.median(w) / np.sqrt(1.5) <= max_px)
+        out[r] = bool(sides) and all(sides)
+    return out
+
+
+def _runs_on(u: np.ndarray, rows: int) -> np.ndarray:
+    """Whether ``u`` is finite on every row within ``rows`` of each row."""
+    lit = np.concatenate(([0], np.cumsum(np.isfinite(u))))
+    n = u.size
+    r = np.arange(n)
+    a, b = r - rows, r + rows + 1
+    inside = (a >= 0) & (b <= n)
+    out = np.zeros(n, bool)
+    out[inside] = lit[b[inside]] - lit[a[inside]] == 2 * rows + 1
+    return out
+
+
+def _plane_sure(rect: Rectification, stereo: np.ndarray, good: np.ndarray, plane,
+                camera: str, u: np.ndarray, pts: np.ndarray, params: ProfileParams) -> np.ndarray:
+    """Where the plane's delete-a-block jackknife standard error moves a
+    ray's point by at most ``plane_error_px`` of the camera's column."""
+    nb = params.plane_blocks
+    idx = np.flatnonzero(good)
+    m = idx.size
+    if m < 3 * nb:
+        return np.zeros(u.size, bool)
+    block = np.minimum(np.arange(m) * nb // m, nb - 1)
+    p = stereo[idx]
+    cnt = np.bincount(block, minlength=nb).astype(float)
+    sm = np.stack([np.bincount(block, p[:, i], minlength=nb) for i in range(3)], -1)
+    sp = np.stack([np.stack([np.bincount(block, p[:, i] * p[:, j], minlength=nb)
+                             for j in range(3)], -1) for i in range(3)], -2)
+    normal = np.asarray(plane[0], float)
+    dev = []
+    for bi in range(nb):
+        c = cnt.sum() - cnt[bi]
+        mu = (sm.sum(0) - sm[bi]) / c
+        _, vec = np.linalg.eigh((sp.sum(0) - sp[bi]) - c * np.outer(mu, mu))
+        nv = vec[:, 0] * (1 if vec[:, 0] @ normal >= 0 else -1)
+        dev.append(pts @ nv - nv @ mu)
+    dev = np.array(dev)
+    se = np.sqrt(((dev - dev.mean(0)) ** 2).sum(0) * (nb - 1) / nb)
+    origin = np.array([0.0 if camera == "left" else rect.baseline_mm, 0.0, 0.0])
+    ray = pts - origin
+    cos = np.abs(ray @ normal) / np.linalg.norm(ray, axis=1)
+    per_px = np.linalg.norm(ray_plane_points(rect, camera, u + 1.0, plane) - pts, axis=1)
+    with np.errstate(invalid="ignore"):
+        return np.isfinite(pts[:, 0]) & (se / np.maximum(cos, 1e-9) <= params.plane_error_px
+                                         * per_px)
 
 
 def _rectified_doubt(u: np.ndarray, v: np.ndarray, det: LineDetection, n: int) -> np.ndarray:

@@ -226,6 +226,100 @@ def test_one_camera_off_by_a_fraction_of_a_px_gives_no_wrong_points(seed):
     assert ok.sum() >= 0.95 * np.isfinite(clean.xyz[:, 0]).sum(), where
 
 
+def lost(det, rows: slice):
+    """A detection without its line over ``rows`` (HOLE): a line too faint
+    for this camera there."""
+    out = type(det)(det.centre.copy(), det.peak.copy(), det.width.copy(), det.flags.copy(),
+                    det.line_width_px, det.seed_row)
+    out.doubt = None if det.doubt is None else det.doubt.copy()
+    out.centre[rows] = np.nan
+    out.peak[rows] = 0.0
+    out.flags[rows] = F.HOLE
+    if out.doubt is not None:
+        out.doubt[rows] = np.nan
+    return out
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_rows_one_camera_does_not_see_are_taken_from_the_other(seed):
+    """One camera has no line over a stretch of rows (too faint for it)
+    while the other's runs on through it: those rows come from the other
+    camera's ray on the laser plane, none 0.1 mm off (before, a camera
+    without a line blocked the repair, and the rows were holes). Stretch,
+    camera and frame are drawn at random."""
+    rng = np.random.default_rng([seed, 16])
+    ren, rect, world = thesis_scan()
+    k = int(rng.integers(ren.rig.pulses_per_rev))
+    images, _ = ren.render(k)
+    dets = {cam: detector(images[cam]) for cam in ("left", "right")}
+    cam = ("left", "right")[int(rng.integers(2))]
+    found = np.flatnonzero(np.isfinite(dets[cam].centre))
+    length = int(rng.integers(40, 400))
+    start = int(rng.integers(found[0], found[-1] - length))
+    _, v = rectify_points(rect, cam, dets[cam].centre[start:start + length],
+                          np.arange(start, start + length, dtype=np.float64))
+    dets[cam] = lost(dets[cam], slice(start, start + length))
+    prof = frame_profile(images["left"], images["right"], rect, world, lambda img: dets[
+        "left" if img is images["left"] else "right"])
+    clean = frame_profile(images["left"], images["right"], rect, world, detector)
+    theta = np.array([2 * np.pi * k / ren.rig.pulses_per_rev])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        err = radial_errors(prof.xyz[None], theta, ren.vibration[k:k + 1], ren.drum)[0]
+    ok = np.isfinite(err)
+    where = f"{cam} rows {start}..{start + length} without a line, frame {k}"
+    assert np.max(np.abs(err[ok])) < 0.1, where
+    # The stretch's rectified rows where the clean frame has points, but
+    # for those near its ends and near a hole (the other camera's line must
+    # run on either side, ``lone_run_rows``).
+    v = v[np.isfinite(v)]
+    other = clean.u_right if cam == "left" else clean.u_left
+    runs = np.convolve(np.isfinite(other), np.ones(25), mode="same") == 25
+    inner = np.arange(int(np.ceil(v.min())) + 12, int(np.floor(v.max())) - 12)
+    inner = inner[np.isfinite(clean.xyz[inner, 0]) & runs[inner]]
+    assert inner.size > 0, where
+    assert np.isfinite(prof.xyz[inner, 0]).mean() >= 0.9, where
+    assert np.all(prof.flags[inner][np.isfinite(prof.xyz[inner, 0])] & F.REPAIRED), where
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_a_noisy_line_is_not_taken_where_the_other_camera_is_blinded(seed):
+    """One camera blinded (HELD) over a stretch, the other's line there
+    faint and noisy (its centres scattered by 0.25 to 0.6 px from row to
+    row): no other camera checks those centres, so taking its rays on the
+    plane gives points 0.1 mm and more off (before: the rays within reach
+    of the surface around were taken). Stretch, camera, noise and frame
+    are drawn at random."""
+    rng = np.random.default_rng([seed, 18])
+    ren, rect, world = thesis_scan()
+    k = int(rng.integers(ren.rig.pulses_per_rev))
+    images, _ = ren.render(k)
+    dets = {cam: detector(images[cam]) for cam in ("left", "right")}
+    cam = ("left", "right")[int(rng.integers(2))]
+    other = "right" if cam == "left" else "left"
+    found = np.flatnonzero(np.isfinite(dets[cam].centre))
+    length = int(rng.integers(60, 400))
+    start = int(rng.integers(found[0], found[-1] - length))
+    rows = slice(start, start + length)
+    noisy = biased(dets[cam], rows, 0.0)
+    noisy.centre[rows] += rng.normal(0.0, rng.uniform(0.25, 0.6), length)
+    blind = biased(dets[other], slice(0, 0), 0.0)
+    blind.flags = dets[other].flags.copy()
+    blind.flags[rows] |= F.HELD
+    dets[cam], dets[other] = noisy, blind
+    prof = frame_profile(images["left"], images["right"], rect, world, lambda img: dets[
+        "left" if img is images["left"] else "right"])
+    theta = np.array([2 * np.pi * k / ren.rig.pulses_per_rev])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        err = radial_errors(prof.xyz[None], theta, ren.vibration[k:k + 1], ren.drum)[0]
+    ok = np.isfinite(err)
+    where = f"{cam} rows {start}..{start + length} noisy, {other} blinded, frame {k}"
+    assert np.max(np.abs(err[ok])) < 0.1, where
+    clean = frame_profile(images["left"], images["right"], rect, world, detector)
+    assert ok.sum() >= np.isfinite(clean.xyz[:, 0]).sum() - length - 30, where
+
+
 @lru_cache(maxsize=None)
 def thesis_scan():
     """The thesis rig (0.3 px of column is about 0.1 mm of depth), clean."""
