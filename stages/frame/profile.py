@@ -80,7 +80,10 @@ class ProfileParams:
     #: there (as where it is blinded) only if the other's line runs on for
     #: this many rows either side: at a hole's edge the two lose the line a
     #: few rows apart (``camera_gap_edges``' partly lit rows), and a lone
-    #: point there is not to be trusted.
+    #: point there is not to be trusted. Nor is any ray of the other camera
+    #: inside a hole as this one sees it (``_hole_gap``: its line cut by a
+    #: hole's edges on both sides, dark between): the sheet passes through
+    #: a hole, and what the other finds there is stray light.
     lone_run_rows: int = 10
     #: A ray is taken (a repair) only where its camera's line is steady:
     #: the robust row-to-row scatter of its column over twice
@@ -640,13 +643,69 @@ def _plane_sure(stereo, good, plane, ray_pts, px_pts, origin_x, max_px, out):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _blind(u, flags, u_other, run_rows, out):
+def _hole_gap(cam, centre, det_flags, u, e_rb, e_dir, count, step, K, dist, rot, proj, window,
+              grid, out):
+    """``out[r]``: whether rectified row r lies inside a hole as camera
+    ``cam`` sees it: a gap of its line with a hole's edge at both ends
+    (``_camera_gap_edges``: the line lit in full up to the gap, then cut
+    within a few partly lit rows, on each side) whose rows are mostly dark
+    at the line's place (HOLE, not HELD or SATURATED: a highlight that
+    covers the line abruptly leaves such edges too, but its rows are
+    bright). The laser sheet passes through a hole, so neither camera can
+    see the line on the surface there: whatever the other camera finds in
+    those rows is stray light (a highlight the line had merged with, seen
+    on its own), not a point to take from its ray. A line that fades below
+    the detection floor (too faint for this camera) ends with no such edge
+    and is not blanked. The blank reaches over the whole run of rectified
+    rows without a column (``u``) around such a gap: the partly lit rows
+    at its edges often straddle a jump of their centre and give none."""
+    out[:] = False
+    n = out.shape[0]
+    rows = centre.shape[0]
+    for i in range(count):
+        if e_dir[i] != 1:
+            continue
+        rb = e_rb[i]
+        nb = rb + 1
+        bright = 0
+        while nb < rows and not np.isfinite(centre[nb]):
+            if (det_flags[nb] & _HELD_SAT) > 0:
+                bright += 1
+            nb += 1
+        closed = False
+        for j in range(count):
+            if e_dir[j] == -1 and e_rb[j] == nb:
+                closed = True
+        if not closed or 2 * bright >= nb - rb - 1:
+            continue
+        _, va = rectify_mapped(cam, centre[rb], float(rb), step, K, dist, rot, proj, window,
+                               grid)
+        _, vb = rectify_mapped(cam, centre[nb], float(nb), step, K, dist, rot, proj, window,
+                               grid)
+        if not (np.isfinite(va) and np.isfinite(vb)):
+            continue
+        lo, hi = min(va, vb), max(va, vb)
+        for r in range(max(int(np.floor(lo)) + 1, 0), min(int(np.ceil(hi)), n)):
+            if lo < r < hi:
+                out[r] = True
+    for r in range(1, n):
+        if out[r - 1] and not np.isfinite(u[r]):
+            out[r] = True
+    for r in range(n - 2, -1, -1):
+        if out[r + 1] and not np.isfinite(u[r]):
+            out[r] = True
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _blind(u, flags, u_other, run_rows, hole, out):
     """``out[r]``: whether a camera gives no ray on row r to judge the
     other's by: its line is covered (HELD) or clipped (SATURATED) there, or
     it has none while the other camera's line runs on for ``run_rows`` rows
-    either side (too faint for this camera, or hidden from it). Where
-    neither camera's line runs on, the row is at a hole's edge: the cameras
-    lose the line there a few rows apart, and a lone point is not trusted."""
+    either side (too faint for this camera). Where neither camera's line
+    runs on, the row is at a hole's edge: the cameras lose the line there a
+    few rows apart, and a lone point is not trusted. Inside a hole as this
+    camera sees it (``hole``, ``_hole_gap``) it is never blind: the other
+    camera's light there is stray."""
     n = u.shape[0]
     lit = np.zeros(n + 1, np.int64)   # rows of the other camera with a line, cumulated
     for r in range(n):
@@ -655,7 +714,7 @@ def _blind(u, flags, u_other, run_rows, out):
         a = r - run_rows
         b = r + run_rows + 1
         runs = a >= 0 and b <= n and lit[b] - lit[a] == b - a
-        out[r] = (flags[r] & _HELD_SAT) > 0 or (not np.isfinite(u[r]) and runs)
+        out[r] = not hole[r] and ((flags[r] & _HELD_SAT) > 0 or (not np.isfinite(u[r]) and runs))
 
 
 #: A blinded row continues the profile (``_blinded_chain``) from a point at
@@ -1060,8 +1119,14 @@ def _frame_kernel(centres, peaks, det_flags, det_doubt, sizes, n, step, K, dist,
         _steady(ur, 2 * repair_half, noise_px, good, sure_r)
         blind_l = np.empty(n, np.bool_)
         blind_r = np.empty(n, np.bool_)
-        _blind(ul, fl, ur, run_rows, blind_l)
-        _blind(ur, fr, ul, run_rows, blind_r)
+        hole_l = np.empty(n, np.bool_)
+        hole_r = np.empty(n, np.bool_)
+        _hole_gap(0, centres[0, :sizes[0]], det_flags[0, :sizes[0]], ul, e_rb[0], e_dir[0], e_count[0], step, K, dist, rot,
+                  proj, window, grid, hole_l)
+        _hole_gap(1, centres[1, :sizes[1]], det_flags[1, :sizes[1]], ur, e_rb[1], e_dir[1], e_count[1], step, K, dist, rot,
+                  proj, window, grid, hole_r)
+        _blind(ul, fl, ur, run_rows, hole_l, blind_l)
+        _blind(ur, fr, ul, run_rows, hole_r, blind_r)
         take_l = np.zeros(n, np.bool_)
         take_r = np.zeros(n, np.bool_)
         for r in range(n):

@@ -323,8 +323,15 @@ def _route(left: np.ndarray, det_l: LineDetection, det_r: LineDetection, rect: R
         # hidden by a highlight) or sees no line while this one's runs on
         # either side; where both lose it within a few rows, the row is at
         # a hole's edge, and a lone point there is not to be trusted.
-        blind_l = (fl & UNTRUSTED > 0) | (~np.isfinite(ul) & _runs_on(ur, params.lone_run_rows))
-        blind_r = (fr & UNTRUSTED > 0) | (~np.isfinite(ur) & _runs_on(ul, params.lone_run_rows))
+        # ... but not inside a gap this camera sees a hole's edges around:
+        # the sheet passes through a hole, so the other camera's light
+        # there is stray.
+        hole_l = _hole_gap(rect, "left", det_l, ul, camera_edges["left"])
+        hole_r = _hole_gap(rect, "right", det_r, ur, camera_edges["right"])
+        blind_l = ~hole_l & ((fl & UNTRUSTED > 0)
+                             | (~np.isfinite(ul) & _runs_on(ur, params.lone_run_rows)))
+        blind_r = ~hole_r & ((fr & UNTRUSTED > 0)
+                             | (~np.isfinite(ur) & _runs_on(ul, params.lone_run_rows)))
         only_l = left_ok & ~good & ~right_ok & blind_r
         only_r = right_ok & ~good & ~left_ok & blind_l
         # The plane is poorly held about the line itself (the points are
@@ -427,6 +434,39 @@ def _steady(u: np.ndarray, half: int, max_px: float) -> np.ndarray:
             if w.size >= half // 2:
                 sides.append(1.4826 * np.median(w) / np.sqrt(1.5) <= max_px)
         out[r] = bool(sides) and all(sides)
+    return out
+
+
+def _hole_gap(rect: Rectification, camera: str, det: LineDetection, u: np.ndarray,
+              edges: list[tuple[int, int, float]]) -> np.ndarray:
+    """Rectified rows strictly inside a gap of the camera's line with a
+    hole's edge (``camera_gap_edges``) at both of its ends and rows mostly
+    dark (not HELD or SATURATED), and the rows without a rectified column
+    (``u``) that run on from them."""
+    centre = det.centre
+    n = u.size
+    out = np.zeros(n, bool)
+    found = np.isfinite(centre)
+    ends = {(r_b, d) for r_b, d, _ in edges}
+    for r_b, d, _ in edges:
+        if d != 1:
+            continue
+        after = np.flatnonzero(found[r_b + 1:])
+        if after.size == 0:
+            continue
+        nb = r_b + 1 + int(after[0])
+        inside = det.flags[r_b + 1:nb]
+        if (nb, -1) not in ends or 2 * int(np.sum(inside & UNTRUSTED > 0)) >= inside.size:
+            continue
+        _, v = rectify_points(rect, camera, centre[[r_b, nb]], np.array([r_b, nb], np.float64))
+        if not np.all(np.isfinite(v)):
+            continue
+        r = np.arange(n)
+        out |= (r > v.min()) & (r < v.max())
+    for r in range(1, n):
+        out[r] |= out[r - 1] and not np.isfinite(u[r])
+    for r in range(n - 2, -1, -1):
+        out[r] |= out[r + 1] and not np.isfinite(u[r])
     return out
 
 

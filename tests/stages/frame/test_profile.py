@@ -11,7 +11,7 @@ import pytest
 from stages.frame.detect import flags as F
 from stages.frame.detect.classical import ClassicalParams, detect_line
 from stages.evaluate import radial_errors
-from stages.geometry import turntable_frame
+from stages.geometry import rot_z, turntable_frame
 from stages.frame.profile import frame_profile
 from stages.frame.rectify import rectify_points, stereo_rectification
 from stages.render.presets import default_ambient, default_drum, preset
@@ -228,10 +228,18 @@ def test_one_camera_off_by_a_fraction_of_a_px_gives_no_wrong_points(seed):
 
 def lost(det, rows: slice):
     """A detection without its line over ``rows`` (HOLE): a line too faint
-    for this camera there."""
+    for this camera there, which fades out before them and in after them
+    (its peak below 0.9 of the line's over the 5 rows either side). A line
+    cut off in full brightness, dark between, is a hole's signature
+    (``_hole_gap``), where the other camera's ray must continue the
+    surface."""
     out = type(det)(det.centre.copy(), det.peak.copy(), det.width.copy(), det.flags.copy(),
                     det.line_width_px, det.seed_row)
     out.doubt = None if det.doubt is None else det.doubt.copy()
+    fade = np.array([0.8, 0.7, 0.6, 0.5, 0.4])
+    a, b = rows.start, rows.stop
+    out.peak[max(a - 5, 0):a] *= fade[::-1][5 - min(a, 5):]
+    out.peak[b:b + 5] *= fade[:max(min(5, out.peak.size - b), 0)]
     out.centre[rows] = np.nan
     out.peak[rows] = 0.0
     out.flags[rows] = F.HOLE
@@ -325,3 +333,68 @@ def thesis_scan():
     """The thesis rig (0.3 px of column is about 0.1 mm of depth), clean."""
     ren = make_renderer(preset("thesis", frames=2500), default_drum(), Ambient.clean(), 3)
     return ren, stereo_rectification(ren.calib, ren.windows), turntable_frame(ren.calib)
+
+
+def _in_holes(ren, xyz: np.ndarray, k: int) -> np.ndarray:
+    """Which points lie where the true drum has a hole (off the surface)."""
+    theta = 2 * np.pi * k / ren.rig.pulses_per_rev
+    p = (xyz.astype(np.float64) - ren.vibration[k]) @ rot_z(-theta).T
+    q = ren.drum.placement.to_design(p)
+    r = ren.drum.radius(np.arctan2(q[:, 1], q[:, 0]), q[:, 2])
+    return np.isfinite(xyz[:, 0]) & ~np.isfinite(r)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_stray_light_one_camera_sees_in_a_hole_is_not_taken_for_the_surface(seed):
+    """The laser sheet passes through a hole: neither camera can see it on
+    the surface there. One camera finds a line in the hole's rows anyway
+    (stray light near the line's column, a highlight it had merged with)
+    while the other sees the hole, its line cut by the hole's edges on both
+    sides: no point of the profile lies in the hole (before, the stray
+    light's ray on the plane was taken, as for a line too faint for the
+    other camera, and filled the hole's place). Hole, frame across it,
+    camera and the stray light's offset are drawn at random."""
+    rng = np.random.default_rng([seed, 19])
+    ren, rect, world = thesis_scan()
+    pulses = ren.rig.pulses_per_rev
+    holes = [h for h in ren.drum.holes() if 30.0 < h["z_mm"] < 220.0]
+    hole = holes[int(rng.integers(len(holes)))]
+    k = (int(round(-hole["angle_deg"] / 360.0 * pulses)) + int(rng.integers(-2, 3))) % pulses
+    images, _ = ren.render(k)
+    dets = {cam: detector(images[cam]) for cam in ("left", "right")}
+    stray = ("left", "right")[int(rng.integers(2))]
+    det = dets[stray]
+    row = ren.project_world(stray, np.array([[ren.drum.radius_mm, 0.0, hole["z_mm"]]]))[0, 1]
+    found = np.isfinite(det.centre)
+    a = int(row)
+    while a > 0 and not found[a - 1]:
+        a -= 1
+    b = int(row)
+    while b < found.size and not found[b]:
+        b += 1
+    where = f"{stray} sees stray light in the hole at {hole}, frame {k}, rows {a}..{b}"
+    offset = rng.choice([-1.0, 1.0]) * rng.uniform(0.1, 1.2)
+    where += f", {offset:+.2f} px off the line"
+    assert 5 < b - a < 200 and not found[a:b].any(), where
+    rows = np.arange(a, b)
+    filled = biased(det, slice(0, 0), 0.0)
+    filled.peak, filled.width = det.peak.copy(), det.width.copy()
+    filled.flags = det.flags.copy()
+    filled.centre[rows] = (np.interp(rows, [a - 1, b], det.centre[[a - 1, b]]) + offset
+                           + rng.normal(0.0, 0.02, rows.size))
+    filled.peak[rows] = np.median(det.peak[a - 12:a - 2])
+    filled.width[rows] = np.median(det.width[a - 12:a - 2])
+    filled.flags[rows] = 0
+    if det.doubt is not None:
+        filled.doubt = det.doubt.copy()
+        filled.doubt[rows] = np.median(det.doubt[a - 12:a - 2])
+    dets[stray] = filled
+    prof = frame_profile(images["left"], images["right"], rect, world, lambda img: dets[
+        "left" if img is images["left"] else "right"])
+    clean = frame_profile(images["left"], images["right"], rect, world, detector)
+    assert _in_holes(ren, prof.xyz, k).sum() <= _in_holes(ren, clean.xyz, k).sum(), where
+    theta = np.array([2 * np.pi * k / pulses])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        err = radial_errors(prof.xyz[None], theta, ren.vibration[k:k + 1], ren.drum)[0]
+    assert np.nanmax(np.abs(err)) < 0.1, where
