@@ -568,16 +568,12 @@ PLANE_BLOCKS = 12
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _plane_sure(stereo, good, plane, ray_pts, px_pts, origin_x, max_px, out):
-    """``out[r]``: whether the laser plane, as fitted through the good
-    stereo points, puts the point of one camera's ray (``ray_pts``, the
-    camera at ``(origin_x, 0, 0)``) within ``max_px`` of that camera's
-    column at one standard error. The plane's standard error at a point is
-    the delete-a-block jackknife's (``PLANE_BLOCKS``) of its signed distance
-    from the planes fitted without each block (total least squares);
-    moving the plane by e along its normal moves the ray's point by
-    e / cos(ray, normal). ``px_pts``: the ray's point one px of column on.
-    """
+def _jackknife_planes(stereo, good, plane, normals, offsets):
+    """The planes (``normals``, ``offsets``: (PLANE_BLOCKS, 3), (PLANE_BLOCKS,))
+    fitted (total least squares) through the good stereo points without
+    each block of consecutive good rows in turn, each normal on ``plane``'s
+    side. False (and nothing written) with fewer than 3 good points a
+    block."""
     n = good.shape[0]
     nb = PLANE_BLOCKS
     m = 0
@@ -585,8 +581,7 @@ def _plane_sure(stereo, good, plane, ray_pts, px_pts, origin_x, max_px, out):
         if good[r]:
             m += 1
     if m < 3 * nb:
-        out[:] = False
-        return
+        return False
     # Per block: count, sums and sums of products of the coordinates.
     cnt = np.zeros(nb)
     sm = np.zeros((nb, 3))
@@ -607,8 +602,6 @@ def _plane_sure(stereo, good, plane, ray_pts, px_pts, origin_x, max_px, out):
     for bi in range(nb):
         ts += sm[bi]
         tp += sp[bi]
-    normals = np.empty((nb, 3))
-    offsets = np.empty(nb)
     for bi in range(nb):
         c = tc - cnt[bi]
         mu = (ts - sm[bi]) / c
@@ -619,13 +612,36 @@ def _plane_sure(stereo, good, plane, ray_pts, px_pts, origin_x, max_px, out):
             nv = -nv
         normals[bi] = nv
         offsets[bi] = nv @ mu
+    return True
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _plane_sure(normals, offsets, known, cand, plane, ray_pts, px_pts, origin_x, max_px, out):
+    """``out[r]`` for the rows of ``cand`` (False elsewhere, and everywhere
+    unless ``known``): whether the laser plane, as fitted through the good
+    stereo points, puts the point of one camera's ray (``ray_pts``, the
+    camera at ``(origin_x, 0, 0)``) within ``max_px`` of that camera's
+    column at one standard error. The plane's standard error at a point is
+    the delete-a-block jackknife's (``PLANE_BLOCKS``, ``_jackknife_planes``)
+    of its signed distance from the planes fitted without each block;
+    moving the plane by e along its normal moves the ray's point by
+    e / cos(ray, normal). ``px_pts``: the ray's point one px of column on.
+    Only rows a repair may take (``cand``: the camera has a column there and
+    the row no good stereo point) are judged: no other row reads it.
+    """
+    n = out.shape[0]
+    nb = PLANE_BLOCKS
+    out[:] = False
+    if not known:
+        return
+    dev = np.empty(nb)
     for r in range(n):
+        if not cand[r]:
+            continue
         px, py, pz = ray_pts[r, 0], ray_pts[r, 1], ray_pts[r, 2]
         if not np.isfinite(px):
-            out[r] = False
             continue
         mean = 0.0
-        dev = np.empty(nb)
         for bi in range(nb):
             dev[bi] = normals[bi, 0] * px + normals[bi, 1] * py + normals[bi, 2] * pz - offsets[bi]
             mean += dev[bi]
@@ -1113,18 +1129,32 @@ def _frame_kernel(centres, peaks, det_flags, det_doubt, sizes, n, step, K, dist,
         # Where the plane is known well enough to repair from each camera.
         sure_l = np.empty(n, np.bool_)
         sure_r = np.empty(n, np.bool_)
-        _plane_sure(stereo, good, plane, from_left, px_l, 0.0, plane_err_px, sure_l)
-        _plane_sure(stereo, good, plane, from_right, px_r, pp[4], plane_err_px, sure_r)
+        cand = np.empty(n, np.bool_)
+        any_cand = False
+        for r in range(n):
+            cand[r] = (np.isfinite(ul[r]) or np.isfinite(ur[r])) and not good[r]
+            any_cand = any_cand or cand[r]
+        normals = np.empty((PLANE_BLOCKS, 3))
+        offsets = np.empty(PLANE_BLOCKS)
+        known = any_cand and _jackknife_planes(stereo, good, plane, normals, offsets)
+        for r in range(n):
+            cand[r] = np.isfinite(ul[r]) and not good[r]
+        _plane_sure(normals, offsets, known, cand, plane, from_left, px_l, 0.0, plane_err_px,
+                    sure_l)
+        for r in range(n):
+            cand[r] = np.isfinite(ur[r]) and not good[r]
+        _plane_sure(normals, offsets, known, cand, plane, from_right, px_r, pp[4], plane_err_px,
+                    sure_r)
         _steady(ul, 2 * repair_half, noise_px, good, sure_l)
         _steady(ur, 2 * repair_half, noise_px, good, sure_r)
         blind_l = np.empty(n, np.bool_)
         blind_r = np.empty(n, np.bool_)
         hole_l = np.empty(n, np.bool_)
         hole_r = np.empty(n, np.bool_)
-        _hole_gap(0, centres[0, :sizes[0]], det_flags[0, :sizes[0]], ul, e_rb[0], e_dir[0], e_count[0], step, K, dist, rot,
-                  proj, window, grid, hole_l)
-        _hole_gap(1, centres[1, :sizes[1]], det_flags[1, :sizes[1]], ur, e_rb[1], e_dir[1], e_count[1], step, K, dist, rot,
-                  proj, window, grid, hole_r)
+        _hole_gap(0, centres[0, :sizes[0]], det_flags[0, :sizes[0]], ul, e_rb[0], e_dir[0],
+                  e_count[0], step, K, dist, rot, proj, window, grid, hole_l)
+        _hole_gap(1, centres[1, :sizes[1]], det_flags[1, :sizes[1]], ur, e_rb[1], e_dir[1],
+                  e_count[1], step, K, dist, rot, proj, window, grid, hole_r)
         _blind(ul, fl, ur, run_rows, hole_l, blind_l)
         _blind(ur, fr, ul, run_rows, hole_r, blind_r)
         take_l = np.zeros(n, np.bool_)
