@@ -538,21 +538,44 @@ def _steady(u, half, max_px, skip, out):
     d2 = np.full(n, np.nan)
     for r in range(1, n - 1):
         d2[r] = abs(u[r] - 0.5 * (u[r - 1] + u[r + 1]))
-    buf = np.empty(half + 1)
+    # Whether a window's median is too large follows from how many of its
+    # values are (the test is monotone in the value): running counts of the
+    # known values and of those too large, with no median sorted. Only an
+    # even count split evenly needs its two middle values, the largest of
+    # the small ones and the smallest of the large, averaged as a median.
+    known = np.zeros(n + 1, np.int64)
+    large = np.zeros(n + 1, np.int64)
+    for q in range(n):
+        fin = np.isfinite(d2[q])
+        known[q + 1] = known[q] + (1 if fin else 0)
+        large[q + 1] = large[q] + (1 if fin and 1.4826 * d2[q] / np.sqrt(1.5) > max_px else 0)
     for r in range(n):
         if not out[r] or skip[r] or not np.isfinite(u[r]):
             continue
         judged = False
         for lo, hi in ((max(r - half, 0), r + 1), (r, min(r + half + 1, n))):
-            m = 0
-            for q in range(lo, hi):
-                if np.isfinite(d2[q]):
-                    buf[m] = d2[q]
-                    m += 1
-            if m < half // 2:
+            m = known[hi] - known[lo]
+            if m < half // 2 or m == 0:
                 continue
             judged = True
-            if 1.4826 * np.median(buf[:m]) / np.sqrt(1.5) > max_px:
+            c = large[hi] - large[lo]
+            k = m // 2
+            if m % 2 == 1:
+                bad = c >= k + 1
+            elif c != k:
+                bad = c > k
+            else:
+                a = -np.inf
+                b = np.inf
+                for q in range(lo, hi):
+                    v = d2[q]
+                    if np.isfinite(v):
+                        if 1.4826 * v / np.sqrt(1.5) > max_px:
+                            b = min(b, v)
+                        else:
+                            a = max(a, v)
+                bad = 1.4826 * ((a + b) / 2) / np.sqrt(1.5) > max_px
+            if bad:
                 out[r] = False
                 break
         if not judged:
