@@ -37,10 +37,40 @@ INTERRUPTED = ("interrupted: the part under way was not kept (nothing half-writt
 
 
 def main() -> None:
-    """The console entry point ``stereolaser``."""
+    """The console entry point ``stereolaser``.
+
+    Once the command has returned (every result written and closed), the
+    process ends at once after the usual exit work: other threads joined,
+    ``atexit`` handlers run, output flushed. Python's own tear-down of every
+    imported module (numba, scipy, zarr, ...) is skipped: it changes
+    nothing on disk and costs a few tenths of a second a run.
+    """
     try:
         app()
     except SystemExit as exc:  # typer turns KeyboardInterrupt into exit 130
         if exc.code == EXIT_INTERRUPTED:
             typer.echo(INTERRUPTED, err=True)
+        _exit_now(exc)
         raise
+
+
+def _exit_now(exc: SystemExit) -> None:
+    """End the process with ``exc``'s status as ``sys.exit`` would, without
+    the interpreter's tear-down; returns (and the caller raises ``exc``)
+    where the output cannot be flushed, e.g. a closed pipe."""
+    import atexit
+    import os
+    import sys
+    import threading
+
+    code = exc.code
+    if code is not None and not isinstance(code, int):
+        return  # a message to print: left to the interpreter
+    try:
+        threading._shutdown()  # what the interpreter does first: join non-daemon threads
+        atexit._run_exitfuncs()
+        sys.stdout.flush()
+        sys.stderr.flush()
+    except Exception:
+        return
+    os._exit(code or 0)

@@ -10,6 +10,7 @@ crossing the seam are one defect (``frame_start > frame_end`` then).
 """
 from __future__ import annotations
 
+from concurrent.futures import Executor
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -96,6 +97,16 @@ def find_dents_bumps(dev: np.ndarray, z_mm: np.ndarray, angle_deg: np.ndarray,
     """
     dev = check_map(dev)
     z_mm, angle_deg = check_grid(dev, z_mm, angle_deg, arc_mm_per_frame, z_step_mm)
+    return _blob_defects(_blob_labels(dev, arc_mm_per_frame, z_step_mm, params, wrap), z_mm,
+                         angle_deg, arc_mm_per_frame, z_step_mm, params, wrap, exclude)
+
+
+def _blob_labels(dev: np.ndarray, arc_mm_per_frame: float, z_step_mm: float,
+                 params: DefectParams, wrap: bool
+                 ) -> tuple[np.ndarray, list[tuple[str, np.ndarray]]]:
+    """The smoothed map and, per kind (dent, then bump), the labels of its
+    hysteresis components: the part of ``find_dents_bumps`` that does not
+    depend on the scratches (so it may run beside them)."""
     if params.detrend:
         dev = detrend_map(dev)
     sigma_px = (params.smooth_mm / arc_mm_per_frame, params.smooth_mm / z_step_mm)
@@ -104,10 +115,21 @@ def find_dents_bumps(dev: np.ndarray, z_mm: np.ndarray, angle_deg: np.ndarray,
     high = max(params.k_high * sigma, params.seed_floor_mm)
     low = max(params.k_low * sigma, params.grow_floor_mm)
     scale = band_noise_scale(smooth) if params.per_height_noise else 1.0
-    out_labels = np.zeros(dev.shape, dtype=np.int32)
+    return smooth, [(kind, hysteresis(sign * smooth / scale, high, low, wrap))
+                    for kind, sign in (("dent", -1.0), ("bump", 1.0))]
+
+
+def _blob_defects(blobs: tuple[np.ndarray, list[tuple[str, np.ndarray]]], z_mm: np.ndarray,
+                  angle_deg: np.ndarray, arc_mm_per_frame: float, z_step_mm: float,
+                  params: DefectParams, wrap: bool, exclude: np.ndarray | None
+                  ) -> tuple[list[Defect], np.ndarray]:
+    """``_blob_labels``' components that persist long enough, are large
+    enough and do not lie mostly on ``exclude``: the defects and their
+    label image."""
+    smooth, kinds = blobs
+    out_labels = np.zeros(smooth.shape, dtype=np.int32)
     found: list[Defect] = []
-    for kind, sign in (("dent", -1.0), ("bump", 1.0)):
-        labels = hysteresis(sign * smooth / scale, high, low, wrap)
+    for kind, labels in kinds:
         for _, fi, zi in components(labels):
             if exclude is not None and np.count_nonzero(exclude[fi, zi]) * 2 > fi.size:
                 continue
@@ -127,7 +149,8 @@ def find_defects(dev: np.ndarray, z_mm: np.ndarray, angle_deg: np.ndarray,
                  arc_mm_per_frame: float, z_step_mm: float,
                  params: DefectParams = DefectParams(),
                  scratch: ScratchParams | None = ScratchParams(),
-                 wrap: bool = True) -> tuple[list[Defect], np.ndarray]:
+                 wrap: bool = True, pool: Executor | None = None
+                 ) -> tuple[list[Defect], np.ndarray]:
     """All defects of a part: scratches first, then dents and bumps.
 
     Parameters
@@ -146,6 +169,10 @@ def find_defects(dev: np.ndarray, z_mm: np.ndarray, angle_deg: np.ndarray,
         The scratch detector's parameters, or ``None`` to skip it.
     wrap:
         Whether the map is a full revolution (frame 0 follows frame N-1).
+    pool:
+        Threads for the independent work (the scratch filters' lengths, the
+        dents' and bumps' smoothing), or None for none: the result is the
+        same either way.
 
     Returns
     -------
@@ -154,21 +181,28 @@ def find_defects(dev: np.ndarray, z_mm: np.ndarray, angle_deg: np.ndarray,
         (frames, n_z) int32 label image (0: no defect).
     """
     dev = check_map(dev)
+    z_mm, angle_deg = check_grid(dev, z_mm, angle_deg, arc_mm_per_frame, z_step_mm)
     # Both detectors detrend the same map: done once, and each handed it.
     detrended = detrend_map(dev) if (params.detrend or (scratch is not None
                                                         and scratch.detrend)) else None
+    blob_map = detrended if params.detrend else dev
+    blob_params = replace(params, detrend=False)
+    # The dents' and bumps' smoothing and hysteresis do not depend on the
+    # scratches: on a pool they run beside the scratch filters.
+    blobs = (pool.submit(_blob_labels, blob_map, arc_mm_per_frame, z_step_mm, blob_params, wrap)
+             if pool is not None else None)
     scratches: list[Defect] = []
     s_labels = np.zeros(dev.shape, dtype=np.int32)
     if scratch is not None:
         scratches, s_labels = find_scratches(detrended if scratch.detrend else dev, z_mm,
                                              angle_deg, arc_mm_per_frame, z_step_mm,
-                                             replace(scratch, detrend=False), wrap)
-    blobs, b_labels = find_dents_bumps(detrended if params.detrend else dev, z_mm, angle_deg,
-                                       arc_mm_per_frame, z_step_mm,
-                                       replace(params, detrend=False), wrap,
-                                       exclude=s_labels > 0)
+                                             replace(scratch, detrend=False), wrap, pool=pool)
+    blob_labels = (blobs.result() if blobs is not None
+                   else _blob_labels(blob_map, arc_mm_per_frame, z_step_mm, blob_params, wrap))
+    found, b_labels = _blob_defects(blob_labels, z_mm, angle_deg, arc_mm_per_frame, z_step_mm,
+                                    blob_params, wrap, exclude=s_labels > 0)
     offset = len(scratches)
     labels = s_labels.copy()
     put = (b_labels > 0) & (labels == 0)
     labels[put] = b_labels[put] + offset
-    return scratches + [replace(b, label=b.label + offset) for b in blobs], labels
+    return scratches + [replace(b, label=b.label + offset) for b in found], labels

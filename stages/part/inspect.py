@@ -8,6 +8,7 @@ verdict against the product spec. A pure function of arrays.
 """
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 
 import warnings
@@ -19,7 +20,7 @@ from schemas.product import ProductSpec
 from stages.part.defects import DefectParams, find_defects
 from stages.part.scratches import ScratchParams, refine_scratch
 from stages.part.segmentation import Defect, noise_sigma
-from stages.part.deviation import grid_points, maps_from_points
+from stages.part.deviation import GridPoints, grid_points, maps_from_points
 from stages.filters import nanmedian_axis
 from stages.part.form import FormParams, FormResult, measure_form, profile_height_mm
 from stages.part.holes import (Hole, HoleMatch, HoleParams, MatchParams, NominalHole,
@@ -60,6 +61,10 @@ class InspectParams:
     #: A found empty region counts as a hole when its equivalent diameter is
     #: within this band of the golden's typical hole diameter.
     hole_size_band: tuple[float, float] = (0.6, 1.5)
+    #: Threads for the stages that do not wait on one another (holes and
+    #: form beside the defects; the scratch filters' lengths; the dents'
+    #: smoothing): 1 runs all on the caller's thread. The result is the same.
+    threads: int = 2
 
 
 @dataclass
@@ -182,6 +187,58 @@ def _drop(defects: list[Defect], labels: np.ndarray, drop: list[bool]
     return kept, lut[labels]
 
 
+def _holes_and_form(radius: np.ndarray, gp: GridPoints, order: np.ndarray, starts: np.ndarray,
+                    golden: GoldenReference, spec: ProductSpec,
+                    nominal_holes: list[NominalHole] | None, params: InspectParams,
+                    row_mm: float, height_mm: float, full: bool, partial: bool):
+    """``inspect_part``'s holes (matched to the golden's expected ones) and
+    form, from the radius map and the grid points alone: (holes, expected,
+    the nominal diameters, form)."""
+    angle_deg = np.degrees(golden.angle_rad)
+    arc = golden.arc_mm
+    # A hole is where the part has no data, on the frames the scan covered
+    # (regions that reach the map's top or bottom are off the part).
+    covered = np.isfinite(radius).any(axis=1)
+    empty = ~np.isfinite(radius)
+    empty[~covered] = False
+    nominal = (golden_holes(golden, params.holes, params.hole_size_band)
+               if nominal_holes is None else nominal_holes)
+    # An empty region far from the golden's hole size is missing data (a
+    # blinded stretch, a hole merged with one), not a hole.
+    sizes = [h.diameter_mm for h in nominal if h.diameter_mm]
+    hole_params = params.holes
+    if sizes:
+        typical = float(np.median(sizes))
+        hole_params = replace(params.holes, min_diameter_mm=params.hole_size_band[0] * typical,
+                              max_diameter_mm=params.hole_size_band[1] * typical)
+    found, _ = find_holes(empty, golden.z_mm, angle_deg, arc, golden.z_step_mm, hole_params,
+                          wrap=full, covered=covered)
+    found = refine_holes(found, gp.z_mm, order, starts, angle_deg, arc, row_mm, hole_params,
+                         wrap=full, point_edge_rows=gp.carried)
+    # Only the golden's holes on the angles this scan covered are expected.
+    frame_of = np.rint(np.array([h.angle_deg for h in nominal]) / np.degrees(golden.angle_step_rad)
+                       ).astype(int) % covered.size if nominal else np.zeros(0, int)
+    # A hole the scan's first or last frame cuts is neither expected nor
+    # found (``find_holes`` leaves it out): only those it covers whole.
+    reach = [int(np.ceil((h.diameter_mm or 0.0) / 2 / arc)) + 1 for h in nominal]
+    expected = [h for h, f, n in zip(nominal, frame_of, reach)
+                if covered[np.arange(f - n, f + n + 1) % covered.size].all()]
+    holes = match_holes(found, expected, mm_per_deg(angle_deg, arc), params.match)
+    # What is left unmatched is judged on whether there is surface or a
+    # hole at its place, on the part and on the golden, not on a gap's shape.
+    holes = settle_by_surface(holes, empty, ~np.isfinite(golden.radius), covered,
+                              np.degrees(golden.angle_step_rad), golden.z_mm,
+                              mm_per_deg(angle_deg, arc),
+                              float(np.median(sizes)) if sizes else 0.0, params.surface)
+    form_params = replace(params.form, band_z_mm=tuple(spec.band_z_mm),
+                          band_width_mm=spec.band_width_mm) if spec.band_z_mm else params.form
+    # Diameter, height and roundness are properties of the whole turn.
+    form = (FormResult(*(float("nan"),) * 5, ()) if partial
+            else replace(measure_form(radius, angle_deg, golden.z_mm, form_params),
+                         height_mm=height_mm))
+    return holes, expected, sizes, form
+
+
 def inspect_part(xyz: np.ndarray, angles_rad: np.ndarray, golden: GoldenReference,
                  spec: ProductSpec, nominal_holes: list[NominalHole] | None = None,
                  params: InspectParams = InspectParams(),
@@ -227,11 +284,23 @@ def inspect_part(xyz: np.ndarray, angles_rad: np.ndarray, golden: GoldenReferenc
     sector_deg = scan_sector_deg(angles_rad)
     partial = sector_deg < 360.0 - 0.5 * np.degrees(golden.angle_step_rad)
     full = not partial and np.isfinite(radius).any(axis=1).mean() > 0.98
-    judged = inspectable(dev, golden, params)
-    dev_judged = np.where(judged, dev, np.nan)
-    defects, labels = find_defects(dev_judged, golden.z_mm, angle_deg, arc, golden.z_step_mm,
-                                   params.defects, params.scratches, wrap=full)
     order, starts = gp.by_angle(radius.shape[0])
+    # Holes and form need the radius map and the points only: on a pool
+    # they run beside the defects.
+    pool = ThreadPoolExecutor(params.threads) if params.threads > 1 else None
+    try:
+        holes_args = (radius, gp, order, starts, golden, spec, nominal_holes, params, row_mm,
+                      height_mm, full, partial)
+        holes_form = pool.submit(_holes_and_form, *holes_args) if pool is not None else None
+        judged = inspectable(dev, golden, params)
+        dev_judged = np.where(judged, dev, np.nan)
+        defects, labels = find_defects(dev_judged, golden.z_mm, angle_deg, arc, golden.z_step_mm,
+                                       params.defects, params.scratches, wrap=full, pool=pool)
+        holes, expected, sizes, form = (holes_form.result() if holes_form is not None
+                                        else _holes_and_form(*holes_args))
+    finally:
+        if pool is not None:
+            pool.shutdown()
     # A scratch narrower than a bin: measured again on its points, at row step.
     defects = [refine_scratch(d, gp.z_mm, gp.dev_mm, order, starts, angle_deg, arc, row_mm,
                               params.scratches, wrap=full) if d.kind == "scratch" else d
@@ -250,46 +319,6 @@ def inspect_part(xyz: np.ndarray, angles_rad: np.ndarray, golden: GoldenReferenc
              for d in defects]
     if any(small):
         defects, labels = _drop(defects, labels, small)
-    # A hole is where the part has no data, on the frames the scan covered
-    # (regions that reach the map's top or bottom are off the part).
-    covered = np.isfinite(radius).any(axis=1)
-    empty = ~np.isfinite(radius)
-    empty[~covered] = False
-    nominal = (golden_holes(golden, params.holes, params.hole_size_band)
-               if nominal_holes is None else nominal_holes)
-    # An empty region far from the golden's hole size is missing data (a
-    # blinded stretch, a hole merged with one), not a hole.
-    sizes = [h.diameter_mm for h in nominal if h.diameter_mm]
-    hole_params = params.holes
-    if sizes:
-        typical = float(np.median(sizes))
-        hole_params = replace(params.holes, min_diameter_mm=params.hole_size_band[0] * typical,
-                              max_diameter_mm=params.hole_size_band[1] * typical)
-    found, _ = find_holes(empty, golden.z_mm, angle_deg, arc, golden.z_step_mm, hole_params,
-                          wrap=full, covered=covered)
-    found = refine_holes(found, gp.z_mm, order, starts, angle_deg, arc, row_mm, hole_params,
-                         wrap=full, point_edge_rows=gp.carried)
-    # Only the golden's holes on the angles this scan covered are expected.
-    frame_of = np.rint(np.array([h.angle_deg for h in nominal]) / np.degrees(golden.angle_step_rad)
-                       ).astype(int) % covered.size if nominal else np.zeros(0, int)
-    # A hole the scan's first or last frame cuts is neither expected nor
-    # found (``find_holes`` leaves it out): only those it covers whole.
-    reach = [int(np.ceil((h.diameter_mm or 0.0) / 2 / arc)) + 1 for h in nominal]
-    expected = [h for h, f, n in zip(nominal, frame_of, reach)
-                if covered[np.arange(f - n, f + n + 1) % covered.size].all()]
-    holes = match_holes(found, expected, mm_per_deg(angle_deg, arc), params.match)
-    # What is left unmatched is judged on whether there is surface or a
-    # hole at its place, on the part and on the golden, not on a gap's shape.
-    holes = settle_by_surface(holes, empty, ~np.isfinite(golden.radius), covered,
-                              np.degrees(golden.angle_step_rad), golden.z_mm,
-                              mm_per_deg(angle_deg, arc),
-                              float(np.median(sizes)) if sizes else 0.0, params.surface)
-    form_params = replace(params.form, band_z_mm=tuple(spec.band_z_mm),
-                          band_width_mm=spec.band_width_mm) if spec.band_z_mm else params.form
-    # Diameter, height and roundness are properties of the whole turn.
-    form = (FormResult(*(float("nan"),) * 5, ()) if partial
-            else replace(measure_form(radius, angle_deg, golden.z_mm, form_params),
-                         height_mm=height_mm))
     devs = [h.diameter_mm - expected[h.nominal].diameter_mm for h in holes
             if h.status == "ok" and h.nominal is not None
             and expected[h.nominal].diameter_mm is not None]

@@ -10,6 +10,7 @@ Map conventions as in :mod:`stages.part.segmentation`.
 from __future__ import annotations
 
 import warnings
+from concurrent.futures import Executor
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -301,10 +302,64 @@ def _line_extent(fi: np.ndarray, zi: np.ndarray, depth: np.ndarray, reach: int,
     return frames[lo:hi + 1][f_idx], rows[z_idx]
 
 
+def _length_candidates(local: np.ndarray, length: float, z_mm: np.ndarray,
+                       angle_deg: np.ndarray, arc_mm_per_frame: float, z_step_mm: float,
+                       params: ScratchParams, wrap: bool
+                       ) -> list[tuple[float, tuple[np.ndarray, np.ndarray], dict]]:
+    """The lines the filters of one length (each of ``params.width_bins``
+    across) find on ``local``, each judged against its own noise: (score,
+    pixels, measures) in width order. A pure function of its inputs, so the
+    lengths may run on threads of their own."""
+    grooves = params.grooves_only
+    candidates: list[tuple[float, tuple[np.ndarray, np.ndarray], dict]] = []
+    along = line_average(local, length, arc_mm_per_frame, wrap)
+    for width in params.width_bins:
+        resp = _across(along, width)
+        # The response is an average over ``nf`` frames: its noise is
+        # estimated from every (nf / 4)-th frame, which holds the same.
+        stride = max(1, int(round(length / arc_mm_per_frame)) // 4)
+        sample = resp[::stride]
+        finite = sample[np.isfinite(sample)]
+        if finite.size == 0:
+            continue
+        sigma = MAD_TO_SIGMA * float(np.median(np.abs(finite - np.median(finite))))
+        if not sigma > 0:
+            continue
+        scale = (band_noise_scale(resp, stride=stride)[0] if params.per_height_noise
+                 else np.ones(resp.shape[1]))
+        # Depth over its noise; seeds need the seed floor's depth, growth
+        # the grow floor's (one compiled pass).
+        depth, score = np.empty(resp.shape), np.empty(resp.shape)
+        _scores(np.ascontiguousarray(resp, dtype=np.float64), grooves, sigma,
+                np.ascontiguousarray(scale, dtype=np.float64), params.grow_floor_mm,
+                params.seed_floor_mm, params.k_high, depth, score)
+        labels = hysteresis(_spread(score, width), params.k_high, params.k_low, wrap)
+        reach = max(1, int(round(length / arc_mm_per_frame))) // 2 + 1
+        depth_bins = _spread(depth, width)
+        for _, fi, zi in components(labels):
+            # Wider than a scratch where the filter found it: a blob
+            # (a dent's flank, a stretch of bad profiles), however narrow
+            # its deepest core.
+            if (zi.max() - zi.min() + 1 - (width - 1)) * z_step_mm > params.max_width_mm:
+                continue
+            fi, zi = _line_extent(fi, zi, depth_bins, reach, wrap)
+            if fi.size == 0:
+                continue
+            d = describe_component(fi, zi, along, along, z_mm, angle_deg, arc_mm_per_frame,
+                                   z_step_mm, wrap)
+            if (d["length_mm"] < params.min_length_mm or d["width_mm"] > params.max_width_mm
+                    or d["length_mm"] < params.min_aspect * d["width_mm"]
+                    or d["frames"] < params.min_frames):
+                continue
+            candidates.append((float(np.nanmax(score[fi, zi])), (fi, zi), d))
+    return candidates
+
+
 def find_scratches(dev: np.ndarray, z_mm: np.ndarray, angle_deg: np.ndarray,
                    arc_mm_per_frame: float, z_step_mm: float,
                    params: ScratchParams = ScratchParams(),
-                   wrap: bool = True) -> tuple[list[Defect], np.ndarray]:
+                   wrap: bool = True, pool: Executor | None = None
+                   ) -> tuple[list[Defect], np.ndarray]:
     """Scratches: narrow in z (a bin or two), long along the frames.
 
     Parameters
@@ -321,6 +376,10 @@ def find_scratches(dev: np.ndarray, z_mm: np.ndarray, angle_deg: np.ndarray,
         The line detector's parameters.
     wrap:
         Whether the map is a full revolution.
+    pool:
+        Threads to run the filter bank's lengths on (each a task; their
+        lines are merged in the bank's order, so the result is the same
+        as without), or None to run them here one after another.
 
     Returns
     -------
@@ -335,52 +394,16 @@ def find_scratches(dev: np.ndarray, z_mm: np.ndarray, angle_deg: np.ndarray,
         # highlight's rows, a golden's own error) is not a scratch.
         dev = detrend_map(dev)
     local = scratch_local(dev, z_step_mm, params)
-    grooves = params.grooves_only
     # A bank of line filters (a length along the frames, a width across),
     # each run as a detector of its own against its own noise; a line seen
     # by several is kept once, from the filter that sees it most clearly.
-    candidates: list[tuple[float, tuple[np.ndarray, np.ndarray], dict]] = []
-    for length in params.line_mm:
-        along = line_average(local, length, arc_mm_per_frame, wrap)
-        for width in params.width_bins:
-            resp = _across(along, width)
-            # The response is an average over ``nf`` frames: its noise is
-            # estimated from every (nf / 4)-th frame, which holds the same.
-            stride = max(1, int(round(length / arc_mm_per_frame)) // 4)
-            sample = resp[::stride]
-            finite = sample[np.isfinite(sample)]
-            if finite.size == 0:
-                continue
-            sigma = MAD_TO_SIGMA * float(np.median(np.abs(finite - np.median(finite))))
-            if not sigma > 0:
-                continue
-            scale = (band_noise_scale(resp, stride=stride)[0] if params.per_height_noise
-                     else np.ones(resp.shape[1]))
-            # Depth over its noise; seeds need the seed floor's depth, growth
-            # the grow floor's (one compiled pass).
-            depth, score = np.empty(resp.shape), np.empty(resp.shape)
-            _scores(np.ascontiguousarray(resp, dtype=np.float64), grooves, sigma,
-                    np.ascontiguousarray(scale, dtype=np.float64), params.grow_floor_mm,
-                    params.seed_floor_mm, params.k_high, depth, score)
-            labels = hysteresis(_spread(score, width), params.k_high, params.k_low, wrap)
-            reach = max(1, int(round(length / arc_mm_per_frame))) // 2 + 1
-            depth_bins = _spread(depth, width)
-            for _, fi, zi in components(labels):
-                # Wider than a scratch where the filter found it: a blob
-                # (a dent's flank, a stretch of bad profiles), however narrow
-                # its deepest core.
-                if (zi.max() - zi.min() + 1 - (width - 1)) * z_step_mm > params.max_width_mm:
-                    continue
-                fi, zi = _line_extent(fi, zi, depth_bins, reach, wrap)
-                if fi.size == 0:
-                    continue
-                d = describe_component(fi, zi, along, along, z_mm, angle_deg, arc_mm_per_frame,
-                              z_step_mm, wrap)
-                if (d["length_mm"] < params.min_length_mm or d["width_mm"] > params.max_width_mm
-                        or d["length_mm"] < params.min_aspect * d["width_mm"]
-                        or d["frames"] < params.min_frames):
-                    continue
-                candidates.append((float(np.nanmax(score[fi, zi])), (fi, zi), d))
+    def one(length: float):
+        return _length_candidates(local, length, z_mm, angle_deg, arc_mm_per_frame, z_step_mm,
+                                  params, wrap)
+
+    per_length = list(pool.map(one, params.line_mm) if pool is not None
+                      else map(one, params.line_mm))
+    candidates = [c for found in per_length for c in found]
     out_labels = np.zeros(dev.shape, dtype=np.int32)
     found: list[Defect] = []
     for _, where, d in sorted(candidates, key=lambda c: -c[0]):
@@ -390,7 +413,6 @@ def find_scratches(dev: np.ndarray, z_mm: np.ndarray, angle_deg: np.ndarray,
         out_labels[where] = new
         found.append(as_defect(new, "scratch", d))
     return found, out_labels
-
 
 
 def _points_near(point_z, point_dev, order, starts, bins, z_centre_mm, half_mm):
