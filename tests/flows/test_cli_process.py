@@ -90,3 +90,25 @@ def test_sigint_exits_130_with_a_message_and_leaves_nothing_staged(tmp_path):
     assert "interrupted" in err
     assert "Traceback" not in err
     assert not list(results.rglob(".staging-*"))
+
+
+@pytest.mark.parametrize("argv, code", [(["detectors"], 0), (["validate", "/no/such/scan"], 2),
+                                        (["--help"], 0)])
+def test_the_command_ends_after_its_exit_work(argv, code):
+    """``flows.cli.main`` ends the process without the interpreter's
+    tear-down, but only after what a normal exit does: its status, every
+    line of output (into a pipe), the ``atexit`` handlers, and a non-daemon
+    thread joined."""
+    script = ("import atexit, sys, threading, time\n"
+              "atexit.register(lambda: print('ATEXIT RAN', file=sys.stderr))\n"
+              "t = threading.Thread(target=lambda: (time.sleep(0.3), print('THREAD DONE')))\n"
+              "t.start()\n"
+              f"sys.argv = ['stereolaser', *{argv!r}]\n"
+              "from flows.cli import main\nmain()\n")
+    res = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                         timeout=300)
+    assert res.returncode == code, res.stderr
+    assert res.stderr.rstrip().endswith("ATEXIT RAN")
+    assert "THREAD DONE" in res.stdout
+    if argv == ["detectors"]:
+        assert "classical" in res.stdout

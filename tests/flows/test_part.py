@@ -87,3 +87,42 @@ def test_golden_holds_its_holes_measured_on_its_points(lot, tmp_path):
     assert all((round(n.angle_deg, 6), round(n.z_mm, 6)) in stored for n in nominal)
     ok = [h for h in read_table(tmp_path, "holes").to_pylist() if h["status"] == "ok"]
     assert len(ok) >= 0.8 * len(nominal)
+
+
+def test_inspection_on_two_threads_equals_one(lot, tmp_path):
+    """``InspectParams.threads`` runs holes and form beside the defects:
+    every field of the inspection (maps, defects, holes, form, verdict) is
+    the same as on one thread."""
+    from dataclasses import fields
+
+    import numpy as np
+
+    from flows.part import _profiles, product_spec
+    from stages.part.inspect import InspectParams, inspect_part
+    from stages.part.register import GoldenReference
+    from storage.golden import read_golden
+    out, (golden, part) = lot
+    assert runner.invoke(app, ["golden", str(golden), "--results", str(tmp_path),
+                               "--scheduler", "synchronous"]).exit_code == 0
+    assert runner.invoke(app, ["run", str(part), "--results", str(tmp_path), "--scheduler",
+                               "synchronous", "--no-progress"]).exit_code == 0
+    store = next((tmp_path / "profiles").rglob(f"{part.name}.zarr"))
+    xyz, angles, attrs, edge_rows = _profiles(store, edges=True)
+    ref = GoldenReference.from_arrays(read_golden(tmp_path, attrs["product"],
+                                                  attrs["detector"])[0])
+    spec = product_spec(attrs["product"])
+    one, two = (inspect_part(xyz, angles, ref, spec, params=InspectParams(threads=n),
+                             edge_rows=edge_rows) for n in (1, 2))
+    assert one.holes
+
+    def same(a, b) -> bool:
+        if hasattr(a, "__dataclass_fields__"):
+            return all(same(getattr(a, f.name), getattr(b, f.name)) for f in fields(a))
+        if isinstance(a, (list, tuple)):
+            return len(a) == len(b) and all(same(x, y) for x, y in zip(a, b))
+        if isinstance(a, np.ndarray):
+            return np.array_equal(a, b, equal_nan=a.dtype.kind == "f")
+        return a == b or (a != a and b != b)
+
+    for f in fields(one):
+        assert same(getattr(one, f.name), getattr(two, f.name)), f.name

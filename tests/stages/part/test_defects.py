@@ -83,3 +83,27 @@ def test_offsets_and_leftover_form_are_not_defects():
     assert found[0].depth_mm == pytest.approx(-0.03, abs=0.01)
     raw = DefectParams(detrend=False)
     assert [d.kind for d in find_defects(dev, z, ang, ARC, DZ, raw)[0]] != ["dent"]
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_on_a_pool_the_defects_are_those_found_without_one(seed):
+    """The scratch filters' lengths and the dents' smoothing run side by
+    side on a pool: the defects and labels are those of one thread, on maps
+    with a random scratch, dent and bump (places and sizes drawn per seed)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    rng = np.random.default_rng(100 + seed)
+    z, ang = grid()
+    dev = noisy(seed)
+    dev = add_dent(dev, int(rng.integers(20, 140)), rng.uniform(14, 22), rng.uniform(6, 12),
+                   rng.uniform(4, 8), -rng.uniform(0.02, 0.06))
+    dev = add_dent(dev, int(rng.integers(200, 340)), rng.uniform(28, 36), rng.uniform(6, 12),
+                   rng.uniform(4, 8), rng.uniform(0.02, 0.06))
+    f0 = int(rng.integers(150, 300))
+    rows = np.abs(z - rng.uniform(24, 26)) <= 0.15 + 1e-9
+    dev[f0:f0 + int(rng.integers(30, 60))][:, rows] -= rng.uniform(0.02, 0.05)
+    alone, alone_labels = find_defects(dev, z, ang, ARC, DZ)
+    with ThreadPoolExecutor(2) as pool:
+        pooled, pooled_labels = find_defects(dev, z, ang, ARC, DZ, pool=pool)
+    assert pooled == alone and np.array_equal(pooled_labels, alone_labels)
+    assert {d.kind for d in alone} >= {"dent", "bump"}
