@@ -11,7 +11,9 @@ Route of a part: ``flows.frames.profile_part`` (one Dask task per frame) ->
 from __future__ import annotations
 
 import hashlib
+import importlib
 import math
+import threading
 from collections import Counter
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -24,10 +26,8 @@ from stages.part.defect_map import render_defect_map
 from schemas.canonical import canonical_json
 from schemas.version import code_version
 from stages.frame.detect.registry import DetectorSpec
-from stages.part.inspect import inspect_part, measure_holes, scan_sector_deg
 from stages.lot.lotstats import lot_row, product_limits
 from stages.part.merge import to_part_frame
-from stages.part.register import GoldenParams, GoldenReference, build_golden
 from stages.part.unwrap import golden_z_step, row_spacing_mm
 from storage.golden import golden_attrs, read_golden, write_golden
 from storage.maps import map_exists, write_map
@@ -37,6 +37,30 @@ from storage.tables import (prune_part_rows, read_committed, read_partition, rep
                             upsert_part_rows)
 
 from flows.frames import PartProfiles, profile_part
+
+
+#: The part stages that import scipy (most of a second): the frame route
+#: needs none of them, so they are imported beside a part's frames
+#: (``import_part_stages_beside``), where the import costs the run little.
+PART_STAGES = ("stages.part.register", "stages.part.inspect")
+
+
+def _import_part_stages() -> None:
+    for name in PART_STAGES:
+        try:
+            importlib.import_module(name)
+        except Exception:  # imported again where used, and raised there
+            return
+
+
+def import_part_stages_beside() -> None:
+    """Start importing ``PART_STAGES`` on a thread of its own (a no-op once
+    they are imported). Whoever imports one of them meanwhile waits for the
+    same import: Python holds one lock per module."""
+    import sys
+    if all(name in sys.modules for name in PART_STAGES):
+        return
+    threading.Thread(target=_import_part_stages, name="import-part-stages", daemon=True).start()
 
 
 @dataclass
@@ -135,6 +159,7 @@ def make_golden(readers: list, results: str | Path, detector: DetectorSpec,
     ``warn`` is told of each scan that covers only part of the turn: the
     golden then has no surface elsewhere, so parts are inspected only there
     and their form (a property of the whole turn) cannot be judged."""
+    import_part_stages_beside()
     checks = [checked(r) for r in readers]
     products = {r.manifest.product for r in readers}
     if len(products) != 1:
@@ -142,6 +167,8 @@ def make_golden(readers: list, results: str | Path, detector: DetectorSpec,
     clouds, sources, step, row_dz, first = [], [], None, [], None
     for reader in readers:
         made = profile_part(reader, results, detector, scheduler=scheduler)
+        from stages.part.inspect import scan_sector_deg
+
         xyz, angles, attrs, edge_rows = _profiles(made, edges=first is None)
         sector = scan_sector_deg(angles)
         if warn is not None and sector < 360.0 - 180.0 / reader.manifest.encoder.pulses_per_rev:
@@ -154,6 +181,9 @@ def make_golden(readers: list, results: str | Path, detector: DetectorSpec,
         row_dz.append(row_spacing_mm(xyz))
         sources.append(reader.source)
         step = 2 * math.pi / reader.manifest.encoder.pulses_per_rev
+    from stages.part.inspect import measure_holes
+    from stages.part.register import GoldenParams, build_golden
+
     golden = build_golden(clouds, step, GoldenParams(z_step_mm=golden_z_step(row_dz)))
     # Its holes measured on its first scan's points, as a part's are.
     golden = replace(golden, holes=measure_holes(first[0], first[1], golden, first[2]))
@@ -261,8 +291,12 @@ def run_part(reader, results: str | Path, detector: DetectorSpec, scheduler: str
                                      or {})
         if unlike:
             raise InvalidScan(str(reader.source), [unlike])
+        import_part_stages_beside()
         made = profile_part(reader, results, detector, scheduler=scheduler,
                             progress=progress, fingerprint=state.fingerprint)
+        from stages.part.inspect import inspect_part
+        from stages.part.register import GoldenReference
+
         xyz, angles, attrs, edge_rows = _profiles(made, edges=True)
         found = read_golden(results, manifest.product, key)
         if found is None:
