@@ -130,7 +130,7 @@ def accuracy_figures(tmp: Path, args) -> None:
 _CLI = ("import atexit, resource, sys\n"
         "atexit.register(lambda: print('PEAK_KB', resource.getrusage(resource.RUSAGE_SELF)"
         ".ru_maxrss, file=sys.stderr))\n"
-        "from flows.cli import app\napp(sys.argv[1:])")
+        "sys.argv = ['stereolaser', *sys.argv[1:]]\nfrom flows.cli import main\nmain()")
 ROOT = Path(__file__).resolve().parents[1]
 
 

@@ -38,7 +38,7 @@ from storage.scans.open import open_scans  # noqa: E402
 _CLI = ("import atexit, resource, sys\n"
         "atexit.register(lambda: print('PEAK_KB', resource.getrusage(resource.RUSAGE_SELF)"
         ".ru_maxrss, file=sys.stderr))\n"
-        "from flows.cli import app\napp(sys.argv[1:])")
+        "sys.argv = ['stereolaser', *sys.argv[1:]]\nfrom flows.cli import main\nmain()")
 
 
 def child(args: list[str]) -> tuple[float, float, str]:

@@ -112,3 +112,26 @@ def test_the_command_ends_after_its_exit_work(argv, code):
     assert "THREAD DONE" in res.stdout
     if argv == ["detectors"]:
         assert "classical" in res.stdout
+
+
+def test_the_run_route_imports_no_part_stage_before_its_frames():
+    """scipy and the part stages that need it are imported beside a part's
+    frames (``flows.part.import_part_stages_beside``), not with the route."""
+    code = ("import sys, flows.lot, flows.reprocess, flows.cli.parts\n"
+            "print(sorted(m for m in ('scipy', 'stages.part.inspect', 'stages.part.register')"
+            " if m in sys.modules))")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=300)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.strip() == "[]"
+
+
+def test_freed_memory_is_kept_for_reuse_under_glibc():
+    from flows.cli import keep_freed_memory
+    import platform
+    kept = subprocess.run([sys.executable, "-c", "from flows.cli import keep_freed_memory\n"
+                           "print(keep_freed_memory())"], capture_output=True, text=True,
+                          timeout=300)
+    assert kept.returncode == 0, kept.stderr
+    assert kept.stdout.strip() == ("True" if platform.libc_ver()[0] == "glibc" else "False")
+    assert callable(keep_freed_memory)
