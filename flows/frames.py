@@ -13,7 +13,9 @@ are written once, corrected; then the store is committed.
 from __future__ import annotations
 
 import hashlib
+import threading
 import uuid
+from concurrent.futures import Future, wait
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -146,12 +148,30 @@ class PartProfiles:
     """A part's profile store and, when this run wrote it, its ``xyz`` and
     ``edge_rows`` as the store holds them and the attributes this run gave
     it, so that the part stages need not read it back; None where the
-    store was current (made before) and is to be read."""
+    store was current (made before) and is to be read.
+
+    With ``profile_part(..., defer_commit=True)`` the corrected points are
+    still being written and the store committed on a thread of its own
+    (``pending``): ``committed`` waits for that and raises what it raised.
+    """
 
     store: Path
     xyz: np.ndarray | None = None
     edge_rows: np.ndarray | None = None
     attrs: dict | None = None
+    pending: Future | None = None
+
+    def committed(self) -> Path:
+        """The store, once committed (at once unless the commit was deferred)."""
+        if self.pending is not None:
+            self.pending.result()
+        return self.store
+
+    def settle(self) -> None:
+        """Wait for a deferred commit, whatever its outcome (a failed one
+        left nothing staged): for a caller that is failing anyway."""
+        if self.pending is not None:
+            wait([self.pending])
 
 
 def process_part(reader, results: str | Path, detector: DetectorSpec,
@@ -174,9 +194,16 @@ def process_part(reader, results: str | Path, detector: DetectorSpec,
 def profile_part(reader, results: str | Path, detector: DetectorSpec,
                  scheduler: str = "threads", params: ProfileParams = ProfileParams(),
                  progress: Callable[[int], None] | None = None,
-                 fingerprint: str | None = None) -> PartProfiles:
+                 fingerprint: str | None = None, defer_commit: bool = False) -> PartProfiles:
     """``process_part``, and with the store it made its ``xyz``,
-    ``edge_rows`` and attributes (``PartProfiles``)."""
+    ``edge_rows`` and attributes (``PartProfiles``).
+
+    With ``defer_commit`` (and a local scheduler) it returns once the
+    points are corrected: their write and the commit go on on a thread of
+    their own, beside whatever the caller does with them next (the part
+    stages), and ``PartProfiles.committed()`` waits for them. A failed write
+    leaves nothing staged, as it does here.
+    """
     manifest = reader.manifest
     fingerprint = fingerprint or reader.fingerprint()
     current = current_profiles(results, manifest, detector, params, fingerprint)
@@ -230,18 +257,45 @@ def profile_part(reader, results: str | Path, detector: DetectorSpec,
                 xyz_all[b:b + n] = g["xyz"] - shifts[b:b + n, None, :]
                 edge_rows[b:b + n] = g["edge_rows"]
                 g.clear()  # the uncorrected points are not needed any more
-            compute([graph.points(b, xyz_all[b:b + g_n]) for b, g_n in zip(starts, counts)],
-                    **kw)
-        writer.add_array("vibration_mm", shifts.astype(np.float64))
-        checks = info[:, FRAME_INFO_CHECKSUMS].astype(np.uint32)
-        valid = int(np.isfinite(xyz_all[..., 0]).any(axis=1).sum()) / len(frames)
-        committed = {"inputs_sha256": hashlib.sha256(checks.tobytes()).hexdigest(),
-                     "valid_fraction": float(valid)}
-        # A store another run made from the same inputs meanwhile is kept
-        # (its arrays are these: the same inputs, detector, code).
-        store = writer.commit(committed, same_as=("scan_fingerprint", "detector",
-                                                  "profile_params", "code_version"))
+            checks = info[:, FRAME_INFO_CHECKSUMS].astype(np.uint32)
+            valid = int(np.isfinite(xyz_all[..., 0]).any(axis=1).sum()) / len(frames)
+            committed = {"inputs_sha256": hashlib.sha256(checks.tobytes()).hexdigest(),
+                         "valid_fraction": float(valid)}
+            points = [graph.points(b, xyz_all[b:b + g_n]) for b, g_n in zip(starts, counts)]
+
+            def finish() -> Path | str:
+                compute(points, **kw)
+                writer.add_array("vibration_mm", shifts.astype(np.float64))
+                # A store another run made from the same inputs meanwhile is
+                # kept (its arrays are these: the same inputs, detector, code).
+                return writer.commit(committed, same_as=("scan_fingerprint", "detector",
+                                                         "profile_params", "code_version"))
+
+            if defer_commit and scheduler in LOCAL_DEFERRABLE:
+                pending = Future()
+                threading.Thread(target=_settle, args=(pending, finish, writer.abort),
+                                 daemon=True, name=f"commit-{manifest.part_id}").start()
+                return PartProfiles(writer.final, xyz_all, edge_rows, {**opened, **committed},
+                                    pending)
+            store = finish()
         return PartProfiles(store, xyz_all, edge_rows, {**opened, **committed})
     except BaseException:
         writer.abort()
         raise
+
+
+#: Schedulers whose points write may go on after ``profile_part`` returns
+#: (a distributed Client is closed when it does).
+LOCAL_DEFERRABLE = ("threads", "synchronous")
+
+
+def _settle(future: Future, fn: Callable, abort: Callable[[], None]) -> None:
+    """``fn()`` into ``future``; on failure ``abort()`` first (nothing is
+    left staged)."""
+    try:
+        future.set_result(fn())
+    except BaseException as exc:
+        try:
+            abort()
+        finally:
+            future.set_exception(exc)

@@ -272,7 +272,7 @@ def run_part(reader, results: str | Path, detector: DetectorSpec, scheduler: str
     row with validate's messages.
     """
     key = detector.key
-    manifest = None
+    manifest = made = None
     defect_rows: list[dict] = []
     hole_rows: list[dict] = []
     state = part_status(results, reader, detector)
@@ -292,8 +292,11 @@ def run_part(reader, results: str | Path, detector: DetectorSpec, scheduler: str
         if unlike:
             raise InvalidScan(str(reader.source), [unlike])
         import_part_stages_beside()
+        # The points' write and the store's commit go on beside the part
+        # stages; the store is committed before the map and the rows.
         made = profile_part(reader, results, detector, scheduler=scheduler,
-                            progress=progress, fingerprint=state.fingerprint)
+                            progress=progress, fingerprint=state.fingerprint,
+                            defer_commit=True)
         from stages.part.inspect import inspect_part
         from stages.part.register import GoldenReference
 
@@ -331,11 +334,18 @@ def run_part(reader, results: str | Path, detector: DetectorSpec, scheduler: str
                                   insp.z_step_mm, angle_deg=np.degrees(golden.angle_rad),
                                   z_mm=golden.z_mm, tolerance_mm=min(
                                       r.max_depth_mm for r in spec.defects.values()))
+        made.committed()
         write_map(results, key, manifest.lot_id, manifest.part_id, image)
     except Exception as exc:  # the part is a row with its reason; the lot goes on
+        if made is not None:
+            made.settle()
         row = {**_error_row(manifest, reader, key, f"{type(exc).__name__}: {exc}"),
                "run_key": rkey}
         defect_rows, hole_rows = [], []
+    except BaseException:  # interrupted: the store is committed or gone, not half-written
+        if made is not None:
+            made.settle()
+        raise
     lot, part = row["lot_id"], row["part_id"]
     # The old run's rows stay until the new parts row (the commit point)
     # lands, then go: a kill between any two writes leaves the committed
