@@ -45,7 +45,6 @@ def main() -> None:
     imported module (numba, scipy, zarr, ...) is skipped: it changes
     nothing on disk and costs a few tenths of a second a run.
     """
-    keep_freed_memory()
     try:
         app()
     except SystemExit as exc:  # typer turns KeyboardInterrupt into exit 130
@@ -53,33 +52,6 @@ def main() -> None:
             typer.echo(INTERRUPTED, err=True)
         _exit_now(exc)
         raise
-
-
-#: glibc's ``mallopt`` parameters (malloc.h).
-_M_TRIM_THRESHOLD, _M_MMAP_MAX = -1, -4
-#: Free memory at the top of the heap kept for reuse rather than handed
-#: back to the system (bytes).
-KEEP_FREED_BYTES = 1 << 30
-
-
-def keep_freed_memory() -> bool:
-    """Have glibc's allocator serve every block from its heaps and keep
-    freed memory for reuse (no ``mmap`` per large array, no trimming).
-
-    The part stages make and drop many arrays of tens of MB (a map, the
-    points in float64). Under glibc's defaults each one over 32 MB is
-    mapped afresh and its pages faulted in again (a few microseconds a page
-    on a virtual machine: most of a second a 1000-frame part); kept, they
-    are reused. The peak memory is about the same. Returns False where the
-    C library has no ``mallopt`` (not glibc), which changes nothing.
-    """
-    import ctypes
-
-    try:
-        mallopt = ctypes.CDLL(None).mallopt
-    except (AttributeError, OSError):
-        return False
-    return bool(mallopt(_M_MMAP_MAX, 0)) and bool(mallopt(_M_TRIM_THRESHOLD, KEEP_FREED_BYTES))
 
 
 def _exit_now(exc: SystemExit) -> None:

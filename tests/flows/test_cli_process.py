@@ -125,13 +125,3 @@ def test_the_run_route_imports_no_part_stage_before_its_frames():
     assert res.returncode == 0, res.stderr
     assert res.stdout.strip() == "[]"
 
-
-def test_freed_memory_is_kept_for_reuse_under_glibc():
-    from flows.cli import keep_freed_memory
-    import platform
-    kept = subprocess.run([sys.executable, "-c", "from flows.cli import keep_freed_memory\n"
-                           "print(keep_freed_memory())"], capture_output=True, text=True,
-                          timeout=300)
-    assert kept.returncode == 0, kept.stderr
-    assert kept.stdout.strip() == ("True" if platform.libc_ver()[0] == "glibc" else "False")
-    assert callable(keep_freed_memory)
