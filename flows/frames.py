@@ -194,7 +194,8 @@ def process_part(reader, results: str | Path, detector: DetectorSpec,
 def profile_part(reader, results: str | Path, detector: DetectorSpec,
                  scheduler: str = "threads", params: ProfileParams = ProfileParams(),
                  progress: Callable[[int], None] | None = None,
-                 fingerprint: str | None = None, defer_commit: bool = False) -> PartProfiles:
+                 fingerprint: str | None = None, defer_commit: bool = False,
+                 after_first_wave: Callable[[], None] | None = None) -> PartProfiles:
     """``process_part``, and with the store it made its ``xyz``,
     ``edge_rows`` and attributes (``PartProfiles``).
 
@@ -202,7 +203,8 @@ def profile_part(reader, results: str | Path, detector: DetectorSpec,
     points are corrected: their write and the commit go on on a thread of
     their own, beside whatever the caller does with them next (the part
     stages), and ``PartProfiles.committed()`` waits for them. A failed write
-    leaves nothing staged, as it does here.
+    leaves nothing staged, as it does here. ``after_first_wave`` is called
+    once the first wave of frames is done (work to start beside the rest).
     """
     manifest = reader.manifest
     fingerprint = fingerprint or reader.fingerprint()
@@ -238,6 +240,8 @@ def profile_part(reader, results: str | Path, detector: DetectorSpec,
                 wave = [graph.block(b, frames[b:b + writer.block])
                         for b in starts[i:i + WAVE_BLOCKS]]
                 got = compute(wave, **kw)
+                if i == 0 and after_first_wave is not None:
+                    after_first_wave()
                 done += got
                 if progress:
                     progress(int(sum(g["xyz"].shape[0] for g in got)))

@@ -40,9 +40,13 @@ from flows.frames import PartProfiles, profile_part
 
 
 #: The part stages that import scipy (most of a second): the frame route
-#: needs none of them, so they are imported beside a part's frames
-#: (``import_part_stages_beside``), where the import costs the run little.
+#: needs none of them, so they are imported beside a part's frames once its
+#: first wave is done (``import_part_stages_beside``; by then the frame
+#: tasks have made whatever imports they make), where the import costs the
+#: run little.
 PART_STAGES = ("stages.part.register", "stages.part.inspect")
+
+_importing: list[threading.Thread] = []
 
 
 def _import_part_stages() -> None:
@@ -55,12 +59,22 @@ def _import_part_stages() -> None:
 
 def import_part_stages_beside() -> None:
     """Start importing ``PART_STAGES`` on a thread of its own (a no-op once
-    they are imported). Whoever imports one of them meanwhile waits for the
-    same import: Python holds one lock per module."""
+    they are imported or being imported). ``part_stages_imported`` waits
+    for it: no other thread may import them (or scipy) meanwhile, since
+    two threads importing one package at once can see it half made."""
     import sys
-    if all(name in sys.modules for name in PART_STAGES):
+    if _importing or all(name in sys.modules for name in PART_STAGES):
         return
-    threading.Thread(target=_import_part_stages, name="import-part-stages", daemon=True).start()
+    thread = threading.Thread(target=_import_part_stages, name="import-part-stages",
+                              daemon=True)
+    _importing.append(thread)
+    thread.start()
+
+
+def part_stages_imported() -> None:
+    """Wait for ``import_part_stages_beside``'s import, if one is under way."""
+    for thread in list(_importing):
+        thread.join()
 
 
 @dataclass
@@ -159,14 +173,15 @@ def make_golden(readers: list, results: str | Path, detector: DetectorSpec,
     ``warn`` is told of each scan that covers only part of the turn: the
     golden then has no surface elsewhere, so parts are inspected only there
     and their form (a property of the whole turn) cannot be judged."""
-    import_part_stages_beside()
     checks = [checked(r) for r in readers]
     products = {r.manifest.product for r in readers}
     if len(products) != 1:
         raise ValueError(f"golden scans must be of one product, got {sorted(products)}")
     clouds, sources, step, row_dz, first = [], [], None, [], None
     for reader in readers:
-        made = profile_part(reader, results, detector, scheduler=scheduler)
+        made = profile_part(reader, results, detector, scheduler=scheduler,
+                            after_first_wave=import_part_stages_beside)
+        part_stages_imported()
         from stages.part.inspect import scan_sector_deg
 
         xyz, angles, attrs, edge_rows = _profiles(made, edges=first is None)
@@ -291,12 +306,12 @@ def run_part(reader, results: str | Path, detector: DetectorSpec, scheduler: str
                                      or {})
         if unlike:
             raise InvalidScan(str(reader.source), [unlike])
-        import_part_stages_beside()
         # The points' write and the store's commit go on beside the part
         # stages; the store is committed before the map and the rows.
         made = profile_part(reader, results, detector, scheduler=scheduler,
                             progress=progress, fingerprint=state.fingerprint,
-                            defer_commit=True)
+                            defer_commit=True, after_first_wave=import_part_stages_beside)
+        part_stages_imported()
         from stages.part.inspect import inspect_part
         from stages.part.register import GoldenReference
 
