@@ -11,7 +11,9 @@ Route of a part: ``flows.frames.profile_part`` (one Dask task per frame) ->
 from __future__ import annotations
 
 import hashlib
+import importlib
 import math
+import threading
 from collections import Counter
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -24,10 +26,8 @@ from stages.part.defect_map import render_defect_map
 from schemas.canonical import canonical_json
 from schemas.version import code_version
 from stages.frame.detect.registry import DetectorSpec
-from stages.part.inspect import inspect_part, measure_holes, scan_sector_deg
 from stages.lot.lotstats import lot_row, product_limits
 from stages.part.merge import to_part_frame
-from stages.part.register import GoldenParams, GoldenReference, build_golden
 from stages.part.unwrap import golden_z_step, row_spacing_mm
 from storage.golden import golden_attrs, read_golden, write_golden
 from storage.maps import map_exists, write_map
@@ -37,6 +37,44 @@ from storage.tables import (prune_part_rows, read_committed, read_partition, rep
                             upsert_part_rows)
 
 from flows.frames import PartProfiles, profile_part
+
+
+#: The part stages that import scipy (most of a second): the frame route
+#: needs none of them, so they are imported beside a part's frames once its
+#: first wave is done (``import_part_stages_beside``; by then the frame
+#: tasks have made whatever imports they make), where the import costs the
+#: run little.
+PART_STAGES = ("stages.part.register", "stages.part.inspect")
+
+_importing: list[threading.Thread] = []
+
+
+def _import_part_stages() -> None:
+    for name in PART_STAGES:
+        try:
+            importlib.import_module(name)
+        except Exception:  # imported again where used, and raised there
+            return
+
+
+def import_part_stages_beside() -> None:
+    """Start importing ``PART_STAGES`` on a thread of its own (a no-op once
+    they are imported or being imported). ``part_stages_imported`` waits
+    for it: no other thread may import them (or scipy) meanwhile, since
+    two threads importing one package at once can see it half made."""
+    import sys
+    if _importing or all(name in sys.modules for name in PART_STAGES):
+        return
+    thread = threading.Thread(target=_import_part_stages, name="import-part-stages",
+                              daemon=True)
+    _importing.append(thread)
+    thread.start()
+
+
+def part_stages_imported() -> None:
+    """Wait for ``import_part_stages_beside``'s import, if one is under way."""
+    for thread in list(_importing):
+        thread.join()
 
 
 @dataclass
@@ -141,7 +179,11 @@ def make_golden(readers: list, results: str | Path, detector: DetectorSpec,
         raise ValueError(f"golden scans must be of one product, got {sorted(products)}")
     clouds, sources, step, row_dz, first = [], [], None, [], None
     for reader in readers:
-        made = profile_part(reader, results, detector, scheduler=scheduler)
+        made = profile_part(reader, results, detector, scheduler=scheduler,
+                            after_first_wave=import_part_stages_beside)
+        part_stages_imported()
+        from stages.part.inspect import scan_sector_deg
+
         xyz, angles, attrs, edge_rows = _profiles(made, edges=first is None)
         sector = scan_sector_deg(angles)
         if warn is not None and sector < 360.0 - 180.0 / reader.manifest.encoder.pulses_per_rev:
@@ -154,6 +196,9 @@ def make_golden(readers: list, results: str | Path, detector: DetectorSpec,
         row_dz.append(row_spacing_mm(xyz))
         sources.append(reader.source)
         step = 2 * math.pi / reader.manifest.encoder.pulses_per_rev
+    from stages.part.inspect import measure_holes
+    from stages.part.register import GoldenParams, build_golden
+
     golden = build_golden(clouds, step, GoldenParams(z_step_mm=golden_z_step(row_dz)))
     # Its holes measured on its first scan's points, as a part's are.
     golden = replace(golden, holes=measure_holes(first[0], first[1], golden, first[2]))
@@ -242,7 +287,7 @@ def run_part(reader, results: str | Path, detector: DetectorSpec, scheduler: str
     row with validate's messages.
     """
     key = detector.key
-    manifest = None
+    manifest = made = None
     defect_rows: list[dict] = []
     hole_rows: list[dict] = []
     state = part_status(results, reader, detector)
@@ -261,8 +306,15 @@ def run_part(reader, results: str | Path, detector: DetectorSpec, scheduler: str
                                      or {})
         if unlike:
             raise InvalidScan(str(reader.source), [unlike])
+        # The points' write and the store's commit go on beside the part
+        # stages; the store is committed before the map and the rows.
         made = profile_part(reader, results, detector, scheduler=scheduler,
-                            progress=progress, fingerprint=state.fingerprint)
+                            progress=progress, fingerprint=state.fingerprint,
+                            defer_commit=True, after_first_wave=import_part_stages_beside)
+        part_stages_imported()
+        from stages.part.inspect import inspect_part
+        from stages.part.register import GoldenReference
+
         xyz, angles, attrs, edge_rows = _profiles(made, edges=True)
         found = read_golden(results, manifest.product, key)
         if found is None:
@@ -297,11 +349,18 @@ def run_part(reader, results: str | Path, detector: DetectorSpec, scheduler: str
                                   insp.z_step_mm, angle_deg=np.degrees(golden.angle_rad),
                                   z_mm=golden.z_mm, tolerance_mm=min(
                                       r.max_depth_mm for r in spec.defects.values()))
+        made.committed()
         write_map(results, key, manifest.lot_id, manifest.part_id, image)
     except Exception as exc:  # the part is a row with its reason; the lot goes on
+        if made is not None:
+            made.settle()
         row = {**_error_row(manifest, reader, key, f"{type(exc).__name__}: {exc}"),
                "run_key": rkey}
         defect_rows, hole_rows = [], []
+    except BaseException:  # interrupted: the store is committed or gone, not half-written
+        if made is not None:
+            made.settle()
+        raise
     lot, part = row["lot_id"], row["part_id"]
     # The old run's rows stay until the new parts row (the commit point)
     # lands, then go: a kill between any two writes leaves the committed
