@@ -236,9 +236,13 @@ def speed(work: Path, n: int, source: Path | None = None, repeats: int = 2,
         reader.read_checked("right", k)
 
     golden = work / f"golden-{n}"
-    if not (golden / "golden").exists():
+    detector = get_detector("classical")
+    # A golden kept in --work from an older detector is no reference for
+    # this one's parts (the run would report an error, not a time).
+    if not list((golden / "golden").glob(f"*/{detector.key}")):
+        shutil.rmtree(golden, ignore_errors=True)
         t0 = time.perf_counter()
-        make_golden(open_scans(scan), golden, get_detector("classical"))
+        make_golden(open_scans(scan), golden, detector)
         print(f"golden made in {time.perf_counter() - t0:.1f} s")
     _flow_rate(small, work / "warm-up", 2)   # compiled kernels loaded, caches warm: untimed
     for rep in range(repeats):
