@@ -32,16 +32,28 @@ def scan(ambient: str, seed: int):
     return ren, stereo_rectification(ren.calib, ren.windows), turntable_frame(ren.calib)
 
 
+def radial(ren, prof, k: int) -> np.ndarray:
+    """Radial errors (rows,) of frame k's profile against the drum (NaN off it)."""
+    theta = np.array([2 * np.pi * k / ren.rig.pulses_per_rev])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)   # NaN points off the drum
+        return radial_errors(prof.xyz[None], theta, ren.vibration[k:k + 1], ren.drum)[0]
+
+
+def profile_with(images, rect, world, dets):
+    """The frame's profile with the detections ``dets`` (by camera) in place
+    of the detector's."""
+    return frame_profile(images["left"], images["right"], rect, world,
+                         lambda img: dets["left" if img is images["left"] else "right"])
+
+
 @lru_cache(maxsize=None)
 def frame(ambient: str, seed: int, k: int):
     """(profile, radial errors (rows,), truth) of frame k."""
     ren, rect, world = scan(ambient, seed)
     images, truth = ren.render(k)
     prof = frame_profile(images["left"], images["right"], rect, world, detector)
-    theta = np.array([2 * np.pi * k / ren.rig.pulses_per_rev])
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)   # NaN points off the drum
-        err = radial_errors(prof.xyz[None], theta, ren.vibration[k:k + 1], ren.drum)[0]
+    err = radial(ren, prof, k)
     return prof, err, truth
 
 
@@ -213,12 +225,8 @@ def test_one_camera_off_by_a_fraction_of_a_px_gives_no_wrong_points(seed):
     start = int(rng.integers(found[0], found[-1] - length))
     bias = float(rng.uniform(0.3, 3.0)) * (1 if rng.random() < 0.5 else -1)
     dets[cam] = biased(dets[cam], slice(start, start + length), bias)
-    prof = frame_profile(images["left"], images["right"], rect, world, lambda img: dets[
-        "left" if img is images["left"] else "right"])
-    theta = np.array([2 * np.pi * k / ren.rig.pulses_per_rev])
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        err = radial_errors(prof.xyz[None], theta, ren.vibration[k:k + 1], ren.drum)[0]
+    prof = profile_with(images, rect, world, dets)
+    err = radial(ren, prof, k)
     ok = np.isfinite(err)
     where = f"{cam} rows {start}..{start + length} off by {bias:+.2f} px, frame {k}"
     assert np.max(np.abs(err[ok])) < 0.1, where
@@ -267,13 +275,9 @@ def test_rows_one_camera_does_not_see_are_taken_from_the_other(seed):
     _, v = rectify_points(rect, cam, dets[cam].centre[start:start + length],
                           np.arange(start, start + length, dtype=np.float64))
     dets[cam] = lost(dets[cam], slice(start, start + length))
-    prof = frame_profile(images["left"], images["right"], rect, world, lambda img: dets[
-        "left" if img is images["left"] else "right"])
+    prof = profile_with(images, rect, world, dets)
     clean = frame_profile(images["left"], images["right"], rect, world, detector)
-    theta = np.array([2 * np.pi * k / ren.rig.pulses_per_rev])
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        err = radial_errors(prof.xyz[None], theta, ren.vibration[k:k + 1], ren.drum)[0]
+    err = radial(ren, prof, k)
     ok = np.isfinite(err)
     where = f"{cam} rows {start}..{start + length} without a line, frame {k}"
     assert np.max(np.abs(err[ok])) < 0.1, where
@@ -315,12 +319,8 @@ def test_a_noisy_line_is_not_taken_where_the_other_camera_is_blinded(seed):
     blind.flags = dets[other].flags.copy()
     blind.flags[rows] |= F.HELD
     dets[cam], dets[other] = noisy, blind
-    prof = frame_profile(images["left"], images["right"], rect, world, lambda img: dets[
-        "left" if img is images["left"] else "right"])
-    theta = np.array([2 * np.pi * k / ren.rig.pulses_per_rev])
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        err = radial_errors(prof.xyz[None], theta, ren.vibration[k:k + 1], ren.drum)[0]
+    prof = profile_with(images, rect, world, dets)
+    err = radial(ren, prof, k)
     ok = np.isfinite(err)
     where = f"{cam} rows {start}..{start + length} noisy, {other} blinded, frame {k}"
     assert np.max(np.abs(err[ok])) < 0.1, where
@@ -389,12 +389,8 @@ def test_stray_light_one_camera_sees_in_a_hole_is_not_taken_for_the_surface(seed
         filled.doubt = det.doubt.copy()
         filled.doubt[rows] = np.median(det.doubt[a - 12:a - 2])
     dets[stray] = filled
-    prof = frame_profile(images["left"], images["right"], rect, world, lambda img: dets[
-        "left" if img is images["left"] else "right"])
+    prof = profile_with(images, rect, world, dets)
     clean = frame_profile(images["left"], images["right"], rect, world, detector)
     assert _in_holes(ren, prof.xyz, k).sum() <= _in_holes(ren, clean.xyz, k).sum(), where
-    theta = np.array([2 * np.pi * k / pulses])
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        err = radial_errors(prof.xyz[None], theta, ren.vibration[k:k + 1], ren.drum)[0]
+    err = radial(ren, prof, k)
     assert np.nanmax(np.abs(err)) < 0.1, where
