@@ -195,6 +195,23 @@ def test_camera_gap_edges_read_the_partly_lit_rows():
     assert edges[1] == pytest.approx(49.5 + floor) and edges[-1] == pytest.approx(70.5 - floor)
 
 
+def random_stretch(seed, shortest: int, longest: int):
+    """A random frame of the thesis scan, both cameras' detections, a random
+    camera and a stretch of ``shortest`` to ``longest`` rows inside its line:
+    (rng, ren, rect, world, k, images, dets, cam, start, length); the rng
+    goes on for the test's own draws."""
+    rng = np.random.default_rng(seed)
+    ren, rect, world = thesis_scan()
+    k = int(rng.integers(ren.rig.pulses_per_rev))
+    images, _ = ren.render(k)
+    dets = {cam: detector(images[cam]) for cam in ("left", "right")}
+    cam = ("left", "right")[int(rng.integers(2))]
+    found = np.flatnonzero(np.isfinite(dets[cam].centre))
+    length = int(rng.integers(shortest, longest))
+    start = int(rng.integers(found[0], found[-1] - length))
+    return rng, ren, rect, world, k, images, dets, cam, start, length
+
+
 def biased(det, rows: slice, bias_px: float):
     """A detection with its centres moved by ``bias_px`` over ``rows``: the
     pull of a highlight one camera sees beside its line."""
@@ -214,15 +231,8 @@ def test_one_camera_off_by_a_fraction_of_a_px_gives_no_wrong_points(seed):
     with the plane is judged in px, and such rows are taken from the other
     camera's ray or dropped, never kept wrong. Stretch, bias, camera and
     frame are drawn at random."""
-    rng = np.random.default_rng([seed, 15])
-    ren, rect, world = thesis_scan()
-    k = int(rng.integers(ren.rig.pulses_per_rev))
-    images, _ = ren.render(k)
-    dets = {cam: detector(images[cam]) for cam in ("left", "right")}
-    cam = ("left", "right")[int(rng.integers(2))]
-    found = np.flatnonzero(np.isfinite(dets[cam].centre))
-    length = int(rng.integers(10, 300))
-    start = int(rng.integers(found[0], found[-1] - length))
+    rng, ren, rect, world, k, images, dets, cam, start, length = random_stretch(
+        [seed, 15], 10, 300)
     bias = float(rng.uniform(0.3, 3.0)) * (1 if rng.random() < 0.5 else -1)
     dets[cam] = biased(dets[cam], slice(start, start + length), bias)
     prof = profile_with(images, rect, world, dets)
@@ -263,15 +273,8 @@ def test_rows_one_camera_does_not_see_are_taken_from_the_other(seed):
     camera's ray on the laser plane, none 0.1 mm off (before, a camera
     without a line blocked the repair, and the rows were holes). Stretch,
     camera and frame are drawn at random."""
-    rng = np.random.default_rng([seed, 16])
-    ren, rect, world = thesis_scan()
-    k = int(rng.integers(ren.rig.pulses_per_rev))
-    images, _ = ren.render(k)
-    dets = {cam: detector(images[cam]) for cam in ("left", "right")}
-    cam = ("left", "right")[int(rng.integers(2))]
-    found = np.flatnonzero(np.isfinite(dets[cam].centre))
-    length = int(rng.integers(40, 400))
-    start = int(rng.integers(found[0], found[-1] - length))
+    rng, ren, rect, world, k, images, dets, cam, start, length = random_stretch(
+        [seed, 16], 40, 400)
     _, v = rectify_points(rect, cam, dets[cam].centre[start:start + length],
                           np.arange(start, start + length, dtype=np.float64))
     dets[cam] = lost(dets[cam], slice(start, start + length))
@@ -302,16 +305,9 @@ def test_a_noisy_line_is_not_taken_where_the_other_camera_is_blinded(seed):
     plane gives points 0.1 mm and more off (before: the rays within reach
     of the surface around were taken). Stretch, camera, noise and frame
     are drawn at random."""
-    rng = np.random.default_rng([seed, 18])
-    ren, rect, world = thesis_scan()
-    k = int(rng.integers(ren.rig.pulses_per_rev))
-    images, _ = ren.render(k)
-    dets = {cam: detector(images[cam]) for cam in ("left", "right")}
-    cam = ("left", "right")[int(rng.integers(2))]
+    rng, ren, rect, world, k, images, dets, cam, start, length = random_stretch(
+        [seed, 18], 60, 400)
     other = "right" if cam == "left" else "left"
-    found = np.flatnonzero(np.isfinite(dets[cam].centre))
-    length = int(rng.integers(60, 400))
-    start = int(rng.integers(found[0], found[-1] - length))
     rows = slice(start, start + length)
     noisy = biased(dets[cam], rows, 0.0)
     noisy.centre[rows] += rng.normal(0.0, rng.uniform(0.25, 0.6), length)
