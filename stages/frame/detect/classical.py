@@ -94,8 +94,10 @@ class ClassicalParams:
     #: The surroundings a candidate's contrast is measured against: this far
     #: beyond ``fit_half_px`` on either side (px).
     background_px: int = 10
-    #: Candidates kept per row (the strongest).
-    max_candidates: int = 8
+    #: Candidates kept per row (the strongest): a textured scene (a
+    #: chessboard's squares, a room) fills a row with peaks brighter than the
+    #: line, which must stay among them.
+    max_candidates: int = 32
     #: A local maximum is examined only if it stands ``min_peak_grey / 2``
     #: above the smoothed row this far to one side (px): the cheap test that
     #: keeps noise out of the costly one.
@@ -394,19 +396,50 @@ def _row_candidates(s, row, pre, min_peak, probe, bg_inner, bg_outer, sat, mark,
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
-def _candidates(img, scale, kern, min_peak, probe, bg_inner, bg_outer, sat,
-                pos, con, wid, clip, count):
-    """Step 1 over the whole image: every row's candidates (see above)."""
+def _candidates(img, scale, kern, min_peak, probe, bg_inner, bg_outer, sat, kmax):
+    """Step 1 over the whole image: every row's candidates (see above), at
+    most ``kmax`` a row, as (rows, k) arrays (pos, con, wid, clip) and each
+    row's count, k the most any row has.
+
+    A row of a textured scene (a chessboard, a room) can hold many more
+    peaks than the line and its highlights, so ``kmax`` is generous; most
+    rows hold one or two. The rows are therefore written one after the
+    other into flat buffers (only the candidates found touch memory), then
+    laid out as wide as the busiest row: the path's arrays are no wider."""
     rows, cols = img.shape
     hk = len(kern) // 2
     pad = np.zeros(cols + 2 * hk, np.float32)
     s = np.zeros(cols, np.float32)
     mark = np.zeros(cols, np.float32)
     pre = np.float32(0.5 * min_peak)
+    fpos = np.empty(rows * kmax, np.int64)
+    fcon = np.empty(rows * kmax, np.float32)
+    fwid = np.empty(rows * kmax, np.float32)
+    fclip = np.empty(rows * kmax, np.bool_)
+    start = np.empty(rows, np.int64)
+    count = np.zeros(rows, np.int64)
+    off = 0
     for r in range(rows):
         _smooth_row(img, r, scale, kern, pad, s)
+        start[r] = off
         count[r] = _row_candidates(s, pad[hk:hk + cols], pre, min_peak, probe, bg_inner,
-                                   bg_outer, sat, mark, pos[r], con[r], wid[r], clip[r])
+                                   bg_outer, sat, mark, fpos[off:off + kmax],
+                                   fcon[off:off + kmax], fwid[off:off + kmax],
+                                   fclip[off:off + kmax])
+        off += count[r]
+    k = max(count.max(), 1) if rows else 1
+    pos = np.zeros((rows, k), np.int64)
+    con = np.zeros((rows, k), np.float32)
+    wid = np.zeros((rows, k), np.float32)
+    clip = np.zeros((rows, k), np.bool_)
+    for r in range(rows):
+        o = start[r]
+        for j in range(count[r]):
+            pos[r, j] = fpos[o + j]
+            con[r, j] = fcon[o + j]
+            wid[r, j] = fwid[o + j]
+            clip[r, j] = fclip[o + j]
+    return pos, con, wid, clip, count
 
 
 # -- 2. the path -------------------------------------------------------------------------------
@@ -825,13 +858,8 @@ def _extract(img, scale, kern, min_peak, probe, half, bgw, sat, kmax, costs, mer
     (px) and the path's first row. With ``second``, the ``alt_`` arrays get
     the second track (``_off_track``)."""
     rows, cols = img.shape
-    pos = np.zeros((rows, kmax), np.int64)
-    con = np.zeros((rows, kmax), np.float32)
-    wid = np.zeros((rows, kmax), np.float32)
-    clip = np.zeros((rows, kmax), np.bool_)
-    count = np.zeros(rows, np.int64)
-    _candidates(img, scale, kern, min_peak, probe, half, half + bgw, sat, pos, con, wid, clip,
-                count)
+    pos, con, wid, clip, count = _candidates(img, scale, kern, min_peak, probe, half, half + bgw,
+                                             sat, kmax)
     lcon = _log_of(con, count, 1e-3)
     lwid = _log_of(wid, count, 0.3)
     choice = np.full(rows, -1, np.int64)
@@ -840,15 +868,24 @@ def _extract(img, scale, kern, min_peak, probe, half, bgw, sat, kmax, costs, mer
     ws = np.empty(rows, np.float32)
     cs = np.empty(rows, np.float32)
     n = 0
+    on = 0
     for r in range(rows):
-        if choice[r] >= 0 and not clip[r, choice[r]]:
-            ws[n] = wid[r, choice[r]]
-            cs[n] = con[r, choice[r]]
-            n += 1
-    if n < 3:
-        # Clipped all along: a saturated line is the line, its own width
-        # and contrast are the line's (a fixed narrow width would make the
-        # width term push the path off it into a gap).
+        if choice[r] >= 0:
+            on += 1
+            if not clip[r, choice[r]]:
+                ws[n] = wid[r, choice[r]]
+                cs[n] = con[r, choice[r]]
+                n += 1
+    # The fit window follows the width of the line where it is not clipped
+    # (a clipped top's half height is wider than the line's) ...
+    fit_w = np.sort(ws[:n])[n // 2] if n >= 3 else 0.0
+    if n < 3 or 2 * n < on:
+        # ... but where the path is clipped on most of its rows, a saturated
+        # line is the line, and its own width and contrast are the line's
+        # for the path. The few rows where it is not clipped are its dim
+        # ends or whatever the path crossed: a narrow, dim reference from
+        # them would make the width and brightness terms push the path off
+        # the line into a gap.
         n = 0
         for r in range(rows):
             if choice[r] >= 0:
@@ -860,24 +897,23 @@ def _extract(img, scale, kern, min_peak, probe, half, bgw, sat, kmax, costs, mer
                 centre[r] = np.nan
                 flg[r] = HOLE
             return
-        line_w = np.sort(ws[:n])[n // 2]
-        line_c = np.sort(cs[:n])[n // 2]
-    else:
-        line_w = np.sort(ws[:n])[n // 2]
-        line_c = np.sort(cs[:n])[n // 2]
+    line_w = np.sort(ws[:n])[n // 2]
+    line_c = np.sort(cs[:n])[n // 2]
+    if fit_w <= 0.0:
+        fit_w = line_w
     # ... then the path is found again with them.
     _path(pos, lcon, lwid, clip, count, cols, np.log(line_w), np.log(line_c), True, costs,
           choice)
-    info[0] = line_w
+    info[0] = fit_w
     for r in range(rows):
         if choice[r] >= 0:
             info[1] = r
             break
     # A wide line (a photograph, a defocused rig) needs a wider fit window.
-    half = max(half, int(np.ceil(0.85 * line_w)))
+    half = max(half, int(np.ceil(0.85 * fit_w)))
     # The Gaussian fit reaches this much farther than the search's half.
-    fit_extra = max(half, int(np.ceil(span_ratio * line_w))) - half
-    _refine(img, scale, kern, choice, pos, con, wid, count, line_w, half, fit_extra, half,
+    fit_extra = max(half, int(np.ceil(span_ratio * fit_w))) - half
+    _refine(img, scale, kern, choice, pos, con, wid, count, fit_w, half, fit_extra, half,
             half + bgw, merge, tol, diffuse, sat, iters, low_con, window, reach,
             balance, faint, centre, peak, width, flg, doubt)
     if second:
@@ -887,7 +923,7 @@ def _extract(img, scale, kern, min_peak, probe, half, bgw, sat, kmax, costs, mer
                                                      line_w)
         _path(pos2, _log_of(con2, count2, 1e-3), _log_of(wid2, count2, 0.3), clip2,
               count2, cols, np.log(line_w), np.log(line_c), True, costs, choice)
-        _refine(img, scale, kern, choice, pos2, con2, wid2, count2, line_w, half, fit_extra,
+        _refine(img, scale, kern, choice, pos2, con2, wid2, count2, fit_w, half, fit_extra,
                 half, half + bgw, merge, tol, diffuse, sat, iters, low_con, window, reach,
                 balance, faint, alt_centre, alt_peak, alt_width, alt_flg, alt_doubt, False)
 

@@ -514,3 +514,64 @@ def test_saturated_flat_top_on_a_glow_is_the_line():
     det = detect_line(img, PARAMS)
     assert np.all(det.flags & F.SATURATED), det.flags
     np.testing.assert_array_less(np.abs(det.centre - centres), 0.5)
+
+
+def _textured_saturated_scene(seed: int):
+    """A saturated line with a glow across a room's textured wall, shifted
+    by a step; at one end it fades in, unclipped and dim, for 20-80 rows
+    (ranges fixed before the detector was run on one)."""
+    import cv2
+    rng = np.random.default_rng([seed, 41])
+    rows, cols = 900, 500
+    bg = rng.uniform(60, 130)
+    sigma, peak = rng.uniform(2.5, 4.5), rng.uniform(350, 600)
+    glow, glow_sigma = rng.uniform(0.1, 0.4), rng.uniform(8, 20)
+    r = np.arange(rows)
+    x = cols / 2 + rng.uniform(-0.3, 0.3) * (r - rows / 2) \
+        + np.where(r > rng.uniform(300, 600), rng.uniform(10, 40), 0)
+    amp = np.where(r < int(rng.uniform(20, 80)), rng.uniform(25, 45), peak)[:, None]
+    c = np.arange(cols)[None, :]
+    tex = cv2.resize(rng.standard_normal((rows // 8, cols // 8)).astype(np.float32),
+                     (cols, rows), interpolation=cv2.INTER_CUBIC)
+    img = bg * (1 + rng.uniform(0.05, 0.15) * tex) \
+        + amp * (np.exp(-0.5 * ((c - x[:, None]) / sigma) ** 2)
+                 + glow * np.exp(-0.5 * ((c - x[:, None]) / glow_sigma) ** 2))
+    img += rng.normal(0, 2.0, img.shape)
+    return np.clip(np.rint(img), 0, 255).astype(np.uint8), x
+
+
+def test_saturated_line_is_not_judged_by_its_dim_rows():
+    """Where the path is clipped on most of its rows, the line's width and
+    contrast for the path come from all of them: taken from the few dim
+    unclipped rows (its fading end, a texture blob the first path crossed),
+    the brightness term priced the saturated line above a gap, and the whole
+    line became a hole (three seeds of these at 2-6 % of rows). Judged on
+    finding the line (within 3 px): a clipped top over a textured wall is
+    centred to about a pixel, which is the clipped centre's business."""
+    found = [np.mean(np.abs(detect_line(img).centre - x) <= 3.0)
+             for img, x in map(_textured_saturated_scene, range(8))]
+    assert min(found) >= 0.95, found
+
+
+def test_a_chessboard_row_keeps_the_dim_line_among_its_candidates():
+    """Across a chessboard brighter than the line, each row holds a peak on
+    every light square (over twenty); the line, dimmer than them, must still
+    be a candidate, or the path has nothing to follow there. Random boards
+    (square size, level, angle) and lines (over 4 seeds)."""
+    for seed in range(4):
+        rng = np.random.default_rng([seed, 43])
+        rows, cols = 400, 700
+        sq = rng.uniform(12, 20)
+        ang = np.deg2rad(rng.uniform(-30, 30))
+        yy, xx = np.mgrid[0:rows, 0:cols].astype(float)
+        u = (xx * np.cos(ang) + yy * np.sin(ang)) / sq
+        v = (-xx * np.sin(ang) + yy * np.cos(ang)) / sq
+        light = rng.uniform(60, 90)
+        board = np.where((np.floor(u) + np.floor(v)) % 2 == 0, 20 + light, 20.0)
+        board[:, 480:] = 20.0   # the line runs beside the board, on the dark floor
+        x = 560 + 0.1 * np.arange(rows)
+        img = board + np.stack([rng.uniform(30, 45) * pixel_gauss(c, 1.2, cols) * 2.5
+                                for c in x])
+        img = np.clip(np.rint(img + rng.normal(0, 1.0, img.shape)), 0, 255).astype(np.uint8)
+        det = detect_line(img)
+        assert np.mean(np.abs(det.centre - x) <= 1.0) >= 0.97, seed
