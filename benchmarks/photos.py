@@ -61,8 +61,9 @@ def main() -> None:
               f"within 0.5 px {r['within_05'] * 100:5.1f} %, within 1 px "
               f"{r['within_1'] * 100:5.1f} %; NOLINE rows {r['noline_rows']}, reported on "
               f"{r['noline_reported']}; line sigma {p['sigma']:.1f} px, peak {p['power']:.0f}, "
-              f"glow {p['glow_ratio']:.2f}, noise {p['noise']:.1f}, steps {p['steps']}, "
-              f"gaps {p['gaps']}; {r['ms']:.1f} ms", flush=True)
+              f"glow {p['glow_ratio']:.2f}, noise {p['noise']:.1f}, texture {p['texture']:.2f}, "
+              f"board {p['board_square_px']:.0f} px, steps {p['steps']}, gaps {p['gaps']}; "
+              f"{r['ms']:.1f} ms", flush=True)
         results.append(r)
     worst = sorted(results, key=lambda r: r["within_1"])[:args.worst]
     print("worst photographs (within 1 px):")

@@ -87,13 +87,17 @@ def _loguni(rng: np.random.Generator, lo: float, hi: float) -> float:
     return float(np.exp(rng.uniform(np.log(lo), np.log(hi))))
 
 
-def _reflectance(rng: np.random.Generator, rows: int, cols: int, R: dict) -> np.ndarray:
+def _reflectance(rng: np.random.Generator, rows: int, cols: int, R: dict,
+                 drawn: dict) -> np.ndarray:
+    """The scene's reflectance (1: a white wall) and, in ``drawn``, what it holds."""
     yy, xx = np.mgrid[0:rows, 0:cols].astype(np.float32)
     rho = np.full((rows, cols), rng.uniform(*R["base_reflectance"]), np.float32)
     rho += np.float32(rng.uniform(*R["gradient"])) * (xx / cols - 0.5) \
         + np.float32(rng.uniform(*R["gradient"])) * (yy / rows - 0.5)
+    drawn["board_square_px"] = 0.0
     if rng.random() < R["board_share"]:
         sq = rng.uniform(*R["board_square_px"])
+        drawn["board_square_px"] = float(sq)
         ang = np.deg2rad(rng.uniform(*R["board_angle_deg"]))
         u = (xx * np.cos(ang) + yy * np.sin(ang)) / sq
         v = (-xx * np.sin(ang) + yy * np.cos(ang)) / sq
@@ -104,7 +108,8 @@ def _reflectance(rng: np.random.Generator, rows: int, cols: int, R: dict) -> np.
         y0 = rng.uniform(0, 1 - ch) * rows
         inside = (xx >= x0) & (xx < x0 + cw * cols) & (yy >= y0) & (yy < y0 + ch * rows)
         rho = np.where(inside, board, rho)
-    for _ in range(int(rng.integers(R["patches"][0], R["patches"][1] + 1))):
+    drawn["patches"] = int(rng.integers(R["patches"][0], R["patches"][1] + 1))
+    for _ in range(drawn["patches"]):
         w, h = rng.uniform(*R["patch_px"], 2)
         cx, cy = rng.uniform(0, cols), rng.uniform(0, rows)
         level = rng.uniform(*R["patch_reflectance"])
@@ -118,6 +123,7 @@ def _reflectance(rng: np.random.Generator, rows: int, cols: int, R: dict) -> np.
             m = cv2.GaussianBlur(m, (0, 0), soft)
         rho = rho * (1 - m) + np.float32(level) * m
     tex = rng.uniform(*R["texture"])
+    drawn["texture"] = float(tex)
     if tex > 0:
         n = rng.standard_normal((rows // 8 + 2, cols // 8 + 2)).astype(np.float32)
         n = cv2.resize(n, (cols, rows), interpolation=cv2.INTER_CUBIC)
@@ -132,7 +138,8 @@ def random_photo(seed: int) -> Photo:
     rows = int(rng.integers(R["rows"][0], R["rows"][1] + 1))
     cols = int(rng.integers(R["cols"][0], R["cols"][1] + 1))
     ambient = float(rng.uniform(*R["ambient_grey"]))
-    rho = _reflectance(rng, rows, cols, R)
+    drawn: dict = {}
+    rho = _reflectance(rng, rows, cols, R, drawn)
     background = ambient * rho
 
     # The line's path: slant, a slow wave, steps; its stretch and gaps.
@@ -222,5 +229,5 @@ def random_photo(seed: int) -> Photo:
     params = {"seed": seed, "rows": rows, "cols": cols, "ambient": ambient, "sigma": sigma,
               "power": power, "glow_ratio": glow_ratio, "glow_sigma": glow_sigma,
               "noise": noise, "jpeg": jpeg, "quality": quality, "steps": len(step_rows),
-              "gaps": len(gaps), "slope": slope, "wave": wave}
+              "gaps": len(gaps), "slope": slope, "wave": wave, **drawn}
     return Photo(img8, centre, status, saturated, params)
