@@ -759,42 +759,65 @@ def _blind(u, flags, u_other, run_rows, hole, out):
 #: A blinded row continues the profile (``_blinded_chain``) from a point at
 #: most this many rows before it (after it, going backwards).
 CHAIN_GAP_ROWS = 3
+#: ... along the slope of the last two points kept, bending by at most
+#: this much per row (px of its column), or with no slope (within the
+#: tolerance): the line's column moves by itself across a slanted surface
+#: (tenths of a px per row and more), and where the surface's slope changes
+#: (a chamfer's edges) the line's blur spreads the change over a few rows;
+#: a ray that continues it moves alike, while a ray that steps onto a
+#: highlight jumps by about a line width or more at once.
+CHAIN_BEND_PX = 0.5
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _blinded_chain(good, depth, left_ok, right_ok, blind_l, blind_r, from_left, from_right,
-                   px_l, px_r, tol_px, gap_rows, take_l, take_r):
+def _blinded_chain(good, depth, left_ok, right_ok, keep_l, keep_r, blind_l, blind_r, from_left,
+                   from_right, px_l, px_r, tol_px, gap_rows, bend_px, take_l, take_r):
     """Adds to ``take_l``/``take_r`` the rows where one camera is blinded
     (HELD, SATURATED) and the other's ray on the plane continues the
-    profile: within ``tol_px`` (px of its column) of the depth of the last
-    point kept (good, taken, or continued), at most ``gap_rows`` before it;
-    grown downwards, then upwards, so that a ray that steps away from the
-    surface (onto a highlight) is not followed."""
+    profile from the last point kept (good, taken, or continued; at most
+    ``gap_rows`` before it): within ``tol_px`` (px of its column) of that
+    point's depth, or within ``bend_px`` per row of the depth the slope of
+    the last two points kept predicts (where they are at most ``gap_rows``
+    apart); grown downwards, then upwards, so that a ray that steps away
+    from the surface (onto a highlight) is not followed. A row that
+    continues the profile but not ``keep_l``/``keep_r`` is not taken; the
+    chain goes on from it."""
     n = good.shape[0]
     for direction in (1, -1):
         last_r = -(10 ** 9)
         last_z = 0.0
+        prev_r = -(10 ** 9)
+        prev_z = 0.0
         for i in range(n):
             r = i if direction == 1 else n - 1 - i
+            z = np.nan
             if good[r]:
-                last_r, last_z = r, depth[r]
-                continue
-            if take_l[r]:
-                last_r, last_z = r, from_left[r, 2]
-                continue
-            if take_r[r]:
-                last_r, last_z = r, from_right[r, 2]
-                continue
-            if abs(r - last_r) > gap_rows:
-                continue
-            if left_ok[r] and not right_ok[r] and blind_r[r]:
-                if abs(from_left[r, 2] - last_z) <= tol_px * abs(px_l[r, 2] - from_left[r, 2]):
-                    take_l[r] = True
-                    last_r, last_z = r, from_left[r, 2]
-            elif right_ok[r] and not left_ok[r] and blind_l[r]:
-                if abs(from_right[r, 2] - last_z) <= tol_px * abs(px_r[r, 2] - from_right[r, 2]):
-                    take_r[r] = True
-                    last_r, last_z = r, from_right[r, 2]
+                z = depth[r]
+            elif take_l[r]:
+                z = from_left[r, 2]
+            elif take_r[r]:
+                z = from_right[r, 2]
+            elif abs(r - last_r) <= gap_rows:
+                slope = 0.0
+                if abs(last_r - prev_r) <= gap_rows:
+                    slope = (last_z - prev_z) / (last_r - prev_r)
+                pred = last_z + slope * (r - last_r)
+                bend = bend_px * abs(r - last_r)
+                if left_ok[r] and not right_ok[r] and blind_r[r]:
+                    zr = from_left[r, 2]
+                    per_px = abs(px_l[r, 2] - zr)
+                    if abs(zr - last_z) <= tol_px * per_px or abs(zr - pred) <= bend * per_px:
+                        take_l[r] = keep_l[r]
+                        z = zr
+                elif right_ok[r] and not left_ok[r] and blind_l[r]:
+                    zr = from_right[r, 2]
+                    per_px = abs(px_r[r, 2] - zr)
+                    if abs(zr - last_z) <= tol_px * per_px or abs(zr - pred) <= bend * per_px:
+                        take_r[r] = keep_r[r]
+                        z = zr
+            if np.isfinite(z):
+                prev_r, prev_z = last_r, last_z
+                last_r, last_z = r, z
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -1222,8 +1245,18 @@ def _frame_kernel(centres, peaks, det_flags, det_doubt, sizes, n, step, K, dist,
         # Deep in a long blinded stretch the surface around is far and its
         # interpolation says little: there a ray that continues the profile
         # row by row from the points kept so far is taken.
-        _blinded_chain(good, depth, left_ok & sure_l, right_ok & sure_r, blind_l, blind_r,
-                       from_left, from_right, px_l, px_r, repair_tol_px, CHAIN_GAP_ROWS, take_l, take_r)
+        # A centre fitted over two peaks as one (DOUBLE: a diffused line,
+        # or the line on a highlight's hump) is off by tenths of a px as its
+        # halves or the hump change from row to row, smoothly: continuity
+        # cannot tell. The chain goes on through it but does not take it.
+        single_l = np.empty(n, np.bool_)
+        single_r = np.empty(n, np.bool_)
+        for r in range(n):
+            single_l[r] = (fl[r] & F.DOUBLE) == 0
+            single_r[r] = (fr[r] & F.DOUBLE) == 0
+        _blinded_chain(good, depth, left_ok & sure_l, right_ok & sure_r, single_l, single_r,
+                       blind_l, blind_r, from_left, from_right, px_l, px_r, repair_tol_px,
+                       CHAIN_GAP_ROWS, CHAIN_BEND_PX, take_l, take_r)
         for r in range(n):
             only_l = take_l[r]
             only_r = take_r[r]

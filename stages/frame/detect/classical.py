@@ -715,10 +715,35 @@ def _centre(row, s, r, pos, con, wid, count, k, line_w, half, fit_extra, bg_inne
                 break
             if ratio >= faint:
                 f |= HELD
+    # A peak beyond the merge distance (not a diffused line's other half)
+    # but inside the fit's window, not faint against this one (a highlight
+    # or a glint beside the line; clipped or not): the fit
+    # reaches over its flank and is pulled toward it (tenths of a px), or
+    # fails and a centroid over the window lands between the two. The
+    # centre is then taken from this peak's top alone, above the valley
+    # between the two, and the row is HELD (the other camera repairs it).
+    near = -1
+    # The window the fit below reaches over (wider for a flat top).
+    reach = (max(fit_half, half + 2) if f & DOUBLE else fit_half) + fit_extra
+    for q in range(count):
+        dq = abs(pos[q] - pos[k])
+        if q != k and merge < dq <= reach and con[q] >= faint * con[k]:
+            if near < 0 or dq < abs(pos[near] - pos[k]):
+                near = q
     s0 = max(line_w / 2.3548, 0.5)
     top = 0.0
     for i in range(max(int(c0) - 1, 0), min(int(c0) + 2, cols)):
         top = max(top, row[i])
+    if near >= 0 and top < sat:
+        _smooth_span(row, kern, a_s, b_s, s, acc)
+        p0 = int(pos[k])
+        step = 1 if pos[near] > p0 else -1
+        valley = s[p0]
+        for j in range(p0, int(pos[near]) + step, step):
+            valley = min(valley, s[j])
+        bg = _local_bg(s, p0, bg_inner, bg_outer)
+        c = centroid(row, c0, max(int(np.ceil(0.5 * line_w)), 1), max(valley, bg))
+        return c, s[p0] - bg, line_w / 2.3548, f | HELD
     if top >= sat:
         # A clipped top: centred from its plateau and flanks.
         _smooth_span(row, kern, a_s, b_s, s, acc)
@@ -807,6 +832,19 @@ def _refine(img, scale, kern, choice, pos, con, wid, count, line_w, half, fit_ex
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
+def _plateau_widths(wid, clip, count, wide):
+    """A clipped candidate whose smoothed FWHM reads (nearly) nil is a
+    plateau at least as wide as the background ring on one side (its half
+    height is never passed there, ``_half_width``): it is given ``wide``
+    (px, the ring's full span), so that the path weighs it as the broad
+    highlight it is and not as the narrowest peak of all."""
+    for r in range(wid.shape[0]):
+        for k in range(count[r]):
+            if clip[r, k] and wid[r, k] < 0.5:
+                wid[r, k] = wide
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def _log_of(x, count, floor):
     """``log(max(x, floor))`` of each row's candidates (0 beyond ``count``):
     the path reads no others, and most rows have one of ``max_candidates``."""
@@ -832,6 +870,7 @@ def _extract(img, scale, kern, min_peak, probe, half, bgw, sat, kmax, costs, mer
     count = np.zeros(rows, np.int64)
     _candidates(img, scale, kern, min_peak, probe, half, half + bgw, sat, pos, con, wid, clip,
                 count)
+    _plateau_widths(wid, clip, count, 2.0 * (half + bgw))
     lcon = _log_of(con, count, 1e-3)
     lwid = _log_of(wid, count, 0.3)
     choice = np.full(rows, -1, np.int64)
