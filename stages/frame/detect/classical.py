@@ -716,18 +716,20 @@ def _centre(row, s, r, pos, con, wid, count, k, line_w, half, fit_extra, bg_inne
             if ratio >= faint:
                 f |= HELD
     # A peak beyond the merge distance (not a diffused line's other half)
-    # but inside the fit's window, not faint against this one (a highlight
-    # or a glint beside the line; clipped or not): the fit
-    # reaches over its flank and is pulled toward it (tenths of a px), or
-    # fails and a centroid over the window lands between the two. The
-    # centre is then taken from this peak's top alone, above the valley
-    # between the two, and the row is HELD (the other camera repairs it).
+    # but inside the fit's window, about as bright as this one or brighter
+    # (within ``balance``: a highlight or a glint beside the line, clipped
+    # or not): the fit reaches over its flank and is pulled toward it
+    # (tenths of a px), or fails and a centroid over the window lands
+    # between the two. The centre is then taken from this peak's top alone,
+    # above the valley between the two, and the row is HELD (the other
+    # camera repairs it). A fainter one (a ghost) pulls the fit by a few
+    # hundredths of a px, as the thesis's fit has it.
     near = -1
     # The window the fit below reaches over (wider for a flat top).
     reach = (max(fit_half, half + 2) if f & DOUBLE else fit_half) + fit_extra
     for q in range(count):
         dq = abs(pos[q] - pos[k])
-        if q != k and merge < dq <= reach and con[q] >= faint * con[k]:
+        if q != k and merge < dq <= reach and con[q] * balance >= con[k]:
             if near < 0 or dq < abs(pos[near] - pos[k]):
                 near = q
     s0 = max(line_w / 2.3548, 0.5)

@@ -103,6 +103,7 @@ class ProfileParams:
     judge_reach_px: float = 1.5
     judge_ratio: float = 3.0
     chain_gap_rows: int = 3
+    chain_bend_px: float = 0.5
     plane_error_px: float = 0.1
     plane_blocks: int = 12
     lone_run_rows: int = 10
@@ -384,23 +385,40 @@ def _route(left: np.ndarray, det_l: LineDetection, det_r: LineDetection, rect: R
                for cam, u_c, pts_c in (("left", ul, from_left), ("right", ur, from_right))]
         cand_l = left_ok & sure_l & ~right_ok & blind_r
         cand_r = right_ok & sure_r & ~left_ok & blind_l
+        # ... at constant depth, or along the slope of the last two points
+        # kept, bending by at most ``chain_bend_px`` a row; a DOUBLE centre
+        # continues the chain but is not taken.
+        keep_l = (fl & F.DOUBLE) == 0
+        keep_r = (fr & F.DOUBLE) == 0
+        gap = params.chain_gap_rows
         for order in (range(n), range(n - 1, -1, -1)):
             last_r, last_z = -10 ** 9, 0.0
+            prev_r, prev_z = -10 ** 9, 0.0
             for r in order:
+                z = np.nan
                 if good[r]:
-                    last_r, last_z = r, stereo[r, 2]
+                    z = stereo[r, 2]
                 elif only_l[r]:
-                    last_r, last_z = r, from_left[r, 2]
+                    z = from_left[r, 2]
                 elif only_r[r]:
-                    last_r, last_z = r, from_right[r, 2]
-                elif abs(r - last_r) <= params.chain_gap_rows:
-                    for cand, take, pts_c, p_c in ((cand_l, only_l, from_left, per[0]),
-                                                   (cand_r, only_r, from_right, per[1])):
-                        if cand[r] and abs(pts_c[r, 2] - last_z) \
-                                <= params.repair_tolerance_px * p_c[r]:
-                            take[r] = True
-                            last_r, last_z = r, pts_c[r, 2]
+                    z = from_right[r, 2]
+                elif abs(r - last_r) <= gap:
+                    slope = (last_z - prev_z) / (last_r - prev_r) \
+                        if abs(last_r - prev_r) <= gap else 0.0
+                    pred = last_z + slope * (r - last_r)
+                    bend = params.chain_bend_px * abs(r - last_r)
+                    for cand, take, keep, pts_c, p_c in (
+                            (cand_l, only_l, keep_l, from_left, per[0]),
+                            (cand_r, only_r, keep_r, from_right, per[1])):
+                        if cand[r] and (
+                                abs(pts_c[r, 2] - last_z) <= params.repair_tolerance_px * p_c[r]
+                                or abs(pts_c[r, 2] - pred) <= bend * p_c[r]):
+                            take[r] = keep[r]
+                            z = pts_c[r, 2]
                             break
+                if np.isfinite(z):
+                    prev_r, prev_z = last_r, last_z
+                    last_r, last_z = r, z
         xyz[only_l] = from_left[only_l]
         xyz[only_r] = from_right[only_r]
         out_flags[only_l | only_r] |= F.REPAIRED

@@ -514,3 +514,67 @@ def test_saturated_flat_top_on_a_glow_is_the_line():
     det = detect_line(img, PARAMS)
     assert np.all(det.flags & F.SATURATED), det.flags
     np.testing.assert_array_less(np.abs(det.centre - centres), 0.5)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_peak_inside_the_fit_window_does_not_pull_the_centre(seed):
+    """A narrow highlight just beyond the distance at which two peaks are
+    one diffused line, but inside the reach of the Gaussian fit (a wide
+    line's window spans some 8 px each side): the fit reached over its flank
+    and failed or landed between the two, a centroid over the window did
+    the same (3 px off for a hundred rows on a random layout). The row's
+    centre now comes from the line's own top, and the row is HELD (the
+    other camera repairs it)."""
+    rng = np.random.default_rng(seed)
+    sigma = rng.uniform(2.0, 2.4)                 # a wide line (FWHM 4.7 to 5.7 px)
+    offset = rng.uniform(6.5, 7.5) * rng.choice([-1, 1])
+    ratio = rng.uniform(0.9, 1.3)                 # the highlight's peak against the line's
+    hl_sigma = rng.uniform(1.0, 1.3)
+    c = line_centres()
+    img = line_image(c, peak=110.0, sigma=sigma)
+    rows = band(20, 50)
+    for r in np.flatnonzero(rows):
+        img[r] += 110.0 * ratio * pixel_gauss(c[r] + offset, hl_sigma)
+    # The construction: two peaks in every row of the band, apart after smoothing.
+    kern = np.exp(-0.5 * (np.arange(-4, 5) / PARAMS.smooth_sigma_px) ** 2)
+    for r in np.flatnonzero(rows):
+        sm = np.convolve(np.pad(img[r], 4, mode="edge"), kern / kern.sum(), mode="valid")
+        peaks = np.flatnonzero((sm[1:-1] > sm[:-2]) & (sm[1:-1] >= sm[2:])) + 1
+        assert peaks.size == 2, (r, peaks)
+    det = detect_line(expose(img, seed), PARAMS)
+    err = np.abs(det.centre[rows] - c[rows])
+    assert np.all(err < 0.5), (err.round(2).tolist(), det.flags[rows].tolist())
+    assert np.all(det.flags[rows] & F.HELD), det.flags[rows].tolist()
+    assert_on_line(det, c, band(0, 15), 0.05)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_line_leaving_a_wide_clipped_plateau_is_not_left_for_it(seed):
+    """A saturated plateau wider than the background ring (so that its
+    smoothed width read nil) covers the line, then its edge recedes from
+    it: the path, on the plateau's edge (the last pixel of its flat top is
+    the smoothed row's maximum) while the line was under it, stayed there
+    rather than pay the jump back, since a peak of nil width cost nothing
+    (250 crisp rows on a random layout). Weighed as the broad highlight it
+    is, the plateau costs more per row than a gap, and the line is taken
+    back as soon as it stands apart."""
+    rng = np.random.default_rng(seed)
+    rows, cols = 240, 140
+    width = rng.uniform(32, 48)                   # the plateau (px)
+    apart = rng.uniform(10, 14)                   # its edge from the line, once receded
+    peak = rng.uniform(120, 180)
+    c = 90.0 + DRIFT * np.arange(rows)
+    x = np.arange(cols)
+    img = np.full((rows, cols), BG)
+    for r in range(rows):
+        img[r] += peak * pixel_gauss(c[r], SIGMA, cols)
+        if r >= 100:
+            # Over the line (3 px past it) until row 115, receding over 20 rows.
+            d = 3.0 - (3.0 + apart) * np.clip((r - 115) / 20.0, 0.0, 1.0)
+            hi = c[r] + d
+            img[r] += 400.0 * (ndtr((x - hi + width) / 1.5) - ndtr((x - hi) / 1.5))
+    det = detect_line(expose(img, seed), PARAMS)
+    assert_on_line(det, c, np.arange(rows) < 95, 0.05)
+    after = np.arange(rows) >= 140
+    err = np.abs(det.centre[after] - c[after])
+    assert np.all(err < 0.3), (err.round(2).tolist(), det.flags[after].tolist())

@@ -390,3 +390,52 @@ def test_stray_light_one_camera_sees_in_a_hole_is_not_taken_for_the_surface(seed
     assert _in_holes(ren, prof.xyz, k).sum() <= _in_holes(ren, clean.xyz, k).sum(), where
     err = radial(ren, prof, k)
     assert np.nanmax(np.abs(err)) < 0.1, where
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_blinded_chain_follows_a_slanted_face_and_stops_at_a_jump(seed):
+    """``_blinded_chain`` (where one camera is blinded, the other's rays
+    that continue the profile row by row): across a slanted face (a
+    chamfer) the ray's column moves by tenths of a px a row and levels off
+    below it, smoothly over a few rows; where the camera's track steps onto
+    a highlight it jumps by px at once. Continued at constant depth (within
+    0.2 px a row), the chain stopped at the face and the rest of a long
+    blinded stretch was lost (20 % of a random layout's profile). DOUBLE
+    centres (``keep``) carry the chain on but are not taken. Slope, lengths
+    and jump are drawn at random; depths in px of column (1 px a px)."""
+    from stages.frame.profile import CHAIN_BEND_PX, CHAIN_GAP_ROWS, _blinded_chain
+    rng = np.random.default_rng([seed, 22])
+    n = 260
+    slope = rng.uniform(0.3, 0.9) * rng.choice([-1, 1])
+    face = int(rng.integers(8, 30))               # rows across the slanted face
+    jump_at = int(rng.integers(170, 230))
+    jump = rng.uniform(2.0, 6.0) * rng.choice([-1, 1])
+    # The column's slope: 0, ramping up over 3 rows to ``slope`` from row 70,
+    # back to 0 over 3 rows after the face.
+    rate = np.zeros(n)
+    rate[70:73] = slope * np.arange(1, 4) / 3
+    rate[73:70 + face] = slope
+    rate[70 + face:73 + face] = slope * np.arange(2, -1, -1) / 3
+    z = 300.0 + np.cumsum(rate) + rng.normal(0.0, 0.02, n)
+    z[jump_at:] += jump
+    good = np.zeros(n, bool)
+    good[:50] = True
+    depth = np.where(good, z, np.nan)
+    pts = np.stack([np.zeros(n), np.zeros(n), z], axis=1)
+    px = pts.copy()
+    px[:, 2] += 1.0
+    ok = np.ones(n, bool)
+    none = np.zeros(n, bool)
+    blind = ~good
+    keep = np.ones(n, bool)
+    keep[120:124] = False                         # four DOUBLE rows
+    take_l = np.zeros(n, bool)
+    take_r = np.zeros(n, bool)
+    _blinded_chain(good, depth, ok & ~good, none, keep, keep, none, blind, pts, pts, px, px,
+                   0.2, CHAIN_GAP_ROWS, CHAIN_BEND_PX, take_l, take_r)
+    expect = np.zeros(n, bool)
+    expect[50:jump_at] = True
+    expect[120:124] = False
+    assert not take_r.any()
+    wrong = np.flatnonzero(take_l != expect)
+    assert wrong.size == 0, (wrong.tolist(), slope, face, jump_at, jump)
