@@ -16,7 +16,8 @@ three steps, none of which commits to a row on its own:
      so that the line is re-acquired anywhere after a long loss;
    - width and brightness mismatch between consecutive path rows (the line
      changes slowly, a highlight differs from it);
-   - highlight-likeness of a candidate: much wider than the line, clipped,
+   - highlight-likeness of a candidate: much wider than the line (a clipped
+     plateau wider than the background ring counts as that wide), clipped,
      or weak.
    The cheapest path over the whole image is found exactly (Viterbi): a
    highlight, a glint or a lost stretch changes the path only where it
@@ -28,7 +29,10 @@ three steps, none of which commits to a row on its own:
    (``stages.frame.detect.subpixel``) over +-``fit_span`` line widths; a
    clipped top is centred from its plateau and flanks (SATURATED); two close
    peaks (a diffused line) are fitted as one (DOUBLE); a weak line is
-   LOW_CONTRAST; a step farther than ``window_px`` is WIDENED. A row off the
+   LOW_CONTRAST; a step farther than ``window_px`` is WIDENED; a peak about
+   as bright beyond the diffused line's distance but inside the fit's window
+   (a highlight beside the line) would pull the fit, so the centre comes
+   from the line's own top and the row is HELD. A row off the
    path is HELD where the line's place is covered by a bright highlight (the
    other camera repairs it on the laser plane), else a HOLE.
 4. The second track (``second_track``): the cheapest path over the

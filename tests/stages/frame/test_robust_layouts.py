@@ -50,6 +50,17 @@ def test_line_is_kept_on_random_layouts(seed):
     assert r["coverage"] > (0.96 if seed == 1001 else 0.97), r
 
 
+def test_a_long_blinded_stretch_across_the_top_chamfer_is_repaired():
+    """Layout 1048 of the benchmark's list: the right camera's line is under
+    a saturated highlight for some 800 rows from the drum's top chamfer
+    down, the left camera's line runs clean through it. The repair from the
+    left camera's rays, continued row by row at constant depth, stopped at
+    the chamfer (its column moves 0.6 px a row there): 89.7 % of the first
+    frame's rows. Along the column's slope it goes on."""
+    r = evaluate_layout(1048, detect_line, frames=1)
+    assert r["coverage"] > 0.97, r
+
+
 @pytest.mark.parametrize("seed", [
     1001, 1041, 1010,
     pytest.param(1004, marks=pytest.mark.xfail(strict=True, reason=(
