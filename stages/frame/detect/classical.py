@@ -16,7 +16,8 @@ three steps, none of which commits to a row on its own:
      so that the line is re-acquired anywhere after a long loss;
    - width and brightness mismatch between consecutive path rows (the line
      changes slowly, a highlight differs from it);
-   - highlight-likeness of a candidate: much wider than the line, clipped,
+   - highlight-likeness of a candidate: much wider than the line (a clipped
+     plateau wider than the background ring counts as that wide), clipped,
      or weak.
    The cheapest path over the whole image is found exactly (Viterbi): a
    highlight, a glint or a lost stretch changes the path only where it
@@ -28,7 +29,10 @@ three steps, none of which commits to a row on its own:
    (``stages.frame.detect.subpixel``) over +-``fit_span`` line widths; a
    clipped top is centred from its plateau and flanks (SATURATED); two close
    peaks (a diffused line) are fitted as one (DOUBLE); a weak line is
-   LOW_CONTRAST; a step farther than ``window_px`` is WIDENED. A row off the
+   LOW_CONTRAST; a step farther than ``window_px`` is WIDENED; a peak about
+   as bright beyond the diffused line's distance but inside the fit's window
+   (a highlight beside the line) would pull the fit, so the centre comes
+   from the line's own top and the row is HELD. A row off the
    path is HELD where the line's place is covered by a bright highlight (the
    other camera repairs it on the laser plane), else a HOLE.
 4. The second track (``second_track``): the cheapest path over the
@@ -748,10 +752,37 @@ def _centre(row, s, r, pos, con, wid, count, k, line_w, half, fit_extra, bg_inne
                 break
             if ratio >= faint:
                 f |= HELD
+    # A peak beyond the merge distance (not a diffused line's other half)
+    # but inside the fit's window, about as bright as this one or brighter
+    # (within ``balance``: a highlight or a glint beside the line, clipped
+    # or not): the fit reaches over its flank and is pulled toward it
+    # (tenths of a px), or fails and a centroid over the window lands
+    # between the two. The centre is then taken from this peak's top alone,
+    # above the valley between the two, and the row is HELD (the other
+    # camera repairs it). A fainter one (a ghost) pulls the fit by a few
+    # hundredths of a px, as the thesis's fit has it.
+    near = -1
+    # The window the fit below reaches over (wider for a flat top).
+    reach = (max(fit_half, half + 2) if f & DOUBLE else fit_half) + fit_extra
+    for q in range(count):
+        dq = abs(pos[q] - pos[k])
+        if q != k and merge < dq <= reach and con[q] * balance >= con[k]:
+            if near < 0 or dq < abs(pos[near] - pos[k]):
+                near = q
     s0 = max(line_w / 2.3548, 0.5)
     top = 0.0
     for i in range(max(int(c0) - 1, 0), min(int(c0) + 2, cols)):
         top = max(top, row[i])
+    if near >= 0 and top < sat:
+        _smooth_span(row, kern, a_s, b_s, s, acc)
+        p0 = int(pos[k])
+        step = 1 if pos[near] > p0 else -1
+        valley = s[p0]
+        for j in range(p0, int(pos[near]) + step, step):
+            valley = min(valley, s[j])
+        bg = _local_bg(s, p0, bg_inner, bg_outer)
+        c = centroid(row, c0, max(int(np.ceil(0.5 * line_w)), 1), max(valley, bg))
+        return c, s[p0] - bg, line_w / 2.3548, f | HELD
     if top >= sat:
         # A clipped top: centred from its plateau and flanks.
         _smooth_span(row, kern, a_s, b_s, s, acc)
@@ -840,6 +871,19 @@ def _refine(img, scale, kern, choice, pos, con, wid, count, line_w, half, fit_ex
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
+def _plateau_widths(wid, clip, count, wide):
+    """A clipped candidate whose smoothed FWHM reads (nearly) nil is a
+    plateau at least as wide as the background ring on one side (its half
+    height is never passed there, ``_half_width``): it is given ``wide``
+    (px, the ring's full span), so that the path weighs it as the broad
+    highlight it is and not as the narrowest peak of all."""
+    for r in range(wid.shape[0]):
+        for k in range(count[r]):
+            if clip[r, k] and wid[r, k] < 0.5:
+                wid[r, k] = wide
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def _log_of(x, count, floor):
     """``log(max(x, floor))`` of each row's candidates (0 beyond ``count``):
     the path reads no others, and most rows have one of ``max_candidates``."""
@@ -860,6 +904,7 @@ def _extract(img, scale, kern, min_peak, probe, half, bgw, sat, kmax, costs, mer
     rows, cols = img.shape
     pos, con, wid, clip, count = _candidates(img, scale, kern, min_peak, probe, half, half + bgw,
                                              sat, kmax)
+    _plateau_widths(wid, clip, count, 2.0 * (half + bgw))
     lcon = _log_of(con, count, 1e-3)
     lwid = _log_of(wid, count, 0.3)
     choice = np.full(rows, -1, np.int64)
