@@ -190,7 +190,8 @@ def random_photo(seed: int) -> Photo:
     amp = (power * gain * rho_line * present).astype(np.float32)[:, None]
     line = amp * np.exp(-0.5 * ((cc - xs) / s_row) ** 2)
     if glow:
-        line += amp * np.float32(glow_ratio) * np.exp(-0.5 * ((cc - xs) / np.float32(glow_sigma)) ** 2)
+        line += amp * np.float32(glow_ratio) \
+            * np.exp(-0.5 * ((cc - xs) / np.float32(glow_sigma)) ** 2)
     img = background + line
     blur = rng.uniform(*R["blur_px"])
     if blur > 0.3:

@@ -166,6 +166,11 @@ class ClassicalParams:
     #: A row off the path is HELD when the smoothed row at the line's place
     #: stands ``low_contrast_grey`` above the darkest pixel this far around.
     held_reach_px: int = 40
+    #: The line's width and contrast for the path come from the first path's
+    #: unclipped rows, unless fewer than this share of its rows are
+    #: unclipped: then from all of them (a saturated line, whose few
+    #: unclipped rows are its dim ends or pieces of clutter).
+    unclipped_share: float = 0.25
     #: Also find the second-best track (the cheapest path that keeps off
     #: the best one), which ``stages.frame.profile`` chooses on the laser
     #: plane where the other camera says the best one is wrong.
@@ -896,8 +901,9 @@ def _log_of(x, count, floor):
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
 def _extract(img, scale, kern, min_peak, probe, half, bgw, sat, kmax, costs, merge, tol, diffuse,
-             iters, low_con, window, reach, span_ratio, balance, faint, centre, peak, width, flg,
-             info, second, alt_centre, alt_peak, alt_width, alt_flg, doubt, alt_doubt):
+             iters, low_con, window, reach, span_ratio, balance, faint, unclipped_share, centre,
+             peak, width, flg, info, second, alt_centre, alt_peak, alt_width, alt_flg, doubt,
+             alt_doubt):
     """The three steps on one image; ``info`` gets the line's smoothed FWHM
     (px) and the path's first row. With ``second``, the ``alt_`` arrays get
     the second track (``_off_track``)."""
@@ -924,13 +930,15 @@ def _extract(img, scale, kern, min_peak, probe, half, bgw, sat, kmax, costs, mer
     # The fit window follows the width of the line where it is not clipped
     # (a clipped top's half height is wider than the line's) ...
     fit_w = np.sort(ws[:n])[n // 2] if n >= 3 else 0.0
-    if n < 3 or 2 * n < on:
-        # ... but where the path is clipped on most of its rows, a saturated
-        # line is the line, and its own width and contrast are the line's
-        # for the path. The few rows where it is not clipped are its dim
-        # ends or whatever the path crossed: a narrow, dim reference from
+    if n < 3 or n < unclipped_share * on:
+        # ... but where the path is clipped on nearly all its rows, a
+        # saturated line is the line, and its own width and contrast are the
+        # line's for the path. The few rows where it is not clipped are its
+        # dim ends or whatever the path crossed: a narrow, dim reference from
         # them would make the width and brightness terms push the path off
-        # the line into a gap.
+        # the line into a gap. (Where a good share of the path is unclipped,
+        # that is the line, and a clipped highlight over the rest must stay
+        # a highlight.)
         n = 0
         for r in range(rows):
             if choice[r] >= 0:
@@ -1053,7 +1061,8 @@ def detect_line(image: np.ndarray, params: ClassicalParams = ClassicalParams()) 
                  params.double_merge_px, params.width_tolerance, params.diffuse_ratio,
                  params.fit_iterations, params.low_contrast_grey, params.window_px,
                  params.held_reach_px, params.fit_span, params.double_balance,
-                 params.merged_ratio, centre, peak, width, flg, info, second, *alt, doubt,
+                 params.merged_ratio, params.unclipped_share, centre, peak, width, flg, info,
+                 second, *alt, doubt,
                  alt_doubt)
     else:
         flg[:] = HOLE
