@@ -57,6 +57,17 @@ class HoleParams:
     #: in a ring of ``ring_cells`` around the region hold data.
     min_surround: float = 0.8
     ring_cells: int = 2
+    #: A hole's edge is a circle: the profiles' crossings of it lie on the
+    #: circle fitted to them (``refine_holes``), their median distance from
+    #: it at most this (mm) or ``max_edge_scatter_rows`` row steps,
+    #: whichever is more. A punched or drilled edge measured at the row
+    #: step scatters by 0.01 to 0.04 mm (0.3 row where the edges are not
+    #: measured); the ends of a gap where the line faded out (a highlight
+    #: blinding the inside of a dimple) lie where the light happened to
+    #: fail, tenths of a mm to mm off any circle. Such a gap is no hole,
+    #: and a golden that took it for one would expect it on every part.
+    max_edge_scatter_mm: float = 0.15
+    max_edge_scatter_rows: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -528,6 +539,28 @@ def fit_edge_circle(s_mm: np.ndarray, below_mm: np.ndarray, above_mm: np.ndarray
     return _circle_by(cost, _kasa(x, last + side * row_mm))
 
 
+def edge_scatter_mm(fit: tuple[float, float, float], s_mm: np.ndarray, below_mm: np.ndarray,
+                    above_mm: np.ndarray, row_mm: float,
+                    beyond_rows: tuple[np.ndarray, np.ndarray] | None = None) -> float:
+    """The median distance (mm) of a hole's edge points from its fitted
+    circle ``fit`` (as :func:`fit_edge_circle` returns it): each crossing's
+    edge is its last point plus the measured ``beyond_rows`` where known,
+    else one row on (the row grid's most likely distance). The median, so
+    that a stray point inside a hole, which moves one crossing, does not
+    make a round hole look ragged."""
+    sc, zc, r = fit
+    x = np.concatenate([s_mm, s_mm])
+    last = np.concatenate([below_mm, above_mm])
+    side = np.concatenate([np.ones(s_mm.size), -np.ones(s_mm.size)])
+    beyond = np.ones(x.size)
+    if beyond_rows is not None:
+        ext = np.concatenate([np.asarray(beyond_rows[0], float),
+                              np.asarray(beyond_rows[1], float)])
+        beyond = np.where(np.isfinite(ext), ext, 1.0)
+    edge = last + side * beyond * row_mm
+    return float(np.median(np.abs(np.hypot(x - sc, edge - zc) - r)))
+
+
 def refine_holes(found: list[Hole], point_z: np.ndarray, order: np.ndarray, starts: np.ndarray,
                  angle_deg: np.ndarray, arc_mm_per_frame: float, row_mm: float,
                  params: HoleParams = HoleParams(), wrap: bool = True,
@@ -557,9 +590,6 @@ def refine_holes(found: list[Hole], point_z: np.ndarray, order: np.ndarray, star
         ``min_edge_profiles``.
     wrap:
         Whether the map is a full revolution.
-    covered:
-        (frames,) bool: the frames the scan covered (default all); a region
-        next to an uncovered frame is cut by the scan's end.
     point_edge_rows:
         (n,) each point's ``edge_rows`` from the profiles (NaN where none),
         or None: the edge then follows the row grid's error model alone.
@@ -569,6 +599,10 @@ def refine_holes(found: list[Hole], point_z: np.ndarray, order: np.ndarray, star
     list of Hole
         The same holes, measured again where the fit holds (the area is the
         fitted circle's); a hole the fit cannot measure is kept as it was.
+        A region whose crossings the fit reaches but which are no circle
+        (their scatter over ``max_edge_scatter_mm`` and
+        ``max_edge_scatter_rows``: :func:`edge_scatter_mm`) is not a hole
+        and is left out.
     """
     n = angle_deg.size
     out: list[Hole] = []
@@ -594,6 +628,9 @@ def refine_holes(found: list[Hole], point_z: np.ndarray, order: np.ndarray, star
         if idx.size >= params.min_edge_profiles:
             s = (bins[idx] - h.frame) * arc_mm_per_frame
             fit = fit_edge_circle(s, lo, hi, row_mm, beyond)
+        if fit is not None and edge_scatter_mm(fit, s, lo, hi, row_mm, beyond) > max(
+                params.max_edge_scatter_mm, params.max_edge_scatter_rows * row_mm):
+            continue  # its edge is no circle: where the line was lost
         if fit is None or abs(fit[2] - r0) > 0.25 * r0:
             out.append(h)
             continue

@@ -155,8 +155,13 @@ def measure_holes(xyz: np.ndarray, angles_rad: np.ndarray, golden: GoldenReferen
     pts, frame_ids = part_points(xyz, angles_rad)
     gp = grid_points(pts, golden, None, frame_ids, _per_point(edge_rows, xyz))
     angle_deg = np.degrees(golden.angle_rad)
-    found, _ = find_holes(golden.radius, golden.z_mm, angle_deg, golden.arc_mm,
-                          golden.z_step_mm, params, wrap=True)
+    # As a part's: a hole is an empty region on the frames the scan covered,
+    # and one cut by a partial scan's first or last frame is none.
+    covered = np.isfinite(golden.radius).any(axis=1)
+    empty = ~np.isfinite(golden.radius)
+    empty[~covered] = False
+    found, _ = find_holes(empty, golden.z_mm, angle_deg, golden.arc_mm,
+                          golden.z_step_mm, params, wrap=True, covered=covered)
     order, starts = gp.by_angle(golden.radius.shape[0])
     found = refine_holes(found, gp.z_mm, order, starts, angle_deg, golden.arc_mm,
                          row_spacing_mm(xyz), params, wrap=True, point_edge_rows=gp.carried)
@@ -190,7 +195,7 @@ def _drop(defects: list[Defect], labels: np.ndarray, drop: list[bool]
 def _holes_and_form(radius: np.ndarray, gp: GridPoints, order: np.ndarray, starts: np.ndarray,
                     golden: GoldenReference, spec: ProductSpec,
                     nominal_holes: list[NominalHole] | None, params: InspectParams,
-                    row_mm: float, height_mm: float, full: bool, partial: bool):
+                    row_mm: float, height_mm: float, partial: bool):
     """``inspect_part``'s holes (matched to the golden's expected ones) and
     form, from the radius map and the grid points alone: (holes, expected,
     the nominal diameters, form)."""
@@ -211,10 +216,14 @@ def _holes_and_form(radius: np.ndarray, gp: GridPoints, order: np.ndarray, start
         typical = float(np.median(sizes))
         hole_params = replace(params.holes, min_diameter_mm=params.hole_size_band[0] * typical,
                               max_diameter_mm=params.hole_size_band[1] * typical)
+    # The golden's grid is a whole turn whatever the scan covered: its last
+    # angle bin neighbours its first, so a partial scan across 0 deg has one
+    # region per hole, and a hole its first or last frame cuts touches an
+    # uncovered bin (``covered``) on whichever side of 0 deg it lies.
     found, _ = find_holes(empty, golden.z_mm, angle_deg, arc, golden.z_step_mm, hole_params,
-                          wrap=full, covered=covered)
+                          wrap=True, covered=covered)
     found = refine_holes(found, gp.z_mm, order, starts, angle_deg, arc, row_mm, hole_params,
-                         wrap=full, point_edge_rows=gp.carried)
+                         wrap=True, point_edge_rows=gp.carried)
     # Only the golden's holes on the angles this scan covered are expected.
     frame_of = np.rint(np.array([h.angle_deg for h in nominal]) / np.degrees(golden.angle_step_rad)
                        ).astype(int) % covered.size if nominal else np.zeros(0, int)
@@ -290,7 +299,7 @@ def inspect_part(xyz: np.ndarray, angles_rad: np.ndarray, golden: GoldenReferenc
     pool = ThreadPoolExecutor(params.threads) if params.threads > 1 else None
     try:
         holes_args = (radius, gp, order, starts, golden, spec, nominal_holes, params, row_mm,
-                      height_mm, full, partial)
+                      height_mm, partial)
         holes_form = pool.submit(_holes_and_form, *holes_args) if pool is not None else None
         judged = inspectable(dev, golden, params)
         dev_judged = np.where(judged, dev, np.nan)
