@@ -19,7 +19,7 @@ from scipy.ndimage import binary_dilation
 from schemas.product import ProductSpec
 from stages.part.defects import DefectParams, find_defects
 from stages.part.scratches import ScratchParams, refine_scratch
-from stages.part.segmentation import Defect, noise_sigma
+from stages.part.segmentation import Defect, label_periodic, noise_sigma
 from stages.part.deviation import GridPoints, grid_points, maps_from_points
 from stages.filters import nanmedian_axis
 from stages.part.form import FormParams, FormResult, measure_form, profile_height_mm
@@ -83,10 +83,20 @@ class PartInspection:
     inspected_fraction: float   # share of the measured map judged for defects
 
 
-def inspectable(dev: np.ndarray, golden: GoldenReference, params: InspectParams) -> np.ndarray:
+def inspectable(dev: np.ndarray, golden: GoldenReference, params: InspectParams,
+                min_rim_diameter_mm: float | None = None) -> np.ndarray:
     """Where the map can be judged for defects: not at a step of the golden
-    surface, not in a height band much noisier than the rest (bool, like
-    ``dev``)."""
+    surface, not in a height band much noisier than the rest, not on the rim
+    of a hole or of the part's ends (bool, like ``dev``).
+
+    A rim is where the surface ends: around the golden's empty regions that
+    reach the map's top or bottom (off the part) or are at least
+    ``min_rim_diameter_mm`` across (equal area; default
+    ``params.holes.min_diameter_mm``), the size of a hole. A smaller empty
+    patch is a dropout (rows where the golden's line was lost in a few
+    frames), with surface all round it: guarded, a strip of such patches
+    became a band twice the guard wide where nothing was judged, and cut a
+    dent or bump across it in two."""
     with np.errstate(invalid="ignore"):
         slope = np.abs(np.gradient(golden.radius.astype(np.float64), golden.z_step_mm, axis=1))
     steep = np.nan_to_num(slope, nan=0.0) > params.max_surface_slope
@@ -103,17 +113,33 @@ def inspectable(dev: np.ndarray, golden: GoldenReference, params: InspectParams)
     if params.hole_guard_mm > 0:
         ga = max(int(round(params.hole_guard_mm / golden.arc_mm)), 0)
         gz = max(int(round(params.hole_guard_mm / golden.z_step_mm)), 0)
-        empty = ~np.isfinite(golden.radius)
+        empty = _rims(~np.isfinite(golden.radius), golden,
+                      params.holes.min_diameter_mm if min_rim_diameter_mm is None
+                      else min_rim_diameter_mm)
         # Dilate along each axis (a cross-shaped, axis-aligned guard), the
         # angle axis wrapping around the turn.
         rim = binary_dilation(empty, structure=np.ones((1, 2 * gz + 1), bool)) if gz else empty
         if ga:
             padded = np.concatenate([rim[-ga:], rim, rim[:ga]])
             rim = binary_dilation(padded, structure=np.ones((2 * ga + 1, 1), bool))[ga:-ga]
-        rim &= ~empty
+        rim &= np.isfinite(golden.radius)
     with np.errstate(invalid="ignore"):
         gross = np.abs(dev) > params.gross_mm
     return ~steep & ~noisy[None, :] & ~rim & ~gross
+
+
+def _rims(empty: np.ndarray, golden: GoldenReference, min_diameter_mm: float) -> np.ndarray:
+    """The golden's empty regions that are edges of its surface (see
+    ``inspectable``): those touching the map's first or last height bin and
+    those of at least ``min_diameter_mm`` equal-area diameter."""
+    labels = label_periodic(empty, True)
+    if labels.max() == 0:
+        return empty
+    area = np.bincount(labels.ravel()) * golden.arc_mm * golden.z_step_mm
+    keep = 2.0 * np.sqrt(area / np.pi) >= min_diameter_mm
+    keep[np.unique(np.concatenate([labels[:, 0], labels[:, -1]]))] = True
+    keep[0] = False
+    return keep[labels]
 
 
 def golden_holes(golden: GoldenReference, params: HoleParams = HoleParams(),
@@ -294,6 +320,13 @@ def inspect_part(xyz: np.ndarray, angles_rad: np.ndarray, golden: GoldenReferenc
     partial = sector_deg < 360.0 - 0.5 * np.degrees(golden.angle_step_rad)
     full = not partial and np.isfinite(radius).any(axis=1).mean() > 0.98
     order, starts = gp.by_angle(radius.shape[0])
+    if nominal_holes is None:
+        nominal_holes = golden_holes(golden, params.holes, params.hole_size_band)
+    # The smallest hole the golden's pattern allows: an empty patch of the
+    # golden smaller than that is a dropout, no rim to keep away from.
+    sizes = [h.diameter_mm for h in nominal_holes if h.diameter_mm]
+    min_rim = (params.hole_size_band[0] * float(np.median(sizes)) if sizes
+               else params.holes.min_diameter_mm)
     # Holes and form need the radius map and the points only: on a pool
     # they run beside the defects.
     pool = ThreadPoolExecutor(params.threads) if params.threads > 1 else None
@@ -301,7 +334,7 @@ def inspect_part(xyz: np.ndarray, angles_rad: np.ndarray, golden: GoldenReferenc
         holes_args = (radius, gp, order, starts, golden, spec, nominal_holes, params, row_mm,
                       height_mm, partial)
         holes_form = pool.submit(_holes_and_form, *holes_args) if pool is not None else None
-        judged = inspectable(dev, golden, params)
+        judged = inspectable(dev, golden, params, min_rim)
         dev_judged = np.where(judged, dev, np.nan)
         defects, labels = find_defects(dev_judged, golden.z_mm, angle_deg, arc, golden.z_step_mm,
                                        params.defects, params.scratches, wrap=full, pool=pool)
