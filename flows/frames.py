@@ -31,7 +31,7 @@ from stages.frame.detect.registry import DetectorSpec
 from stages.geometry import turntable_frame
 from stages.frame.profile import FrameGeometry, ProfileParams, frame_geometry, frame_profile
 from stages.frame.rectify import Rectification, stereo_rectification
-from stages.frame.vibration import estimate_shifts, steady_window_frames
+from stages.frame.vibration import confirm_shifts, estimate_shifts, steady_window_frames
 from storage.profiles import ProfileWriter, blank_array, open_profiles, profile_path
 
 from flows.schedulers import compute, scheduler_context
@@ -252,6 +252,8 @@ def profile_part(reader, results: str | Path, detector: DetectorSpec,
             shifts = estimate_shifts(
                 info[:, FRAME_INFO_REFERENCE], k_left[0, 0], k_left[1, 2], circular=full_turn,
                 half_window=steady_window_frames(manifest.encoder.pulses_per_rev))
+            # Only the shifts the frames' own points bear out are taken off.
+            shifts = confirm_shifts(shifts, [g["xyz"] for g in done], circular=full_turn)
             # The corrected points, and the edge rows, as the store holds
             # them: handed to the part stages, which need not read them back.
             xyz_all = blank_array("xyz", manifest.frames, setup.rect.rows)

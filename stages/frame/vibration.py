@@ -237,3 +237,77 @@ def estimate_shifts(reference: np.ndarray, focal_px: float, cy_px: float,
     dz[~np.isfinite(dz) | (np.abs(dz) > max_shift_mm)] = 0.0
     shifts[:, 0], shifts[:, 2] = dx, dz
     return shifts
+
+
+#: A frame's shift is contradicted by its own profile when the two disagree
+#: by more than this (mm) on the frame's offset from its neighbours (see
+#: ``confirm_shifts``). Unshaken or not, the profiles give that offset to
+#: 0.01 mm (the median over some thousand rows); a reference taken off
+#: another surface (the flange's line lost, the band below it read instead)
+#: is off by tenths to mm.
+CONFIRM_TOL_MM = 0.05
+#: Share of the checked frames contradicted from which the reference is
+#: taken not to follow the part at all: no frame is corrected.
+MAX_CONTRADICTED = 0.1
+#: Fewest rows a frame and both its neighbours must share for the check.
+CONFIRM_MIN_ROWS = 50
+
+
+def confirm_shifts(shifts: np.ndarray, blocks: list[np.ndarray], circular: bool,
+                   tol_mm: float = CONFIRM_TOL_MM,
+                   max_contradicted: float = MAX_CONTRADICTED) -> np.ndarray:
+    """The shifts that the frames' own points bear out (frames, 3).
+
+    A shake toward the cameras moves a whole profile, so at every row the
+    frame's x differs from the mean of its two neighbours' by the frame's
+    shift less the mean of theirs (the part's shape between three profiles
+    0.6 mm apart is straight to hundredths; the median over the rows drops
+    holes and edges). ``estimate_shifts`` reads the shift from a reference
+    at the top edge alone: where that reference jumps between surfaces
+    (a frame whose flange line was lost measures the cylinder below it), it
+    reports shakes of tenths of a mm that no profile shows, and taking them
+    off bends the profiles that way. A frame whose shift its points
+    contradict by more than ``tol_mm`` keeps its points as measured (no
+    correction); where more than ``max_contradicted`` of the frames checked
+    are contradicted, the reference does not follow the part and no frame is
+    corrected.
+
+    Parameters
+    ----------
+    shifts:
+        (frames, 3) from ``estimate_shifts`` (mm).
+    blocks:
+        The frames' uncorrected points, in frame order: (n_i, rows, 3) arrays
+        in the turntable frame (mm, NaN where none), x toward the cameras.
+    circular:
+        The frames are a whole turn (the last neighbours the first).
+    """
+    shifts = np.array(shifts, dtype=np.float64)
+    if not np.any(shifts[:, 0]):
+        return shifts
+    x = np.concatenate([np.asarray(b)[..., 0] for b in blocks]).astype(np.float64)
+    if x.shape[0] != shifts.shape[0] or x.shape[0] < 3:
+        return shifts
+    if circular:
+        before, after = np.roll(x, 1, axis=0), np.roll(x, -1, axis=0)
+        s_before, s_after = np.roll(shifts[:, 0], 1), np.roll(shifts[:, 0], -1)
+        idx = np.arange(x.shape[0])
+    else:
+        before, after = x[:-2], x[2:]
+        s_before, s_after = shifts[:-2, 0], shifts[2:, 0]
+        x = x[1:-1]
+        idx = np.arange(1, shifts.shape[0] - 1)
+    second = x - 0.5 * (before + after)
+    rows = np.isfinite(second).sum(axis=1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        seen = np.nanmedian(second, axis=1)
+    claimed = shifts[idx, 0] - 0.5 * (s_before + s_after)
+    checked = rows >= CONFIRM_MIN_ROWS
+    bad = checked & (np.abs(seen - claimed) > tol_mm)
+    if not checked.any():
+        return shifts
+    if bad.sum() > max_contradicted * checked.sum():
+        return np.zeros_like(shifts)
+    shifts[idx[bad]] = 0.0
+    return shifts
