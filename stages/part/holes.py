@@ -61,12 +61,14 @@ class HoleParams:
     #: circle fitted to them (``refine_holes``), their median distance from
     #: it at most this (mm) or ``max_edge_scatter_rows`` row steps,
     #: whichever is more. A punched or drilled edge measured at the row
-    #: step scatters by 0.01 to 0.04 mm (0.3 row where the edges are not
+    #: step scatters by 0.01 to 0.03 mm (0.3 row where the edges are not
     #: measured); the ends of a gap where the line faded out (a highlight
     #: blinding the inside of a dimple) lie where the light happened to
-    #: fail, tenths of a mm to mm off any circle. Such a gap is no hole,
-    #: and a golden that took it for one would expect it on every part.
-    max_edge_scatter_mm: float = 0.15
+    #: fail, tenths of a mm to mm off any circle (0.24 to 0.85 mm on the
+    #: blinded dimples of benchmarks/randomparts.py's layout 3003). Such a
+    #: gap is no hole, and a golden that took it for one would expect it on
+    #: every part.
+    max_edge_scatter_mm: float = 0.1
     max_edge_scatter_rows: float = 1.0
 
 

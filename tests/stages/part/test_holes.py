@@ -313,3 +313,64 @@ def test_a_hole_between_two_coarse_frames_is_looked_at_on_both():
     assert share > 0.5
     assert void_fraction(np.zeros_like(empty), np.ones(n_a, bool), step_deg, z, k,
                          100.5 * step_deg, float(z[23]), 1.5) == 0.0
+
+
+def _ragged_gap_heights(s_mm, zc, radius, jitter_mm, rng, stored_phase, rect_phase):
+    """A profile's heights past a gap where the line faded out (a highlight
+    blinding a dimple): on average a circle's chord, but each end where the
+    light happened to fail, up to ``jitter_mm`` off it."""
+    z = profile_heights(0.0, 0.0, 0.0, stored_phase, rect_phase)
+    if abs(s_mm) >= radius:
+        return z
+    half = np.sqrt(radius ** 2 - s_mm ** 2)
+    lo = zc - half + rng.uniform(-jitter_mm, jitter_mm)
+    hi = zc + half + rng.uniform(-jitter_mm, jitter_mm)
+    return z[(z < lo) | (z > hi)]
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_a_gap_whose_edge_is_no_circle_is_no_hole(seed):
+    """Of two empty regions of a hole's size and outline on the map, the
+    one whose ends, profile by profile, lie on a circle is a hole; the one
+    whose ends lie tenths of a mm to a mm off any circle (the line lost
+    inside a dimple: golden layout 3003 of benchmarks/randomparts.py) is
+    not. The old refinement kept the second, with its equal-area size, and
+    the golden expected it on every part (4 holes missing, a diameter off).
+    Diameters 2.5 to 5 mm; each end off its circle by up to 0.5 to 1 mm."""
+    from stages.part.holes import refine_holes
+    rng = np.random.default_rng([seed, 41])
+    n_frames, dzbin = 400, 0.2
+    z_bins = 0.1 + dzbin * np.arange(200)
+    ang = np.arange(n_frames) * (360.0 / n_frames)
+    r_hole, r_gap = rng.uniform(1.25, 2.5, 2)
+    jitter = rng.uniform(0.5, 1.0)
+    hole, gap = (100.0 + rng.uniform(), 15.0, r_hole), (260.0 + rng.uniform(), 25.0, r_gap)
+    heights, bins = [], []
+    for a in range(n_frames):
+        sp, rp = rng.uniform(), rng.uniform()
+        z = profile_heights(0.0, 0.0, 0.0, sp, rp)
+        ds = (a - hole[0]) * STEP
+        if abs(ds) < hole[2]:
+            z = np.intersect1d(z, profile_heights(ds, hole[1], hole[2], sp, rp))
+        ds = (a - gap[0]) * STEP
+        if abs(ds) < gap[2]:
+            z = np.intersect1d(z, _ragged_gap_heights(ds, gap[1], gap[2], jitter, rng, sp, rp))
+        heights.append(z)
+        bins.append(np.full(z.size, a))
+    point_z, point_a = np.concatenate(heights), np.concatenate(bins)
+    empty = np.ones((n_frames, z_bins.size), bool)
+    j = np.floor(point_z / dzbin).astype(int)
+    keep = (j >= 0) & (j < z_bins.size)
+    empty[point_a[keep], j[keep]] = False
+    empty[:, :2] = empty[:, -2:] = True
+    params = HoleParams(min_diameter_mm=1.5, max_aspect=3.0, min_fill=0.4)
+    found, _ = find_holes(empty, z_bins, ang, STEP, dzbin, params)
+    # both regions pass the map's shape checks (these loose ones): only
+    # their edges in the profiles tell them apart
+    assert len(found) == 2, [(round(h.frame), round(h.z_mm, 1)) for h in found]
+    order = np.argsort(point_a, kind="stable")
+    starts = np.searchsorted(point_a[order], np.arange(n_frames + 1))
+    refined = refine_holes(found, point_z, order, starts, ang, STEP, ROW, params)
+    assert len(refined) == 1
+    assert abs(refined[0].frame - hole[0]) * STEP < 0.1
+    assert abs(refined[0].diameter_mm - 2 * hole[2]) < 0.05
