@@ -59,3 +59,39 @@ def test_stray_points_far_off_the_golden_are_not_judged():
     found, _ = find_defects(np.where(judged, dev, np.nan), g.z_mm, np.degrees(g.angle_rad), arc,
                             g.z_step_mm, DefectParams(), ScratchParams(), wrap=True)
     assert found == []
+
+
+def test_a_strip_of_golden_dropouts_does_not_cut_a_bump_in_two():
+    """Where the golden's line was lost in a few frames of some rows (a strip
+    of dropout patches, each far smaller than a hole), there is no rim to
+    keep away from: the bump across the strip is one defect. Guarded like
+    a hole's rim, the strip became a band 2.6 mm high where nothing was
+    judged, and the bump two defects (layout 3003 of
+    benchmarks/randomparts.py: a false bump). Ranges fixed before looking:
+    strips 0.6 to 1.2 mm high, 15 to 35 % of their cells empty in patches
+    of 1 to 4 cells; bumps 0.07 to 0.14 mm, 10 to 16 mm across."""
+    for seed in range(6):
+        rng = np.random.default_rng([seed, 7])
+        g, a, z, hole = _golden_with_hole()
+        radius = g.radius.copy()
+        z0 = rng.uniform(35.0, 45.0)
+        height = rng.uniform(0.6, 1.2)
+        share = rng.uniform(0.15, 0.35)
+        in_strip = np.flatnonzero(np.abs(g.z_mm - z0) < height / 2)
+        for _ in range(int(share * radius.shape[0] * in_strip.size / 2.5)):
+            f, j = rng.integers(0, radius.shape[0]), rng.choice(in_strip)
+            radius[f:f + rng.integers(1, 5), j] = np.nan
+        g = replace(g, radius=radius)
+        arc = 247.5 * g.angle_step_rad
+        size = rng.uniform(10.0, 16.0)
+        a0 = rng.uniform(800.0, 1200.0)
+        dev = rng.normal(0, 0.004, radius.shape)
+        bump = rng.uniform(0.07, 0.14) * np.exp(-0.5 * (np.hypot(a - a0, z - z0) / (size / 4)) ** 2)
+        dev = np.where(np.isfinite(radius), dev + bump, np.nan)
+        judged = inspectable(dev, g, InspectParams(), min_rim_diameter_mm=3.0)
+        d = np.hypot(a - 600.0, z - 30.0)
+        assert not judged[(d >= 2.5) & (d < 3.1)].any()  # the hole's rim is still kept out
+        found, _ = find_defects(np.where(judged, dev, np.nan), g.z_mm, np.degrees(g.angle_rad),
+                                arc, g.z_step_mm, DefectParams(), ScratchParams(), wrap=True)
+        bumps = [f for f in found if f.kind == "bump"]
+        assert len(bumps) == 1 and not [f for f in found if f.kind != "bump"], (seed, found)
