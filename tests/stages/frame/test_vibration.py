@@ -31,3 +31,73 @@ def test_shakes_are_still_found():
     ref[:, 0] += shake
     got = estimate_shifts(ref, 4638.0, 1504.0, half_window=steady_window_frames(pulses))
     assert np.sqrt(np.mean((got[:, 0] - shake) ** 2)) < 0.012
+
+
+def _profiles(rng, frames: int, rows: int, shake: np.ndarray) -> np.ndarray:
+    """(frames, rows, 3) turntable-frame points of a drum with dimples along
+    the profile and across the frames, each frame moved toward the cameras
+    by its ``shake`` (mm), and some rows of each frame lost."""
+    k = np.arange(frames)[:, None]
+    z = np.linspace(0.0, 250.0, rows)[None, :]
+    dimples = -0.6 * np.clip(np.cos(2 * np.pi * z / 16.0) * np.cos(2 * np.pi * k * 0.62 / 16.0),
+                             0, None) ** 4
+    x = 247.5 + dimples + shake[:, None] + rng.normal(0, 0.01, (frames, rows))
+    x[rng.random((frames, rows)) < 0.1] = np.nan
+    return np.stack([x, np.zeros_like(x), np.broadcast_to(z, x.shape)], axis=-1)
+
+
+def _reference(shake: np.ndarray, rng, bad_share: float) -> tuple[np.ndarray, np.ndarray]:
+    """The top-edge reference of ``estimate_shifts``; in ``bad_share`` of the
+    frames read off another surface 0.5 to 8 mm away (the flange's line lost,
+    the cylinder below it read)."""
+    ref = np.column_stack([255.5 + shake + rng.normal(0, 0.005, shake.size),
+                           np.full(shake.size, 302.5), np.full(shake.size, 441.8)])
+    bad = rng.random(shake.size) < bad_share
+    ref[bad, 0] -= rng.uniform(0.5, 8.0, bad.sum())
+    return ref, bad
+
+
+def test_shifts_the_profiles_do_not_show_are_not_taken_off():
+    """A reference that jumps between two surfaces (layout 3005 of
+    benchmarks/randomparts.py: 0.65 mm "shakes" on a still part, and the
+    corrected scans failed registration) is not followed: no frame of a
+    still part is moved. Ranges fixed before looking: 300 or 2500 frames,
+    30 to 70 % of the references off."""
+    from stages.frame.vibration import confirm_shifts
+    for seed in range(4):
+        rng = np.random.default_rng([seed, 5])
+        frames = (300, 2500)[seed % 2]
+        still = np.zeros(frames)
+        ref, _ = _reference(still, rng, rng.uniform(0.3, 0.7))
+        shifts = estimate_shifts(ref, 4638.0, 1504.0, circular=frames == 2500,
+                                 half_window=steady_window_frames(2500))
+        assert np.abs(shifts[:, 0]).max() > 0.3  # what the reference alone claims
+        pts = _profiles(rng, frames, 600, still)
+        got = confirm_shifts(shifts, [pts[:frames // 2], pts[frames // 2:]],
+                             circular=frames == 2500)
+        assert np.abs(got).max() == 0.0, seed
+
+
+def test_real_shakes_are_kept_and_a_few_bad_references_left_out():
+    """Shakes of 0.02 to 0.1 mm (1 sigma) that the profiles show are all
+    kept; with 1 to 3 % of the references off, only the frames next to
+    those lose their correction."""
+    from stages.frame.vibration import confirm_shifts
+    for seed in range(4):
+        rng = np.random.default_rng([seed, 6])
+        frames = 1000
+        shake = rng.uniform(0.02, 0.1) * rng.standard_normal(frames)
+        pts = _profiles(rng, frames, 600, shake)
+        ref, _ = _reference(shake, rng, 0.0)
+        shifts = estimate_shifts(ref, 4638.0, 1504.0, circular=True,
+                                 half_window=steady_window_frames(frames))
+        got = confirm_shifts(shifts, [pts], circular=True)
+        np.testing.assert_array_equal(got, shifts)
+        ref, bad = _reference(shake, rng, rng.uniform(0.01, 0.03))
+        shifts = estimate_shifts(ref, 4638.0, 1504.0, circular=True,
+                                 half_window=steady_window_frames(frames))
+        got = confirm_shifts(shifts, [pts], circular=True)
+        near_bad = bad | np.roll(bad, 1) | np.roll(bad, -1)
+        assert np.all(got[near_bad & (np.abs(shifts[:, 0]) > 0.3)] == 0.0)
+        kept = ~near_bad
+        assert np.sqrt(np.mean((got[kept, 0] - shake[kept]) ** 2)) < 0.015, seed
