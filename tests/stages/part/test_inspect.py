@@ -95,3 +95,48 @@ def test_a_strip_of_golden_dropouts_does_not_cut_a_bump_in_two():
                                 arc, g.z_step_mm, DefectParams(), ScratchParams(), wrap=True)
         bumps = [f for f in found if f.kind == "bump"]
         assert len(bumps) == 1 and not [f for f in found if f.kind != "bump"], (seed, found)
+
+
+def _drum_scan(frames: int, pulses: int, rows_mm: float, noise_mm: float, seed: int):
+    """Profiles of the simulator's drum (its geometry alone, no images):
+    frame ``k`` at turntable angle ``2 pi k / pulses`` sees part angle
+    ``-2 pi k / pulses`` (contract section 3)."""
+    from stages.render.drum import DrumSpec
+    drum = DrumSpec()
+    angles = 2 * np.pi * np.arange(frames) / pulses
+    z = np.arange(0.0, drum.height_mm, rows_mm)
+    r = drum.radius(-angles[:, None], z[None, :])
+    r = r + np.random.default_rng(seed).normal(0, noise_mm, r.shape)
+    xyz = np.stack([r, np.zeros_like(r), np.broadcast_to(z, r.shape)], axis=-1)
+    xyz[~np.isfinite(r)] = np.nan
+    return xyz.astype(np.float32), angles, drum
+
+
+def test_a_hole_cut_by_a_partial_scans_first_frame_is_neither_found_nor_expected():
+    """A partial scan from 0 deg backwards (as benchmarks/randomparts.py
+    scans): the holes at 0 deg are cut by its first frame, on the other side
+    of 0 deg from the rest of the scan. Neither golden nor part reports a
+    row for them; every other hole of the sector is found and matched. The
+    old search labelled such a map without its wrap, so the cut piece on the
+    359.x deg side was a closed region: an extra hole of 3.3 mm the golden
+    "also had" (an ok row with no offset)."""
+    from schemas.product import default_product
+    from stages.part.inspect import inspect_part, measure_holes
+    from stages.part.merge import to_part_frame
+    from stages.part.register import GoldenParams, build_golden
+    pulses, frames = 2500, 150
+    xyz, angles, drum = _drum_scan(frames, pulses, 0.1, 0.003, 1)
+    golden = build_golden([to_part_frame(xyz, angles)], 2 * np.pi / pulses,
+                          GoldenParams(z_step_mm=0.2))
+    golden = replace(golden, holes=measure_holes(xyz, angles, golden))
+    first, last = 360.0 - np.degrees(angles[-1]), 360.0
+    whole = [h for h in drum.holes()
+             if first + 0.7 < (h["angle_deg"] - 1e-9) % 360.0 + (h["angle_deg"] < 1) * 360
+             < last - 0.7]
+    assert len(whole) == 10 and len(golden.holes) == len(whole), golden.holes
+    part, _, _ = _drum_scan(frames, pulses, 0.1, 0.003, 2)
+    got = inspect_part(part, angles, golden, default_product("drum"))
+    assert [h.status for h in got.holes] == ["ok"] * len(whole), got.holes
+    assert all(np.isfinite(h.offset_mm) and h.offset_mm < 0.2 for h in got.holes), got.holes
+    assert all(abs(h.diameter_mm - 5.0) < 0.1 for h in got.holes)
+    assert got.verdict.verdict == "pass", got.verdict
