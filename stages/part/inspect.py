@@ -46,10 +46,11 @@ class InspectParams:
     max_surface_slope: float = 0.5
     #: Height either side of such a place also left out (mm).
     steep_guard_mm: float = 1.0
-    #: Distance from the golden's empty regions (drain holes, the part's ends)
-    #: also left out (mm): on a hole's rim the line falls off the edge and the
-    #: part's and the golden's rims, a few hundredths of a mm apart, differ
-    #: by 0.05 mm over the first 0.5 mm (a "dent" around every hole).
+    #: Distance from the golden's empty regions of a hole's size or more
+    #: (drain holes, the part's ends; ``inspectable``) also left out (mm):
+    #: on a hole's rim the line falls off the edge and the part's and the
+    #: golden's rims, a few hundredths of a mm apart, differ by 0.05 mm
+    #: over the first 0.5 mm (a "dent" around every hole).
     hole_guard_mm: float = 1.0
     #: A bin this far (mm) from the golden is a stray point (a mismatch in a
     #: nearly empty profile: -20 mm seen at the demo's sampling), not a
