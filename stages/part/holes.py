@@ -58,14 +58,15 @@ class HoleParams:
     min_surround: float = 0.8
     ring_cells: int = 2
     #: A hole's edge is a circle: the profiles' crossings of it lie on the
-    #: circle fitted to them (``refine_holes``), their median distance from
-    #: it at most this (mm) or ``max_edge_scatter_rows`` row steps,
+    #: circle fitted to them (``refine_holes``), four in five within this
+    #: (mm) of it or ``max_edge_scatter_rows`` row steps,
     #: whichever is more. A punched or drilled edge measured at the row
     #: step scatters by 0.01 to 0.03 mm (0.3 row where the edges are not
     #: measured); the ends of a gap where the line faded out (a highlight
     #: blinding the inside of a dimple) lie where the light happened to
-    #: fail, tenths of a mm to mm off any circle (0.24 to 0.85 mm on the
-    #: blinded dimples of benchmarks/randomparts.py's layout 3003). Such a
+    #: fail, tenths of a mm to mm off any circle (a median of 0.24 to
+    #: 0.85 mm on the blinded dimples of benchmarks/randomparts.py's layout
+    #: 3003). Such a
     #: gap is no hole, and a golden that took it for one would expect it on
     #: every part.
     max_edge_scatter_mm: float = 0.1
@@ -541,15 +542,22 @@ def fit_edge_circle(s_mm: np.ndarray, below_mm: np.ndarray, above_mm: np.ndarray
     return _circle_by(cost, _kasa(x, last + side * row_mm))
 
 
+#: The share (%) of a hole's edge points whose distance from its circle
+#: ``edge_scatter_mm`` reports.
+EDGE_SCATTER_PERCENTILE = 80.0
+
+
 def edge_scatter_mm(fit: tuple[float, float, float], s_mm: np.ndarray, below_mm: np.ndarray,
                     above_mm: np.ndarray, row_mm: float,
                     beyond_rows: tuple[np.ndarray, np.ndarray] | None = None) -> float:
-    """The median distance (mm) of a hole's edge points from its fitted
-    circle ``fit`` (as :func:`fit_edge_circle` returns it): each crossing's
-    edge is its last point plus the measured ``beyond_rows`` where known,
-    else one row on (the row grid's most likely distance). The median, so
-    that a stray point inside a hole, which moves one crossing, does not
-    make a round hole look ragged."""
+    """How far (mm) a hole's edge points lie from its fitted circle ``fit``
+    (as :func:`fit_edge_circle` returns it), as the 80th percentile of
+    their distances: each crossing's edge is its last point plus the
+    measured ``beyond_rows`` where known, else one row on (the row grid's
+    most likely distance). A stray point inside a hole moves one or two
+    crossings in ten and leaves a round hole round; a hole whose side merges
+    with a band where the line was lost (its edge there the band's straight
+    border) is not one: half its crossings are off."""
     sc, zc, r = fit
     x = np.concatenate([s_mm, s_mm])
     last = np.concatenate([below_mm, above_mm])
@@ -560,13 +568,14 @@ def edge_scatter_mm(fit: tuple[float, float, float], s_mm: np.ndarray, below_mm:
                               np.asarray(beyond_rows[1], float)])
         beyond = np.where(np.isfinite(ext), ext, 1.0)
     edge = last + side * beyond * row_mm
-    return float(np.median(np.abs(np.hypot(x - sc, edge - zc) - r)))
+    return float(np.percentile(np.abs(np.hypot(x - sc, edge - zc) - r), EDGE_SCATTER_PERCENTILE))
 
 
 def refine_holes(found: list[Hole], point_z: np.ndarray, order: np.ndarray, starts: np.ndarray,
                  angle_deg: np.ndarray, arc_mm_per_frame: float, row_mm: float,
                  params: HoleParams = HoleParams(), wrap: bool = True,
-                 point_edge_rows: np.ndarray | None = None) -> list[Hole]:
+                 point_edge_rows: np.ndarray | None = None,
+                 keep_unmeasured: bool = True) -> list[Hole]:
     """Each hole's centre and diameter from its edge in the profiles.
 
     The map's bins (a frame step by some 0.2 mm) quantise a 5 mm hole's
@@ -595,6 +604,10 @@ def refine_holes(found: list[Hole], point_z: np.ndarray, order: np.ndarray, star
     point_edge_rows:
         (n,) each point's ``edge_rows`` from the profiles (NaN where none),
         or None: the edge then follows the row grid's error model alone.
+    keep_unmeasured:
+        Keep a hole the fit cannot measure (too few profiles cross it, or
+        its circle disagrees with the region's size) as it was found; False
+        leaves it out.
 
     Returns
     -------
@@ -634,7 +647,8 @@ def refine_holes(found: list[Hole], point_z: np.ndarray, order: np.ndarray, star
                 params.max_edge_scatter_mm, params.max_edge_scatter_rows * row_mm):
             continue  # its edge is no circle: where the line was lost
         if fit is None or abs(fit[2] - r0) > 0.25 * r0:
-            out.append(h)
+            if keep_unmeasured:
+                out.append(h)
             continue
         sc, zc, r = fit
         f_c = (h.frame + sc / arc_mm_per_frame) % n if wrap else h.frame + sc / arc_mm_per_frame

@@ -190,8 +190,18 @@ def measure_holes(xyz: np.ndarray, angles_rad: np.ndarray, golden: GoldenReferen
     found, _ = find_holes(empty, golden.z_mm, angle_deg, golden.arc_mm,
                           golden.z_step_mm, params, wrap=True, covered=covered)
     order, starts = gp.by_angle(golden.radius.shape[0])
-    found = refine_holes(found, gp.z_mm, order, starts, angle_deg, golden.arc_mm,
-                         row_spacing_mm(xyz), params, wrap=True, point_edge_rows=gp.carried)
+    args = (gp.z_mm, order, starts, angle_deg, golden.arc_mm, row_spacing_mm(xyz), params)
+    # The golden's holes are the places every part is held to. Where the
+    # scan resolves holes' edges (some are measured on them), a candidate
+    # it cannot measure so (crossed by too few profiles: a gap of a few
+    # rows in one or two frames where the line was lost) is no verified
+    # hole and is not recorded; it made up half the candidates of a layout
+    # whose highlights blinded a row of dimples, and the pattern's size
+    # (``golden_holes``) became the mean of the two. At a sampling that
+    # resolves no hole's edge (a coarse encoder) the candidates are kept.
+    measured = refine_holes(found, *args, wrap=True, point_edge_rows=gp.carried,
+                            keep_unmeasured=False)
+    found = measured or refine_holes(found, *args, wrap=True, point_edge_rows=gp.carried)
     return np.array([[h.angle_deg, h.z_mm, h.diameter_mm] for h in found],
                     np.float64).reshape(-1, 3)
 
