@@ -140,3 +140,32 @@ def test_a_hole_cut_by_a_partial_scans_first_frame_is_neither_found_nor_expected
     assert all(np.isfinite(h.offset_mm) and h.offset_mm < 0.2 for h in got.holes), got.holes
     assert all(abs(h.diameter_mm - 5.0) < 0.1 for h in got.holes)
     assert got.verdict.verdict == "pass", got.verdict
+
+
+def test_gaps_too_small_to_measure_do_not_become_the_goldens_holes():
+    """Gaps of a few rows in one or two frames (the line lost inside a row
+    of dimples: layout 3007 of benchmarks/randomparts.py) are as many as the
+    real holes of the sector. The golden records only the holes measured on
+    their edges, so its pattern keeps the holes' own size; the old golden
+    recorded the gaps too, the pattern's size became the mean of the two
+    (3.1 mm) and no hole at all was expected on the parts. Ranges fixed
+    from those of layout 3007 (1.05 to 1.26 mm equal-area): 12 to 20 gaps,
+    each 2 frames (1.2 mm) by 1 to 1.5 mm, at random places."""
+    from stages.part.inspect import golden_holes, measure_holes
+    from stages.part.merge import to_part_frame
+    from stages.part.register import GoldenParams, build_golden
+    pulses, frames = 2500, 150
+    for seed in range(2):
+        rng = np.random.default_rng([seed, 9])
+        xyz, angles, drum = _drum_scan(frames, pulses, 0.1, 0.003, seed)
+        z = xyz[0, :, 2]
+        for _ in range(rng.integers(12, 21)):
+            k = rng.integers(10, frames - 12)
+            z0 = rng.uniform(30.0, 240.0)
+            xyz[k:k + 2, np.abs(z - z0) < rng.uniform(0.5, 0.75)] = np.nan
+        golden = build_golden([to_part_frame(xyz, angles)], 2 * np.pi / pulses,
+                              GoldenParams(z_step_mm=0.2))
+        golden = replace(golden, holes=measure_holes(xyz, angles, golden))
+        nominal = golden_holes(golden)
+        assert 8 <= len(nominal) <= 10, (seed, golden.holes)
+        assert all(abs(h.diameter_mm - 5.0) < 0.15 for h in nominal), nominal
