@@ -57,6 +57,20 @@ class HoleParams:
     #: in a ring of ``ring_cells`` around the region hold data.
     min_surround: float = 0.8
     ring_cells: int = 2
+    #: A hole's edge is a circle: the profiles' crossings of it lie on the
+    #: circle fitted to them (``refine_holes``), four in five within this
+    #: (mm) of it or ``max_edge_scatter_rows`` row steps,
+    #: whichever is more. A punched or drilled edge measured at the row
+    #: step scatters by 0.01 to 0.03 mm (0.3 row where the edges are not
+    #: measured); the ends of a gap where the line faded out (a highlight
+    #: blinding the inside of a dimple) lie where the light happened to
+    #: fail, tenths of a mm to mm off any circle (a median of 0.24 to
+    #: 0.85 mm on the blinded dimples of benchmarks/randomparts.py's layout
+    #: 3003). Such a
+    #: gap is no hole, and a golden that took it for one would expect it on
+    #: every part.
+    max_edge_scatter_mm: float = 0.1
+    max_edge_scatter_rows: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -528,10 +542,40 @@ def fit_edge_circle(s_mm: np.ndarray, below_mm: np.ndarray, above_mm: np.ndarray
     return _circle_by(cost, _kasa(x, last + side * row_mm))
 
 
+#: The share (%) of a hole's edge points whose distance from its circle
+#: ``edge_scatter_mm`` reports.
+EDGE_SCATTER_PERCENTILE = 80.0
+
+
+def edge_scatter_mm(fit: tuple[float, float, float], s_mm: np.ndarray, below_mm: np.ndarray,
+                    above_mm: np.ndarray, row_mm: float,
+                    beyond_rows: tuple[np.ndarray, np.ndarray] | None = None) -> float:
+    """How far (mm) a hole's edge points lie from its fitted circle ``fit``
+    (as :func:`fit_edge_circle` returns it), as the 80th percentile of
+    their distances: each crossing's edge is its last point plus the
+    measured ``beyond_rows`` where known, else one row on (the row grid's
+    most likely distance). A stray point inside a hole moves one or two
+    crossings in ten and leaves a round hole round; a hole whose side merges
+    with a band where the line was lost (its edge there the band's straight
+    border) is not one: half its crossings are off."""
+    sc, zc, r = fit
+    x = np.concatenate([s_mm, s_mm])
+    last = np.concatenate([below_mm, above_mm])
+    side = np.concatenate([np.ones(s_mm.size), -np.ones(s_mm.size)])
+    beyond = np.ones(x.size)
+    if beyond_rows is not None:
+        ext = np.concatenate([np.asarray(beyond_rows[0], float),
+                              np.asarray(beyond_rows[1], float)])
+        beyond = np.where(np.isfinite(ext), ext, 1.0)
+    edge = last + side * beyond * row_mm
+    return float(np.percentile(np.abs(np.hypot(x - sc, edge - zc) - r), EDGE_SCATTER_PERCENTILE))
+
+
 def refine_holes(found: list[Hole], point_z: np.ndarray, order: np.ndarray, starts: np.ndarray,
                  angle_deg: np.ndarray, arc_mm_per_frame: float, row_mm: float,
                  params: HoleParams = HoleParams(), wrap: bool = True,
-                 point_edge_rows: np.ndarray | None = None) -> list[Hole]:
+                 point_edge_rows: np.ndarray | None = None,
+                 keep_unmeasured: bool = True) -> list[Hole]:
     """Each hole's centre and diameter from its edge in the profiles.
 
     The map's bins (a frame step by some 0.2 mm) quantise a 5 mm hole's
@@ -557,18 +601,23 @@ def refine_holes(found: list[Hole], point_z: np.ndarray, order: np.ndarray, star
         ``min_edge_profiles``.
     wrap:
         Whether the map is a full revolution.
-    covered:
-        (frames,) bool: the frames the scan covered (default all); a region
-        next to an uncovered frame is cut by the scan's end.
     point_edge_rows:
         (n,) each point's ``edge_rows`` from the profiles (NaN where none),
         or None: the edge then follows the row grid's error model alone.
+    keep_unmeasured:
+        Keep a hole the fit cannot measure (too few profiles cross it, or
+        its circle disagrees with the region's size) as it was found; False
+        leaves it out.
 
     Returns
     -------
     list of Hole
         The same holes, measured again where the fit holds (the area is the
         fitted circle's); a hole the fit cannot measure is kept as it was.
+        A region whose crossings the fit reaches but which are no circle
+        (their scatter over ``max_edge_scatter_mm`` and
+        ``max_edge_scatter_rows``: :func:`edge_scatter_mm`) is not a hole
+        and is left out.
     """
     n = angle_deg.size
     out: list[Hole] = []
@@ -594,8 +643,12 @@ def refine_holes(found: list[Hole], point_z: np.ndarray, order: np.ndarray, star
         if idx.size >= params.min_edge_profiles:
             s = (bins[idx] - h.frame) * arc_mm_per_frame
             fit = fit_edge_circle(s, lo, hi, row_mm, beyond)
+        if fit is not None and edge_scatter_mm(fit, s, lo, hi, row_mm, beyond) > max(
+                params.max_edge_scatter_mm, params.max_edge_scatter_rows * row_mm):
+            continue  # its edge is no circle: where the line was lost
         if fit is None or abs(fit[2] - r0) > 0.25 * r0:
-            out.append(h)
+            if keep_unmeasured:
+                out.append(h)
             continue
         sc, zc, r = fit
         f_c = (h.frame + sc / arc_mm_per_frame) % n if wrap else h.frame + sc / arc_mm_per_frame

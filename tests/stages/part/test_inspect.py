@@ -59,3 +59,113 @@ def test_stray_points_far_off_the_golden_are_not_judged():
     found, _ = find_defects(np.where(judged, dev, np.nan), g.z_mm, np.degrees(g.angle_rad), arc,
                             g.z_step_mm, DefectParams(), ScratchParams(), wrap=True)
     assert found == []
+
+
+def test_a_strip_of_golden_dropouts_does_not_cut_a_bump_in_two():
+    """Where the golden's line was lost in a few frames of some rows (a strip
+    of dropout patches, each far smaller than a hole), there is no rim to
+    keep away from: the bump across the strip is one defect. Guarded like
+    a hole's rim, the strip became a band 2.6 mm high where nothing was
+    judged, and the bump two defects (layout 3003 of
+    benchmarks/randomparts.py: a false bump). Ranges fixed before looking:
+    strips 0.6 to 1.2 mm high, 15 to 35 % of their cells empty in patches
+    of 1 to 4 cells; bumps 0.07 to 0.14 mm, 10 to 16 mm across."""
+    for seed in range(6):
+        rng = np.random.default_rng([seed, 7])
+        g, a, z, hole = _golden_with_hole()
+        radius = g.radius.copy()
+        z0 = rng.uniform(35.0, 45.0)
+        height = rng.uniform(0.6, 1.2)
+        share = rng.uniform(0.15, 0.35)
+        in_strip = np.flatnonzero(np.abs(g.z_mm - z0) < height / 2)
+        for _ in range(int(share * radius.shape[0] * in_strip.size / 2.5)):
+            f, j = rng.integers(0, radius.shape[0]), rng.choice(in_strip)
+            radius[f:f + rng.integers(1, 5), j] = np.nan
+        g = replace(g, radius=radius)
+        arc = 247.5 * g.angle_step_rad
+        size = rng.uniform(10.0, 16.0)
+        a0 = rng.uniform(800.0, 1200.0)
+        dev = rng.normal(0, 0.004, radius.shape)
+        bump = rng.uniform(0.07, 0.14) * np.exp(-0.5 * (np.hypot(a - a0, z - z0) / (size / 4)) ** 2)
+        dev = np.where(np.isfinite(radius), dev + bump, np.nan)
+        judged = inspectable(dev, g, InspectParams(), min_rim_diameter_mm=3.0)
+        d = np.hypot(a - 600.0, z - 30.0)
+        assert not judged[(d >= 2.5) & (d < 3.1)].any()  # the hole's rim is still kept out
+        found, _ = find_defects(np.where(judged, dev, np.nan), g.z_mm, np.degrees(g.angle_rad),
+                                arc, g.z_step_mm, DefectParams(), ScratchParams(), wrap=True)
+        bumps = [f for f in found if f.kind == "bump"]
+        assert len(bumps) == 1 and not [f for f in found if f.kind != "bump"], (seed, found)
+
+
+def _drum_scan(frames: int, pulses: int, rows_mm: float, noise_mm: float, seed: int):
+    """Profiles of the simulator's drum (its geometry alone, no images):
+    frame ``k`` at turntable angle ``2 pi k / pulses`` sees part angle
+    ``-2 pi k / pulses`` (contract section 3)."""
+    from stages.render.drum import DrumSpec
+    drum = DrumSpec()
+    angles = 2 * np.pi * np.arange(frames) / pulses
+    z = np.arange(0.0, drum.height_mm, rows_mm)
+    r = drum.radius(-angles[:, None], z[None, :])
+    r = r + np.random.default_rng(seed).normal(0, noise_mm, r.shape)
+    xyz = np.stack([r, np.zeros_like(r), np.broadcast_to(z, r.shape)], axis=-1)
+    xyz[~np.isfinite(r)] = np.nan
+    return xyz.astype(np.float32), angles, drum
+
+
+def test_a_hole_cut_by_a_partial_scans_first_frame_is_neither_found_nor_expected():
+    """A partial scan from 0 deg backwards (as benchmarks/randomparts.py
+    scans): the holes at 0 deg are cut by its first frame, on the other side
+    of 0 deg from the rest of the scan. Neither golden nor part reports a
+    row for them; every other hole of the sector is found and matched. The
+    old search labelled such a map without its wrap, so the cut piece on the
+    359.x deg side was a closed region: an extra hole of 3.3 mm the golden
+    "also had" (an ok row with no offset)."""
+    from schemas.product import default_product
+    from stages.part.inspect import inspect_part, measure_holes
+    from stages.part.merge import to_part_frame
+    from stages.part.register import GoldenParams, build_golden
+    pulses, frames = 2500, 150
+    xyz, angles, drum = _drum_scan(frames, pulses, 0.1, 0.003, 1)
+    golden = build_golden([to_part_frame(xyz, angles)], 2 * np.pi / pulses,
+                          GoldenParams(z_step_mm=0.2))
+    golden = replace(golden, holes=measure_holes(xyz, angles, golden))
+    first, last = 360.0 - np.degrees(angles[-1]), 360.0
+    whole = [h for h in drum.holes()
+             if first + 0.7 < (h["angle_deg"] - 1e-9) % 360.0 + (h["angle_deg"] < 1) * 360
+             < last - 0.7]
+    assert len(whole) == 10 and len(golden.holes) == len(whole), golden.holes
+    part, _, _ = _drum_scan(frames, pulses, 0.1, 0.003, 2)
+    got = inspect_part(part, angles, golden, default_product("drum"))
+    assert [h.status for h in got.holes] == ["ok"] * len(whole), got.holes
+    assert all(np.isfinite(h.offset_mm) and h.offset_mm < 0.2 for h in got.holes), got.holes
+    assert all(abs(h.diameter_mm - 5.0) < 0.1 for h in got.holes)
+    assert got.verdict.verdict == "pass", got.verdict
+
+
+def test_gaps_too_small_to_measure_do_not_become_the_goldens_holes():
+    """Gaps of a few rows in one or two frames (the line lost inside a row
+    of dimples: layout 3007 of benchmarks/randomparts.py) are as many as the
+    real holes of the sector. The golden records only the holes measured on
+    their edges, so its pattern keeps the holes' own size; the old golden
+    recorded the gaps too, the pattern's size became the mean of the two
+    (3.1 mm) and no hole at all was expected on the parts. Ranges fixed
+    from those of layout 3007 (1.05 to 1.26 mm equal-area): 12 to 20 gaps,
+    each 2 frames (1.2 mm) by 1 to 1.5 mm, at random places."""
+    from stages.part.inspect import golden_holes, measure_holes
+    from stages.part.merge import to_part_frame
+    from stages.part.register import GoldenParams, build_golden
+    pulses, frames = 2500, 150
+    for seed in range(2):
+        rng = np.random.default_rng([seed, 9])
+        xyz, angles, drum = _drum_scan(frames, pulses, 0.1, 0.003, seed)
+        z = xyz[0, :, 2]
+        for _ in range(rng.integers(12, 21)):
+            k = rng.integers(10, frames - 12)
+            z0 = rng.uniform(30.0, 240.0)
+            xyz[k:k + 2, np.abs(z - z0) < rng.uniform(0.5, 0.75)] = np.nan
+        golden = build_golden([to_part_frame(xyz, angles)], 2 * np.pi / pulses,
+                              GoldenParams(z_step_mm=0.2))
+        golden = replace(golden, holes=measure_holes(xyz, angles, golden))
+        nominal = golden_holes(golden)
+        assert 8 <= len(nominal) <= 10, (seed, golden.holes)
+        assert all(abs(h.diameter_mm - 5.0) < 0.15 for h in nominal), nominal
