@@ -15,6 +15,22 @@ def check_scheduler(name: str) -> None:
                          "or tcp://HOST:PORT")
 
 
+def _local_get(name: str):
+    """Dask's own function for the local scheduler ``name`` (what
+    ``dask.compute(scheduler=name)`` looks up by name): handed as a callable,
+    dask does not first import ``distributed`` to look for a current Client
+    (a third of a second of a run's start-up), which a named local
+    scheduler never uses anyway."""
+    if name == "synchronous":
+        from dask.local import get_sync
+        return get_sync
+    if name == "threads":
+        from dask.threaded import get
+        return get
+    from dask.multiprocessing import get
+    return get
+
+
 @contextmanager
 def scheduler_context(name: str) -> Iterator[dict]:
     """Keyword arguments for ``dask.compute`` under ``name``; a tcp://
@@ -26,7 +42,7 @@ def scheduler_context(name: str) -> Iterator[dict]:
         with Client(name, set_as_default=False) as client:
             yield {"scheduler": client}
     else:
-        yield {"scheduler": name}
+        yield {"scheduler": _local_get(name)}
 
 
 def compute(tasks: Sequence, **kwargs) -> tuple:
