@@ -120,22 +120,47 @@ def _interp_dev(ids, z, rho, g, z0, dz, out):
 
 
 @njit(cache=True, nogil=True)
-def _frame_grid(z, rho, frame_bin, frame_ids, z0, dz, n_z, z_out, ids_out, rho_out, pos_out):
+def _frame_grid(z, rho, frame_bin, frame_ids, z0, dz, n_z, ids_out, pos_out):
     """The points on the grid, in order: height bin ``floor((z - z0) /
-    dz)`` inside ``[0, n_z)``, angle bin their profile's; their height,
-    flat bin id, radius and position among the inputs (``grid_ids_polar``
-    and its mask applied, in one pass). Returns how many."""
+    dz)`` inside ``[0, n_z)``, angle bin their profile's; their flat bin id
+    and position among the inputs, and their height and radius moved to
+    the front of ``z`` and ``rho`` in place (``grid_ids_polar`` and its mask
+    applied, in one pass: point ``i`` goes to place ``n <= i``, after every
+    read of the places before it). Returns how many."""
     n = 0
     for i in range(z.shape[0]):
-        j = np.int64(np.floor((z[i] - z0) / dz))
+        zi = z[i]
+        j = np.int64(np.floor((zi - z0) / dz))
         if j < 0 or j >= n_z:
             continue
-        z_out[n] = z[i]
+        z[n] = zi
         ids_out[n] = frame_bin[frame_ids[i]] * n_z + j
-        rho_out[n] = rho[i]
+        rho[n] = rho[i]
         pos_out[n] = i
         n += 1
     return n
+
+
+@njit(cache=True, nogil=True)
+def _finite_rows(p, out):
+    for i in range(p.shape[0]):
+        ok = True
+        for c in range(p.shape[1]):
+            if not np.isfinite(p[i, c]):
+                ok = False
+                break
+        out[i] = ok
+
+
+def finite_rows(p: np.ndarray) -> np.ndarray:
+    """``np.isfinite(p).all(axis=1)`` of a 2D array in one compiled pass (no
+    (n, 3) bool temporary; numpy's reduction over a short axis is slow)."""
+    p = np.asarray(p)
+    if p.ndim != 2:
+        raise ValueError(f"expected a 2D array, got shape {p.shape}")
+    out = np.empty(p.shape[0], np.bool_)
+    _finite_rows(p, out)
+    return out
 
 
 def _on_grid(points: np.ndarray, golden: GoldenReference, transform: np.ndarray | None,
@@ -145,15 +170,15 @@ def _on_grid(points: np.ndarray, golden: GoldenReference, transform: np.ndarray 
     ``GoldenReference.grid_ids``); with ``with_index`` also the indices of
     those points among ``points``."""
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    ok = np.isfinite(p).all(axis=1)
-    index = np.arange(p.shape[0]) if with_index else None
+    ok = finite_rows(p)
     every = bool(ok.all())
+    index = None  # the points' indices among ``points``: all of them when every
     if not every:
         p = p[ok]
         if frame_ids is not None:
             frame_ids = np.asarray(frame_ids).reshape(-1)[ok]
         if with_index:
-            index = index[ok]
+            index = np.flatnonzero(ok)
     n = p.shape[0]
     theta, rho, z = np.empty(n), np.empty(n), np.empty(n)
     t = np.eye(4) if transform is None else np.asarray(transform, dtype=np.float64)
@@ -161,18 +186,20 @@ def _on_grid(points: np.ndarray, golden: GoldenReference, transform: np.ndarray 
     if frame_ids is None or not np.size(frame_ids):
         ids, inside = golden.grid_ids_polar(theta, z, frame_ids)
         if with_index:
-            return z[inside], ids[inside], rho[inside], index[inside]
+            kept = np.flatnonzero(inside)
+            return z[inside], ids[inside], rho[inside], (kept if every else index[kept])
         return z[inside], ids[inside], rho[inside]
     # Profiles stacked by frame (``GoldenReference.grid_ids_polar``), the
-    # per-point part of it compiled: no temporaries of the points' size.
+    # per-point part of it compiled: no temporaries of the points' size
+    # (the points on the grid are moved to the front of ``z`` and ``rho``).
     frame_ids = np.ascontiguousarray(frame_ids, dtype=np.int64)
     n_a, n_z = golden.radius.shape
     bins = frame_bins(theta, frame_ids, golden.angle_step_rad, n_a)
-    z_out, rho_out = np.empty(n), np.empty(n)
+    del theta
     ids_out, pos = np.empty(n, np.int64), np.empty(n, np.int64)
     m = _frame_grid(z, rho, bins, frame_ids, float(golden.z0_mm), float(golden.z_step_mm),
-                    int(n_z), z_out, ids_out, rho_out, pos)
-    out = (z_out[:m], ids_out[:m], rho_out[:m])
+                    int(n_z), ids_out, pos)
+    out = (z[:m], ids_out[:m], rho[:m])
     if with_index:
         return out + ((pos[:m] if every else index[pos[:m]]),)
     return out

@@ -20,7 +20,7 @@ from schemas.product import ProductSpec
 from stages.part.defects import DefectParams, find_defects
 from stages.part.scratches import ScratchParams, refine_scratch
 from stages.part.segmentation import Defect, noise_sigma
-from stages.part.deviation import GridPoints, grid_points, maps_from_points
+from stages.part.deviation import GridPoints, finite_rows, grid_points, maps_from_points
 from stages.filters import nanmedian_axis
 from stages.part.form import FormParams, FormResult, measure_form, profile_height_mm
 from stages.part.holes import (Hole, HoleMatch, HoleParams, MatchParams, NominalHole,
@@ -143,7 +143,8 @@ def _per_point(per_row: np.ndarray | None, xyz: np.ndarray) -> np.ndarray | None
     (the finite ones, in frame then row order); None if there is none."""
     if per_row is None or np.shape(per_row) != np.shape(xyz)[:2]:
         return None
-    return np.asarray(per_row)[np.isfinite(xyz).all(axis=2)]
+    xyz = np.asarray(xyz)
+    return np.asarray(per_row)[finite_rows(xyz.reshape(-1, 3)).reshape(xyz.shape[:2])]
 
 
 def measure_holes(xyz: np.ndarray, angles_rad: np.ndarray, golden: GoldenReference,

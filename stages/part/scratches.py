@@ -94,12 +94,15 @@ def scratch_local(dev: np.ndarray, z_step_mm: float,
     stands out of the local surface in height (mm, NaN where no data)."""
     dev = check_map(dev)
     nz = max(3, int(round(params.baseline_mm / z_step_mm)) | 1)
-    filled = np.where(np.isfinite(dev), dev, np.nan)
     pad = nz // 2
-    padded = np.pad(filled, ((0, 0), (pad, pad)), mode="edge")
+    # The map (NaN where not finite) edge-padded along z, made once: the map
+    # itself is its middle.
+    padded = np.pad(dev, ((0, 0), (pad, pad)), mode="edge")
+    padded[~np.isfinite(padded)] = np.nan
+    filled = padded[:, pad:pad + dev.shape[1]]
     # The nan-median of each window of the edge-padded rows (numba; the
     # same values as numpy's nanmedian over a sliding window view).
-    base = running_nanmedian_rows(padded, pad)[:, pad:pad + filled.shape[1]]
+    base = running_nanmedian_rows(padded, pad)[:, pad:pad + dev.shape[1]]
     return filled - base
 
 
@@ -333,9 +336,13 @@ def _length_candidates(local: np.ndarray, length: float, z_mm: np.ndarray,
         _scores(np.ascontiguousarray(resp, dtype=np.float64), grooves, sigma,
                 np.ascontiguousarray(scale, dtype=np.float64), params.grow_floor_mm,
                 params.seed_floor_mm, params.k_high, depth, score)
+        # Each map let go once its last use is done: the bank's lengths run
+        # side by side, and each map is tens of MB of fresh memory.
+        del resp, sample
+        depth_bins = _spread(depth, width)
+        del depth
         labels = hysteresis(_spread(score, width), params.k_high, params.k_low, wrap)
         reach = max(1, int(round(length / arc_mm_per_frame))) // 2 + 1
-        depth_bins = _spread(depth, width)
         for _, fi, zi in components(labels):
             # Wider than a scratch where the filter found it: a blob
             # (a dent's flank, a stretch of bad profiles), however narrow

@@ -220,3 +220,77 @@ def test_frames_of_another_step_go_to_their_nearest_bins():
     theta = np.repeat(np.arange(50) * 2 * step + 0.1 * step, 3)  # every other bin
     fid = np.repeat(np.arange(50), 3)
     np.testing.assert_array_equal(frame_bins(theta, fid, step, 100), np.arange(50) * 2)
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_finite_rows_is_numpys_all_finite_along_a_row(dtype):
+    from stages.part.deviation import finite_rows
+
+    rng = np.random.default_rng(5)
+    for n, width in ((0, 3), (1, 3), (1000, 3), (777, 2), (500, 5)):
+        p = rng.normal(size=(n, width)).astype(dtype)
+        bad = rng.random(p.shape)
+        p[bad < 0.05] = np.nan
+        p[(bad >= 0.05) & (bad < 0.08)] = np.inf
+        p[(bad >= 0.08) & (bad < 0.1)] = -np.inf
+        np.testing.assert_array_equal(finite_rows(p), np.isfinite(p).all(axis=1))
+
+
+def _grid_points_reference(points, golden, transform, frame_ids, carry):
+    """grid_points written out in numpy (the finite points, moved, each
+    profile's angle bin by ``frame_bins``, height bins inside the grid)."""
+    from stages.part.register import frame_bins
+
+    ok = np.isfinite(points).all(axis=1)
+    kept = np.flatnonzero(ok)
+    p, f = points[ok], frame_ids[ok]
+    q = p @ transform[:3, :3].T + transform[:3, 3]
+    theta, rho = np.arctan2(q[:, 1], q[:, 0]), np.hypot(q[:, 0], q[:, 1])
+    n_a, n_z = golden.radius.shape
+    bins = frame_bins(theta, f, golden.angle_step_rad, n_a)
+    j = np.floor((q[:, 2] - golden.z0_mm) / golden.z_step_mm).astype(np.int64)
+    inside = (j >= 0) & (j < n_z)
+    return (q[inside, 2], bins[f[inside]] * n_z + j[inside], rho[inside], carry[kept[inside]])
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_grid_points_keeps_the_finite_points_on_the_grid_in_order(seed):
+    """Random profiles with gaps (NaN rows) and rows above and below the
+    golden's grid, moved by a random small transform: heights, bin ids,
+    radii and the carried per-point values are those of the numpy
+    reference, point for point."""
+    from stages.part.deviation import grid_points
+
+    rng = np.random.default_rng(seed)
+    frames, rows = int(rng.integers(20, 120)), int(rng.integers(30, 200))
+    step = 2 * np.pi / frames
+    n_z = int(rng.integers(10, 60))
+    golden = GoldenReference(np.zeros((1, 3), np.float32), np.zeros((1, 3), np.float32),
+                             np.full((frames, n_z), 100.0, np.float32), step,
+                             float(rng.uniform(-5, 5)), float(rng.uniform(0.5, 3.0)))
+    phi = -(np.arange(frames) + rng.uniform(-0.2, 0.2, frames))[:, None] * step
+    z = rng.uniform(golden.z0_mm - 10, golden.z0_mm + n_z * golden.z_step_mm + 10,
+                    (frames, rows))
+    r = 100.0 + rng.normal(0, 0.05, (frames, rows))
+    q = np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=-1)
+    q[rng.random((frames, rows)) < rng.uniform(0.0, 0.4)] = np.nan
+    q[rng.random((frames, rows)) < 0.02, int(rng.integers(0, 3))] = np.nan
+    points = q.reshape(-1, 3)
+    frame_ids = np.repeat(np.arange(frames), rows)
+    carry = rng.normal(size=points.shape[0])
+    a = rng.normal(0, 0.01, 3)
+    transform = np.eye(4)
+    transform[:3, :3] = np.array([[1, -a[2], a[1]], [a[2], 1, -a[0]], [-a[1], a[0], 1]])
+    transform[:3, 3] = rng.normal(0, 0.5, 3)
+    for pts, fid, c in ((points, frame_ids, carry),
+                        # every point finite: the indices are the points' own
+                        (points[np.isfinite(points).all(axis=1)],
+                         frame_ids[np.isfinite(points).all(axis=1)],
+                         carry[np.isfinite(points).all(axis=1)])):
+        gp = grid_points(pts, golden, transform, fid, c)
+        z_ref, ids_ref, rho_ref, carried_ref = _grid_points_reference(pts, golden, transform,
+                                                                      fid, c)
+        np.testing.assert_array_equal(gp.ids, ids_ref)
+        np.testing.assert_allclose(gp.z_mm, z_ref, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(gp.rho_mm, rho_ref, rtol=0, atol=1e-9)
+        np.testing.assert_array_equal(gp.carried, carried_ref)
