@@ -10,9 +10,11 @@ Route of a part: ``flows.frames.profile_part`` (one Dask task per frame) ->
 """
 from __future__ import annotations
 
+import gc
 import hashlib
 import importlib
 import math
+import sys
 import threading
 from collections import Counter
 from dataclasses import dataclass, replace
@@ -55,6 +57,25 @@ def _import_part_stages() -> None:
             importlib.import_module(name)
         except Exception:  # imported again where used, and raised there
             return
+    _freeze_once()
+
+
+def _freeze_once() -> None:
+    """Once a process, when the part stages are imported, freeze what the
+    collector tracks by then (``gc.freeze``): the modules of the frames and
+    of the part stages (numba, scipy, zarr, dask, the stages: a hundred
+    thousand objects and more) live as long as the process, and every full
+    collection of the rest of the run would walk them all again."""
+    global _frozen
+    with _freeze_lock:
+        if not _frozen and all(name in sys.modules for name in PART_STAGES):
+            _frozen = True
+            gc.freeze()
+
+
+#: Whether ``_freeze_once`` froze the collector's objects.
+_frozen = False
+_freeze_lock = threading.Lock()
 
 
 def import_part_stages_beside() -> None:
@@ -62,7 +83,6 @@ def import_part_stages_beside() -> None:
     they are imported or being imported). ``part_stages_imported`` waits
     for it: no other thread may import them (or scipy) meanwhile, since
     two threads importing one package at once can see it half made."""
-    import sys
     if _importing or all(name in sys.modules for name in PART_STAGES):
         return
     thread = threading.Thread(target=_import_part_stages, name="import-part-stages",
@@ -72,9 +92,11 @@ def import_part_stages_beside() -> None:
 
 
 def part_stages_imported() -> None:
-    """Wait for ``import_part_stages_beside``'s import, if one is under way."""
+    """Wait for ``import_part_stages_beside``'s import, if one is under way
+    (and ``_freeze_once``, where they were imported otherwise)."""
     for thread in list(_importing):
         thread.join()
+    _freeze_once()
 
 
 @dataclass

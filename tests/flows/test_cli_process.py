@@ -125,3 +125,27 @@ def test_the_run_route_imports_no_part_stage_before_its_frames():
     assert res.returncode == 0, res.stderr
     assert res.stdout.strip() == "[]"
 
+
+
+def test_the_part_stages_import_freezes_the_collectors_objects_once():
+    """Once the part stages are imported (beside the frames), what the
+    collector tracks is frozen, once a process: later full collections do
+    not walk the modules again, and garbage made afterwards is still
+    collected."""
+    code = ("import gc, sys\n"
+            "from flows.part import import_part_stages_beside, part_stages_imported\n"
+            "assert gc.get_freeze_count() == 0\n"
+            "import_part_stages_beside(); part_stages_imported()\n"
+            "first = gc.get_freeze_count()\n"
+            "part_stages_imported()\n"
+            "class Node: pass\n"
+            "gc.disable()\n"
+            "for _ in range(1000):\n"
+            "    a, b = Node(), Node(); a.b, b.a = b, a\n"
+            "del a, b\n"
+            "print(first > 10000, gc.get_freeze_count() == first, gc.collect() >= 2000,"
+            " 'stages.part.inspect' in sys.modules)")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=300)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.strip() == "True True True True"
