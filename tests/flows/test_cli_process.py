@@ -7,6 +7,7 @@ import subprocess
 import sys
 
 import pytest
+from fresh_python import fresh_python
 
 RUNS_OF_RUN, RUNS_OF_REPORT = 3, 5
 
@@ -120,9 +121,7 @@ def test_the_run_route_imports_no_part_stage_before_its_frames():
     code = ("import sys, flows.lot, flows.reprocess, flows.cli.parts\n"
             "print(sorted(m for m in ('scipy', 'stages.part.inspect', 'stages.part.register')"
             " if m in sys.modules))")
-    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         timeout=300)
-    assert res.returncode == 0, res.stderr
+    res = fresh_python(code)
     assert res.stdout.strip() == "[]"
 
 
@@ -145,7 +144,5 @@ def test_the_part_stages_import_freezes_the_collectors_objects_once():
             "del a, b\n"
             "print(first > 10000, gc.get_freeze_count() == first, gc.collect() >= 2000,"
             " 'stages.part.inspect' in sys.modules)")
-    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         timeout=300)
-    assert res.returncode == 0, res.stderr
+    res = fresh_python(code)
     assert res.stdout.strip() == "True True True True"

@@ -1,7 +1,6 @@
-import subprocess
-import sys
 
 import pytest
+from fresh_python import fresh_python
 
 
 @pytest.mark.parametrize("name", ["synchronous", "threads", "processes"])
@@ -23,7 +22,5 @@ def test_computing_on_the_threads_imports_no_distributed():
             "with scheduler_context('threads') as kw:\n"
             "    got = compute([dask.delayed(sum)([1, 2]), dask.delayed(len)('abc')], **kw)\n"
             "print(got, 'distributed' in sys.modules)")
-    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         timeout=300)
-    assert res.returncode == 0, res.stderr
+    res = fresh_python(code)
     assert res.stdout.strip() == "(3, 3) False"

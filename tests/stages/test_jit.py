@@ -2,12 +2,11 @@
 runs none does not import numba."""
 from __future__ import annotations
 
-import subprocess
-import sys
 
 import numpy as np
 
 from stages.jit import LazyKernel, njit
+from fresh_python import fresh_python
 
 
 @njit(cache=False, nogil=True)
@@ -44,9 +43,7 @@ def _heavy_imported(*argv: str) -> list[str]:
             "if m in sys.modules), file=sys.stderr))\n"
             f"sys.argv = ['stereolaser', *{list(argv)!r}]\n"
             "from flows.cli import main\nmain()\n")
-    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         timeout=300)
-    assert res.returncode == 0, res.stderr
+    res = fresh_python(code)
     line = [ln for ln in res.stderr.splitlines() if ln.startswith("HEAVY")][-1]
     return eval(line[len("HEAVY "):])
 

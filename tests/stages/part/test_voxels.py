@@ -1,13 +1,12 @@
 """Voxel thinning: open3d's voxels and means, compiled, in a fixed order."""
 from __future__ import annotations
 
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 
 from stages.part.voxels import voxel_thin
+from fresh_python import fresh_python
 
 
 def _rows_sorted(a: np.ndarray) -> np.ndarray:
@@ -67,6 +66,5 @@ def test_registering_a_part_imports_no_open3d():
         "reg = register(p + [0.05, 0.0, 0.02], g)\n"
         "assert np.abs(reg.shift_mm - [-0.05, 0.0, -0.02]).max() < 2e-3, reg\n"
         "print('OPEN3D', 'open3d' in sys.modules)\n")
-    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
-    assert res.returncode == 0, res.stderr
+    res = fresh_python(code)
     assert "OPEN3D False" in res.stdout
