@@ -770,6 +770,16 @@ CHAIN_BEND_PX = 0.5
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
+def _continues(z, z_px, last_z, pred, tol_px, bend):
+    """Whether a one-camera depth ``z`` continues the chain: within
+    ``tol_px`` of the last point's depth, or within ``bend`` of the depth
+    its slope predicts (``pred``), both in px of that camera's line (``z_px``:
+    the depth one px along it gives)."""
+    per_px = abs(z_px - z)
+    return abs(z - last_z) <= tol_px * per_px or abs(z - pred) <= bend * per_px
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def _blinded_chain(good, depth, left_ok, right_ok, keep_l, keep_r, blind_l, blind_r, from_left,
                    from_right, px_l, px_r, tol_px, gap_rows, bend_px, take_l, take_r):
     """Adds to ``take_l``/``take_r`` the rows where one camera is blinded
@@ -805,14 +815,12 @@ def _blinded_chain(good, depth, left_ok, right_ok, keep_l, keep_r, blind_l, blin
                 bend = bend_px * abs(r - last_r)
                 if left_ok[r] and not right_ok[r] and blind_r[r]:
                     zr = from_left[r, 2]
-                    per_px = abs(px_l[r, 2] - zr)
-                    if abs(zr - last_z) <= tol_px * per_px or abs(zr - pred) <= bend * per_px:
+                    if _continues(zr, px_l[r, 2], last_z, pred, tol_px, bend):
                         take_l[r] = keep_l[r]
                         z = zr
                 elif right_ok[r] and not left_ok[r] and blind_l[r]:
                     zr = from_right[r, 2]
-                    per_px = abs(px_r[r, 2] - zr)
-                    if abs(zr - last_z) <= tol_px * per_px or abs(zr - pred) <= bend * per_px:
+                    if _continues(zr, px_r[r, 2], last_z, pred, tol_px, bend):
                         take_r[r] = keep_r[r]
                         z = zr
             if np.isfinite(z):
