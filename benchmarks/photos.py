@@ -42,7 +42,7 @@ def judge(seed: int) -> dict:
             "found": float(np.mean(np.isfinite(det.centre[line]))) if n else 1.0,
             "noline_rows": int(noline.sum()),
             "noline_reported": int(np.isfinite(det.centre[noline]).sum()),
-            "ms": ms, "params": ph.params, "photo": ph, "det": det}
+            "ms": ms, "params": ph.params}
 
 
 def main() -> None:
@@ -71,10 +71,13 @@ def main() -> None:
         print(f"  photo {r['seed']}: {r['within_1'] * 100:.1f} % within 1 px, NOLINE reported "
               f"{r['noline_reported']}")
         if args.save:
+            # Made again from its seed: a run keeps no image.
+            ph = random_photo(r["seed"])
+            det = detect_line(ph.image)
             args.save.mkdir(parents=True, exist_ok=True)
-            cv2.imwrite(str(args.save / f"photo-{r['seed']}.png"), r["photo"].image)
-            np.savez(args.save / f"photo-{r['seed']}.npz", centre=r["photo"].centre,
-                     status=r["photo"].status, found=r["det"].centre, flags=r["det"].flags)
+            cv2.imwrite(str(args.save / f"photo-{r['seed']}.png"), ph.image)
+            np.savez(args.save / f"photo-{r['seed']}.npz", centre=ph.centre, status=ph.status,
+                     found=det.centre, flags=det.flags)
     w1 = np.array([r["within_1"] for r in results])
     print(f"{len(results)} photographs: within 1 px median {np.median(w1) * 100:.1f} %, worst "
           f"{w1.min() * 100:.1f} % (goal >= 95 on every one); {int((w1 < 0.95).sum())} below 95 %;"

@@ -497,6 +497,30 @@ def _geometric_circle(x: np.ndarray, y: np.ndarray, w: np.ndarray
     return _circle_by(lambda p: w * (np.hypot(x - p[0], y - p[1]) - p[2]), _kasa(x, y))
 
 
+def _crossings(s_mm: np.ndarray, below_mm: np.ndarray, above_mm: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each profile's two last points at a hole, as (s, height, side): side
+    +1 for the point below it (the edge lies above the point), -1 above."""
+    x = np.concatenate([s_mm, s_mm])
+    last = np.concatenate([below_mm, above_mm])
+    side = np.concatenate([np.ones(s_mm.size), -np.ones(s_mm.size)])
+    return x, last, side
+
+
+def _edge_points(last: np.ndarray, side: np.ndarray, row_mm: float,
+                 beyond_rows: tuple[np.ndarray, np.ndarray] | None
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """The edge beyond each last point (heights, mm): by the measured
+    ``beyond_rows`` where known, else one row on (the row grid's most likely
+    distance); and where it was measured."""
+    if beyond_rows is None:
+        known = np.zeros(last.size, bool)
+        return last + side * row_mm, known
+    ext = np.concatenate([np.asarray(beyond_rows[0], float), np.asarray(beyond_rows[1], float)])
+    known = np.isfinite(ext)
+    return last + side * np.where(known, ext, 1.0) * row_mm, known
+
+
 def fit_edge_circle(s_mm: np.ndarray, below_mm: np.ndarray, above_mm: np.ndarray,
                     row_mm: float, beyond_rows: tuple[np.ndarray, np.ndarray] | None = None,
                     min_measured: float = 0.8) -> tuple[float, float, float] | None:
@@ -519,16 +543,12 @@ def fit_edge_circle(s_mm: np.ndarray, below_mm: np.ndarray, above_mm: np.ndarray
     squares one (points without a measure at the model's mode, one row on,
     weighted by the ratio of the two errors).
     """
-    x = np.concatenate([s_mm, s_mm])
-    last = np.concatenate([below_mm, above_mm])
-    side = np.concatenate([np.ones(s_mm.size), -np.ones(s_mm.size)])  # +1: edge above a point
+    x, last, side = _crossings(s_mm, below_mm, above_mm)
     if x.size < 6 or not row_mm > 0:
         return None
     if beyond_rows is not None:
-        ext = np.concatenate([np.asarray(beyond_rows[0], float), np.asarray(beyond_rows[1], float)])
-        known = np.isfinite(ext)
+        edge, known = _edge_points(last, side, row_mm, beyond_rows)
         if known.mean() >= min_measured:
-            edge = last + side * np.where(known, ext, 1.0) * row_mm
             # triangular on [0, 2) rows: sd 0.41 row; a measured edge about 0.15
             weight = np.where(known, 1.0, 0.15 / 0.41)
             return _geometric_circle(x, edge, weight)
@@ -559,15 +579,8 @@ def edge_scatter_mm(fit: tuple[float, float, float], s_mm: np.ndarray, below_mm:
     with a band where the line was lost (its edge there the band's straight
     border) is not one: half its crossings are off."""
     sc, zc, r = fit
-    x = np.concatenate([s_mm, s_mm])
-    last = np.concatenate([below_mm, above_mm])
-    side = np.concatenate([np.ones(s_mm.size), -np.ones(s_mm.size)])
-    beyond = np.ones(x.size)
-    if beyond_rows is not None:
-        ext = np.concatenate([np.asarray(beyond_rows[0], float),
-                              np.asarray(beyond_rows[1], float)])
-        beyond = np.where(np.isfinite(ext), ext, 1.0)
-    edge = last + side * beyond * row_mm
+    x, last, side = _crossings(s_mm, below_mm, above_mm)
+    edge, _ = _edge_points(last, side, row_mm, beyond_rows)
     return float(np.percentile(np.abs(np.hypot(x - sc, edge - zc) - r), EDGE_SCATTER_PERCENTILE))
 
 

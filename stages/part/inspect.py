@@ -174,6 +174,15 @@ def _per_point(per_row: np.ndarray | None, xyz: np.ndarray) -> np.ndarray | None
     return np.asarray(per_row)[finite_rows(xyz.reshape(-1, 3)).reshape(xyz.shape[:2])]
 
 
+def _empty_on_covered(radius: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Where a radius map (angle bins, heights) has no data on the angles
+    a scan covered, and which angles those are (any data)."""
+    covered = np.isfinite(radius).any(axis=1)
+    empty = ~np.isfinite(radius)
+    empty[~covered] = False
+    return empty, covered
+
+
 def measure_holes(xyz: np.ndarray, angles_rad: np.ndarray, golden: GoldenReference,
                   edge_rows: np.ndarray | None = None,
                   params: HoleParams = HoleParams()) -> np.ndarray:
@@ -185,9 +194,7 @@ def measure_holes(xyz: np.ndarray, angles_rad: np.ndarray, golden: GoldenReferen
     angle_deg = np.degrees(golden.angle_rad)
     # As a part's: a hole is an empty region on the frames the scan covered,
     # and one cut by a partial scan's first or last frame is none.
-    covered = np.isfinite(golden.radius).any(axis=1)
-    empty = ~np.isfinite(golden.radius)
-    empty[~covered] = False
+    empty, covered = _empty_on_covered(golden.radius)
     found, _ = find_holes(empty, golden.z_mm, angle_deg, golden.arc_mm,
                           golden.z_step_mm, params, wrap=True, covered=covered)
     order, starts = gp.by_angle(golden.radius.shape[0])
@@ -230,30 +237,34 @@ def _drop(defects: list[Defect], labels: np.ndarray, drop: list[bool]
     return kept, lut[labels]
 
 
+def _pattern_hole_params(nominal: list[NominalHole], params: InspectParams) -> HoleParams:
+    """The hole search sized to the golden's pattern (``hole_size_band``
+    times its median diameter): an empty region far from the golden's hole
+    size is missing data (a blinded stretch, a hole merged with one), not a
+    hole; an empty patch of the golden smaller than the band's least is a
+    dropout, no rim (``inspectable``)."""
+    sizes = [h.diameter_mm for h in nominal if h.diameter_mm]
+    if not sizes:
+        return params.holes
+    typical = float(np.median(sizes))
+    return replace(params.holes, min_diameter_mm=params.hole_size_band[0] * typical,
+                   max_diameter_mm=params.hole_size_band[1] * typical)
+
+
 def _holes_and_form(radius: np.ndarray, gp: GridPoints, order: np.ndarray, starts: np.ndarray,
-                    golden: GoldenReference, spec: ProductSpec,
-                    nominal_holes: list[NominalHole] | None, params: InspectParams,
-                    row_mm: float, height_mm: float, partial: bool):
-    """``inspect_part``'s holes (matched to the golden's expected ones) and
-    form, from the radius map and the grid points alone: (holes, expected,
-    the nominal diameters, form)."""
+                    golden: GoldenReference, spec: ProductSpec, nominal: list[NominalHole],
+                    hole_params: HoleParams, params: InspectParams, row_mm: float,
+                    height_mm: float, partial: bool):
+    """``inspect_part``'s holes (matched to the golden's expected ones,
+    ``nominal``, looked for with ``hole_params``: ``_pattern_hole_params``)
+    and form, from the radius map and the grid points alone: (holes,
+    expected, the nominal diameters, form)."""
     angle_deg = np.degrees(golden.angle_rad)
     arc = golden.arc_mm
     # A hole is where the part has no data, on the frames the scan covered
     # (regions that reach the map's top or bottom are off the part).
-    covered = np.isfinite(radius).any(axis=1)
-    empty = ~np.isfinite(radius)
-    empty[~covered] = False
-    nominal = (golden_holes(golden, params.holes, params.hole_size_band)
-               if nominal_holes is None else nominal_holes)
-    # An empty region far from the golden's hole size is missing data (a
-    # blinded stretch, a hole merged with one), not a hole.
+    empty, covered = _empty_on_covered(radius)
     sizes = [h.diameter_mm for h in nominal if h.diameter_mm]
-    hole_params = params.holes
-    if sizes:
-        typical = float(np.median(sizes))
-        hole_params = replace(params.holes, min_diameter_mm=params.hole_size_band[0] * typical,
-                              max_diameter_mm=params.hole_size_band[1] * typical)
     # The golden's grid is a whole turn whatever the scan covered: its last
     # angle bin neighbours its first, so a partial scan across 0 deg has one
     # region per hole, and a hole its first or last frame cuts touches an
@@ -334,19 +345,15 @@ def inspect_part(xyz: np.ndarray, angles_rad: np.ndarray, golden: GoldenReferenc
     order, starts = gp.by_angle(radius.shape[0])
     if nominal_holes is None:
         nominal_holes = golden_holes(golden, params.holes, params.hole_size_band)
-    # The smallest hole the golden's pattern allows: an empty patch of the
-    # golden smaller than that is a dropout, no rim to keep away from.
-    sizes = [h.diameter_mm for h in nominal_holes if h.diameter_mm]
-    min_rim = (params.hole_size_band[0] * float(np.median(sizes)) if sizes
-               else params.holes.min_diameter_mm)
+    hole_params = _pattern_hole_params(nominal_holes, params)
     # Holes and form need the radius map and the points only: on a pool
     # they run beside the defects.
     pool = ThreadPoolExecutor(params.threads) if params.threads > 1 else None
     try:
-        holes_args = (radius, gp, order, starts, golden, spec, nominal_holes, params, row_mm,
-                      height_mm, partial)
+        holes_args = (radius, gp, order, starts, golden, spec, nominal_holes, hole_params,
+                      params, row_mm, height_mm, partial)
         holes_form = pool.submit(_holes_and_form, *holes_args) if pool is not None else None
-        judged = inspectable(dev, golden, params, min_rim)
+        judged = inspectable(dev, golden, params, hole_params.min_diameter_mm)
         dev_judged = np.where(judged, dev, np.nan)
         defects, labels = find_defects(dev_judged, golden.z_mm, angle_deg, arc, golden.z_step_mm,
                                        params.defects, params.scratches, wrap=full, pool=pool)
