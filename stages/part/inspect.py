@@ -62,6 +62,14 @@ class InspectParams:
     #: A found empty region counts as a hole when its equivalent diameter is
     #: within this band of the golden's typical hole diameter.
     hole_size_band: tuple[float, float] = (0.6, 1.5)
+    #: Share of the golden's surface, on the angles the scan covered, that a
+    #: part may lack (no points: the line lost in every frame there) before
+    #: its verdict notes where it was not measured. A pass says nothing of
+    #: such a region, and the note says so.
+    unmeasured_note_share: float = 0.02
+    #: A height bin counts as unmeasured in the note's ranges when the part
+    #: lacks at least this share of the golden's surface in it.
+    unmeasured_band_share: float = 0.5
     #: Threads for the stages that do not wait on one another (holes and
     #: form beside the defects; the scratch filters' lengths; the dents'
     #: smoothing): 1 runs all on the caller's thread. The result is the same.
@@ -82,6 +90,9 @@ class PartInspection:
     arc_mm_per_frame: float
     z_step_mm: float
     inspected_fraction: float   # share of the measured map judged for defects
+    #: Share of the golden's surface, on the angles the scan covered, that
+    #: the part's map has no point on (``unmeasured_surface``).
+    unmeasured_fraction: float = 0.0
 
 
 def inspectable(dev: np.ndarray, golden: GoldenReference, params: InspectParams,
@@ -181,6 +192,45 @@ def _empty_on_covered(radius: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     empty = ~np.isfinite(radius)
     empty[~covered] = False
     return empty, covered
+
+
+def unmeasured_surface(dev: np.ndarray, golden_radius: np.ndarray,
+                       band_share: float = 0.5) -> tuple[float, np.ndarray]:
+    """Where a part was not measured that its golden was: the share of the
+    golden's surface bins, on the angles the part's scan covered, where the
+    part's deviation map is empty, and the height bins (bool, one per z bin)
+    where it lacks at least ``band_share`` of them.
+
+    ``dev`` (angle bins, heights) is finite where both had data; the golden's
+    holes are empty in the golden too and so are no loss."""
+    covered = np.isfinite(dev).any(axis=1)
+    surface = np.isfinite(golden_radius) & covered[:, None]
+    lost = surface & ~np.isfinite(dev)
+    n = int(surface.sum())
+    per_z = surface.sum(axis=0)
+    bands = (per_z > 0) & (lost.sum(axis=0) >= band_share * np.maximum(per_z, 1))
+    # heights where the golden has no surface either (a step's face, a
+    # groove) do not cut a band in two
+    idx = np.flatnonzero(bands)
+    for a, b in zip(idx[:-1], idx[1:]):
+        if b - a > 1 and not per_z[a + 1:b].any():
+            bands[a + 1:b] = True
+    return (float(lost.sum() / n) if n else 0.0), bands
+
+
+def _unmeasured_note(share: float, bands: np.ndarray, z_mm: np.ndarray) -> str:
+    """The verdict's note on a part's unmeasured surface, with its height
+    ranges (mm), the largest first, at most three."""
+    runs = []
+    idx = np.flatnonzero(bands)
+    if idx.size:
+        cuts = np.flatnonzero(np.diff(idx) > 1)
+        for a, b in zip(np.r_[idx[0], idx[cuts + 1]], np.r_[idx[cuts], idx[-1]]):
+            runs.append((b - a + 1, a, b))
+    runs.sort(reverse=True)
+    where = ", ".join(f"z {z_mm[a]:.0f}-{z_mm[b]:.0f} mm" for _, a, b in runs[:3])
+    return (f"{100 * share:.1f} % of the golden's surface not measured on this part"
+            + (f" (most at {where})" if where else "") + ": not judged there")
 
 
 def measure_holes(xyz: np.ndarray, angles_rad: np.ndarray, golden: GoldenReference,
@@ -390,5 +440,9 @@ def inspect_part(xyz: np.ndarray, angles_rad: np.ndarray, golden: GoldenReferenc
                     partial_turn_deg=sector_deg if partial else None)
     covered_bins = np.isfinite(dev)
     share = float((judged & covered_bins).sum() / max(covered_bins.sum(), 1))
+    lost, bands = unmeasured_surface(dev, golden.radius, params.unmeasured_band_share)
+    if lost > params.unmeasured_note_share:
+        verdict = replace(verdict, notes=verdict.notes + (
+            _unmeasured_note(lost, bands, golden.z_mm),))
     return PartInspection(reg, dev, radius, labels, defects, holes, form, verdict,
-                          float(noise_sigma(dev_judged)), arc, golden.z_step_mm, share)
+                          float(noise_sigma(dev_judged)), arc, golden.z_step_mm, share, lost)

@@ -169,3 +169,38 @@ def test_gaps_too_small_to_measure_do_not_become_the_goldens_holes():
         nominal = golden_holes(golden)
         assert 8 <= len(nominal) <= 10, (seed, golden.holes)
         assert all(abs(h.diameter_mm - 5.0) < 0.15 for h in nominal), nominal
+
+
+def test_a_band_the_line_was_lost_in_every_frame_is_noted_not_passed_silently():
+    """A part whose rows over a band of heights have no points in any frame
+    (the route gave none there) was judged on the rest alone: it passed
+    with nothing said of the band. The verdict notes the share of the
+    golden's surface not measured and its heights; a whole part gets no
+    such note. The band's place is drawn at random."""
+    from schemas.product import default_product
+    from stages.part.inspect import inspect_part
+    from stages.part.merge import to_part_frame
+    from stages.part.register import GoldenParams, build_golden
+    pulses, frames = 2500, 150
+    xyz, angles, drum = _drum_scan(frames, pulses, 0.1, 0.003, 1)
+    golden = build_golden([to_part_frame(xyz, angles)], 2 * np.pi / pulses,
+                          GoldenParams(z_step_mm=0.2))
+    whole, _, _ = _drum_scan(frames, pulses, 0.1, 0.003, 2)
+    got = inspect_part(whole, angles, golden, default_product("drum"))
+    assert got.unmeasured_fraction < 0.01, got.unmeasured_fraction
+    assert not any("not measured on this part" in n for n in got.verdict.notes), got.verdict
+    rng = np.random.default_rng(5)
+    for _ in range(2):
+        part = whole.copy()
+        z = np.arange(part.shape[1]) * 0.1  # the rows' heights (_drum_scan)
+        lo = float(rng.uniform(20.0, drum.height_mm - 80.0))
+        hi = lo + float(rng.uniform(30.0, 60.0))
+        band = (z >= lo) & (z < hi)
+        part[:, band] = np.nan
+        got = inspect_part(part, angles, golden, default_product("drum"))
+        share = band.mean()
+        assert abs(got.unmeasured_fraction - share) < 0.05, (got.unmeasured_fraction, share)
+        note = [n for n in got.verdict.notes if "not measured on this part" in n]
+        assert len(note) == 1, got.verdict.notes
+        z0, z1 = (float(v) for v in note[0].split("most at z ")[1].split(" mm")[0].split("-"))
+        assert abs(z0 - lo) < 2.0 and abs(z1 - hi) < 2.0, (note, lo, hi)
