@@ -237,9 +237,11 @@ def clipped_centre_guided(row, guide, c0, background, max_extent):
     if i < 0 or i >= n:
         return np.nan
     top = row[i]
+    itop = i
     for j in range(max(i - 2, 0), min(i + 3, n)):
         if row[j] > top:
             top = row[j]
+            itop = j
     level = background + 0.5 * (top - background)
     if not top > background:
         return np.nan
@@ -269,4 +271,57 @@ def clipped_centre_guided(row, guide, c0, background, max_extent):
     # The two pixels that straddle the level on each side, by their share.
     if sw <= 0:
         return np.nan
-    return sx / sw
+    c = sx / sw
+    # A broad highlight under the line keeps one flank above the level far
+    # out: the centroid slides toward it (2-3 px seen, the line's own top a
+    # plateau of 3-5 px). The plateau's edges, where the flanks cross the
+    # clip, are then the line's own. Where one flank reaches more than
+    # FLANK_ASYM_PX farther from its edge than the other and the centroid
+    # strays more than PLATEAU_TRUST_PX from the plateau's middle, the middle
+    # is the centre. A symmetric line (however noisy its wide clipped top, as
+    # a Bayer sensor's) keeps the centroid, which averages over its flanks.
+    m, x_lo, x_hi = plateau_middle(row, itop, top - max(2.0, 0.02 * (top - background)))
+    if (np.isfinite(m) and abs(m - c) > PLATEAU_TRUST_PX
+            and abs((x_lo - lo) - (hi - x_hi)) > FLANK_ASYM_PX):
+        return m
+    return c
+
+
+#: How far (px) a clipped peak's centroid over its flanks may stray from its
+#: plateau's middle before the flanks count as pulled (``clipped_centre_guided``):
+#: on a symmetric line the two agree to tenths of a pixel.
+PLATEAU_TRUST_PX = 0.5
+#: How much farther (px) one flank of a clipped peak may reach above half its
+#: height than the other before it counts as a highlight's, not the line's:
+#: a line's two flanks differ by the pixel grid's quantisation, about 1 px.
+FLANK_ASYM_PX = 2.0
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def plateau_middle(row, i, top):
+    """The clipped plateau through column ``i`` (the pixels at ``top`` or
+    above: the clip level less the noise of a clipped top, JPEG's included):
+    (middle, left edge, right edge) in px, each edge placed where its flank,
+    extended by its last two pixels' slope, meets that level; NaNs if ``i``
+    is not on the plateau or a flank does not fall."""
+    n = row.shape[0]
+    if row[i] < top:
+        return np.nan, np.nan, np.nan
+    lo = i
+    while lo > 0 and row[lo - 1] >= top:
+        lo -= 1
+    hi = i
+    while hi < n - 1 and row[hi + 1] >= top:
+        hi += 1
+    if lo < 2 or hi > n - 3:
+        return np.nan, np.nan, np.nan
+    # left edge: between lo - 1 (below the clip) and lo
+    d = row[lo - 1] - row[lo - 2]
+    if d <= 0:
+        return np.nan, np.nan, np.nan
+    x_lo = (lo - 1) + min(max((top - row[lo - 1]) / d, 0.0), 1.0)
+    d = row[hi + 1] - row[hi + 2]
+    if d <= 0:
+        return np.nan, np.nan, np.nan
+    x_hi = (hi + 1) - min(max((top - row[hi + 1]) / d, 0.0), 1.0)
+    return 0.5 * (x_lo + x_hi), x_lo, x_hi

@@ -209,6 +209,27 @@ def test_clipped_centre_stops_at_a_rising_neighbour():
     assert abs(plain - 20.0) < 0.05
 
 
+def test_clipped_line_on_a_broad_highlight_is_centred_on_its_plateau():
+    """A saturated line on a broad highlight to one side (a random layout's
+    merged glare: 3006's drum lost a third of its height where both cameras
+    saw the line so). One flank stays above half the peak's height far out,
+    and the centroid over the flanks slid 2-3 px toward the highlight; the
+    plateau's edges are the line's own. Line, highlight and noise drawn over
+    ranges fixed beforehand."""
+    rng = np.random.default_rng(3)
+    x = np.arange(80, dtype=np.float64)
+    errs = []
+    for _ in range(200):
+        c = 40.0 + rng.uniform(-0.5, 0.5)
+        line = rng.uniform(250, 600) * np.exp(-0.5 * ((x - c) / rng.uniform(1.2, 2.5)) ** 2)
+        off = rng.choice([-1.0, 1.0]) * rng.uniform(3, 15)
+        glare = rng.uniform(60, 180) * np.exp(-0.5 * ((x - c - off) / rng.uniform(6, 20)) ** 2)
+        row = np.round(np.minimum(BG + line + glare + rng.normal(0, 1.0, x.size), 255.0))
+        errs.append(abs(clipped_centre(row.astype(np.float32), float(np.rint(c)), BG, 12) - c))
+    errs = np.asarray(errs)
+    assert np.mean(errs < 1.0) >= 0.95 and np.median(errs) < 0.3, np.sort(errs)[-20:]
+
+
 def test_merged_saturated_highlight_is_held():
     img, c = case_merged()
     merged = band(25, 35)
