@@ -4,13 +4,15 @@
                                            [--profile-frames 24] [--work DIR]
                                            [--layout thesis|random]
                                            [--target centre|correction]
+                                           [--train-layouts 30]
 
 Thesis preset. Training scans: three drums (seeds 31-33), the first with
 the default highlight layout and two with varied ones (layout seeds 1, 2).
 Held-back test scans: two other drums (seeds 41, 42) with layouts 7 and 8,
 which no training scan has. With ``--layout random`` every scan has its
 own random layout (``stages.render.rig.random_layout``): training layouts
-2001-2003, test layouts 2011-2012, none of them among the layouts of
+the first ``--train-layouts`` of 2001-2010 and 2013-2040 (one drum each),
+test layouts 2011-2012, none of them among the layouts of
 ``benchmarks/robust.py`` (1001-1100), on which a model trained here can be
 judged (``robust.py --model ARTIFACT``). Trains every model kind with its
 cross-validated grid search, prints the window-level and detector-level
@@ -39,7 +41,7 @@ from flows.frames import process_part  # noqa: E402
 from flows.learn import (MODEL_KINDS, build_training_set, evaluate_detectors,  # noqa: E402
                          evaluate_windows, save, spec_for, thread_count, train)
 from flows.simulate import simulate_lot, simulate_part  # noqa: E402
-from stages.frame.detect.learned import WindowParams  # noqa: E402
+from stages.frame.detect.learned import LINE_WINDOW_PX, WindowParams  # noqa: E402
 from stages.frame.detect.registry import get_detector  # noqa: E402
 from stages.evaluate import radial_errors  # noqa: E402
 from stages.render.lot import PartPlan  # noqa: E402
@@ -50,7 +52,9 @@ from storage.scans.open import open_scans  # noqa: E402
 
 
 #: Layout seeds of the scans with ``--layout random``: (training, test).
-RANDOM_LAYOUTS = ((2001, 2002, 2003), (2011, 2012))
+#: A correction must have met the variety of highlights it corrects under:
+#: each layout has a handful, so the training takes many layouts.
+RANDOM_LAYOUTS = (tuple(range(2001, 2011)) + tuple(range(2013, 2041)), (2011, 2012))
 
 
 def sim(out: Path, seed: int, frames: int, layout: int | None, kind: str = "thesis") -> Path:
@@ -91,6 +95,9 @@ def main() -> None:
                     help="the scans' highlight layouts (see the module's docstring)")
     ap.add_argument("--target", choices=("centre", "correction"), default="centre",
                     help="what the models predict (stages.frame.detect.learned.WindowParams)")
+    ap.add_argument("--train-layouts", type=int, default=30,
+                    help="with --layout random: how many training layouts (at most "
+                         f"{len(RANDOM_LAYOUTS[0])})")
     ap.add_argument("--reuse", action="store_true",
                     help="evaluate the models already trained in the work folder")
     args = ap.parse_args()
@@ -99,9 +106,10 @@ def main() -> None:
     n = args.frames_per_scan
     t0 = time.perf_counter()
     if args.layout == "random":
-        (t1, t2, t3), (e1, e2) = RANDOM_LAYOUTS
-        train_scans = [sim(work / f"train-r{t}", 31 + i, n, t, "random")
-                       for i, t in enumerate((t1, t2, t3))]
+        layouts, (e1, e2) = RANDOM_LAYOUTS
+        # Drum seeds 31-40, then 100 on: none is a test drum's (41, 42).
+        train_scans = [sim(work / f"train-r{t}", 31 + i if i < 10 else 90 + i, n, t, "random")
+                       for i, t in enumerate(layouts[:args.train_layouts])]
         test_scans = [sim(work / f"test-r{e}", 41 + i, n, e, "random")
                       for i, e in enumerate((e1, e2))]
         test_set = f"seeds 41,42 random layouts {e1},{e2}"
@@ -111,7 +119,8 @@ def main() -> None:
         test_scans = [sim(work / "test-41", 41, n, 7), sim(work / "test-42", 42, n, 8)]
         test_set = "seeds 41,42 layouts 7,8"
     print(f"work {work}; scans simulated in {time.perf_counter() - t0:.0f} s")
-    window = WindowParams(target=args.target)
+    window = (WindowParams(window_px=LINE_WINDOW_PX, target="correction")
+              if args.target == "correction" else WindowParams())
     ts = build_training_set([str(s) for s in train_scans], n, window, "truth", seed=0)
     test = build_training_set([str(s) for s in test_scans], n, window, "truth", seed=1)
     print(f"training rows {len(ts)} ({np.unique(ts.image).size} images), "
@@ -133,7 +142,7 @@ def main() -> None:
         fitted[kind] = tr.model
         print(f"{kind:7s} cv within 1 px {tr.cv_within_1px:.4f}, MAE {tr.cv_mae:.3f} px, "
               f"{tr.train_rows} rows, {tr.seconds:.0f} s, {tr.best_params}")
-    win_rows = evaluate_windows(fitted, test)
+    win_rows = evaluate_windows(fitted, test, window=window)
     det_rows = evaluate_detectors(artifacts, [str(s) for s in test_scans], frames_per_scan=n)
     write_evaluation(models_dir, [{**r, "test_set": test_set,
                                    "artifact": str(artifacts.get(r["model"], ""))}

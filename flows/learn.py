@@ -25,8 +25,9 @@ import numpy as np
 
 from stages.frame.detect import flags as F
 from stages.frame.detect.classical import ClassicalParams, detect_line
-from stages.frame.detect.learned import (LearnedFactory, LearnedParams, WindowParams,
-                                   detect_learned, regression_metrics, training_rows)
+from stages.frame.detect.learned import (LEGACY_WINDOW, LearnedFactory, LearnedParams,
+                                         WindowParams, detect_learned, predict,
+                                         regression_metrics, training_rows)
 from stages.frame.detect.registry import DetectorSpec, get_detector, register
 from storage.models import (find_artifacts, load_model, read_model_meta, write_model,
                             write_trainset)
@@ -223,11 +224,17 @@ def save(trained: Trained, ts: TrainingSet, window: WindowParams, out: str | Pat
     return write_model(out, f"learned-{trained.kind}", trained.model, meta)
 
 
+def window_of(meta: dict) -> WindowParams:
+    """An artifact's window; one written before a window field existed is
+    read with the value it was trained with (``LEGACY_WINDOW``)."""
+    return WindowParams(**{**LEGACY_WINDOW, **meta["window"]})
+
+
 def spec_for(artifact: Path) -> DetectorSpec:
     meta = read_model_meta(artifact)
-    params = LearnedParams(str(artifact), meta["model_sha256"], meta["model"],
-                           WindowParams(**meta["window"]))
-    return DetectorSpec(f"learned-{meta['model']}", "2",
+    params = LearnedParams(str(artifact), meta["model_sha256"], meta["model"], window_of(meta))
+    # Version 3: a correction in the line's frame, mirrored, on suspect rows.
+    return DetectorSpec(f"learned-{meta['model']}", "3",
                         f"learned ({meta['model']}) "
                         f"{'correction of the centre' if params.window.target == 'correction' else 'centre'}"
                         f" in a {params.window.window_px} px "
@@ -263,15 +270,18 @@ def _case_rows(case_bits: np.ndarray) -> dict[str, np.ndarray]:
     return out
 
 
-def evaluate_windows(models: dict[str, object], ts: TrainingSet, repeats: int = 3) -> list[dict]:
+def evaluate_windows(models: dict[str, object], ts: TrainingSet, repeats: int = 3,
+                     window: WindowParams | None = None) -> list[dict]:
     """Window-level metrics on a held-back set, with inference rows/s (the
-    best of ``repeats`` batch predictions)."""
+    best of ``repeats`` batch predictions); ``window``: the models' window,
+    whose prediction they are judged by (``stages.frame.detect.learned.predict``;
+    None: the model's own output)."""
     rows = []
     for name, model in models.items():
         best = np.inf
         for _ in range(repeats):
             t0 = time.perf_counter()
-            pred = model.predict(ts.X)
+            pred = model.predict(ts.X) if window is None else predict(model, ts.X, window)
             best = min(best, time.perf_counter() - t0)
         m = regression_metrics(ts.y, pred)
         rows.append({"model": name, "level": "window", **m, "rows_per_s": len(ts) / best})

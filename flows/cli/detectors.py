@@ -21,7 +21,9 @@ def train_detector(
         labels: str = typer.Option("truth", help="truth, or a detector whose centres label "
                                    "real scans (the thesis's way)"),
         frames_per_scan: int = typer.Option(6, min=1, help="frames sampled per scan"),
-        window_px: int = typer.Option(32, min=8, help="row window (px)"),
+        window_px: Optional[int] = typer.Option(None, min=8, help="row window (px); default 32 "
+                                                "for target centre, 25 (sampled around the "
+                                                "extractor's centre) for correction"),
         target: str = typer.Option("centre", help="what a model predicts: centre (the line's "
                                    "place in the window) or correction (its offset from the "
                                    "classical extractor's sub-pixel centre)"),
@@ -34,7 +36,7 @@ def train_detector(
 
     from flows.learn import (MODEL_KINDS, build_training_set, evaluate_detectors,
                              evaluate_windows, save, save_trainset, thread_count, train)
-    from stages.frame.detect.learned import WindowParams
+    from stages.frame.detect.learned import LINE_WINDOW_PX, WindowParams
     from storage.errors import ScanError
     from storage.models import write_evaluation
 
@@ -43,6 +45,8 @@ def train_detector(
     if bad:
         fail_usage(f"unknown model kind(s) {bad}; choose from {list(MODEL_KINDS)} or all")
     try:
+        if window_px is None:
+            window_px = LINE_WINDOW_PX if target == "correction" else WindowParams.window_px
         window = WindowParams(window_px=window_px, target=target)
     except ValueError as exc:
         fail_usage(str(exc))
@@ -68,7 +72,7 @@ def train_detector(
         return
     rows = [{**r, "test_set": ";".join(str(t) for t in test),
              "artifact": str(artifacts.get(r["model"], ""))}
-            for r in evaluate_windows(fitted, test_ts)
+            for r in evaluate_windows(fitted, test_ts, window=window)
             + evaluate_detectors(artifacts, [str(t) for t in test])]
     path = write_evaluation(out, rows)
     typer.echo(f"{'model':10s} {'level':18s} {'n':>7s} {'MAE':>6s} {'RMSE':>6s} {'MSLE':>8s} "

@@ -74,7 +74,7 @@ def test_train_detector_cli_registers_evaluates_and_runs(scans, tmp_path, monkey
 
     monkeypatch.setenv("STEREOLASER_MODELS", str(models))
     res = runner.invoke(app, ["detectors"])
-    assert res.exit_code == 0 and "learned-tree-2-" in res.output
+    assert res.exit_code == 0 and "learned-tree-3-" in res.output
     (spec,) = [s for s in register_models() if s.name == "learned-tree"]
     assert spec.key.split("-")[-1] != ""
     res = runner.invoke(app, ["run", str(test_dir[0]), "--results", str(tmp_path / "r"),
@@ -97,3 +97,21 @@ def test_a_correction_set_refuses_the_extractors_own_labels(tmp_path):
     from stages.frame.detect.learned import WindowParams
     with pytest.raises(ValueError, match="correction of nil"):
         build_training_set([tmp_path], 2, WindowParams(target="correction"), "classical")
+
+
+def test_an_artifact_from_before_the_line_frame_runs_as_it_was_trained(tmp_path):
+    """An artifact whose window predates ``frame``, ``mirror`` and
+    ``apply_flags`` ran on grid windows over every row: read so, not with
+    today's defaults (its model would be fed windows it never saw)."""
+    from flows.learn import spec_for
+
+    old = {"window_px": 32, "smooth_sigma_px": 1.2, "jitter_px": 8.0, "target": "correction"}
+    meta = {"model": "knn", "window": old, "training_set": {"rows": 10, "labels": "truth"}}
+    window = spec_for(write_model(tmp_path, "learned-knn", {"w": 1}, meta)).params.window
+    assert (window.frame, window.mirror, window.apply_flags) == ("grid", False, 0)
+    assert window.window_px == 32 and window.target == "correction"
+    new = {**old, "window_px": 25, "frame": "line", "mirror": True, "apply_flags": 64}
+    window = spec_for(write_model(tmp_path / "new", "learned-knn", {"w": 1},
+                                  {**meta, "window": new})).params.window
+    assert (window.frame, window.mirror, window.apply_flags, window.window_px) == \
+        ("line", True, 64, 25)

@@ -3,7 +3,14 @@
 A model sees one row at a time: a window of ``window_px`` pixels of the
 Gaussian-smoothed row, min-max normalised, and predicts where in the window
 the line's centre is (px, float), or (``WindowParams.target``
-``"correction"``) how far it is from the extractor's sub-pixel centre. The rest is the classical detector's:
+``"correction"``) how far it is from the extractor's sub-pixel centre. A
+correction is read from a window resampled on that centre (the line's own
+frame, ``WindowParams.frame``), made antisymmetric under mirroring the
+window (a mirrored row's pull is the opposite one), and applied only to
+the rows whose fit the extractor itself found suspect (``apply_flags``:
+a diffused double top, a clipped top). On a clean row the Gaussian fit is
+the better estimator: a model's correction there is noise of its own,
+which moves rows past 0.1 mm of depth that the fit had right. The rest is the classical detector's:
 its line extractor (the cheapest path through each row's candidates over
 the whole image, ``stages.frame.detect.classical``) picks each row's window
 and says which rows have no line (holes, blinded rows), and its flags
@@ -37,6 +44,18 @@ from stages.frame.detect.classical import (ClassicalParams, LineDetection, detec
 
 #: What a model predicts (``WindowParams.target``).
 TARGETS = ("centre", "correction")
+#: Where a correction's window is sampled (``WindowParams.frame``).
+FRAMES = ("line", "grid")
+#: The rows a correction applies to by default: the extractor's fit is
+#: suspect there (``flags.DOUBLE``: two merged peaks or a flat top;
+#: ``flags.SATURATED``: the centre of a clipped plateau).
+SUSPECT_FLAGS = F.DOUBLE | F.SATURATED
+#: A correction window's width in the line's frame (px): +-12 px around the
+#: extractor's centre, wider than a highlight merged with the line pulls.
+LINE_WINDOW_PX = 25
+#: Window fields of artifacts written before ``frame``, ``mirror`` and
+#: ``apply_flags`` existed: they were trained and run that way.
+LEGACY_WINDOW = {"frame": "grid", "mirror": False, "apply_flags": 0}
 
 
 @dataclass(frozen=True)
@@ -52,16 +71,46 @@ class WindowParams:
     flank, a clipped top, a diffused band) and keeps the fit's precision
     elsewhere. A model that finds the line alone is as precise as it can
     place a peak from 32 grey levels; 0.2 px is 0.1 mm of depth on the
-    thesis rig."""
+    thesis rig.
+
+    For target ``correction`` only: ``frame`` ``"line"`` samples the
+    window at ``window_px`` offsets around the extractor's sub-pixel centre
+    (linear interpolation of the smoothed row; the centre is the window's
+    middle, so a clean symmetric line reads the same at every sub-pixel
+    place) and ``"grid"`` takes whole pixels with the centre's place as a
+    last feature (artifacts before ``frame``). ``mirror``: training rows
+    are also given mirrored (the label negated) and a prediction is
+    ``(m(x) - m(mirror x)) / 2``, so the model's correction is
+    antisymmetric as the physics is (line frame only). ``apply_flags``:
+    the correction applies only to rows with one of these flag bits
+    (``stages.frame.detect.flags``); other rows keep the extractor's
+    centre. 0: every row."""
 
     window_px: int = 32
     smooth_sigma_px: float = 1.2
     jitter_px: float = 8.0   # training only, target "centre": the window's offset from the truth
     target: str = "centre"
+    frame: str = "line"
+    mirror: bool = True
+    apply_flags: int = SUSPECT_FLAGS
 
     def __post_init__(self):
         if self.target not in TARGETS:
             raise ValueError(f"unknown learned target {self.target!r}; choose from {TARGETS}")
+        if self.frame not in FRAMES:
+            raise ValueError(f"unknown learned window frame {self.frame!r}; choose from {FRAMES}")
+        if self.mirror and self.target == "correction" and self.frame != "line":
+            raise ValueError("a mirrored correction needs the line's frame (frame='line'): "
+                             "a grid window is not symmetric about the centre")
+
+    @property
+    def line_frame(self) -> bool:
+        """Whether windows are sampled around the centre (target correction)."""
+        return self.target == "correction" and self.frame == "line"
+
+    @property
+    def mirrored(self) -> bool:
+        return self.line_frame and self.mirror
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -105,11 +154,37 @@ def windows(smoothed: np.ndarray, rows: np.ndarray, centres: np.ndarray,
     return X, start
 
 
+def line_windows(smoothed: np.ndarray, rows: np.ndarray, centres: np.ndarray,
+                 window_px: int) -> np.ndarray:
+    """(n, window_px) float32 windows sampled at ``centres + offsets``, the
+    offsets ``window_px`` steps of 1 px symmetric about 0 (linear
+    interpolation; a sample beyond the image takes its edge pixel), each
+    min-max normalised to 0..1. Reversing a window's columns mirrors it
+    about its centre."""
+    width = smoothed.shape[1]
+    offsets = np.arange(window_px) - (window_px - 1) / 2.0
+    pos = np.clip(np.asarray(centres, np.float64)[:, None] + offsets[None, :], 0, width - 1)
+    i0 = np.minimum(np.floor(pos).astype(np.int64), width - 1)
+    i1 = np.minimum(i0 + 1, width - 1)
+    f = (pos - i0).astype(np.float32)
+    r = np.asarray(rows)[:, None]
+    X = smoothed[r, i0] * (1 - f) + smoothed[r, i1] * f
+    lo = X.min(axis=1, keepdims=True)
+    span = X.max(axis=1, keepdims=True) - lo
+    return ((X - lo) / np.maximum(span, 1e-3)).astype(np.float32)
+
+
 def features(smoothed: np.ndarray, rows: np.ndarray, centres: np.ndarray,
              params: WindowParams) -> tuple[np.ndarray, np.ndarray]:
-    """The model's input for windows on ``centres`` (see ``windows``); with
-    target ``correction`` one more column: where the centre lies in the
-    window, from its middle (px)."""
+    """The model's input for windows on ``centres``: in the line's frame
+    (``line_windows``; the start returned is the window's first sample's
+    column, rounded), else whole pixels (``windows``), with target
+    ``correction`` one more column: where the centre lies in the window,
+    from its middle (px)."""
+    if params.line_frame:
+        X = line_windows(smoothed, rows, centres, params.window_px)
+        start = np.rint(np.asarray(centres, float) - (params.window_px - 1) / 2).astype(np.int64)
+        return X, start
     X, start = windows(smoothed, rows, centres, params.window_px)
     if params.target == "correction":
         where = (np.asarray(centres, np.float64) - start - params.window_px / 2).astype(np.float32)
@@ -123,8 +198,12 @@ def training_rows(image: np.ndarray, centre: np.ndarray, params: WindowParams,
     """(X, y, rows) of one image's rows that have a centre (truth or labels):
     ``y`` is the centre's position inside the window (px); with target
     ``correction``, the rows where the extractor's centres ``track`` have
-    one too, and ``y`` is the centre minus the track's (px)."""
-    width = params.window_px + (params.target == "correction")
+    one too, and ``y`` is the centre minus the track's (px); a mirrored
+    window (``WindowParams.mirror``) adds each row once more, reversed,
+    with ``-y`` (``rows`` then lists each row twice). Every row trains a
+    correction, not only those it will apply to (``apply_flags``): the
+    pull's shape is the same on a flagged row and an unflagged one."""
+    width = params.window_px + (params.target == "correction" and not params.line_frame)
     if params.target == "correction":
         if track is None:
             raise ValueError("target 'correction' needs the extractor's centres (track)")
@@ -139,7 +218,13 @@ def training_rows(image: np.ndarray, centre: np.ndarray, params: WindowParams,
     sm = smooth_rows(image, params.smooth_sigma_px)
     if params.target == "correction":
         X, _ = features(sm, rows, track[rows], params)
-        return X, (centre[rows] - track[rows]).astype(np.float32), rows
+        y = (centre[rows] - track[rows]).astype(np.float32)
+        if params.mirrored:
+            # The mirror image of a row, its pull the other way: the same
+            # physics, so the model learns it antisymmetric.
+            return (np.concatenate([X, X[:, ::-1]]), np.concatenate([y, -y]),
+                    np.concatenate([rows, rows]))
+        return X, y, rows
     guess = centre[rows] + rng.uniform(-params.jitter_px, params.jitter_px, rows.size)
     X, start = windows(sm, rows, guess, params.window_px)
     y = (centre[rows] - start).astype(np.float32)
@@ -197,18 +282,34 @@ def _on_track(track: LineDetection, sm: np.ndarray, model: Any,
     else:
         held = held[:0]
     rows = np.sort(np.concatenate([found, held]))
+    w = params.window
+    if w.target == "correction" and w.apply_flags:
+        # Only rows the extractor's own checks found suspect are corrected;
+        # the others (held rows without a centre among them) stay its own.
+        centre[found] = track.centre[found]
+        rows = found[(track.flags[found] & w.apply_flags) != 0]
     if rows.size:
-        X, start = features(sm, rows, guess[rows], params.window)
-        pred = np.asarray(model.predict(X), dtype=np.float64).reshape(-1)
-        if params.window.target == "correction":
+        X, start = features(sm, rows, guess[rows], w)
+        pred = predict(model, X, w)
+        if w.target == "correction":
             at = guess[rows] + pred
         else:
             at = start + pred
-        ok = np.isfinite(pred) & (at >= start - 0.5) & (at <= start + params.window.window_px - 0.5)
+        ok = np.isfinite(pred) & (at >= start - 0.5) & (at <= start + w.window_px - 0.5)
         centre[rows[ok]] = at[ok]
+        centre[rows[~ok]] = np.nan
         flags[rows[~ok]] |= F.OUTLIER
     return LineDetection(centre, track.peak, track.width, flags, track.line_width_px,
                          track.seed_row, doubt=track.doubt)
+
+
+def predict(model: Any, X: np.ndarray, window: WindowParams) -> np.ndarray:
+    """The model's output per window (float64); for a mirrored correction
+    ``(m(x) - m(mirror x)) / 2``."""
+    pred = np.asarray(model.predict(X), dtype=np.float64).reshape(-1)
+    if window.mirrored:
+        pred = 0.5 * (pred - np.asarray(model.predict(X[:, ::-1]), np.float64).reshape(-1))
+    return pred
 
 
 class LearnedFactory:

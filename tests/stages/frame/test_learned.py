@@ -7,7 +7,8 @@ import pytest
 from stages.frame.detect import flags as F
 from stages.frame.detect.classical import detect_line
 from stages.frame.detect.learned import (LearnedParams, WindowParams, detect_learned,
-                                   regression_metrics, smooth_rows, training_rows, windows)
+                                         line_windows, predict, regression_metrics, smooth_rows,
+                                         training_rows, windows)
 
 
 def line_image(rows=200, cols=120, centre=None, sigma=1.5, peak=150.0, seed=0):
@@ -139,16 +140,19 @@ def test_a_correction_model_learns_where_the_fit_is_pulled():
     held-back images of the same kind it takes out most of a flank
     highlight's pull, on each image, and on a clean line it adds next to
     nothing. (With 8 training images with a highlight instead of 40, it made
-    some held-back images worse: a correction needs the variety it meets.)"""
+    some held-back images worse: a correction needs the variety it meets.)
+    A broad flank highlight raises none of the extractor's suspect flags, so
+    the correction is applied to every row here (``apply_flags=0``)."""
     from sklearn.neighbors import KNeighborsRegressor
 
-    p = WindowParams(target="correction")
+    p = WindowParams(window_px=25, target="correction", apply_flags=0)
     Xs, ys = [], []
     for seed in range(80):
         # Lines with and without a highlight, as a training set must have.
         img, c = _pulled_line(seed, highlight=seed % 2 == 0)
         X, y, rows = training_rows(img, c, p, np.random.default_rng(seed), detect_line(img).centre)
-        assert X.shape[1] == p.window_px + 1 and rows.size > 0.9 * c.size
+        # Line frame: no column for the centre's place; mirrored: each row twice.
+        assert X.shape[1] == p.window_px and rows.size > 2 * 0.9 * c.size
         Xs.append(X)
         ys.append(y)
     model = KNeighborsRegressor(n_neighbors=50).fit(np.concatenate(Xs), np.concatenate(ys))
@@ -176,3 +180,89 @@ def test_a_correction_target_needs_the_extractors_centres():
         training_rows(img, c, WindowParams(target="correction"), np.random.default_rng(0))
     with pytest.raises(ValueError, match="target"):
         WindowParams(target="offset")
+
+
+def _line_row(centre, cols=80, sigma=1.6, skew=0.0):
+    x = np.arange(cols, dtype=np.float32)
+    g = 150.0 * np.exp(-0.5 * ((x - centre) / sigma) ** 2)
+    g += skew * np.exp(-0.5 * ((x - centre - 3.0) / 3.0) ** 2)
+    return (10.0 + g).astype(np.float32)[None, :]
+
+
+@pytest.mark.parametrize("centre", [30.0, 30.25, 30.5, 41.83])
+def test_a_line_window_is_the_line_in_its_own_frame(centre):
+    """Sampled around the centre, a symmetric line reads symmetric and the
+    same at every sub-pixel place (a grid window does neither); a line
+    pulled to one side reads as the mirror image of one pulled to the other."""
+    ref = line_windows(_line_row(40.0), np.array([0]), np.array([40.0]), 25)
+    X = line_windows(_line_row(centre), np.array([0]), np.array([centre]), 25)
+    assert X.shape == (1, 25) and np.isclose(X.max(), 1.0, atol=0.02) and X.min() >= 0
+    np.testing.assert_allclose(X[0], X[0, ::-1], atol=0.02)
+    # Linear interpolation between pixels of a line this narrow: a few hundredths.
+    np.testing.assert_allclose(X, ref, atol=0.05)
+    right = line_windows(_line_row(centre, skew=60.0), np.array([0]), np.array([centre]), 25)
+    left = line_windows(_line_row(centre, skew=60.0)[:, ::-1].copy(), np.array([0]),
+                        np.array([79.0 - centre]), 25)
+    np.testing.assert_allclose(right[0], left[0, ::-1], atol=0.03)
+    assert np.abs(right[0] - right[0, ::-1]).max() > 0.1
+
+
+def test_a_mirrored_correction_is_antisymmetric():
+    """Training rows are given twice, the second mirrored with the label
+    negated; a prediction is antisymmetrised, whatever the model."""
+    img, c = _pulled_line(7)
+    p = WindowParams(window_px=25, target="correction")
+    track = detect_line(img).centre
+    X, y, rows = training_rows(img, c, p, np.random.default_rng(0), track)
+    n = X.shape[0] // 2
+    np.testing.assert_array_equal(X[n:], X[:n, ::-1])
+    np.testing.assert_array_equal(y[n:], -y[:n])
+    np.testing.assert_array_equal(rows[n:], rows[:n])
+
+    class Lopsided:  # not antisymmetric: a bias and a weight on one side
+        def predict(self, X):
+            return 0.3 + X[:, :5].sum(axis=1)
+
+    a = predict(Lopsided(), X[:n], p)
+    np.testing.assert_allclose(predict(Lopsided(), X[n:], p), -a)
+    assert np.abs(a).max() > 0.1
+    with pytest.raises(ValueError, match="line"):
+        WindowParams(target="correction", frame="grid", mirror=True)
+
+
+def _clipped_band_image(seed):
+    """A line whose peak saturates over a band of rows (the extractor's
+    SATURATED rows), the band's place and length drawn from ranges fixed here."""
+    rng = np.random.default_rng(seed)
+    img, c = line_image(seed=seed)
+    a = int(rng.integers(20, 120))
+    b = a + int(rng.integers(20, 60))
+    x = np.arange(img.shape[1])[None, :]
+    boost = 400.0 * np.exp(-0.5 * ((x - c[a:b, None]) / 1.5) ** 2)
+    img[a:b] = np.clip(img[a:b].astype(float) + boost, 0, 255).astype(np.uint8)
+    return img
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_a_correction_applies_only_to_rows_the_extractor_found_suspect(seed):
+    """Rows whose fit the extractor's checks passed keep its centre to the
+    bit, whatever the model says; flagged rows (here clipped tops) take the
+    model's correction."""
+    class Push:
+        def predict(self, X):
+            return np.full(X.shape[0], 0.7)
+
+    img = _clipped_band_image(seed)
+    ref = detect_line(img)
+    p = WindowParams(window_px=25, target="correction", mirror=False)
+    det = detect_learned(img, Push(), LearnedParams("unused", "0" * 64, "push", p))
+    found = np.isfinite(ref.centre)
+    suspect = found & ((ref.flags & p.apply_flags) != 0)
+    assert suspect.sum() >= 10 and (found & ~suspect).sum() >= 100
+    np.testing.assert_array_equal(det.centre[found & ~suspect], ref.centre[found & ~suspect])
+    np.testing.assert_allclose(det.centre[suspect], ref.centre[suspect] + 0.7)
+    # apply_flags=0: every row of the track is corrected.
+    every = detect_learned(img, Push(), LearnedParams(
+        "unused", "0" * 64, "push", WindowParams(window_px=25, target="correction",
+                                                 mirror=False, apply_flags=0)))
+    np.testing.assert_allclose(every.centre[found], ref.centre[found] + 0.7)
