@@ -21,7 +21,11 @@ Readers accept every version listed in ``*_READ``; writers write the first.
 The other stores are one version each: ``stereolaser.golden/1`` (a product's
 golden part, ``storage.golden``), ``stereolaser.model/1`` and
 ``stereolaser.trainset/1`` (learned detectors and their training sets,
-``storage.models``). ``frame_info`` is the profile store's per-frame scalars
+``storage.models``). A model's ``window`` (``model.json``) may lack the
+fields ``frame``, ``mirror`` and ``apply_flags``: such an artifact predates
+them and is read as trained, on grid windows over every row
+(``stages.frame.detect.learned.LEGACY_WINDOW``), so the version stays.
+``frame_info`` is the profile store's per-frame scalars
 in one array, its columns named by ``FRAME_INFO_FIELDS`` (also written to the
 store's ``frame_info_fields`` attribute).
 """
