@@ -7,10 +7,15 @@ the line's centre is (px, float), or (``WindowParams.target``
 correction is read from a window resampled on that centre (the line's own
 frame, ``WindowParams.frame``), made antisymmetric under mirroring the
 window (a mirrored row's pull is the opposite one), and applied only to
-the rows whose fit the extractor itself found suspect (``apply_flags``:
-a diffused double top, a clipped top). On a clean row the Gaussian fit is
-the better estimator: a model's correction there is noise of its own,
-which moves rows past 0.1 mm of depth that the fit had right. The rest is the classical detector's:
+the rows whose centre the extractor itself could not fit (``apply_flags``:
+a clipped top, centred from its plateau and flanks). On a clean row the
+Gaussian fit is the better estimator: a model's correction there is noise
+of its own, which moves rows past 0.1 mm of depth (about 0.2 px) that the
+fit had right. On a double top (two merged peaks averaged) the fit is
+right on a diffused line and pulled on a highlight's hump; on held-out
+layouts the model's correction there left as many rows beyond 0.1 and
+0.2 px as before, so those rows keep the fit too. The rest is the
+classical detector's:
 its line extractor (the cheapest path through each row's candidates over
 the whole image, ``stages.frame.detect.classical``) picks each row's window
 and says which rows have no line (holes, blinded rows), and its flags
@@ -46,10 +51,10 @@ from stages.frame.detect.classical import (ClassicalParams, LineDetection, detec
 TARGETS = ("centre", "correction")
 #: Where a correction's window is sampled (``WindowParams.frame``).
 FRAMES = ("line", "grid")
-#: The rows a correction applies to by default: the extractor's fit is
-#: suspect there (``flags.DOUBLE``: two merged peaks or a flat top;
-#: ``flags.SATURATED``: the centre of a clipped plateau).
-SUSPECT_FLAGS = F.DOUBLE | F.SATURATED
+#: The rows a correction applies to by default: the extractor had no top
+#: to fit there (``flags.SATURATED``: the centre of a clipped plateau, off
+#: by tenths of a px or more on most such rows).
+SUSPECT_FLAGS = F.SATURATED
 #: A correction window's width in the line's frame (px): +-12 px around the
 #: extractor's centre, wider than a highlight merged with the line pulls.
 LINE_WINDOW_PX = 25
@@ -284,7 +289,7 @@ def _on_track(track: LineDetection, sm: np.ndarray, model: Any,
     rows = np.sort(np.concatenate([found, held]))
     w = params.window
     if w.target == "correction" and w.apply_flags:
-        # Only rows the extractor's own checks found suspect are corrected;
+        # Only rows the extractor could not fit (apply_flags) are corrected;
         # the others (held rows without a centre among them) stay its own.
         centre[found] = track.centre[found]
         rows = found[(track.flags[found] & w.apply_flags) != 0]
