@@ -233,7 +233,8 @@ def window_of(meta: dict) -> WindowParams:
 def spec_for(artifact: Path) -> DetectorSpec:
     meta = read_model_meta(artifact)
     params = LearnedParams(str(artifact), meta["model_sha256"], meta["model"], window_of(meta))
-    # Version 3: a correction in the line's frame, mirrored, on clipped rows only.
+    # Version 3: a correction in the line's frame, mirrored, on clipped rows and
+    # where it is a px or more.
     return DetectorSpec(f"learned-{meta['model']}", "3",
                         f"learned ({meta['model']}) "
                         f"{'correction of the centre' if params.window.target == 'correction' else 'centre'}"

@@ -22,8 +22,9 @@ The other stores are one version each: ``stereolaser.golden/1`` (a product's
 golden part, ``storage.golden``), ``stereolaser.model/1`` and
 ``stereolaser.trainset/1`` (learned detectors and their training sets,
 ``storage.models``). A model's ``window`` (``model.json``) may lack the
-fields ``frame``, ``mirror`` and ``apply_flags``: such an artifact predates
-them and is read as trained, on grid windows over every row
+fields ``frame``, ``mirror``, ``apply_flags`` and ``min_correction_px``:
+such an artifact predates them and is read as trained, on grid windows
+over every row
 (``stages.frame.detect.learned.LEGACY_WINDOW``), so the version stays.
 ``frame_info`` is the profile store's per-frame scalars
 in one array, its columns named by ``FRAME_INFO_FIELDS`` (also written to the

@@ -100,17 +100,20 @@ def test_a_correction_set_refuses_the_extractors_own_labels(tmp_path):
 
 
 def test_an_artifact_from_before_the_line_frame_runs_as_it_was_trained(tmp_path):
-    """An artifact whose window predates ``frame``, ``mirror`` and
-    ``apply_flags`` ran on grid windows over every row: read so, not with
+    """An artifact whose window predates ``frame``, ``mirror``,
+    ``apply_flags`` and ``min_correction_px`` ran on grid windows over every
+    row: read so, not with
     today's defaults (its model would be fed windows it never saw)."""
     from flows.learn import spec_for
 
     old = {"window_px": 32, "smooth_sigma_px": 1.2, "jitter_px": 8.0, "target": "correction"}
     meta = {"model": "knn", "window": old, "training_set": {"rows": 10, "labels": "truth"}}
     window = spec_for(write_model(tmp_path, "learned-knn", {"w": 1}, meta)).params.window
-    assert (window.frame, window.mirror, window.apply_flags) == ("grid", False, 0)
+    assert (window.frame, window.mirror, window.apply_flags, window.min_correction_px) == \
+        ("grid", False, 0, 0.0)
     assert window.window_px == 32 and window.target == "correction"
-    new = {**old, "window_px": 25, "frame": "line", "mirror": True, "apply_flags": 64}
+    new = {**old, "window_px": 25, "frame": "line", "mirror": True, "apply_flags": 64,
+           "min_correction_px": 1.0}
     window = spec_for(write_model(tmp_path / "new", "learned-knn", {"w": 1},
                                   {**meta, "window": new})).params.window
     assert (window.frame, window.mirror, window.apply_flags, window.window_px) == \

@@ -8,7 +8,8 @@ correction is read from a window resampled on that centre (the line's own
 frame, ``WindowParams.frame``), made antisymmetric under mirroring the
 window (a mirrored row's pull is the opposite one), and applied only to
 the rows whose centre the extractor itself could not fit (``apply_flags``:
-a clipped top, centred from its plateau and flanks). On a clean row the
+a clipped top, centred from its plateau and flanks) or that it moves by
+a px or more (``min_correction_px``). On a clean row the
 Gaussian fit is the better estimator: a model's correction there is noise
 of its own, which moves rows past 0.1 mm of depth (about 0.2 px) that the
 fit had right. On a double top (two merged peaks averaged) the fit is
@@ -60,7 +61,7 @@ SUSPECT_FLAGS = F.SATURATED
 LINE_WINDOW_PX = 25
 #: Window fields of artifacts written before ``frame``, ``mirror`` and
 #: ``apply_flags`` existed: they were trained and run that way.
-LEGACY_WINDOW = {"frame": "grid", "mirror": False, "apply_flags": 0}
+LEGACY_WINDOW = {"frame": "grid", "mirror": False, "apply_flags": 0, "min_correction_px": 0.0}
 
 
 @dataclass(frozen=True)
@@ -86,10 +87,14 @@ class WindowParams:
     last feature (artifacts before ``frame``). ``mirror``: training rows
     are also given mirrored (the label negated) and a prediction is
     ``(m(x) - m(mirror x)) / 2``, so the model's correction is
-    antisymmetric as the physics is (line frame only). ``apply_flags``:
-    the correction applies only to rows with one of these flag bits
-    (``stages.frame.detect.flags``); other rows keep the extractor's
-    centre. 0: every row."""
+    antisymmetric as the physics is (line frame only). A row takes the
+    correction where its flags have one of ``apply_flags``
+    (``stages.frame.detect.flags``), or where the correction is at least
+    ``min_correction_px``; other rows keep the extractor's centre (0 and
+    0.0: every row). A correction of a px or more is beyond the fit's
+    sub-pixel error on a clean row: it says the fit landed off the line's
+    centre (a highlight's hump, a plateau), which the model tells well;
+    below it the model's correction is noise of the fit's own size."""
 
     window_px: int = 32
     smooth_sigma_px: float = 1.2
@@ -98,6 +103,7 @@ class WindowParams:
     frame: str = "line"
     mirror: bool = True
     apply_flags: int = SUSPECT_FLAGS
+    min_correction_px: float = 1.0
 
     def __post_init__(self):
         if self.target not in TARGETS:
@@ -288,14 +294,19 @@ def _on_track(track: LineDetection, sm: np.ndarray, model: Any,
         held = held[:0]
     rows = np.sort(np.concatenate([found, held]))
     w = params.window
-    if w.target == "correction" and w.apply_flags:
-        # Only rows the extractor could not fit (apply_flags) are corrected;
-        # the others (held rows without a centre among them) stay its own.
+    gated = w.target == "correction" and (w.apply_flags or w.min_correction_px > 0)
+    if gated:
+        # Only rows the extractor could not fit (apply_flags) or that the
+        # model moves by a px or more are corrected; the others (held rows
+        # without a centre among them) stay the extractor's.
         centre[found] = track.centre[found]
-        rows = found[(track.flags[found] & w.apply_flags) != 0]
+        rows = found
     if rows.size:
         X, start = features(sm, rows, guess[rows], w)
         pred = predict(model, X, w)
+        if gated:
+            take = ((track.flags[rows] & w.apply_flags) != 0) | (np.abs(pred) >= w.min_correction_px)
+            rows, start, pred = rows[take], start[take], pred[take]
         if w.target == "correction":
             at = guess[rows] + pred
         else:

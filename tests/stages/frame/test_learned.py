@@ -141,11 +141,12 @@ def test_a_correction_model_learns_where_the_fit_is_pulled():
     highlight's pull, on each image, and on a clean line it adds next to
     nothing. (With 8 training images with a highlight instead of 40, it made
     some held-back images worse: a correction needs the variety it meets.)
-    A broad flank highlight raises none of the extractor's suspect flags, so
-    the correction is applied to every row here (``apply_flags=0``)."""
+    A broad flank highlight raises none of the extractor's flags and pulls
+    by less than a px, so the correction is applied to every row here
+    (``apply_flags=0``, ``min_correction_px=0``)."""
     from sklearn.neighbors import KNeighborsRegressor
 
-    p = WindowParams(window_px=25, target="correction", apply_flags=0)
+    p = WindowParams(window_px=25, target="correction", apply_flags=0, min_correction_px=0.0)
     Xs, ys = [], []
     for seed in range(80):
         # Lines with and without a highlight, as a training set must have.
@@ -244,25 +245,33 @@ def _clipped_band_image(seed):
 
 
 @pytest.mark.parametrize("seed", range(3))
-def test_a_correction_applies_only_to_rows_the_extractor_found_suspect(seed):
-    """Rows whose fit the extractor's checks passed keep its centre to the
-    bit, whatever the model says; flagged rows (here clipped tops) take the
-    model's correction."""
+def test_a_correction_applies_only_where_the_fit_failed_or_is_a_px_off(seed):
+    """Rows the extractor fitted keep its centre to the bit where the model
+    moves them by less than ``min_correction_px``; flagged rows (here
+    clipped tops) take any correction; a correction of a px or more is
+    taken on every row."""
     class Push:
+        def __init__(self, by):
+            self.by = by
+
         def predict(self, X):
-            return np.full(X.shape[0], 0.7)
+            return np.full(X.shape[0], self.by)
 
     img = _clipped_band_image(seed)
     ref = detect_line(img)
     p = WindowParams(window_px=25, target="correction", mirror=False)
-    det = detect_learned(img, Push(), LearnedParams("unused", "0" * 64, "push", p))
+    assert p.min_correction_px == 1.0
+    det = detect_learned(img, Push(0.7), LearnedParams("unused", "0" * 64, "push", p))
     found = np.isfinite(ref.centre)
-    suspect = found & ((ref.flags & p.apply_flags) != 0)
-    assert suspect.sum() >= 10 and (found & ~suspect).sum() >= 100
-    np.testing.assert_array_equal(det.centre[found & ~suspect], ref.centre[found & ~suspect])
-    np.testing.assert_allclose(det.centre[suspect], ref.centre[suspect] + 0.7)
-    # apply_flags=0: every row of the track is corrected.
-    every = detect_learned(img, Push(), LearnedParams(
+    flagged = found & ((ref.flags & p.apply_flags) != 0)
+    assert flagged.sum() >= 10 and (found & ~flagged).sum() >= 100
+    np.testing.assert_array_equal(det.centre[found & ~flagged], ref.centre[found & ~flagged])
+    np.testing.assert_allclose(det.centre[flagged], ref.centre[flagged] + 0.7)
+    far = detect_learned(img, Push(-1.3), LearnedParams("unused", "0" * 64, "push", p))
+    np.testing.assert_allclose(far.centre[found], ref.centre[found] - 1.3)
+    # apply_flags=0 and min_correction_px=0: every row of the track is corrected.
+    every = detect_learned(img, Push(0.7), LearnedParams(
         "unused", "0" * 64, "push", WindowParams(window_px=25, target="correction",
-                                                 mirror=False, apply_flags=0)))
+                                                 mirror=False, apply_flags=0,
+                                                 min_correction_px=0.0)))
     np.testing.assert_allclose(every.centre[found], ref.centre[found] + 0.7)
