@@ -118,3 +118,20 @@ def test_an_artifact_from_before_the_line_frame_runs_as_it_was_trained(tmp_path)
                                   {**meta, "window": new})).params.window
     assert (window.frame, window.mirror, window.apply_flags, window.window_px) == \
         ("line", True, 64, 25)
+
+
+def test_train_detector_correction_defaults_to_the_line_frame(scans, tmp_path):
+    """``--target correction`` without ``--window-px``: a 25 px window in the
+    line's frame, mirrored, on clipped rows and corrections of a px or more."""
+    _, train_dir, _ = scans
+    models = tmp_path / "models"
+    res = runner.invoke(app, ["train-detector", *map(str, train_dir), "--model", "tree",
+                              "--target", "correction", "--out", str(models),
+                              "--frames-per-scan", "1", "--folds", "2"])
+    assert res.exit_code == 0, res.output
+    (artifact,) = [p for p in models.iterdir() if p.is_dir() and p.name.startswith("learned-")]
+    window = json.loads((artifact / "model.json").read_text())["window"]
+    assert window["window_px"] == 25 and window["frame"] == "line" and window["mirror"]
+    assert window["apply_flags"] == 256 and window["min_correction_px"] == 1.0
+    arrays, _ = read_trainset(next(models.glob("trainset-*.zarr")))
+    assert arrays["X"].shape[1] == 25
