@@ -13,19 +13,20 @@ a px or more (``min_correction_px``). On a clean row the
 Gaussian fit is the better estimator: a model's correction there is noise
 of its own, which moves rows past 0.1 mm of depth (about 0.2 px) that the
 fit had right. On a double top (two merged peaks averaged) the fit is
-right on a diffused line and pulled on a highlight's hump; on held-out
-layouts the model's correction there left as many rows beyond 0.1 and
-0.2 px as before, so those rows keep the fit too. The rest is the
-classical detector's:
+right on a diffused line and pulled on a highlight's hump; the model does
+not tell the two apart to the tenth of a px that depth needs, so those
+rows keep the fit too unless the correction is a px or more. The rest is
+the classical detector's:
 its line extractor (the cheapest path through each row's candidates over
 the whole image, ``stages.frame.detect.classical``) picks each row's window
 and says which rows have no line (holes, blinded rows), and its flags
 travel with the rows, so holes, held rows and the cross-camera repair apply
 unchanged. A row the path held
 (a highlight merged with the line) is given the window its neighbours
-point to; the model's centre there keeps the HELD flag. The model replaces
-the subpixel estimator and the choice of the centre inside the window;
-a prediction outside the window is no centre (flag OUTLIER).
+point to; the model's centre there keeps the HELD flag (target centre,
+or a correction over every row). The model replaces the subpixel
+estimator and the choice of the centre inside the window where it
+applies; a prediction outside the window is no centre (flag OUTLIER).
 
 Training rows come from the same windows: centred on the true centre
 moved by a random ``jitter_px`` (so the model must find the line, not
@@ -305,7 +306,8 @@ def _on_track(track: LineDetection, sm: np.ndarray, model: Any,
         X, start = features(sm, rows, guess[rows], w)
         pred = predict(model, X, w)
         if gated:
-            take = ((track.flags[rows] & w.apply_flags) != 0) | (np.abs(pred) >= w.min_correction_px)
+            take = (((track.flags[rows] & w.apply_flags) != 0)
+                    | (np.abs(pred) >= w.min_correction_px))
             rows, start, pred = rows[take], start[take], pred[take]
         if w.target == "correction":
             at = guess[rows] + pred
