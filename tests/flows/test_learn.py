@@ -74,7 +74,7 @@ def test_train_detector_cli_registers_evaluates_and_runs(scans, tmp_path, monkey
 
     monkeypatch.setenv("STEREOLASER_MODELS", str(models))
     res = runner.invoke(app, ["detectors"])
-    assert res.exit_code == 0 and "learned-tree-2-" in res.output
+    assert res.exit_code == 0 and "learned-tree-3-" in res.output
     (spec,) = [s for s in register_models() if s.name == "learned-tree"]
     assert spec.key.split("-")[-1] != ""
     res = runner.invoke(app, ["run", str(test_dir[0]), "--results", str(tmp_path / "r"),
@@ -97,3 +97,41 @@ def test_a_correction_set_refuses_the_extractors_own_labels(tmp_path):
     from stages.frame.detect.learned import WindowParams
     with pytest.raises(ValueError, match="correction of nil"):
         build_training_set([tmp_path], 2, WindowParams(target="correction"), "classical")
+
+
+def test_an_artifact_from_before_the_line_frame_runs_as_it_was_trained(tmp_path):
+    """An artifact whose window predates ``frame``, ``mirror``,
+    ``apply_flags`` and ``min_correction_px`` ran on grid windows over every
+    row: read so, not with
+    today's defaults (its model would be fed windows it never saw)."""
+    from flows.learn import spec_for
+
+    old = {"window_px": 32, "smooth_sigma_px": 1.2, "jitter_px": 8.0, "target": "correction"}
+    meta = {"model": "knn", "window": old, "training_set": {"rows": 10, "labels": "truth"}}
+    window = spec_for(write_model(tmp_path, "learned-knn", {"w": 1}, meta)).params.window
+    assert (window.frame, window.mirror, window.apply_flags, window.min_correction_px) == \
+        ("grid", False, 0, 0.0)
+    assert window.window_px == 32 and window.target == "correction"
+    new = {**old, "window_px": 25, "frame": "line", "mirror": True, "apply_flags": 64,
+           "min_correction_px": 1.0}
+    window = spec_for(write_model(tmp_path / "new", "learned-knn", {"w": 1},
+                                  {**meta, "window": new})).params.window
+    assert (window.frame, window.mirror, window.apply_flags, window.window_px) == \
+        ("line", True, 64, 25)
+
+
+def test_train_detector_correction_defaults_to_the_line_frame(scans, tmp_path):
+    """``--target correction`` without ``--window-px``: a 25 px window in the
+    line's frame, mirrored, on clipped rows and corrections of a px or more."""
+    _, train_dir, _ = scans
+    models = tmp_path / "models"
+    res = runner.invoke(app, ["train-detector", *map(str, train_dir), "--model", "tree",
+                              "--target", "correction", "--out", str(models),
+                              "--frames-per-scan", "1", "--folds", "2"])
+    assert res.exit_code == 0, res.output
+    (artifact,) = [p for p in models.iterdir() if p.is_dir() and p.name.startswith("learned-")]
+    window = json.loads((artifact / "model.json").read_text())["window"]
+    assert window["window_px"] == 25 and window["frame"] == "line" and window["mirror"]
+    assert window["apply_flags"] == 256 and window["min_correction_px"] == 1.0
+    arrays, _ = read_trainset(next(models.glob("trainset-*.zarr")))
+    assert arrays["X"].shape[1] == 25
