@@ -19,7 +19,9 @@ Every ``LineDetection`` field of the two (both tracks) must be equal: the
 same flags, the same NaNs, and centres, peaks, widths and doubts equal to
 the bit, else the largest difference is printed and the run fails.
 
-Timing: each image best of ``--repeats`` calls, old and new alternating
+Timing: each image best of ``--repeats`` calls (CPU time of the thread, which
+the other processes on a shared machine disturb less than the wall clock),
+old and new alternating
 call by call (the machine is shared: both see the same load), one thread.
 Printed per group of images: ms per image old and new, and new / old.
 ``--breakdown`` also times the new code's steps one by one (the candidate
@@ -152,9 +154,9 @@ def _differences(a, b) -> list[str]:
 def _best(fn, image, repeats):
     best = np.inf
     for _ in range(repeats):
-        t = time.perf_counter()
+        t = time.thread_time()
         fn(image)
-        best = min(best, time.perf_counter() - t)
+        best = min(best, time.thread_time() - t)
     return best
 
 
@@ -193,9 +195,9 @@ def breakdown(images: list[np.ndarray], repeats: int) -> None:
     def timed(key, fn, *args):
         best = np.inf
         for _ in range(repeats):
-            t = time.perf_counter()
+            t = time.thread_time()
             out = fn(*args)
-            best = min(best, time.perf_counter() - t)
+            best = min(best, time.thread_time() - t)
         steps[key] += best
         return out
 
@@ -257,6 +259,7 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=1, help="timing rounds (equality each)")
     ap.add_argument("--layouts", type=int, default=12)
     ap.add_argument("--photos", type=int, default=20)
+    ap.add_argument("--rig-only", action="store_true", help="no photographs (a quick look)")
     ap.add_argument("--breakdown", action="store_true")
     ap.add_argument("--no-compare", action="store_true", help="only the breakdown")
     args = ap.parse_args()
@@ -264,7 +267,9 @@ def main() -> None:
         print("note: NUMBA_NUM_THREADS is not 1")
     sys.path.insert(0, str(ROOT))
     from stages.frame.detect import classical as new
-    groups = {**rig_images(args.layouts), **photo_images(args.photos)}
+    groups = rig_images(args.layouts)
+    if not args.rig_only:
+        groups.update(photo_images(args.photos))
     if not args.no_compare:
         old, sha = old_module(args.against)
         for g in groups.values():       # compile and load both first

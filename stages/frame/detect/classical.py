@@ -57,6 +57,9 @@ from stages.frame.detect.subpixel import centroid, clipped_centre_guided, fit_ga
 
 # Reassociation and contraction only: NaN and infinity checks stay valid.
 _FAST = {"reassoc", "contract", "arcp"}
+# The kernels called once per row (``inline="always"``) are inlined into
+# their caller's numba IR: each call passed a dozen array views, and the
+# compiler optimises the row's work with its caller's (the same arithmetic).
 
 # Flag bits by name for the jitted code (numba freezes globals as constants).
 HOLE = F.HOLE
@@ -307,7 +310,7 @@ def _smooth_span(row, kern, a, b, s, acc):
         out[i] = sums[i]
 
 
-@njit(cache=True, nogil=True, fastmath=_FAST)
+@njit(cache=True, nogil=True, fastmath=_FAST, inline="always")
 def _smooth_row(img, r, scale, kern, pad, s):
     """Row r in 8-bit grey units, smoothed by the kernel into ``s`` (its end
     pixels repeated): one branch-free pass the compiler vectorises. The
@@ -338,7 +341,7 @@ def _smooth_row(img, r, scale, kern, pad, s):
 _BLOCK = 32
 
 
-@njit(cache=True, nogil=True, fastmath=_FAST)
+@njit(cache=True, nogil=True, fastmath=_FAST, inline="always")
 def _row_candidates(s, row, pre, min_peak, probe, bg_inner, bg_outer, sat, mark,
                     pos, con, wid, clip):
     """The smoothed row's local maxima standing ``min_peak`` above their
@@ -728,7 +731,7 @@ def _held(s, col, a, b, low_con):
     return s[col] - lo >= low_con
 
 
-@njit(cache=True, nogil=True, fastmath=_FAST)
+@njit(cache=True, nogil=True, fastmath=_FAST, inline="always")
 def _centre(row, s, r, pos, con, wid, count, k, line_w, half, fit_extra, bg_inner, bg_outer,
             merge, tol, diffuse, sat, iters, balance, faint, kern, a_s, b_s, acc):
     """The subpixel centre of candidate k of a row (the thesis's cases 2
@@ -812,7 +815,7 @@ def _centre(row, s, r, pos, con, wid, count, k, line_w, half, fit_extra, bg_inne
     return c, a, sg, f
 
 
-@njit(cache=True, nogil=True, fastmath=_FAST)
+@njit(cache=True, nogil=True, fastmath=_FAST, inline="always")
 def _doubt(row, c, amp, line_w):
     """How far the fitted centre ``c`` lies from the centroid of the peak's
     top half (px). On a clean line both are its centre; stray light under
