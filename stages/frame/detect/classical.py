@@ -731,6 +731,26 @@ def _held(s, col, a, b, low_con):
     return s[col] - lo >= low_con
 
 
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def _may_hold(row, col, a, b, hk, low_con):
+    """Whether ``_held`` can be true at ``col`` of the span [a, b), from the
+    raw pixels alone (row in 8-bit grey units, loaded over [a - hk, b + hk)).
+    A smoothed pixel is a weighted mean of the raw ones within ``hk`` of
+    it, the weights positive and summing to 1: the smoothed row at ``col``
+    stands no more above the smoothed span's darkest pixel than the
+    brightest raw pixel near ``col`` above the darkest one under the span
+    (the margin covers the rounding of the weights and of the sums). A dark
+    gap (a hole) is thus told without smoothing its span."""
+    n = row.shape[0]
+    lo = row[max(a - hk, 0)]
+    for j in range(max(a - hk, 0), min(b + hk, n)):
+        lo = min(lo, row[j])
+    hi = row[max(col - hk, 0)]
+    for j in range(max(col - hk, 0), min(col + hk + 1, n)):
+        hi = max(hi, row[j])
+    return (hi - lo) * 1.0001 + 0.01 >= low_con
+
+
 @njit(cache=True, nogil=True, fastmath=_FAST, inline="always")
 def _centre(row, s, r, pos, con, wid, count, k, line_w, half, fit_extra, bg_inner, bg_outer,
             merge, tol, diffuse, sat, iters, balance, faint, kern, a_s, b_s, acc):
@@ -855,9 +875,12 @@ def _refine(img, scale, kern, choice, pos, con, wid, count, line_w, half, fit_ex
         b = min(col + span + 1, cols)
         _load_span(img, r, scale, a - hk, b + hk, row)
         if k < 0:
-            _smooth_span(row, kern, a, b, s, acc)
             centre[r] = np.nan
-            flg[r] = HELD if expect[r] >= 0 and _held(s, col, a, b, low_con) else HOLE
+            flg[r] = HOLE
+            if expect[r] >= 0 and _may_hold(row, col, a, b, hk, low_con):
+                _smooth_span(row, kern, a, b, s, acc)
+                if _held(s, col, a, b, low_con):
+                    flg[r] = HELD
             continue
         c, amp, sg, f = _centre(row, s, r, pos[r], con[r], wid[r], count[r], k, line_w, half,
                                 fit_extra, bg_inner, bg_outer, merge, tol, diffuse, sat, iters,

@@ -639,3 +639,35 @@ def test_line_leaving_a_wide_clipped_plateau_is_not_left_for_it(seed):
     after = np.arange(rows) >= 140
     err = np.abs(det.centre[after] - c[after])
     assert np.all(err < 0.3), (err.round(2).tolist(), det.flags[after].tolist())
+
+
+def test_raw_bound_never_misses_a_held_gap_row():
+    """``_may_hold`` (from raw pixels) is true wherever ``_held`` (on the
+    smoothed span) is: the refinement skips smoothing a gap row's span only
+    where that row cannot be HELD. Random rows, each a background with
+    noise, bright bands of random width and height (some clipped, some just
+    at the threshold) and random spans and columns, ends of the row included."""
+    from stages.frame.detect.classical import _held, _may_hold, _smooth_span, gaussian_kernel
+    rng = np.random.default_rng(15)
+    kern = tuple(np.float32(w) for w in gaussian_kernel(PARAMS.smooth_sigma_px))
+    hk = len(kern) // 2
+    low = PARAMS.low_contrast_grey
+    held = skipped = 0
+    for _ in range(4000):
+        cols = int(rng.integers(12, 120))
+        row = rng.uniform(0, 40) + rng.normal(0, rng.uniform(0, 6), cols)
+        for _ in range(int(rng.integers(0, 4))):
+            c, w = rng.uniform(0, cols), rng.uniform(0.5, 30)
+            row += rng.uniform(0, 2) * low * np.exp(-0.5 * ((np.arange(cols) - c) / w) ** 2)
+        row = np.clip(row, 0, 255).astype(np.float32)
+        col = int(rng.integers(0, cols))
+        reach = int(rng.integers(1, 50))
+        a, b = max(col - reach, 0), min(col + reach + 1, cols)
+        s = np.zeros(cols, np.float32)
+        _smooth_span(row, kern, a, b, s, np.zeros(cols))
+        is_held = _held(s, col, a, b, low)
+        may = _may_hold(row, col, a, b, hk, low)
+        assert may or not is_held, (cols, col, a, b)
+        held += is_held
+        skipped += not may
+    assert held > 200 and skipped > 200   # both cases occur
