@@ -559,10 +559,9 @@ def _path(pos, lcon, lwid, clip, count, cols, log_line_w, log_line_c, use_width,
     from_row = np.empty((rows, kmax), np.int64)
     from_k = np.empty((rows, kmax), np.int64)
     reach = np.full(cols, inf)
-    reach_row = np.full(cols, -1, np.int64)
-    reach_k = np.full(cols, -1, np.int64)
-    reach_lcon = np.zeros(cols)
-    reach_lwid = np.zeros(cols)
+    # ... and whence: the remembered candidate (q, j) as q * kmax + j, -1
+    # where none (one array written, not one per field of it).
+    reach_from = np.full(cols, -1, np.int64)
     best_mem = inf                   # the cheapest remembered place ...
     best_row = -1                    # ... and where it is
     best_k = -1
@@ -593,20 +592,15 @@ def _path(pos, lcon, lwid, clip, count, cols, log_line_w, log_line_c, use_width,
                 # Views indexed from 0 (see ``_smooth_row``).
                 jumps = jump_by[lo - (p0 - span):hi - (p0 - span)]
                 near = reach[lo:hi]
-                better = False
-                for t in range(hi - lo):
-                    better |= base + jumps[t] < near[t]
-                if not better:
-                    continue
+                whence = reach_from[lo:hi]
+                here = q * kmax + j
+                # Without branches (the compiler vectorises it): where the
+                # place is cheaper, it replaces the one kept.
                 for t in range(hi - lo):
                     v = base + jumps[t]
-                    if v < near[t]:
-                        p = lo + t
-                        reach[p] = v
-                        reach_row[p] = q
-                        reach_k[p] = j
-                        reach_lcon[p] = lcon[q, j]
-                        reach_lwid[p] = lwid[q, j]
+                    better = v < near[t]
+                    near[t] = v if better else near[t]
+                    whence[t] = here if better else whence[t]
         q = r - 1 - long_rows
         if q >= 0:
             for j in range(count[q]):
@@ -644,13 +638,14 @@ def _path(pos, lcon, lwid, clip, count, cols, log_line_w, log_line_c, use_width,
                 brow, bk = old_row, old_k
             # ... or back from a place nearby.
             p = pos[r, k]
-            if reach_row[p] >= 0:
+            if reach_from[p] >= 0:
+                qr, kr = reach_from[p] // kmax, reach_from[p] % kmax
                 t = reach[p] + gaps + entry \
-                    + w_step_cost * _excess(lwid[r, k] - reach_lwid[p], w_step) \
-                    + c_step_cost * _excess(lcon[r, k] - reach_lcon[p], c_step)
+                    + w_step_cost * _excess(lwid[r, k] - lwid[qr, kr], w_step) \
+                    + c_step_cost * _excess(lcon[r, k] - lcon[qr, kr], c_step)
                 if t < best:
                     best = t
-                    brow, bk = reach_row[p], reach_k[p]
+                    brow, bk = qr, kr
             # From a candidate of the row before.
             if r > 0:
                 for j in range(count[r - 1]):
