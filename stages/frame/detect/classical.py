@@ -336,22 +336,19 @@ def _smooth_row(img, r, scale, kern, pad, s):
         s[i] = acc
 
 
-#: Pixels per block of the candidate scan: a block is read one by one only
-#: if its largest mark passes.
-_BLOCK = 32
-
-
 @njit(cache=True, nogil=True, fastmath=_FAST, inline="always")
-def _row_candidates(s, row, pre, min_peak, probe, bg_inner, bg_outer, sat, mark,
+def _row_candidates(s, row, pre, min_peak, probe, bg_inner, bg_outer, sat, mark, words,
                     pos, con, wid, clip):
     """The smoothed row's local maxima standing ``min_peak`` above their
     surroundings, strongest first (at most ``pos.shape[0]``). Returns how many.
 
-    A branch-free pass marks each local maximum with how far it stands
-    above the row ``probe`` px to its lower side; only blocks with a mark of
-    ``pre`` or more are read one by one (noise rarely passes). A clipped
-    maximum is always read: the top of a saturated line is a plateau wider
-    than ``2 * probe``, on which the probe stays and the mark is nil.
+    A branch-free pass marks (``mark``, one byte a pixel, nil beyond the
+    row's ``probe`` px at either end) each local maximum that stands
+    ``pre`` or more above the row ``probe`` px to its lower side; only the
+    marked pixels are read one by one (noise rarely passes), found eight at
+    a time by the bytes' 64-bit words (``words``, the same memory). A
+    clipped maximum is always marked: the top of a saturated line is a
+    plateau wider than ``2 * probe``, on which the probe stays.
     """
     n = s.shape[0]
     kmax = pos.shape[0]
@@ -369,21 +366,14 @@ def _row_candidates(s, row, pre, min_peak, probe, bg_inner, bg_outer, sat, mark,
         a = far_before[i]
         b = far_after[i]
         m = si - (a if a < b else b)
-        m = pre if (raw[i] >= sat) and (m < pre) else m
         peak = (si >= before[i]) & (si > after[i])
-        out[i] = m if peak else np.float32(0.0)
+        out[i] = np.uint8(peak & ((m >= pre) | (raw[i] >= sat)))
     count = 0
-    for b0 in range(0, m2, _BLOCK):
-        block = out[b0:min(b0 + _BLOCK, m2)]
-        passing = 0
-        for i in range(block.shape[0]):
-            passing += block[i] >= pre
-        if passing == 0:
+    for w in range(words.shape[0]):
+        if words[w] == 0:
             continue
-        b0 += probe
-        b1 = min(b0 + _BLOCK, n - probe)
-        for i in range(b0, b1):
-            if mark[i] < pre:
+        for i in range(8 * w, 8 * w + 8):
+            if mark[i] == 0:
                 continue
             c = s[i] - _local_bg(s, i, bg_inner, bg_outer)
             if c < min_peak:
@@ -422,7 +412,8 @@ def _candidates(img, scale, kern, min_peak, probe, bg_inner, bg_outer, sat, kmax
     hk = len(kern) // 2
     pad = np.zeros(cols + 2 * hk, np.float32)
     s = np.zeros(cols, np.float32)
-    mark = np.zeros(cols, np.float32)
+    mark = np.zeros((cols + 7) // 8 * 8, np.uint8)
+    words = mark.view(np.uint64)
     pre = np.float32(0.5 * min_peak)
     fpos = np.empty(rows * kmax, np.int64)
     fcon = np.empty(rows * kmax, np.float32)
@@ -435,7 +426,7 @@ def _candidates(img, scale, kern, min_peak, probe, bg_inner, bg_outer, sat, kmax
         _smooth_row(img, r, scale, kern, pad, s)
         start[r] = off
         count[r] = _row_candidates(s, pad[hk:hk + cols], pre, min_peak, probe, bg_inner,
-                                   bg_outer, sat, mark, fpos[off:off + kmax],
+                                   bg_outer, sat, mark, words, fpos[off:off + kmax],
                                    fcon[off:off + kmax], fwid[off:off + kmax],
                                    fclip[off:off + kmax])
         off += count[r]
