@@ -352,6 +352,11 @@ def _row_candidates(s, row, pre, min_peak, probe, bg_inner, bg_outer, sat, mark,
     """
     n = s.shape[0]
     kmax = pos.shape[0]
+    # The least float32 at or above ``sat``: a float32 pixel reaches one as
+    # it reaches the other, and the pass stays in float32.
+    sat32 = np.float32(sat)
+    if np.float64(sat32) < sat:
+        sat32 = np.nextafter(sat32, np.float32(np.inf))
     # Shifted views indexed from 0 (see ``_smooth_row``): mark[probe + i].
     m2 = n - 2 * probe
     here = s[probe:probe + m2]
@@ -367,7 +372,7 @@ def _row_candidates(s, row, pre, min_peak, probe, bg_inner, bg_outer, sat, mark,
         b = far_after[i]
         m = si - (a if a < b else b)
         peak = (si >= before[i]) & (si > after[i])
-        out[i] = np.uint8(peak & ((m >= pre) | (raw[i] >= sat)))
+        out[i] = np.uint8(peak & ((m >= pre) | (raw[i] >= sat32)))
     count = 0
     for w in range(words.shape[0]):
         if words[w] == 0:
