@@ -671,3 +671,21 @@ def test_raw_bound_never_misses_a_held_gap_row():
         held += is_held
         skipped += not may
     assert held > 200 and skipped > 200   # both cases occur
+
+
+def test_middle_is_the_sorted_middle():
+    """``_middle`` (selection) gives ``np.sort(x[:n])[n // 2]`` and leaves
+    ``x`` as it was: random lengths, ties, sorted and reversed inputs."""
+    from stages.frame.detect.classical import _middle
+    rng = np.random.default_rng(17)
+    for trial in range(300):
+        size = int(rng.integers(3, 400))
+        x = rng.normal(5, 2, size).astype(np.float32)
+        if trial % 3 == 0:
+            x = np.round(x)                       # many ties
+        if trial % 5 == 1:
+            x = np.sort(x)[::-1].copy() if trial % 2 else np.sort(x)
+        n = int(rng.integers(1, size + 1))
+        before = x.copy()
+        assert _middle(x, n) == np.sort(x[:n])[n // 2]
+        assert np.array_equal(x, before)
