@@ -311,7 +311,7 @@ def _smooth_span(row, kern, a, b, s, acc):
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST, inline="always")
-def _smooth_row(img, r, scale, kern, pad, s):
+def _smooth_row(img, r, scale, kern, pad, inner, s):
     """Row r in 8-bit grey units, smoothed by the kernel into ``s`` (its end
     pixels repeated): one branch-free pass the compiler vectorises. The
     kernel is a tuple, whose length numba compiles in: the sum over its
@@ -322,10 +322,8 @@ def _smooth_row(img, r, scale, kern, pad, s):
     cols = img.shape[1]
     nk = len(kern)
     hk = nk // 2
-    x = img[r]
-    inner = pad[hk:hk + cols]
     for i in range(cols):
-        inner[i] = x[i] * scale
+        inner[i] = img[r, i] * scale
     for i in range(hk):
         pad[i] = pad[hk]
         pad[hk + cols + i] = pad[hk + cols - 1]
@@ -337,10 +335,11 @@ def _smooth_row(img, r, scale, kern, pad, s):
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST, inline="always")
-def _row_candidates(s, row, pre, min_peak, probe, bg_inner, bg_outer, sat, mark, words,
-                    pos, con, wid, clip):
+def _row_candidates(s, row, views, pre, min_peak, bg_inner, bg_outer, sat, sat32, mark, words,
+                    off, kmax, pos, con, wid, clip):
     """The smoothed row's local maxima standing ``min_peak`` above their
-    surroundings, strongest first (at most ``pos.shape[0]``). Returns how many.
+    surroundings, strongest first, into ``pos[off:off + kmax]`` (and the
+    same of ``con``, ``wid``, ``clip``). Returns how many.
 
     A branch-free pass marks (``mark``, one byte a pixel, nil beyond the
     row's ``probe`` px at either end) each local maximum that stands
@@ -348,25 +347,11 @@ def _row_candidates(s, row, pre, min_peak, probe, bg_inner, bg_outer, sat, mark,
     marked pixels are read one by one (noise rarely passes), found eight at
     a time by the bytes' 64-bit words (``words``, the same memory). A
     clipped maximum is always marked: the top of a saturated line is a
-    plateau wider than ``2 * probe``, on which the probe stays.
+    plateau wider than ``2 * probe``, on which the probe stays. ``views``
+    are ``_scan_views``; ``sat32`` is ``_float32_at_least(sat)``.
     """
-    n = s.shape[0]
-    kmax = pos.shape[0]
-    # The least float32 at or above ``sat``: a float32 pixel reaches one as
-    # it reaches the other, and the pass stays in float32.
-    sat32 = np.float32(sat)
-    if np.float64(sat32) < sat:
-        sat32 = np.nextafter(sat32, np.float32(np.inf))
-    # Shifted views indexed from 0 (see ``_smooth_row``): mark[probe + i].
-    m2 = n - 2 * probe
-    here = s[probe:probe + m2]
-    before = s[probe - 1:probe - 1 + m2]
-    after = s[probe + 1:probe + 1 + m2]
-    far_before = s[0:m2]
-    far_after = s[2 * probe:2 * probe + m2]
-    raw = row[probe:probe + m2]
-    out = mark[probe:probe + m2]
-    for i in range(m2):
+    here, before, after, far_before, far_after, raw, out = views
+    for i in range(here.shape[0]):
         si = here[i]
         a = far_before[i]
         b = far_after[i]
@@ -383,11 +368,11 @@ def _row_candidates(s, row, pre, min_peak, probe, bg_inner, bg_outer, sat, mark,
             c = s[i] - _local_bg(s, i, bg_inner, bg_outer)
             if c < min_peak:
                 continue
-            if count == kmax and c <= con[kmax - 1]:
+            if count == kmax and c <= con[off + kmax - 1]:
                 continue
             # Insert by contrast (the weakest drops out of a full list).
-            j = min(count, kmax - 1)
-            while j > 0 and con[j - 1] < c:
+            j = off + min(count, kmax - 1)
+            while j > off and con[j - 1] < c:
                 pos[j] = pos[j - 1]
                 con[j] = con[j - 1]
                 wid[j] = wid[j - 1]
@@ -400,6 +385,28 @@ def _row_candidates(s, row, pre, min_peak, probe, bg_inner, bg_outer, sat, mark,
             if count < kmax:
                 count += 1
     return count
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def _scan_views(s, row, mark, probe):
+    """The shifted views of the smoothed row ``s``, the row and the marks
+    that ``_row_candidates`` reads, indexed from 0 (see ``_smooth_row``):
+    ``here[i]`` is ``s[probe + i]``. Made once per image, since the buffers
+    are: a view made per row costs two atomic reference counts."""
+    m2 = s.shape[0] - 2 * probe
+    return (s[probe:probe + m2], s[probe - 1:probe - 1 + m2], s[probe + 1:probe + 1 + m2],
+            s[0:m2], s[2 * probe:2 * probe + m2], row[probe:probe + m2],
+            mark[probe:probe + m2])
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def _float32_at_least(x):
+    """The least float32 at or above ``x``: a float32 pixel reaches one as
+    it reaches the other, so a pass compares in float32."""
+    y = np.float32(x)
+    if np.float64(y) < x:
+        y = np.nextafter(y, np.float32(np.inf))
+    return y
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
@@ -416,9 +423,12 @@ def _candidates(img, scale, kern, min_peak, probe, bg_inner, bg_outer, sat, kmax
     rows, cols = img.shape
     hk = len(kern) // 2
     pad = np.zeros(cols + 2 * hk, np.float32)
+    inner = pad[hk:hk + cols]
     s = np.zeros(cols, np.float32)
     mark = np.zeros((cols + 7) // 8 * 8, np.uint8)
     words = mark.view(np.uint64)
+    views = _scan_views(s, inner, mark, probe)
+    sat32 = _float32_at_least(sat)
     pre = np.float32(0.5 * min_peak)
     fpos = np.empty(rows * kmax, np.int64)
     fcon = np.empty(rows * kmax, np.float32)
@@ -428,12 +438,10 @@ def _candidates(img, scale, kern, min_peak, probe, bg_inner, bg_outer, sat, kmax
     count = np.zeros(rows, np.int64)
     off = 0
     for r in range(rows):
-        _smooth_row(img, r, scale, kern, pad, s)
+        _smooth_row(img, r, scale, kern, pad, inner, s)
         start[r] = off
-        count[r] = _row_candidates(s, pad[hk:hk + cols], pre, min_peak, probe, bg_inner,
-                                   bg_outer, sat, mark, words, fpos[off:off + kmax],
-                                   fcon[off:off + kmax], fwid[off:off + kmax],
-                                   fclip[off:off + kmax])
+        count[r] = _row_candidates(s, inner, views, pre, min_peak, bg_inner, bg_outer, sat,
+                                   sat32, mark, words, off, kmax, fpos, fcon, fwid, fclip)
         off += count[r]
     k = max(count.max(), 1) if rows else 1
     pos = np.zeros((rows, k), np.int64)
