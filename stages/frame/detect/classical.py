@@ -57,9 +57,12 @@ from stages.frame.detect.subpixel import centroid, clipped_centre_guided, fit_ga
 
 # Reassociation and contraction only: NaN and infinity checks stay valid.
 _FAST = {"reassoc", "contract", "arcp"}
-# The kernels called once per row (``inline="always"``) are inlined into
-# their caller's numba IR: each call passed a dozen array views, and the
-# compiler optimises the row's work with its caller's (the same arithmetic).
+# The kernels called for every row or candidate make no array and are
+# compiled without numba's reference counts (``_nrt=False``): an array
+# passed to a kernel, or a view made of one, costs two atomic operations
+# otherwise, which over a few thousand rows is a tenth of the detector's time.
+# Arrays they are given stay alive in their callers.
+_ROW = {"cache": True, "nogil": True, "fastmath": _FAST, "_nrt": False}
 
 # Flag bits by name for the jitted code (numba freezes globals as constants).
 HOLE = F.HOLE
@@ -213,7 +216,7 @@ def gaussian_kernel(sigma_px: float) -> np.ndarray:
     return cv2.getGaussianKernel(k, sigma_px).ravel().astype(np.float64)
 
 
-@njit(cache=True, nogil=True, fastmath=_FAST)
+@njit(**_ROW)
 def _local_bg(s, i, inner, outer):
     n = s.shape[0]
     m = 1e30
@@ -228,7 +231,7 @@ def _local_bg(s, i, inner, outer):
     return m
 
 
-@njit(cache=True, nogil=True, fastmath=_FAST)
+@njit(**_ROW)
 def _half_width(s, i, step, outer):
     """Distance (px) from the peak at i to its half height on one side,
     against that side's own minimum (a peak on a highlight's flank keeps its
@@ -251,14 +254,14 @@ def _half_width(s, i, step, outer):
     return abs(j - i) - (half - s[j]) / (s[prev] - s[j] + 1e-9)
 
 
-@njit(cache=True, nogil=True, fastmath=_FAST)
+@njit(**_ROW)
 def _fwhm(s, i, outer):
     """Width of a smoothed peak: twice its narrower half-width (px)."""
     return 2.0 * min(_half_width(s, i, -1, outer), _half_width(s, i, 1, outer))
 
 
 # -- 1. candidates -------------------------------------------------------------------------------
-@njit(cache=True, nogil=True, fastmath=_FAST)
+@njit(**_ROW)
 def _load_span(img, r, scale, a, b, row):
     """``row[a:b]`` (clipped to the image): row r in 8-bit grey units."""
     a = max(a, 0)
@@ -269,7 +272,7 @@ def _load_span(img, r, scale, a, b, row):
         dst[i] = src[i] * scale
 
 
-@njit(cache=True, nogil=True, fastmath=_FAST)
+@njit(**_ROW)
 def _smooth_at(row, kern, i):
     """``row`` convolved with the kernel at i, its ends repeated (float64)."""
     n = row.shape[0]
@@ -281,7 +284,7 @@ def _smooth_at(row, kern, i):
     return acc
 
 
-@njit(cache=True, nogil=True, fastmath=_FAST)
+@njit(**_ROW)
 def _smooth_span(row, kern, a, b, s, acc):
     """``s[a:b]``: ``row`` convolved with the kernel, its ends repeated
     (summed in float64 in ``acc``, a scratch row). Away from the row's ends
@@ -310,7 +313,7 @@ def _smooth_span(row, kern, a, b, s, acc):
         out[i] = sums[i]
 
 
-@njit(cache=True, nogil=True, fastmath=_FAST, inline="always")
+@njit(**_ROW)
 def _smooth_row(img, r, scale, kern, pad, inner, s):
     """Row r in 8-bit grey units, smoothed by the kernel into ``s`` (its end
     pixels repeated): one branch-free pass the compiler vectorises. The
@@ -334,7 +337,7 @@ def _smooth_row(img, r, scale, kern, pad, inner, s):
         s[i] = acc
 
 
-@njit(cache=True, nogil=True, fastmath=_FAST, inline="always")
+@njit(**_ROW)
 def _row_candidates(s, row, views, pre, min_peak, bg_inner, bg_outer, sat, sat32, mark, words,
                     off, kmax, pos, con, wid, clip):
     """The smoothed row's local maxima standing ``min_peak`` above their
@@ -718,7 +721,7 @@ def _expected_columns(choice, pos):
     return out
 
 
-@njit(cache=True, nogil=True, fastmath=_FAST)
+@njit(**_ROW)
 def _held(s, col, a, b, low_con):
     """Whether the smoothed row at ``col`` stands ``low_con`` above the
     darkest pixel of the smoothed span [a, b) around it: the line's place is
@@ -730,7 +733,7 @@ def _held(s, col, a, b, low_con):
     return s[col] - lo >= low_con
 
 
-@njit(cache=True, nogil=True, fastmath=_FAST)
+@njit(**_ROW)
 def _may_hold(row, col, a, b, hk, low_con):
     """Whether ``_held`` can be true at ``col`` of the span [a, b), from the
     raw pixels alone (row in 8-bit grey units, loaded over [a - hk, b + hk)).
@@ -750,7 +753,7 @@ def _may_hold(row, col, a, b, hk, low_con):
     return (hi - lo) * 1.0001 + 0.01 >= low_con
 
 
-@njit(cache=True, nogil=True, fastmath=_FAST, inline="always")
+@njit(**_ROW)
 def _centre(row, s, r, pos, con, wid, count, k, line_w, half, fit_extra, bg_inner, bg_outer,
             merge, tol, diffuse, sat, iters, balance, faint, kern, a_s, b_s, acc):
     """The subpixel centre of candidate k of a row (the thesis's cases 2
@@ -834,7 +837,7 @@ def _centre(row, s, r, pos, con, wid, count, k, line_w, half, fit_extra, bg_inne
     return c, a, sg, f
 
 
-@njit(cache=True, nogil=True, fastmath=_FAST, inline="always")
+@njit(**_ROW)
 def _doubt(row, c, amp, line_w):
     """How far the fitted centre ``c`` lies from the centroid of the peak's
     top half (px). On a clean line both are its centre; stray light under
@@ -854,12 +857,26 @@ def _refine(img, scale, kern, choice, pos, con, wid, count, line_w, half, fit_ex
             balance, faint, centre, peak, width, flg, doubt, off_path=True):
     """Step 3: centres and flags of every row from the path (without
     ``off_path``, rows off it are HOLE without the HELD test)."""
+    cols = img.shape[1]
+    _refine_rows(img, scale, kern, choice, pos, con, wid, count, line_w, half, fit_extra,
+                 bg_inner, bg_outer, merge, tol, diffuse, sat, iters, low_con, window, reach,
+                 balance, faint, centre, peak, width, flg, doubt, off_path,
+                 _expected_columns(choice, pos), np.zeros(cols, np.float32),
+                 np.zeros(cols, np.float32), np.zeros(cols))
+
+
+@njit(**_ROW)
+def _refine_rows(img, scale, kern, choice, pos, con, wid, count, line_w, half, fit_extra,
+                 bg_inner, bg_outer, merge, tol, diffuse, sat, iters, low_con, window, reach,
+                 balance, faint, centre, peak, width, flg, doubt, off_path, expect, row, s,
+                 acc):
+    """``_refine``'s loop over the rows, in the buffers it is given (row,
+    smoothed row, sums) and with the path's expected columns. Compiled
+    without numba's reference counts (``_nrt=False``: it makes no array),
+    as the kernels it calls for each row are: each array passed or viewed
+    would otherwise cost two atomic operations a row."""
     rows, cols = img.shape
     hk = len(kern) // 2
-    row = np.zeros(cols, np.float32)
-    s = np.zeros(cols, np.float32)
-    acc = np.zeros(cols)
-    expect = _expected_columns(choice, pos)
     prev = -1.0
     for r in range(rows):
         k = choice[r]
