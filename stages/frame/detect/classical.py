@@ -57,6 +57,12 @@ from stages.frame.detect.subpixel import centroid, clipped_centre_guided, fit_ga
 
 # Reassociation and contraction only: NaN and infinity checks stay valid.
 _FAST = {"reassoc", "contract", "arcp"}
+# The kernels called for every row or candidate make no array and are
+# compiled without numba's reference counts (``_nrt=False``): an array
+# passed to a kernel, or a view made of one, costs two atomic operations
+# otherwise, which over a few thousand rows is a tenth of the detector's time.
+# Arrays they are given stay alive in their callers.
+_ROW = {"cache": True, "nogil": True, "fastmath": _FAST, "_nrt": False}
 
 # Flag bits by name for the jitted code (numba freezes globals as constants).
 HOLE = F.HOLE
@@ -210,7 +216,7 @@ def gaussian_kernel(sigma_px: float) -> np.ndarray:
     return cv2.getGaussianKernel(k, sigma_px).ravel().astype(np.float64)
 
 
-@njit(cache=True, nogil=True, fastmath=_FAST)
+@njit(**_ROW)
 def _local_bg(s, i, inner, outer):
     n = s.shape[0]
     m = 1e30
@@ -225,7 +231,7 @@ def _local_bg(s, i, inner, outer):
     return m
 
 
-@njit(cache=True, nogil=True, fastmath=_FAST)
+@njit(**_ROW)
 def _half_width(s, i, step, outer):
     """Distance (px) from the peak at i to its half height on one side,
     against that side's own minimum (a peak on a highlight's flank keeps its
@@ -248,14 +254,14 @@ def _half_width(s, i, step, outer):
     return abs(j - i) - (half - s[j]) / (s[prev] - s[j] + 1e-9)
 
 
-@njit(cache=True, nogil=True, fastmath=_FAST)
+@njit(**_ROW)
 def _fwhm(s, i, outer):
     """Width of a smoothed peak: twice its narrower half-width (px)."""
     return 2.0 * min(_half_width(s, i, -1, outer), _half_width(s, i, 1, outer))
 
 
 # -- 1. candidates -------------------------------------------------------------------------------
-@njit(cache=True, nogil=True, fastmath=_FAST)
+@njit(**_ROW)
 def _load_span(img, r, scale, a, b, row):
     """``row[a:b]`` (clipped to the image): row r in 8-bit grey units."""
     a = max(a, 0)
@@ -266,7 +272,7 @@ def _load_span(img, r, scale, a, b, row):
         dst[i] = src[i] * scale
 
 
-@njit(cache=True, nogil=True, fastmath=_FAST)
+@njit(**_ROW)
 def _smooth_at(row, kern, i):
     """``row`` convolved with the kernel at i, its ends repeated (float64)."""
     n = row.shape[0]
@@ -278,7 +284,7 @@ def _smooth_at(row, kern, i):
     return acc
 
 
-@njit(cache=True, nogil=True, fastmath=_FAST)
+@njit(**_ROW)
 def _smooth_span(row, kern, a, b, s, acc):
     """``s[a:b]``: ``row`` convolved with the kernel, its ends repeated
     (summed in float64 in ``acc``, a scratch row). Away from the row's ends
@@ -307,8 +313,8 @@ def _smooth_span(row, kern, a, b, s, acc):
         out[i] = sums[i]
 
 
-@njit(cache=True, nogil=True, fastmath=_FAST)
-def _smooth_row(img, r, scale, kern, pad, s):
+@njit(**_ROW)
+def _smooth_row(img, r, scale, kern, pad, inner, s):
     """Row r in 8-bit grey units, smoothed by the kernel into ``s`` (its end
     pixels repeated): one branch-free pass the compiler vectorises. The
     kernel is a tuple, whose length numba compiles in: the sum over its
@@ -319,10 +325,8 @@ def _smooth_row(img, r, scale, kern, pad, s):
     cols = img.shape[1]
     nk = len(kern)
     hk = nk // 2
-    x = img[r]
-    inner = pad[hk:hk + cols]
     for i in range(cols):
-        inner[i] = x[i] * scale
+        inner[i] = img[r, i] * scale
     for i in range(hk):
         pad[i] = pad[hk]
         pad[hk + cols + i] = pad[hk + cols - 1]
@@ -333,63 +337,45 @@ def _smooth_row(img, r, scale, kern, pad, s):
         s[i] = acc
 
 
-#: Pixels per block of the candidate scan: a block is read one by one only
-#: if its largest mark passes.
-_BLOCK = 32
-
-
-@njit(cache=True, nogil=True, fastmath=_FAST)
-def _row_candidates(s, row, pre, min_peak, probe, bg_inner, bg_outer, sat, mark,
-                    pos, con, wid, clip):
+@njit(**_ROW)
+def _row_candidates(s, row, views, pre, min_peak, bg_inner, bg_outer, sat, sat32, mark, words,
+                    off, kmax, pos, con, wid, clip):
     """The smoothed row's local maxima standing ``min_peak`` above their
-    surroundings, strongest first (at most ``pos.shape[0]``). Returns how many.
+    surroundings, strongest first, into ``pos[off:off + kmax]`` (and the
+    same of ``con``, ``wid``, ``clip``). Returns how many.
 
-    A branch-free pass marks each local maximum with how far it stands
-    above the row ``probe`` px to its lower side; only blocks with a mark of
-    ``pre`` or more are read one by one (noise rarely passes). A clipped
-    maximum is always read: the top of a saturated line is a plateau wider
-    than ``2 * probe``, on which the probe stays and the mark is nil.
+    A branch-free pass marks (``mark``, one byte a pixel, nil beyond the
+    row's ``probe`` px at either end) each local maximum that stands
+    ``pre`` or more above the row ``probe`` px to its lower side; only the
+    marked pixels are read one by one (noise rarely passes), found eight at
+    a time by the bytes' 64-bit words (``words``, the same memory). A
+    clipped maximum is always marked: the top of a saturated line is a
+    plateau wider than ``2 * probe``, on which the probe stays. ``views``
+    are ``_scan_views``; ``sat32`` is ``_float32_at_least(sat)``.
     """
-    n = s.shape[0]
-    kmax = pos.shape[0]
-    # Shifted views indexed from 0 (see ``_smooth_row``): mark[probe + i].
-    m2 = n - 2 * probe
-    here = s[probe:probe + m2]
-    before = s[probe - 1:probe - 1 + m2]
-    after = s[probe + 1:probe + 1 + m2]
-    far_before = s[0:m2]
-    far_after = s[2 * probe:2 * probe + m2]
-    raw = row[probe:probe + m2]
-    out = mark[probe:probe + m2]
-    for i in range(m2):
+    here, before, after, far_before, far_after, raw, out = views
+    for i in range(here.shape[0]):
         si = here[i]
         a = far_before[i]
         b = far_after[i]
         m = si - (a if a < b else b)
-        m = pre if (raw[i] >= sat) and (m < pre) else m
         peak = (si >= before[i]) & (si > after[i])
-        out[i] = m if peak else np.float32(0.0)
+        out[i] = np.uint8(peak & ((m >= pre) | (raw[i] >= sat32)))
     count = 0
-    for b0 in range(0, m2, _BLOCK):
-        block = out[b0:min(b0 + _BLOCK, m2)]
-        passing = 0
-        for i in range(block.shape[0]):
-            passing += block[i] >= pre
-        if passing == 0:
+    for w in range(words.shape[0]):
+        if words[w] == 0:
             continue
-        b0 += probe
-        b1 = min(b0 + _BLOCK, n - probe)
-        for i in range(b0, b1):
-            if mark[i] < pre:
+        for i in range(8 * w, 8 * w + 8):
+            if mark[i] == 0:
                 continue
             c = s[i] - _local_bg(s, i, bg_inner, bg_outer)
             if c < min_peak:
                 continue
-            if count == kmax and c <= con[kmax - 1]:
+            if count == kmax and c <= con[off + kmax - 1]:
                 continue
             # Insert by contrast (the weakest drops out of a full list).
-            j = min(count, kmax - 1)
-            while j > 0 and con[j - 1] < c:
+            j = off + min(count, kmax - 1)
+            while j > off and con[j - 1] < c:
                 pos[j] = pos[j - 1]
                 con[j] = con[j - 1]
                 wid[j] = wid[j - 1]
@@ -402,6 +388,28 @@ def _row_candidates(s, row, pre, min_peak, probe, bg_inner, bg_outer, sat, mark,
             if count < kmax:
                 count += 1
     return count
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def _scan_views(s, row, mark, probe):
+    """The shifted views of the smoothed row ``s``, the row and the marks
+    that ``_row_candidates`` reads, indexed from 0 (see ``_smooth_row``):
+    ``here[i]`` is ``s[probe + i]``. Made once per image, since the buffers
+    are: a view made per row costs two atomic reference counts."""
+    m2 = s.shape[0] - 2 * probe
+    return (s[probe:probe + m2], s[probe - 1:probe - 1 + m2], s[probe + 1:probe + 1 + m2],
+            s[0:m2], s[2 * probe:2 * probe + m2], row[probe:probe + m2],
+            mark[probe:probe + m2])
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def _float32_at_least(x):
+    """The least float32 at or above ``x``: a float32 pixel reaches one as
+    it reaches the other, so a pass compares in float32."""
+    y = np.float32(x)
+    if np.float64(y) < x:
+        y = np.nextafter(y, np.float32(np.inf))
+    return y
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
@@ -418,8 +426,12 @@ def _candidates(img, scale, kern, min_peak, probe, bg_inner, bg_outer, sat, kmax
     rows, cols = img.shape
     hk = len(kern) // 2
     pad = np.zeros(cols + 2 * hk, np.float32)
+    inner = pad[hk:hk + cols]
     s = np.zeros(cols, np.float32)
-    mark = np.zeros(cols, np.float32)
+    mark = np.zeros((cols + 7) // 8 * 8, np.uint8)
+    words = mark.view(np.uint64)
+    views = _scan_views(s, inner, mark, probe)
+    sat32 = _float32_at_least(sat)
     pre = np.float32(0.5 * min_peak)
     fpos = np.empty(rows * kmax, np.int64)
     fcon = np.empty(rows * kmax, np.float32)
@@ -429,12 +441,10 @@ def _candidates(img, scale, kern, min_peak, probe, bg_inner, bg_outer, sat, kmax
     count = np.zeros(rows, np.int64)
     off = 0
     for r in range(rows):
-        _smooth_row(img, r, scale, kern, pad, s)
+        _smooth_row(img, r, scale, kern, pad, inner, s)
         start[r] = off
-        count[r] = _row_candidates(s, pad[hk:hk + cols], pre, min_peak, probe, bg_inner,
-                                   bg_outer, sat, mark, fpos[off:off + kmax],
-                                   fcon[off:off + kmax], fwid[off:off + kmax],
-                                   fclip[off:off + kmax])
+        count[r] = _row_candidates(s, inner, views, pre, min_peak, bg_inner, bg_outer, sat,
+                                   sat32, mark, words, off, kmax, fpos, fcon, fwid, fclip)
         off += count[r]
     k = max(count.max(), 1) if rows else 1
     pos = np.zeros((rows, k), np.int64)
@@ -556,10 +566,9 @@ def _path(pos, lcon, lwid, clip, count, cols, log_line_w, log_line_c, use_width,
     from_row = np.empty((rows, kmax), np.int64)
     from_k = np.empty((rows, kmax), np.int64)
     reach = np.full(cols, inf)
-    reach_row = np.full(cols, -1, np.int64)
-    reach_k = np.full(cols, -1, np.int64)
-    reach_lcon = np.zeros(cols)
-    reach_lwid = np.zeros(cols)
+    # ... and whence: the remembered candidate (q, j) as q * kmax + j, -1
+    # where none (one array written, not one per field of it).
+    reach_from = np.full(cols, -1, np.int64)
     best_mem = inf                   # the cheapest remembered place ...
     best_row = -1                    # ... and where it is
     best_k = -1
@@ -590,20 +599,15 @@ def _path(pos, lcon, lwid, clip, count, cols, log_line_w, log_line_c, use_width,
                 # Views indexed from 0 (see ``_smooth_row``).
                 jumps = jump_by[lo - (p0 - span):hi - (p0 - span)]
                 near = reach[lo:hi]
-                better = False
-                for t in range(hi - lo):
-                    better |= base + jumps[t] < near[t]
-                if not better:
-                    continue
+                whence = reach_from[lo:hi]
+                here = q * kmax + j
+                # Without branches (the compiler vectorises it): where the
+                # place is cheaper, it replaces the one kept.
                 for t in range(hi - lo):
                     v = base + jumps[t]
-                    if v < near[t]:
-                        p = lo + t
-                        reach[p] = v
-                        reach_row[p] = q
-                        reach_k[p] = j
-                        reach_lcon[p] = lcon[q, j]
-                        reach_lwid[p] = lwid[q, j]
+                    better = v < near[t]
+                    near[t] = v if better else near[t]
+                    whence[t] = here if better else whence[t]
         q = r - 1 - long_rows
         if q >= 0:
             for j in range(count[q]):
@@ -641,13 +645,14 @@ def _path(pos, lcon, lwid, clip, count, cols, log_line_w, log_line_c, use_width,
                 brow, bk = old_row, old_k
             # ... or back from a place nearby.
             p = pos[r, k]
-            if reach_row[p] >= 0:
+            if reach_from[p] >= 0:
+                qr, kr = reach_from[p] // kmax, reach_from[p] % kmax
                 t = reach[p] + gaps + entry \
-                    + w_step_cost * _excess(lwid[r, k] - reach_lwid[p], w_step) \
-                    + c_step_cost * _excess(lcon[r, k] - reach_lcon[p], c_step)
+                    + w_step_cost * _excess(lwid[r, k] - lwid[qr, kr], w_step) \
+                    + c_step_cost * _excess(lcon[r, k] - lcon[qr, kr], c_step)
                 if t < best:
                     best = t
-                    brow, bk = reach_row[p], reach_k[p]
+                    brow, bk = qr, kr
             # From a candidate of the row before.
             if r > 0:
                 for j in range(count[r - 1]):
@@ -716,7 +721,7 @@ def _expected_columns(choice, pos):
     return out
 
 
-@njit(cache=True, nogil=True, fastmath=_FAST)
+@njit(**_ROW)
 def _held(s, col, a, b, low_con):
     """Whether the smoothed row at ``col`` stands ``low_con`` above the
     darkest pixel of the smoothed span [a, b) around it: the line's place is
@@ -728,7 +733,27 @@ def _held(s, col, a, b, low_con):
     return s[col] - lo >= low_con
 
 
-@njit(cache=True, nogil=True, fastmath=_FAST)
+@njit(**_ROW)
+def _may_hold(row, col, a, b, hk, low_con):
+    """Whether ``_held`` can be true at ``col`` of the span [a, b), from the
+    raw pixels alone (row in 8-bit grey units, loaded over [a - hk, b + hk)).
+    A smoothed pixel is a weighted mean of the raw ones within ``hk`` of
+    it, the weights positive and summing to 1: the smoothed row at ``col``
+    stands no more above the smoothed span's darkest pixel than the
+    brightest raw pixel near ``col`` above the darkest one under the span
+    (the margin covers the rounding of the weights and of the sums). A dark
+    gap (a hole) is thus told without smoothing its span."""
+    n = row.shape[0]
+    lo = row[max(a - hk, 0)]
+    for j in range(max(a - hk, 0), min(b + hk, n)):
+        lo = min(lo, row[j])
+    hi = row[max(col - hk, 0)]
+    for j in range(max(col - hk, 0), min(col + hk + 1, n)):
+        hi = max(hi, row[j])
+    return (hi - lo) * 1.0001 + 0.01 >= low_con
+
+
+@njit(**_ROW)
 def _centre(row, s, r, pos, con, wid, count, k, line_w, half, fit_extra, bg_inner, bg_outer,
             merge, tol, diffuse, sat, iters, balance, faint, kern, a_s, b_s, acc):
     """The subpixel centre of candidate k of a row (the thesis's cases 2
@@ -812,7 +837,7 @@ def _centre(row, s, r, pos, con, wid, count, k, line_w, half, fit_extra, bg_inne
     return c, a, sg, f
 
 
-@njit(cache=True, nogil=True, fastmath=_FAST)
+@njit(**_ROW)
 def _doubt(row, c, amp, line_w):
     """How far the fitted centre ``c`` lies from the centroid of the peak's
     top half (px). On a clean line both are its centre; stray light under
@@ -832,12 +857,26 @@ def _refine(img, scale, kern, choice, pos, con, wid, count, line_w, half, fit_ex
             balance, faint, centre, peak, width, flg, doubt, off_path=True):
     """Step 3: centres and flags of every row from the path (without
     ``off_path``, rows off it are HOLE without the HELD test)."""
+    cols = img.shape[1]
+    _refine_rows(img, scale, kern, choice, pos, con, wid, count, line_w, half, fit_extra,
+                 bg_inner, bg_outer, merge, tol, diffuse, sat, iters, low_con, window, reach,
+                 balance, faint, centre, peak, width, flg, doubt, off_path,
+                 _expected_columns(choice, pos), np.zeros(cols, np.float32),
+                 np.zeros(cols, np.float32), np.zeros(cols))
+
+
+@njit(**_ROW)
+def _refine_rows(img, scale, kern, choice, pos, con, wid, count, line_w, half, fit_extra,
+                 bg_inner, bg_outer, merge, tol, diffuse, sat, iters, low_con, window, reach,
+                 balance, faint, centre, peak, width, flg, doubt, off_path, expect, row, s,
+                 acc):
+    """``_refine``'s loop over the rows, in the buffers it is given (row,
+    smoothed row, sums) and with the path's expected columns. Compiled
+    without numba's reference counts (``_nrt=False``: it makes no array),
+    as the kernels it calls for each row are: each array passed or viewed
+    would otherwise cost two atomic operations a row."""
     rows, cols = img.shape
     hk = len(kern) // 2
-    row = np.zeros(cols, np.float32)
-    s = np.zeros(cols, np.float32)
-    acc = np.zeros(cols)
-    expect = _expected_columns(choice, pos)
     prev = -1.0
     for r in range(rows):
         k = choice[r]
@@ -852,9 +891,12 @@ def _refine(img, scale, kern, choice, pos, con, wid, count, line_w, half, fit_ex
         b = min(col + span + 1, cols)
         _load_span(img, r, scale, a - hk, b + hk, row)
         if k < 0:
-            _smooth_span(row, kern, a, b, s, acc)
             centre[r] = np.nan
-            flg[r] = HELD if expect[r] >= 0 and _held(s, col, a, b, low_con) else HOLE
+            flg[r] = HOLE
+            if expect[r] >= 0 and _may_hold(row, col, a, b, hk, low_con):
+                _smooth_span(row, kern, a, b, s, acc)
+                if _held(s, col, a, b, low_con):
+                    flg[r] = HELD
             continue
         c, amp, sg, f = _centre(row, s, r, pos[r], con[r], wid[r], count[r], k, line_w, half,
                                 fit_extra, bg_inner, bg_outer, merge, tol, diffuse, sat, iters,
@@ -900,6 +942,13 @@ def _log_of(x, count, floor):
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
+def _middle(x, n):
+    """``np.sort(x[:n])[n // 2]`` (x finite) by selection, not a sort: the
+    same element, in a tenth of the time."""
+    return np.partition(x[:n], n // 2)[n // 2]
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def _extract(img, scale, kern, min_peak, probe, half, bgw, sat, kmax, costs, merge, tol, diffuse,
              iters, low_con, window, reach, span_ratio, balance, faint, unclipped_share, centre,
              peak, width, flg, info, second, alt_centre, alt_peak, alt_width, alt_flg, doubt,
@@ -929,7 +978,7 @@ def _extract(img, scale, kern, min_peak, probe, half, bgw, sat, kmax, costs, mer
                 n += 1
     # The fit window follows the width of the line where it is not clipped
     # (a clipped top's half height is wider than the line's) ...
-    fit_w = np.sort(ws[:n])[n // 2] if n >= 3 else 0.0
+    fit_w = _middle(ws, n) if n >= 3 else 0.0
     if n < 3 or n < unclipped_share * on:
         # ... but where the path is clipped on nearly all its rows, a
         # saturated line is the line, and its own width and contrast are the
@@ -950,8 +999,8 @@ def _extract(img, scale, kern, min_peak, probe, half, bgw, sat, kmax, costs, mer
                 centre[r] = np.nan
                 flg[r] = HOLE
             return
-    line_w = np.sort(ws[:n])[n // 2]
-    line_c = np.sort(cs[:n])[n // 2]
+    line_w = _middle(ws, n)
+    line_c = _middle(cs, n)
     if fit_w <= 0.0:
         fit_w = line_w
     # ... then the path is found again with them.
