@@ -93,6 +93,17 @@ class ProfileParams:
     #: rig (a clean line scatters by 0.01 to 0.04 px, a faint or broken one
     #: by tenths).
     repair_noise_px: float = 0.1
+    #: A ray is taken (a repair) only where its camera's line is no
+    #: brighter than this factor times its own unclipped peak along the
+    #: ``repair_bright_half_rows`` rows either side (the running median):
+    #: a line's amplitude changes slowly along it (the surface's
+    #: reflectance and slant), so a line that brightens by itself is a
+    #: highlight or glint merged with it, whose light pulls its centre by
+    #: tenths of a px. A stereo point has the other camera to catch that
+    #: pull (the laser plane); a repair has none. The row is a hole
+    #: instead (its neighbours keep the profile).
+    repair_bright_ratio: float = 1.3
+    repair_bright_half_rows: int = 100
     reference_band_mm: float = 8.0
     #: The detector's floor (grey) below which a partly lit row at a hole's
     #: edge goes undetected (``ClassicalParams.min_peak_grey``).
@@ -343,6 +354,7 @@ def _route(det_l: LineDetection, det_r: LineDetection, geo: "FrameGeometry",
                   float(p.plane_tolerance_px), float(p.repair_tolerance_px),
                   float(p.doubt_margin_px), float(p.judge_reach_px), float(p.judge_ratio),
                   float(p.plane_error_px), int(p.lone_run_rows), float(p.repair_noise_px),
+                  float(p.repair_bright_ratio), int(p.repair_bright_half_rows),
                   pts, out_flags,
                   u_rect, plane, ref,
                   edges)
@@ -735,6 +747,43 @@ def _hole_gap(cam, centre, det_flags, u, e_rb, e_dir, count, step, K, dist, rot,
             out[r] = True
 
 
+#: ``_brightened``: a brightened stretch reaches on over the rows next to
+#: it brighter than this share of ``repair_bright_ratio``'s excess.
+BRIGHT_FLANK = 0.3
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _brightened(u, flags, peak, half, ratio, out):
+    """``out[r]``: whether a camera's line on row r (a column ``u``, its
+    peak ``peak``) is more than ``ratio`` times as bright as its own
+    unclipped line around it (the running median of ``peak`` over the rows
+    ``half`` either side with a column and not SATURATED): a highlight or
+    glint merged with the line (``ProfileParams.repair_bright_ratio``).
+    A clipped row's peak says nothing of the light under it (the plateau
+    is its own judge: SATURATED), nor a row with no such line around.
+    A hump's flanks, where it is fainter, are its light as well
+    (``BRIGHT_FLANK``): its pull falls with its share of the light, not to
+    nothing at the threshold."""
+    n = u.shape[0]
+    lit = np.empty(n)
+    for r in range(n):
+        lit[r] = peak[r] if np.isfinite(u[r]) and (flags[r] & F.SATURATED) == 0 else np.nan
+    med = np.empty(n)
+    _running_nanmedian(lit, half, med)
+    flank = 1.0 + (ratio - 1.0) * BRIGHT_FLANK
+    for r in range(n):
+        out[r] = np.isfinite(lit[r]) and np.isfinite(med[r]) and lit[r] > ratio * med[r]
+    # The hump's flanks are the same highlight's light, less of it: grown
+    # from the rows above ``ratio`` over the rows next to them above ``flank``.
+    for direction in (1, -1):
+        for i in range(1, n):
+            r = i if direction == 1 else n - 1 - i
+            q = r - direction
+            if out[q] and not out[r] and np.isfinite(lit[r]) and np.isfinite(med[r]) \
+                    and lit[r] > flank * med[r]:
+                out[r] = True
+
+
 @njit(cache=True, nogil=True, error_model="numpy")
 def _blind(u, flags, u_other, run_rows, hole, out):
     """``out[r]``: whether a camera gives no ray on row r to judge the
@@ -1080,7 +1129,8 @@ def _frame_kernel(centres, peaks, det_flags, det_doubt, sizes, n, step, K, dist,
                   window, grid, Q, pp, R1, R_cw, t_cw, edge, plane_tol, min_plane_points,
                   spike_half, spike_tol, repair_half, repair_tol, band_mm, edge_floor, view_share,
                   max_step_px, plane_tol_px, repair_tol_px, doubt_margin, judge_reach, judge_ratio,
-                  plane_err_px, run_rows, noise_px, pts, out_flags, u_rect,
+                  plane_err_px, run_rows, noise_px, bright_ratio, bright_half, pts, out_flags,
+                  u_rect,
                   plane, ref, edges):
     size = centres.shape[1]   # the longer camera's stored rows (the other NaN-padded)
     # -- each camera's gap edges, rectified points, resampled rows
@@ -1091,6 +1141,7 @@ def _frame_kernel(centres, peaks, det_flags, det_doubt, sizes, n, step, K, dist,
     cols = np.empty((2, n))
     fl2 = np.empty((2, n), np.uint16)
     doubt2 = np.empty((2, n))
+    peak2 = np.empty((2, n))
     u = np.empty(size)
     v = np.empty(size)
     for cam in range(2):
@@ -1104,6 +1155,7 @@ def _frame_kernel(centres, peaks, det_flags, det_doubt, sizes, n, step, K, dist,
         _rectified_rows(u[:rows], det_flags[cam, :rows], n, max_step_px, idx, vv, pos,
                         cols[cam], fl2[cam])
         _rectified_values(det_doubt[cam, :rows], n, idx, pos, doubt2[cam])
+        _rectified_values(peaks[cam, :rows], n, idx, pos, peak2[cam])
     ul, ur = cols[0], cols[1]
     fl, fr = fl2[0], fl2[1]
     # -- stereo (stereo_points), trusted pairs
@@ -1201,6 +1253,10 @@ def _frame_kernel(centres, peaks, det_flags, det_doubt, sizes, n, step, K, dist,
                     sure_r)
         _steady(ul, 2 * repair_half, noise_px, good, sure_l)
         _steady(ur, 2 * repair_half, noise_px, good, sure_r)
+        bright_l = np.empty(n, np.bool_)
+        bright_r = np.empty(n, np.bool_)
+        _brightened(ul, fl, peak2[0], bright_half, bright_ratio, bright_l)
+        _brightened(ur, fr, peak2[1], bright_half, bright_ratio, bright_r)
         blind_l = np.empty(n, np.bool_)
         blind_r = np.empty(n, np.bool_)
         hole_l = np.empty(n, np.bool_)
@@ -1248,20 +1304,21 @@ def _frame_kernel(centres, peaks, det_flags, det_doubt, sizes, n, step, K, dist,
                     only_l = True
                 elif dev_r <= judge_reach and doubt2[0, r] - doubt2[1, r] >= doubt_margin:
                     only_r = True
-            take_l[r] = only_l and sure_l[r]
-            take_r[r] = only_r and sure_r[r]
+            take_l[r] = only_l and sure_l[r] and not bright_l[r]
+            take_r[r] = only_r and sure_r[r] and not bright_r[r]
         # Deep in a long blinded stretch the surface around is far and its
         # interpolation says little: there a ray that continues the profile
         # row by row from the points kept so far is taken.
         # A centre fitted over two peaks as one (DOUBLE: a diffused line,
         # or the line on a highlight's hump) is off by tenths of a px as its
         # halves or the hump change from row to row, smoothly: continuity
-        # cannot tell. The chain goes on through it but does not take it.
+        # cannot tell. The chain goes on through it but does not take it;
+        # nor a line brightened by a highlight merged with it (``_brightened``).
         single_l = np.empty(n, np.bool_)
         single_r = np.empty(n, np.bool_)
         for r in range(n):
-            single_l[r] = (fl[r] & F.DOUBLE) == 0
-            single_r[r] = (fr[r] & F.DOUBLE) == 0
+            single_l[r] = (fl[r] & F.DOUBLE) == 0 and not bright_l[r]
+            single_r[r] = (fr[r] & F.DOUBLE) == 0 and not bright_r[r]
         _blinded_chain(good, depth, left_ok & sure_l, right_ok & sure_r, single_l, single_r,
                        blind_l, blind_r, from_left, from_right, px_l, px_r, repair_tol_px,
                        CHAIN_GAP_ROWS, CHAIN_BEND_PX, take_l, take_r)

@@ -108,6 +108,8 @@ class ProfileParams:
     plane_blocks: int = 12
     lone_run_rows: int = 10
     repair_noise_px: float = 0.1
+    repair_bright_ratio: float = 1.3
+    repair_bright_half_rows: int = 100
     reference_band_mm: float = 8.0
     #: The detector's floor (grey) below which a partly lit row at a hole's
     #: edge goes undetected (``ClassicalParams.min_peak_grey``).
@@ -277,7 +279,7 @@ def _route(left: np.ndarray, det_l: LineDetection, det_r: LineDetection, rect: R
            world: tuple[np.ndarray, np.ndarray], params: ProfileParams) -> FrameProfile:
     """Everything after the detector."""
     n = rect.rows
-    cols_rect, flags_rect, doubt_rect = {}, {}, {}
+    cols_rect, flags_rect, doubt_rect, peak_rect = {}, {}, {}, {}
     camera_edges: dict[str, list] = {}
     centres: dict[str, np.ndarray] = {}
     for camera, det in (("left", det_l), ("right", det_r)):
@@ -289,6 +291,8 @@ def _route(left: np.ndarray, det_l: LineDetection, det_r: LineDetection, rect: R
         u, v = rectify_points(rect, camera, det.centre, raw_rows)
         cols_rect[camera], flags_rect[camera] = rectified_rows(u, v, det.flags, n)
         doubt_rect[camera] = _rectified_doubt(u, v, det, n)
+        peak_rect[camera] = _rectified_doubt(u, v, LineDetection(det.centre, det.peak, det.width,
+                                                                 det.flags, doubt=det.peak), n)
     ul, ur = cols_rect["left"], cols_rect["right"]
     fl, fr = flags_rect["left"], flags_rect["right"]
     stereo = stereo_points(rect, ul, ur)
@@ -378,8 +382,11 @@ def _route(left: np.ndarray, det_l: LineDetection, det_r: LineDetection, rect: R
         # ... and where the camera's line is steady.
         sure_l &= _steady(ul, 2 * params.repair_half_rows, params.repair_noise_px)
         sure_r &= _steady(ur, 2 * params.repair_half_rows, params.repair_noise_px)
-        only_l &= sure_l
-        only_r &= sure_r
+        # ... and where its line is not brightened by a merged highlight.
+        bright_l = _brightened(ul, fl, peak_rect["left"], params)
+        bright_r = _brightened(ur, fr, peak_rect["right"], params)
+        only_l &= sure_l & ~bright_l
+        only_r &= sure_r & ~bright_r
         # Blinded rows whose ray continues the profile from the points kept.
         per = [np.abs(ray_plane_points(rect, cam, u_c + 1.0, plane)[:, 2] - pts_c[:, 2])
                for cam, u_c, pts_c in (("left", ul, from_left), ("right", ur, from_right))]
@@ -388,8 +395,8 @@ def _route(left: np.ndarray, det_l: LineDetection, det_r: LineDetection, rect: R
         # ... at constant depth, or along the slope of the last two points
         # kept, bending by at most ``chain_bend_px`` a row; a DOUBLE centre
         # continues the chain but is not taken.
-        keep_l = (fl & F.DOUBLE) == 0
-        keep_r = (fr & F.DOUBLE) == 0
+        keep_l = ((fl & F.DOUBLE) == 0) & ~bright_l
+        keep_r = ((fr & F.DOUBLE) == 0) & ~bright_r
         gap = params.chain_gap_rows
         for order in (range(n), range(n - 1, -1, -1)):
             last_r, last_z = -10 ** 9, 0.0
@@ -532,6 +539,25 @@ def _plane_sure(rect: Rectification, stereo: np.ndarray, good: np.ndarray, plane
     with np.errstate(invalid="ignore"):
         return np.isfinite(pts[:, 0]) & (se / np.maximum(cos, 1e-9) <= params.plane_error_px
                                          * per_px)
+
+
+def _brightened(u: np.ndarray, flags: np.ndarray, peak: np.ndarray,
+                params: ProfileParams) -> np.ndarray:
+    """Rows whose line is more than ``repair_bright_ratio`` times its own
+    unclipped peak around it (running median), grown over the rows next to
+    them above ``BRIGHT_FLANK`` of that excess."""
+    from stages.frame.profile import BRIGHT_FLANK
+    lit = np.where(np.isfinite(u) & (flags & F.SATURATED == 0), peak, np.nan)
+    med = running_nanmedian(lit, params.repair_bright_half_rows)
+    with np.errstate(invalid="ignore"):
+        out = lit > params.repair_bright_ratio * med
+        above = lit > (1.0 + (params.repair_bright_ratio - 1.0) * BRIGHT_FLANK) * med
+    for order in (range(1, u.size), range(u.size - 2, -1, -1)):
+        step = 1 if order.step == 1 else -1
+        for r in order:
+            if out[r - step] and above[r]:
+                out[r] = True
+    return out
 
 
 def _rectified_doubt(u: np.ndarray, v: np.ndarray, det: LineDetection, n: int) -> np.ndarray:

@@ -324,6 +324,43 @@ def test_a_noisy_line_is_not_taken_where_the_other_camera_is_blinded(seed):
     assert ok.sum() >= np.isfinite(clean.xyz[:, 0]).sum() - length - 30, where
 
 
+@pytest.mark.parametrize("seed", range(4))
+def test_a_line_brightened_by_a_merged_highlight_is_not_taken_where_the_other_is_blinded(seed):
+    """One camera blinded (HELD) over a stretch; inside it, the other's
+    line brightened by a highlight merged with it (a hump of 20 to 80 rows,
+    up to 2.5 to 4 times the line's peak), whose light pulls the centre
+    towards it by its share of the light: (g - 1) / g of its offset (0.5
+    to 0.8 px) where the line is g times as bright. Smooth from row to row,
+    the pulled rays pass every continuity check and no other camera checks
+    them: taken, they were 0.1 mm and more off. Stretch, hump, offset and
+    frame are drawn at random."""
+    rng, ren, rect, world, k, images, dets, cam, start, length = random_stretch(
+        [seed, 23], 150, 400)
+    other = "right" if cam == "left" else "left"
+    rows = slice(start, start + length)
+    hump = int(rng.integers(20, 80))
+    at = start + int(rng.integers(20, length - hump - 20))
+    gain = 1.0 + (float(rng.uniform(2.5, 4.0)) - 1.0) * np.sin(np.pi * np.arange(hump) / hump)
+    offset = float(rng.uniform(0.5, 0.8)) * rng.choice([-1, 1])
+    bright = biased(dets[cam], rows, 0.0)
+    bright.peak = dets[cam].peak.copy()
+    bright.peak[at:at + hump] *= gain
+    bright.centre[at:at + hump] += offset * (gain - 1.0) / gain
+    blind = biased(dets[other], slice(0, 0), 0.0)
+    blind.flags = dets[other].flags.copy()
+    blind.flags[rows] |= F.HELD
+    dets[cam], dets[other] = bright, blind
+    prof = profile_with(images, rect, world, dets)
+    err = radial(ren, prof, k)
+    ok = np.isfinite(err)
+    where = (f"{cam} rows {at}..{at + hump} brightened, pulled {offset:+.2f} px, {other} "
+             f"blinded over {start}..{start + length}, frame {k}")
+    assert np.max(np.abs(err[ok])) < 0.1, where
+    # The rest of the blinded stretch is still repaired from the line.
+    clean = frame_profile(images["left"], images["right"], rect, world, detector)
+    assert ok.sum() >= np.isfinite(clean.xyz[:, 0]).sum() - hump - 40, where
+
+
 @lru_cache(maxsize=None)
 def thesis_scan():
     """The thesis rig (0.3 px of column is about 0.1 mm of depth), clean."""
