@@ -101,7 +101,12 @@ class ProfileParams:
     #: highlight or glint merged with it, whose light pulls its centre by
     #: tenths of a px. A stereo point has the other camera to catch that
     #: pull (the laser plane); a repair has none. The row is a hole
-    #: instead (its neighbours keep the profile).
+    #: instead (its neighbours keep the profile). Where the cameras
+    #: disagree on the plane and one camera's line is brightened so, that
+    #: one is the one pulled, and the other's ray is taken (within
+    #: ``judge_reach_px``): the pull moves the stereo points on the hump's
+    #: fainter flanks too, and with them the surface around that would
+    #: otherwise judge.
     repair_bright_ratio: float = 1.3
     repair_bright_half_rows: int = 100
     reference_band_mm: float = 8.0
@@ -1289,7 +1294,14 @@ def _frame_kernel(centres, peaks, det_flags, det_doubt, sizes, n, step, K, dist,
                 # The cameras disagree on the plane: one of them is off the
                 # line. The one whose ray meets the surface around is
                 # right; where both do, the one less pulled by stray light.
-                if near_l and near_r:
+                if bright_l[r] != bright_r[r]:
+                    # ... a line brightened by a merged highlight is the
+                    # one pulled off it.
+                    if bright_r[r] and dev_l <= judge_reach:
+                        only_l = True
+                    elif bright_l[r] and dev_r <= judge_reach:
+                        only_r = True
+                elif near_l and near_r:
                     if doubt2[1, r] - doubt2[0, r] >= doubt_margin:
                         only_l = True
                     elif doubt2[0, r] - doubt2[1, r] >= doubt_margin:

@@ -374,8 +374,16 @@ def _route(left: np.ndarray, det_l: LineDetection, det_r: LineDetection, rect: R
             take_l |= rest & (dev_l <= params.judge_reach_px) & (dr - dl >= params.doubt_margin_px)
             take_r |= rest & ~take_l & (dev_r <= params.judge_reach_px) \
                 & (dl - dr >= params.doubt_margin_px)
-        only_l |= judge & (by_doubt_l | take_l)
-        only_r |= judge & (by_doubt_r | take_r)
+        # ... but where one camera's line is brightened by a merged
+        # highlight, that one is pulled, and the other's is taken.
+        bright_l = _brightened(ul, fl, peak_rect["left"], params)
+        bright_r = _brightened(ur, fr, peak_rect["right"], params)
+        one_bright = bright_l != bright_r
+        with np.errstate(invalid="ignore"):
+            by_bright_l = one_bright & bright_r & (dev_l <= params.judge_reach_px)
+            by_bright_r = one_bright & bright_l & (dev_r <= params.judge_reach_px)
+        only_l |= judge & (by_bright_l | (~one_bright & (by_doubt_l | take_l)))
+        only_r |= judge & (by_bright_r | (~one_bright & (by_doubt_r | take_r)))
         # Only where the plane is known well enough for a ray's point.
         sure_l = _plane_sure(rect, stereo, good, plane, "left", ul, from_left, params)
         sure_r = _plane_sure(rect, stereo, good, plane, "right", ur, from_right, params)
@@ -383,8 +391,6 @@ def _route(left: np.ndarray, det_l: LineDetection, det_r: LineDetection, rect: R
         sure_l &= _steady(ul, 2 * params.repair_half_rows, params.repair_noise_px)
         sure_r &= _steady(ur, 2 * params.repair_half_rows, params.repair_noise_px)
         # ... and where its line is not brightened by a merged highlight.
-        bright_l = _brightened(ul, fl, peak_rect["left"], params)
-        bright_r = _brightened(ur, fr, peak_rect["right"], params)
         only_l &= sure_l & ~bright_l
         only_r &= sure_r & ~bright_r
         # Blinded rows whose ray continues the profile from the points kept.

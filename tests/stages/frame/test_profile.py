@@ -361,6 +361,42 @@ def test_a_line_brightened_by_a_merged_highlight_is_not_taken_where_the_other_is
     assert ok.sum() >= np.isfinite(clean.xyz[:, 0]).sum() - hump - 40, where
 
 
+@pytest.mark.parametrize("seed", range(4))
+def test_where_the_cameras_disagree_the_brightened_line_is_the_one_pulled(seed):
+    """Both cameras see the line; one's is brightened by a highlight merged
+    with it (30 to 90 rows at 2.5 to 4 times its peak, ramped in and out
+    over 15 rows) and pulled towards it by 0.2 to 0.4 px where brightest,
+    in proportion to the added light. Pulled about as far as the laser
+    plane's tolerance, some of those rows pass as stereo points pulled by
+    half, and the surface around them is pulled with them: both cameras'
+    rays lie near it, and the rows were lost. The brightened camera is the
+    one pulled; the other's ray is taken there, none 0.1 mm off. Stretch,
+    brightness, pull, camera and frame are drawn at random."""
+    rng, ren, rect, world, k, images, dets, cam, start, length = random_stretch(
+        [seed, 24], 30, 90)
+    g_max = float(rng.uniform(2.5, 4.0))
+    ramp = np.minimum(np.minimum(np.arange(length) + 1, length - np.arange(length)) / 15.0, 1.0)
+    gain = 1.0 + (g_max - 1.0) * np.sin(0.5 * np.pi * ramp) ** 2
+    pull = float(rng.uniform(0.2, 0.4)) * rng.choice([-1, 1])
+    rows = slice(start, start + length)
+    bright = biased(dets[cam], slice(0, 0), 0.0)
+    bright.peak = dets[cam].peak.copy()
+    bright.peak[rows] *= gain
+    bright.centre[rows] += pull * (gain - 1.0) / (g_max - 1.0)
+    clean = frame_profile(images["left"], images["right"], rect, world, detector)
+    dets[cam] = bright
+    prof = profile_with(images, rect, world, dets)
+    err = radial(ren, prof, k)
+    ok = np.isfinite(err)
+    where = f"{cam} rows {start}..{start + length} brightened, pulled {pull:+.2f} px, frame {k}"
+    assert np.max(np.abs(err[ok])) < 0.1, where
+    _, v = rectify_points(rect, cam, dets[cam].centre[rows],
+                          np.arange(start, start + length, dtype=np.float64))
+    inner = np.arange(int(np.ceil(np.nanmin(v))), int(np.floor(np.nanmax(v))) + 1)
+    inner = inner[np.isfinite(clean.xyz[inner, 0])]
+    assert np.isfinite(prof.xyz[inner, 0]).mean() >= 0.9, where
+
+
 @lru_cache(maxsize=None)
 def thesis_scan():
     """The thesis rig (0.3 px of column is about 0.1 mm of depth), clean."""
