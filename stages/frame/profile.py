@@ -758,7 +758,7 @@ BRIGHT_FLANK = 0.3
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _brightened(u, flags, peak, half, ratio, out):
+def _brightened(u, flags, peak, good, half, ratio, out):
     """``out[r]``: whether a camera's line on row r (a column ``u``, its
     peak ``peak``) is more than ``ratio`` times as bright as its own
     unclipped line around it (the running median of ``peak`` over the rows
@@ -768,8 +768,16 @@ def _brightened(u, flags, peak, half, ratio, out):
     is its own judge: SATURATED), nor a row with no such line around.
     A hump's flanks, where it is fainter, are its light as well
     (``BRIGHT_FLANK``): its pull falls with its share of the light, not to
-    nothing at the threshold."""
+    nothing at the threshold. It is read only where the camera's ray may
+    be taken (a column, no good stereo point): with no such row, nothing is
+    computed."""
     n = u.shape[0]
+    out[:] = False
+    any_ray = False
+    for r in range(n):
+        any_ray = any_ray or (np.isfinite(u[r]) and not good[r])
+    if not any_ray:
+        return
     lit = np.empty(n)
     for r in range(n):
         lit[r] = peak[r] if np.isfinite(u[r]) and (flags[r] & F.SATURATED) == 0 else np.nan
@@ -1260,8 +1268,8 @@ def _frame_kernel(centres, peaks, det_flags, det_doubt, sizes, n, step, K, dist,
         _steady(ur, 2 * repair_half, noise_px, good, sure_r)
         bright_l = np.empty(n, np.bool_)
         bright_r = np.empty(n, np.bool_)
-        _brightened(ul, fl, peak2[0], bright_half, bright_ratio, bright_l)
-        _brightened(ur, fr, peak2[1], bright_half, bright_ratio, bright_r)
+        _brightened(ul, fl, peak2[0], good, bright_half, bright_ratio, bright_l)
+        _brightened(ur, fr, peak2[1], good, bright_half, bright_ratio, bright_r)
         blind_l = np.empty(n, np.bool_)
         blind_r = np.empty(n, np.bool_)
         hole_l = np.empty(n, np.bool_)
