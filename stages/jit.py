@@ -33,7 +33,7 @@ class LazyKernel:
         if self._made is None:
             import numba
 
-            self._made = numba.njit(**self._options)(self._fn)
+            self._made = numba.njit(**_supported(self._options))(self._fn)
             _realize(self._fn.__globals__)
         return self._made
 
@@ -50,6 +50,21 @@ class LazyKernel:
 
     def __reduce__(self):
         return (_by_name, (self._fn.__module__, self._fn.__qualname__))
+
+
+#: Private numba options a kernel may ask for, dropped where this numba's
+#: CPU target does not know them (an upgrade may remove them): ``_nrt``
+#: (False: no reference counting, for kernels that make no array) only
+#: saves time, the results are the same without it.
+_PRIVATE = ("_nrt",)
+
+
+def _supported(options: dict[str, Any]) -> dict[str, Any]:
+    """``options`` less the private ones this numba does not accept."""
+    from numba.core.cpu import CPUTargetOptions
+
+    return {k: v for k, v in options.items()
+            if k not in _PRIVATE or hasattr(CPUTargetOptions, k)}
 
 
 def _by_name(module: str, qualname: str):

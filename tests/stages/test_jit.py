@@ -51,3 +51,15 @@ def _heavy_imported(*argv: str) -> list[str]:
 def test_help_and_detectors_import_no_heavy_library():
     assert _heavy_imported("--help") == []
     assert _heavy_imported("detectors") == []
+
+
+def test_a_private_option_this_numba_lacks_is_dropped_not_fatal(monkeypatch):
+    """``_nrt`` is a private numba option: an upgrade that drops it must
+    leave the kernels compiling (without it), not fail at first call."""
+    import numba.core.cpu
+
+    import stages.jit as jit
+    opts = {"cache": False, "nogil": True, "_nrt": False}
+    assert jit._supported(opts) == opts
+    monkeypatch.setattr(numba.core.cpu, "CPUTargetOptions", type("Older", (), {}))
+    assert jit._supported(opts) == {"cache": False, "nogil": True}
