@@ -222,6 +222,15 @@ def biased(det, rows: slice, bias_px: float):
     return out
 
 
+def held_over(det, rows: slice):
+    """A detection blinded over ``rows``: HELD there (a highlight covers its
+    line), the rest as it was."""
+    out = biased(det, slice(0, 0), 0.0)
+    out.flags = det.flags.copy()
+    out.flags[rows] |= F.HELD
+    return out
+
+
 @pytest.mark.parametrize("seed", range(6))
 def test_one_camera_off_by_a_fraction_of_a_px_gives_no_wrong_points(seed):
     """One camera's centre a few tenths of a px to several px off over a
@@ -311,9 +320,7 @@ def test_a_noisy_line_is_not_taken_where_the_other_camera_is_blinded(seed):
     rows = slice(start, start + length)
     noisy = biased(dets[cam], rows, 0.0)
     noisy.centre[rows] += rng.normal(0.0, rng.uniform(0.25, 0.6), length)
-    blind = biased(dets[other], slice(0, 0), 0.0)
-    blind.flags = dets[other].flags.copy()
-    blind.flags[rows] |= F.HELD
+    blind = held_over(dets[other], rows)
     dets[cam], dets[other] = noisy, blind
     prof = profile_with(images, rect, world, dets)
     err = radial(ren, prof, k)
@@ -346,9 +353,7 @@ def test_a_line_brightened_by_a_merged_highlight_is_not_taken_where_the_other_is
     bright.peak = dets[cam].peak.copy()
     bright.peak[at:at + hump] *= gain
     bright.centre[at:at + hump] += offset * (gain - 1.0) / gain
-    blind = biased(dets[other], slice(0, 0), 0.0)
-    blind.flags = dets[other].flags.copy()
-    blind.flags[rows] |= F.HELD
+    blind = held_over(dets[other], rows)
     dets[cam], dets[other] = bright, blind
     prof = profile_with(images, rect, world, dets)
     err = radial(ren, prof, k)
