@@ -1,7 +1,8 @@
 """The frame route on random scene layouts (``stages.render.rig.random_layout``).
 
     .venv/bin/python benchmarks/robust.py [--layouts 50] [--frames 2] [--detector classical]
-                                          [--model ARTIFACT]
+                                          [--model ARTIFACT] [--scan-frames N]
+                                          [--seeds FIRST-LAST | tuning]
 
 Each layout (seeds fixed below) renders ``--frames`` frames of the thesis
 rig, spread over the revolution, and runs the whole per-frame route
@@ -21,6 +22,12 @@ the cross-camera repair). Per layout:
 - detector coverage: per camera, the share of truth rows with a centre
   within 1 px.
 
+With ``--scan-frames N`` each layout is one scan of N frames spread over
+the revolution, run as the frame flow runs a scan: the sample frames' own
+planes give the scan's laser plane (``laserplane.scan_plane``), every frame
+is profiled again with it as the prior, and both passes are judged (the
+line "own planes": each frame on its own plane, as without the option).
+
 Printed: one line per layout, the worst layouts, and the summary against
 the goals (coverage median >= 99 %, worst >= 97 %; gross <= 0.1 %; no crisp
 run of 8 rows or more).
@@ -36,7 +43,8 @@ from functools import lru_cache
 import numpy as np
 
 from stages.evaluate import radial_errors
-from stages.frame.profile import frame_tracks
+from stages.frame.laserplane import plane_angle_deg, sample_frames, scan_plane
+from stages.frame.profile import ProfileParams, frame_tracks, plane_sample
 from stages.frame.rectify import stereo_rectification
 from stages.geometry import turntable_frame
 from stages.render.presets import default_drum, preset
@@ -44,6 +52,9 @@ from stages.render.rig import Ambient, make_renderer
 
 #: Layout seeds of the benchmark: fixed, so that runs compare.
 LAYOUT_SEEDS = tuple(range(1001, 1101))
+#: Seeds the scan prior's thresholds were looked at on (``--seeds tuning``):
+#: apart from the reported ones.
+TUNING_SEEDS = tuple(range(2001, 2031))
 #: A line at least this many times the background noise is crisp.
 CRISP_SNR = 10.0
 GROSS_MM = 0.1
@@ -66,19 +77,65 @@ def _setup(layout_seed: int, preset_name: str):
 
 
 def evaluate_layout(layout_seed: int, detector, frames: int = 2,
-                    preset_name: str = "thesis") -> dict:
-    """The figures of one random layout (see the module's docstring)."""
+                    preset_name: str = "thesis", scan: bool = False) -> dict:
+    """The figures of one random layout (see the module's docstring).
+
+    With ``scan`` the ``frames`` frames are one scan, as the frame flow
+    runs it: their own planes give the scan's laser plane
+    (``laserplane.scan_plane``, on a sample of ``ProfileParams
+    .scan_plane_frames`` of them), and every frame is then profiled with it
+    as the prior; the figures are of that second pass, with those of the
+    first (each frame on its own plane) under ``"own"``.
+    """
     ren, rect, world = _setup(layout_seed, preset_name)
     pulses = ren.rig.pulses_per_rev
     ks = [int(round(i * pulses / max(frames, 1))) % pulses for i in range(frames)]
+    if not scan:
+        return _judge(layout_seed, ren, rect, world, detector, ks, None, [None] * len(ks))
+    renders = [ren.render(k, extra=True) for k in ks]
+    first = [frame_tracks(im["left"], im["right"], rect, world, detector) for im, _ in renders]
+    own = _judge(layout_seed, ren, rect, world, detector, ks, renders, first)
+    picks = sample_frames(len(ks), ProfileParams().scan_plane_frames)
+    plane = scan_plane(np.array([first[i][0].plane for i in picks]),
+                       [plane_sample(first[i][0], rect) for i in picks])
+    prior = None if plane is None else plane.plane
+    second = [frame_tracks(im["left"], im["right"], rect, world, detector, prior=prior)
+              for im, _ in renders]
+    out = _judge(layout_seed, ren, rect, world, detector, ks, renders, second)
+    true = true_plane(rect, world)
+    out["own"] = own
+    out["prior_deg"] = plane_angle_deg(prior, true) if prior is not None else float("nan")
+    out["own_deg_max"] = max((plane_angle_deg(p[0].plane, true) for p in first
+                              if np.all(np.isfinite(p[0].plane))), default=float("nan"))
+    out["deg_max"] = max((plane_angle_deg(p[0].plane, true) for p in second
+                          if np.all(np.isfinite(p[0].plane))), default=float("nan"))
+    return out
+
+
+def true_plane(rect, world) -> np.ndarray:
+    """The simulator's laser sheet (the turntable frame's y = 0) in the
+    rectified left frame: (n, d)."""
+    r_cw, t_cw = world
+    e_y = np.array([0.0, 1.0, 0.0])
+    n = rect.R1 @ r_cw @ e_y
+    return np.array([*n, float((r_cw @ e_y) @ np.asarray(t_cw, float).reshape(3))])
+
+
+def _judge(layout_seed: int, ren, rect, world, detector, ks, renders, routes) -> dict:
+    """The figures of frames ``ks`` (rendered here where ``renders`` is
+    None; routed here, on their own planes, where a route is None)."""
+    pulses = ren.rig.pulses_per_rev
     n_pts = n_vis = 0
     errs = []
     crisp_run = route_run = 0
     det_hit = det_rows = 0
     det_s = 0.0
-    for k in ks:
-        images, truth = ren.render(k, extra=True)
-        prof, *tracks = frame_tracks(images["left"], images["right"], rect, world, detector)
+    for i, k in enumerate(ks):
+        images, truth = ren.render(k, extra=True) if renders is None else renders[i]
+        if routes[i] is None:
+            prof, *tracks = frame_tracks(images["left"], images["right"], rect, world, detector)
+        else:
+            prof, *tracks = routes[i]
         theta = np.array([2 * np.pi * k / pulses])
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
@@ -131,6 +188,13 @@ def main() -> None:
                     help="a learned detector's model folder (from `stereolaser train` or "
                          "benchmarks/learned.py) instead of --detector")
     ap.add_argument("--worst", type=int, default=8)
+    ap.add_argument("--scan-frames", type=int, default=0,
+                    help="judge each layout as one scan of this many frames, profiled as the "
+                         "frame flow does (the scan's laser plane as every frame's prior), "
+                         "against the same frames each on its own plane")
+    ap.add_argument("--seeds", default=None,
+                    help="layout seeds FIRST-LAST instead of the first --layouts (e.g. 1051-1100)"
+                         "; 'tuning' for TUNING_SEEDS")
     args = ap.parse_args()
     if args.model:
         from flows.learn import spec_for
@@ -139,14 +203,30 @@ def main() -> None:
     else:
         spec = get_detector(args.detector)
     detector = spec.build()
+    if args.seeds == "tuning":
+        seeds = TUNING_SEEDS
+    elif args.seeds:
+        a, b = (int(v) for v in args.seeds.split("-"))
+        seeds = tuple(range(a, b + 1))
+    else:
+        seeds = LAYOUT_SEEDS[:args.layouts]
+    scan = args.scan_frames > 0
+    if scan:
+        args.frames = args.scan_frames
     results = []
-    for seed in LAYOUT_SEEDS[:args.layouts]:
-        r = evaluate_layout(seed, detector, args.frames)
+    for seed in seeds:
+        r = evaluate_layout(seed, detector, args.frames, scan=scan)
         results.append(r)
         print(f"layout {seed}: coverage {r['coverage'] * 100:6.2f} %, gross {r['gross'] * 100:.3f} %"
               f", RMS {r['rms_um']:6.1f} um, crisp run {r['crisp_run']:4d} (route "
               f"{r['route_run']:4d}), detector coverage "
               f"{r['det_coverage'] * 100:6.2f} %, {r['detect_ms']:.1f} ms/image", flush=True)
+        if scan:
+            o = r["own"]
+            print(f"    own planes: coverage {o['coverage'] * 100:6.2f} %, gross "
+                  f"{o['gross'] * 100:.3f} %, RMS {o['rms_um']:6.1f} um; plane off the sheet: "
+                  f"scan {r['prior_deg']:.3f} deg, frames at most {r['deg_max']:.3f} deg "
+                  f"(own {r['own_deg_max']:.3f})", flush=True)
     print("worst layouts (by coverage):")
     for r in sorted(results, key=lambda r: r["coverage"])[:args.worst]:
         print(f"  layout {r['layout']}: coverage {r['coverage'] * 100:.2f} %, gross "
@@ -159,6 +239,15 @@ def main() -> None:
           f"the tracks the frame route chose {s['route_run_max']}); "
           f"detector coverage median {s['det_coverage_median'] * 100:.2f} %, worst "
           f"{s['det_coverage_worst'] * 100:.2f} %")
+    if scan:
+        o = summary([r["own"] for r in results])
+        rms = [r["rms_um"] for r in results]
+        rms_own = [r["own"]["rms_um"] for r in results]
+        print(f"  each frame on its own plane: coverage median {o['coverage_median'] * 100:.2f} %"
+              f", worst {o['coverage_worst'] * 100:.2f} %; gross {o['gross'] * 100:.3f} %; RMS "
+              f"median {np.nanmedian(rms_own):.1f} um, worst {np.nanmax(rms_own):.1f} um "
+              f"(with the scan's plane: median {np.nanmedian(rms):.1f}, worst "
+              f"{np.nanmax(rms):.1f} um)")
 
 
 if __name__ == "__main__":

@@ -1,9 +1,13 @@
 """A part's frames as a Dask graph: one task per frame, one per block.
 
-Each frame task reads its own frame from the scan (no pixels in the graph;
+First the scan's laser plane: a task per sample frame (a few dozen spread
+over the scan, ``ProfileParams.scan_plane_frames``) fits each one's own
+plane, and ``stages.frame.laserplane.scan_plane`` chooses the one they
+share (the sheet is fixed to the rig), the prior of every frame. Each frame
+task then reads its own frame from the scan (no pixels in the graph;
 the frame's checksum is the one its reader verified), runs
-``stages.frame.profile.frame_profile`` and returns the frame's small
-profile. A block task per ``FRAMES_PER_CHUNK`` frames gathers them and
+``stages.frame.profile.frame_profile`` with that prior and returns the
+frame's small profile. A block task per ``FRAMES_PER_CHUNK`` frames gathers them and
 writes that block's chunk of each per-frame array of the part's profile
 store (one writer per chunk), and hands back the points and the per-frame
 scalars. The vibration correction (a part-level stage on the per-frame
@@ -16,7 +20,7 @@ import hashlib
 import threading
 import uuid
 from concurrent.futures import Future, wait
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable
 
@@ -25,11 +29,13 @@ from dask.delayed import Delayed
 
 from schemas.scan import ScanManifest
 from schemas.canonical import canonical_json
-from schemas.formats import FRAME_INFO_CHECKSUMS, FRAME_INFO_REFERENCE
+from schemas.formats import FRAME_INFO_CHECKSUMS, FRAME_INFO_REFERENCE, SCAN_PLANE_ATTR
 from schemas.version import code_version
 from stages.frame.detect.registry import DetectorSpec
 from stages.geometry import turntable_frame
-from stages.frame.profile import FrameGeometry, ProfileParams, frame_geometry, frame_profile
+from stages.frame.laserplane import ScanPlane, sample_frames, scan_plane
+from stages.frame.profile import (FrameGeometry, ProfileParams, frame_geometry, frame_profile,
+                                  plane_sample)
 from stages.frame.rectify import Rectification, stereo_rectification
 from stages.frame.vibration import confirm_shifts, estimate_shifts, steady_window_frames
 from storage.profiles import ProfileWriter, blank_array, open_profiles, profile_path
@@ -50,6 +56,8 @@ class FrameSetup:
     detector: DetectorSpec
     params: ProfileParams
     geometry: FrameGeometry
+    #: The scan's laser plane (4,), every frame's prior; None: each its own.
+    prior: np.ndarray | None = None
 
 
 def frame_setup(manifest: ScanManifest, detector: DetectorSpec,
@@ -74,8 +82,39 @@ def _frame_task(reader, setup: FrameSetup, k: int) -> dict[str, np.ndarray]:
     left, crc_left, _ = reader.read_checked("left", k)
     right, crc_right, _ = reader.read_checked("right", k)
     prof = frame_profile(left, right, setup.rect, setup.world, setup.detector.build(),
-                         setup.params, setup.geometry)
+                         setup.params, setup.geometry, setup.prior)
     return frame_arrays(prof, crc_left, crc_right)
+
+
+def _sample_task(reader, setup: FrameSetup, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """A sample frame's own plane (no prior) and its stereo points."""
+    left, _, _ = reader.read_checked("left", k)
+    right, _, _ = reader.read_checked("right", k)
+    prof = frame_profile(left, right, setup.rect, setup.world, setup.detector.build(),
+                         setup.params, setup.geometry)
+    return prof.plane, plane_sample(prof, setup.rect)
+
+
+def _scan_plane_task(samples: list[tuple[np.ndarray, np.ndarray]]) -> ScanPlane | None:
+    return scan_plane(np.array([s[0] for s in samples]).reshape(-1, 4), [s[1] for s in samples])
+
+
+def scan_prior(reader, setup: FrameSetup, frames, kw: dict) -> ScanPlane | None:
+    """The scan's laser plane from its sample frames (``scan_plane``), one
+    task per frame and one that chooses; None where the parameters ask for
+    none or too few frames have a plane."""
+    picks = sample_frames(len(frames), setup.params.scan_plane_frames)
+    if not picks:
+        return None
+    token = uuid.uuid4().hex
+    dsk = {f"reader-{token}": reader, f"setup-{token}": setup}
+    keys = []
+    for i in picks:
+        key = (f"sample-{token}", int(frames[i]))
+        dsk[key] = (_sample_task, f"reader-{token}", f"setup-{token}", int(frames[i]))
+        keys.append(key)
+    dsk[f"scan-plane-{token}"] = (_scan_plane_task, keys)
+    return compute([Delayed(f"scan-plane-{token}", dsk)], **kw)[0]
 
 
 def _block_task(writer: ProfileWriter, start: int, frames: list[dict]) -> dict[str, np.ndarray]:
@@ -233,6 +272,9 @@ def profile_part(reader, results: str | Path, detector: DetectorSpec,
         }
         writer.open(opened)
         with scheduler_context(scheduler) as kw:
+            plane = scan_prior(reader, setup, frames, kw)
+            if plane is not None:
+                setup = replace(setup, prior=plane.plane)
             graph = _FrameGraph(reader, setup, writer)
             starts = list(range(0, len(frames), writer.block))
             done: list[dict] = []
@@ -266,7 +308,8 @@ def profile_part(reader, results: str | Path, detector: DetectorSpec,
             checks = info[:, FRAME_INFO_CHECKSUMS].astype(np.uint32)
             valid = int(np.isfinite(xyz_all[..., 0]).any(axis=1).sum()) / len(frames)
             committed = {"inputs_sha256": hashlib.sha256(checks.tobytes()).hexdigest(),
-                         "valid_fraction": float(valid)}
+                         "valid_fraction": float(valid),
+                         SCAN_PLANE_ATTR: None if plane is None else plane.to_dict()}
             points = [graph.points(b, xyz_all[b:b + g_n]) for b, g_n in zip(starts, counts)]
 
             def finish() -> Path | str:

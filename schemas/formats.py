@@ -16,6 +16,14 @@
   ``frames_per_chunk``): a part is tens of objects, written by one block
   task each. The arrays, their shapes, dtypes and meanings are unchanged.
 
+The store's attribute ``scan_plane`` (``SCAN_PLANE_ATTR``; absent in
+stores made before it, which read as they are) is the laser plane the
+scan's frames shared as their prior (``stages.frame.laserplane.ScanPlane``:
+``plane`` the unit normal and offset in the rectified left frame as in
+``frame_info``, ``frames`` the sample frames with a plane, ``agree`` those
+whose own plane agreed with it, ``held`` the median share of a sample
+frame's points within the tolerance), or null where there was none.
+
 Readers accept every version listed in ``*_READ``; writers write the first.
 
 The other stores are one version each: ``stereolaser.golden/1`` (a product's
@@ -42,6 +50,9 @@ FRAME_CHECKSUM = "crc32c"
 
 PROFILES_FORMAT = "stereolaser.profiles/2"
 PROFILES_FORMATS_READ = ("stereolaser.profiles/2", "stereolaser.profiles/1")
+
+#: The profile store's attribute holding the scan's laser plane.
+SCAN_PLANE_ATTR = "scan_plane"
 
 GOLDEN_FORMAT = "stereolaser.golden/1"
 MODEL_FORMAT = "stereolaser.model/1"

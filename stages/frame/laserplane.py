@@ -1,5 +1,9 @@
-"""The laser sheet as a plane, fitted from a frame's own stereo points."""
+"""The laser sheet as a plane, fitted from a frame's own stereo points,
+and the one plane a whole scan shares (``scan_plane``), which each frame
+keeps as a prior unless its own points clearly say otherwise."""
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -12,6 +16,18 @@ CONSENSUS_ANCHORS = 18
 #: sheet on the thesis rig: a looser tolerance lets a camera that follows a
 #: highlight over a long stretch support (and tilt) the plane.
 CONSENSUS_TOLERANCE_MM = 0.02
+#: A point within this distance of the scan's plane (the prior) or of a
+#: frame's own plane holds it, when the two are weighed (mm). Loose on
+#: purpose: disparity noise moves stereo points along the left camera's
+#: ray, so within ``CONSENSUS_TOLERANCE_MM`` a plane turned about a drum's
+#: nearly straight profile (towards that ray) can hold more of the noisy
+#: line than the sheet does; within this the sheet holds the whole line
+#: and the flange's step, the turned plane loses the flange.
+PRIOR_TOLERANCE_MM = 0.1
+#: A frame's own plane replaces the prior only where it holds this share of
+#: the frame's points more than the prior does (dimensionless): the sheet
+#: is fixed to the rig, so the prior is wrong only where the rig moved.
+PRIOR_MARGIN = 0.05
 
 
 def _triples(m: int) -> np.ndarray:
@@ -75,7 +91,10 @@ def plane_normal(centred: np.ndarray) -> np.ndarray:
 def fit_plane(points: np.ndarray, iterations: int = 3, clip_sigma: float = 3.0,
               min_points: int = 50, cameras: np.ndarray | None = None,
               view_share: float = 0.25, anchors: int = CONSENSUS_ANCHORS,
-              tolerance_mm: float = CONSENSUS_TOLERANCE_MM) -> tuple[np.ndarray, float] | None:
+              tolerance_mm: float = CONSENSUS_TOLERANCE_MM,
+              prior: tuple[np.ndarray, float] | None = None,
+              prior_tolerance_mm: float = PRIOR_TOLERANCE_MM,
+              prior_margin: float = PRIOR_MARGIN) -> tuple[np.ndarray, float] | None:
     """Robust least-squares plane ``n . X = d`` through (n, 3) points (mm).
 
     The start is the plane most points agree on within ``tolerance_mm``
@@ -85,8 +104,54 @@ def fit_plane(points: np.ndarray, iterations: int = 3, clip_sigma: float = 3.0,
     a consistent wrong track. Each iteration then drops points farther than
     ``clip_sigma`` robust sigmas (from the median absolute deviation) and
     refits. Returns None when fewer than ``min_points`` finite points remain.
+
+    With a ``prior`` (the scan's plane, ``scan_plane``; None or NaN: none)
+    the plane is the prior's normal with its offset refitted through the
+    points within ``prior_tolerance_mm`` of it (``prior_offset``), unless
+    the frame's own plane holds ``prior_margin`` of the points more within
+    that tolerance (or the prior holds fewer than ``min_points``): a drum's
+    profile is nearly one straight line, and the frame's own fit is free to
+    turn about it.
     """
     pts = points[np.all(np.isfinite(points), axis=1)]
+    own = _own_plane(pts, iterations, clip_sigma, min_points, cameras, view_share, anchors,
+                     tolerance_mm)
+    if prior is None or not (np.all(np.isfinite(prior[0])) and np.isfinite(prior[1])):
+        return own
+    normal = np.asarray(prior[0], np.float64)
+    held = np.abs(pts @ normal - prior[1]) <= prior_tolerance_mm
+    if held.sum() < min_points:
+        return own
+    if own is not None:
+        held_own = int(np.sum(np.abs(pts @ own[0] - own[1]) <= prior_tolerance_mm))
+        if held_own - int(held.sum()) > prior_margin * pts.shape[0]:
+            return own
+    return normal, prior_offset(pts, normal, float(prior[1]), prior_tolerance_mm,
+                                iterations, clip_sigma)
+
+
+def prior_offset(pts: np.ndarray, normal: np.ndarray, dist: float, tolerance_mm: float,
+                 iterations: int = 3, clip_sigma: float = 3.0) -> float:
+    """The offset (mm) of the plane of ``normal`` through the finite (n, 3)
+    points within ``tolerance_mm`` of ``normal . X = dist``: their mean
+    offset, then ``iterations`` times the mean of those within
+    ``clip_sigma`` robust sigmas of it. The normal stays: it cannot turn."""
+    off = pts @ normal
+    keep = np.abs(off - dist) <= tolerance_mm
+    d = dist
+    for _ in range(iterations + 1):
+        if not keep.any():
+            return d
+        d = float(np.mean(off[keep]))
+        resid = np.abs(off - d)
+        mad = np.median(resid[keep]) * 1.4826 + 1e-6
+        keep = resid <= min(clip_sigma * mad, tolerance_mm)
+    return d
+
+
+def _own_plane(pts, iterations, clip_sigma, min_points, cameras, view_share, anchors,
+               tolerance_mm) -> tuple[np.ndarray, float] | None:
+    """``fit_plane`` without a prior, on finite points."""
     if pts.shape[0] < min_points:
         return None
     keep = _consensus(pts, anchors, tolerance_mm, cameras, view_share)
@@ -110,3 +175,104 @@ def plane_residual(points: np.ndarray, plane: tuple[np.ndarray, float]) -> np.nd
     """Signed distance (mm) of each point from the plane."""
     normal, dist = plane
     return points @ normal - dist
+
+
+#: Frames of a scan whose own planes the scan's plane is chosen among
+#: (``scan_plane``; the flow samples them evenly over the scan).
+SCAN_PLANE_FRAMES = 24
+#: ... of which at least this many must have a plane (dimensionless).
+SCAN_PLANE_MIN_FRAMES = 3
+#: The scan's plane is the typical one among the frames' planes that score
+#: within this share of the best (``scan_plane``; dimensionless): a plane
+#: turned by degrees about the profile loses the flange's share of points
+#: (about 5 % of the rows on a drum), one off by tenths of a degree none.
+SCAN_PLANE_SLACK = 0.01
+#: Points per sample frame ``scan_plane`` scores with (evenly spread).
+SCAN_PLANE_POINTS = 1000
+#: A frame's own plane agrees with the scan's within this angle (deg) and
+#: offset (mm): reported, not used to choose.
+SCAN_AGREE_DEG = 0.1
+SCAN_AGREE_MM = 0.3
+
+
+@dataclass(frozen=True)
+class ScanPlane:
+    """The laser sheet of one scan (rectified left camera frame)."""
+
+    plane: np.ndarray    # (4,) n, d (mm)
+    frames: int          # sample frames with a plane of their own
+    agree: int           # ... whose own plane agrees with it (SCAN_AGREE_*)
+    held: float          # median share of a sample frame's points within the tolerance
+
+    def to_dict(self) -> dict:
+        return {"plane": [float(v) for v in self.plane], "frames": int(self.frames),
+                "agree": int(self.agree), "held": float(self.held)}
+
+
+def sample_frames(total: int, count: int) -> list[int]:
+    """``count`` positions spread evenly over ``total`` frames (all of a
+    scan with no more), for ``scan_plane``."""
+    if count <= 0 or total <= 0:
+        return []
+    return sorted({int(i) for i in np.linspace(0, total - 1, min(count, total)).round()})
+
+
+def plane_angle_deg(p: np.ndarray, q: np.ndarray) -> float:
+    """The angle (deg) between two planes' normals, either orientation."""
+    cos = abs(float(np.dot(p[:3], q[:3]))) / (np.linalg.norm(p[:3]) * np.linalg.norm(q[:3]))
+    return float(np.degrees(np.arccos(min(cos, 1.0))))
+
+
+def scan_plane(planes: np.ndarray, points: list[np.ndarray],
+               tolerance_mm: float = PRIOR_TOLERANCE_MM, slack: float = SCAN_PLANE_SLACK,
+               min_frames: int = SCAN_PLANE_MIN_FRAMES, min_points: int = 50,
+               max_points: int = SCAN_PLANE_POINTS) -> ScanPlane | None:
+    """The plane every frame of a scan shares, from a sample of its frames:
+    ``planes`` (k, 4) their own planes (n, d; NaN where none), ``points``
+    their stereo points (rectified left frame, mm; any plane's, not only
+    those on their own).
+
+    The laser sheet is fixed to the rig, so one plane holds the line in
+    every frame; a frame's own fit can turn about its nearly straight
+    profile (``fit_plane``), each frame by its own amount. So each frame's
+    own plane is scored by the mean over the frames of the share of each
+    frame's points within ``tolerance_mm``: the sheet holds every frame's
+    whole line, flange and dimples included; a plane turned by degrees
+    loses them. Planes turned by tenths of a degree hold as much, so the
+    scan's plane is the medoid of those within ``slack`` of the best score:
+    the one whose distances (RMS over the pooled points, mm) to the others
+    sum least -- the frames' typical plane, not a refit (a least-squares
+    refit through the pooled noisy points turns as a frame's does). None
+    where fewer than ``min_frames`` frames have a plane and ``min_points``
+    finite points. ``max_points``: points per frame used (evenly spread).
+    """
+    pts = []
+    for p in points:
+        p = p[np.all(np.isfinite(p), axis=1)]
+        pts.append(p[np.unique(np.linspace(0, p.shape[0] - 1, max_points).round().astype(int))]
+                   if p.shape[0] > max_points else p)
+    use = [i for i in range(len(pts)) if np.all(np.isfinite(planes[i]))
+           and pts[i].shape[0] >= min_points]
+    if len(use) < min_frames:
+        return None
+    pts = [pts[i] for i in use]
+    cands = np.asarray(planes, np.float64)[use].copy()
+    # One orientation for all: the first's.
+    cands[cands[:, :3] @ cands[0, :3] < 0] *= -1
+    held = np.array([[np.mean(np.abs(p @ c[:3] - c[3]) <= tolerance_mm) for p in pts]
+                     for c in cands])                       # (candidates, frames)
+    score = held.mean(axis=1)
+    near = np.flatnonzero(score >= score.max() - slack)
+    pooled = np.concatenate(pts)
+    resid = pooled @ cands[near, :3].T - cands[near, 3]     # (points, near)
+    resid -= resid.mean(axis=1, keepdims=True)   # (only differences count)
+    gram = resid.T @ resid / resid.shape[0]
+    dev = np.sqrt(np.maximum(np.diag(gram)[:, None] + np.diag(gram)[None, :] - 2 * gram, 0.0))
+    best = cands[near[int(np.argmin(dev.sum(axis=1)))]]
+    if best[np.argmax(np.abs(best[:3]))] < 0:
+        best = -best
+    agree = sum(plane_angle_deg(c, best) <= SCAN_AGREE_DEG
+                and abs(np.sign(c[:3] @ best[:3]) * c[3] - best[3]) <= SCAN_AGREE_MM
+                for c in cands)
+    b = int(np.flatnonzero(np.all(cands == best, axis=1) | np.all(cands == -best, axis=1))[0])
+    return ScanPlane(best, len(use), int(agree), float(np.median(held[b])))

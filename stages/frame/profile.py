@@ -29,7 +29,9 @@ from stages.frame.detect.classical import LineDetection
 from stages.frame.rectify import (Rectification, RectificationMap, rectification_map,
                                   rectify_mapped)
 from stages.filters import _running_nanmedian
-from stages.frame.laserplane import CONSENSUS_ANCHORS, CONSENSUS_TOLERANCE_MM
+from stages.frame.laserplane import (CONSENSUS_ANCHORS, CONSENSUS_TOLERANCE_MM, PRIOR_MARGIN,
+                                     PRIOR_TOLERANCE_MM, SCAN_PLANE_FRAMES)
+from stages.frame.triangulate import stereo_points
 from stages.frame.vibration import edge_row
 
 Detector = Callable[[np.ndarray], LineDetection]
@@ -128,6 +130,15 @@ class ProfileParams:
     #: (mm, twice the plane tolerance) of where it was.
     track_plane_deg: float = 0.1
     track_plane_mm: float = 0.3
+    #: The scan's laser plane (``laserplane.scan_plane``), a prior every
+    #: frame keeps (its normal; the offset refitted) unless the frame's own
+    #: plane holds ``prior_margin`` of its points more within
+    #: ``prior_tolerance_mm`` (mm; see ``laserplane.fit_plane``). The flow
+    #: chooses it among the own planes of ``scan_plane_frames`` frames
+    #: spread over the scan (0: no prior, each frame on its own).
+    prior_tolerance_mm: float = PRIOR_TOLERANCE_MM
+    prior_margin: float = PRIOR_MARGIN
+    scan_plane_frames: int = SCAN_PLANE_FRAMES
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -177,7 +188,8 @@ def camera_gap_edges(det: LineDetection, min_peak_grey: float, full: float = 0.9
 def frame_profile(left: np.ndarray, right: np.ndarray, rect: Rectification,
                   world: tuple[np.ndarray, np.ndarray], detector: Detector,
                   params: ProfileParams = ProfileParams(),
-                  geometry: "FrameGeometry | None" = None) -> FrameProfile:
+                  geometry: "FrameGeometry | None" = None,
+                  prior: np.ndarray | None = None) -> FrameProfile:
     """Triangulate one stereo frame.
 
     Parameters
@@ -193,14 +205,19 @@ def frame_profile(left: np.ndarray, right: np.ndarray, rect: Rectification,
     geometry:
         ``frame_geometry(rect, world)``, made once per part by the caller
         (made here when absent).
+    prior:
+        The scan's laser plane (4,) (n in the rectified left frame, d mm;
+        ``laserplane.scan_plane``), which the frame keeps unless its own
+        points clearly say otherwise (``laserplane.fit_plane``); None or
+        NaN: the frame's own plane.
     """
-    return frame_tracks(left, right, rect, world, detector, params, geometry)[0]
+    return frame_tracks(left, right, rect, world, detector, params, geometry, prior)[0]
 
 
 def frame_tracks(left: np.ndarray, right: np.ndarray, rect: Rectification,
                  world: tuple[np.ndarray, np.ndarray], detector: Detector,
                  params: ProfileParams = ProfileParams(),
-                 geometry: "FrameGeometry | None" = None
+                 geometry: "FrameGeometry | None" = None, prior: np.ndarray | None = None
                  ) -> tuple[FrameProfile, LineDetection, LineDetection]:
     """``frame_profile`` with the two tracks it was made from (each
     camera's best track, spliced with its second where ``choose_tracks``
@@ -208,10 +225,10 @@ def frame_tracks(left: np.ndarray, right: np.ndarray, rect: Rectification,
     geo = geometry if geometry is not None else frame_geometry(rect, world)
     best_l, best_r = detector(left), detector(right)
     edge = float(edge_row(left, best_l.centre) + rect.windows["left"][1])
-    first = _route(best_l, best_r, geo, params, edge)
+    first = _route(best_l, best_r, geo, params, edge, prior)
 
     def points(a: LineDetection, b: LineDetection) -> tuple:
-        prof = first if a is best_l and b is best_r else _route(a, b, geo, params, edge)
+        prof = first if a is best_l and b is best_r else _route(a, b, geo, params, edge, prior)
         return profile_points(prof)
 
     det_l, det_r = choose_tracks(best_l, best_r, points, params)
@@ -219,7 +236,7 @@ def frame_tracks(left: np.ndarray, right: np.ndarray, rect: Rectification,
         return first, det_l, det_r
     if det_l is not best_l:
         edge = float(edge_row(left, det_l.centre) + rect.windows["left"][1])
-    return _route(det_l, det_r, geo, params, edge), det_l, det_r
+    return _route(det_l, det_r, geo, params, edge, prior), det_l, det_r
 
 
 def profile_points(prof: FrameProfile, step_mm: float = 0.5) -> tuple:
@@ -328,8 +345,24 @@ def choose_tracks(det_l: LineDetection, det_r: LineDetection,
     return dets[0], dets[1]
 
 
+def plane_sample(prof: FrameProfile, rect: Rectification) -> np.ndarray:
+    """A frame's stereo points (rectified left frame, mm) from its
+    profile's two rectified columns, whichever plane they lie on: what
+    ``laserplane.scan_plane`` scores a scan's candidate planes by."""
+    pts = stereo_points(rect, np.asarray(prof.u_left, np.float64),
+                        np.asarray(prof.u_right, np.float64))
+    return pts[np.all(np.isfinite(pts), axis=1)]
+
+
+def _prior_array(prior: np.ndarray | None) -> np.ndarray:
+    """A prior plane as the kernel takes it: (4,) float64, NaN for none."""
+    if prior is None:
+        return np.full(4, np.nan)
+    return np.ascontiguousarray(prior, np.float64).reshape(4)
+
+
 def _route(det_l: LineDetection, det_r: LineDetection, geo: "FrameGeometry",
-           params: ProfileParams, edge: float) -> FrameProfile:
+           params: ProfileParams, edge: float, prior: np.ndarray | None = None) -> FrameProfile:
     """The compiled route after the detector, on two cameras' tracks."""
     sizes = np.array([det_l.centre.size, det_r.centre.size], np.int64)
     size = int(sizes.max())
@@ -360,6 +393,7 @@ def _route(det_l: LineDetection, det_r: LineDetection, geo: "FrameGeometry",
                   float(p.doubt_margin_px), float(p.judge_reach_px), float(p.judge_ratio),
                   float(p.plane_error_px), int(p.lone_run_rows), float(p.repair_noise_px),
                   float(p.repair_bright_ratio), int(p.repair_bright_half_rows),
+                  _prior_array(prior), float(p.prior_tolerance_mm), float(p.prior_margin),
                   pts, out_flags,
                   u_rect, plane, ref,
                   edges)
@@ -999,10 +1033,11 @@ def _plane_normal(pts, m, keep, c0, c1, c2):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _fit_plane(pts, m, iterations, clip_sigma, min_points, plane, baseline, view_share):
-    """``fit_plane`` of the first ``m`` rows of ``pts``, started from the
-    consensus plane (``_consensus_keep``); the plane into ``plane`` (nx, ny,
-    nz, d); returns False where there is none."""
+def _own_plane(pts, m, iterations, clip_sigma, min_points, plane, baseline, view_share):
+    """``laserplane._own_plane`` (``fit_plane`` without a prior) of the
+    first ``m`` rows of ``pts``, started from the consensus plane
+    (``_consensus_keep``); the plane into ``plane`` (nx, ny, nz, d);
+    returns False where there is none."""
     if m < min_points:
         return False
     keep = np.ones(m, np.bool_)
@@ -1038,6 +1073,64 @@ def _fit_plane(pts, m, iterations, clip_sigma, min_points, plane, baseline, view
         for i in range(m):
             keep[i] = resid[i] <= clip_sigma * mad
     plane[0], plane[1], plane[2], plane[3] = nx, ny, nz, dist
+    return True
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _held(pts, m, nx, ny, nz, dist, tol):
+    """How many of the first ``m`` points lie within ``tol`` of the plane."""
+    k = 0
+    for i in range(m):
+        k += abs(pts[i, 0] * nx + pts[i, 1] * ny + pts[i, 2] * nz - dist) <= tol
+    return k
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _fit_plane(pts, m, iterations, clip_sigma, min_points, plane, baseline, view_share,
+               prior, prior_tol, prior_margin):
+    """``fit_plane`` of the first ``m`` rows of ``pts``: the frame's own
+    plane (``_own_plane``), or with a finite ``prior`` (nx, ny, nz, d) the
+    prior's normal with its offset refitted (``laserplane.prior_offset``)
+    unless the own plane holds ``prior_margin`` of the points more within
+    ``prior_tol``; the plane into ``plane``; False where there is none."""
+    ok = _own_plane(pts, m, iterations, clip_sigma, min_points, plane, baseline, view_share)
+    if not (np.isfinite(prior[0]) and np.isfinite(prior[1]) and np.isfinite(prior[2])
+            and np.isfinite(prior[3])):
+        return ok
+    px, py, pz, pd = prior[0], prior[1], prior[2], prior[3]
+    held = _held(pts, m, px, py, pz, pd, prior_tol)
+    if held < min_points:
+        return ok
+    if ok and (_held(pts, m, plane[0], plane[1], plane[2], plane[3], prior_tol) - held
+               > prior_margin * m):
+        return ok
+    off = np.empty(m)
+    keep = np.empty(m, np.bool_)
+    buf = np.empty(m)
+    for i in range(m):
+        off[i] = pts[i, 0] * px + pts[i, 1] * py + pts[i, 2] * pz
+        keep[i] = abs(off[i] - pd) <= prior_tol
+    d = pd
+    for _ in range(iterations + 1):
+        k = 0
+        total = 0.0
+        for i in range(m):
+            if keep[i]:
+                total += off[i]
+                k += 1
+        if k == 0:
+            break
+        d = total / k
+        k = 0
+        for i in range(m):
+            if keep[i]:
+                buf[k] = abs(off[i] - d)
+                k += 1
+        mad = np.median(buf[:k]) * 1.4826 + 1e-6
+        lim = min(clip_sigma * mad, prior_tol)
+        for i in range(m):
+            keep[i] = abs(off[i] - d) <= lim
+    plane[0], plane[1], plane[2], plane[3] = px, py, pz, d
     return True
 
 
@@ -1142,9 +1235,8 @@ def _frame_kernel(centres, peaks, det_flags, det_doubt, sizes, n, step, K, dist,
                   window, grid, Q, pp, R1, R_cw, t_cw, edge, plane_tol, min_plane_points,
                   spike_half, spike_tol, repair_half, repair_tol, band_mm, edge_floor, view_share,
                   max_step_px, plane_tol_px, repair_tol_px, doubt_margin, judge_reach, judge_ratio,
-                  plane_err_px, run_rows, noise_px, bright_ratio, bright_half, pts, out_flags,
-                  u_rect,
-                  plane, ref, edges):
+                  plane_err_px, run_rows, noise_px, bright_ratio, bright_half, prior, prior_tol,
+                  prior_margin, pts, out_flags, u_rect, plane, ref, edges):
     size = centres.shape[1]   # the longer camera's stored rows (the other NaN-padded)
     # -- each camera's gap edges, rectified points, resampled rows
     e_rb = np.zeros((2, size), np.int64)
@@ -1190,7 +1282,8 @@ def _frame_kernel(centres, peaks, det_flags, det_doubt, sizes, n, step, K, dist,
         if (both[r] and np.isfinite(stereo[r, 1]) and np.isfinite(stereo[r, 2])):
             good_pts[m] = stereo[r]
             m += 1
-    has_plane = _fit_plane(good_pts, m, 3, 3.0, min_plane_points, plane, pp[4], view_share)
+    has_plane = _fit_plane(good_pts, m, 3, 3.0, min_plane_points, plane, pp[4], view_share,
+                           prior, prior_tol, prior_margin)
     xyz = np.empty((n, 3))
     for r in range(n):
         out_flags[r] = (fl[r] | fr[r]) & ~np.uint16(_HELD_SAT)

@@ -117,6 +117,9 @@ class ProfileParams:
     #: The share of the triangulation angle at which each camera must see the
     #: plane (``fit_plane``).
     view_share: float = 0.25
+    #: A scan's plane as a prior (``fit_plane``'s ``prior``).
+    prior_tolerance_mm: float = 0.1
+    prior_margin: float = 0.05
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -251,8 +254,9 @@ def _depth_near(depth: np.ndarray, good: np.ndarray, half: int) -> np.ndarray:
 
 def frame_profile(left: np.ndarray, right: np.ndarray, rect: Rectification,
                   world: tuple[np.ndarray, np.ndarray], detector: Detector,
-                  params: ProfileParams = ProfileParams()) -> FrameProfile:
-    """Triangulate one stereo frame.
+                  params: ProfileParams = ProfileParams(),
+                  prior: np.ndarray | None = None) -> FrameProfile:
+    """Triangulate one stereo frame (``prior``: the scan's plane (4,), or None).
 
     Parameters
     ----------
@@ -268,15 +272,16 @@ def frame_profile(left: np.ndarray, right: np.ndarray, rect: Rectification,
     det_l, det_r = detector(left), detector(right)
 
     def points(a: LineDetection, b: LineDetection) -> tuple:
-        return profile_points(_route(left, a, b, rect, world, params))
+        return profile_points(_route(left, a, b, rect, world, params, prior))
 
     # The product's choice between each camera's two tracks, on this route.
     det_l, det_r = choose_tracks(det_l, det_r, points)
-    return _route(left, det_l, det_r, rect, world, params)
+    return _route(left, det_l, det_r, rect, world, params, prior)
 
 
 def _route(left: np.ndarray, det_l: LineDetection, det_r: LineDetection, rect: Rectification,
-           world: tuple[np.ndarray, np.ndarray], params: ProfileParams) -> FrameProfile:
+           world: tuple[np.ndarray, np.ndarray], params: ProfileParams,
+           prior: np.ndarray | None = None) -> FrameProfile:
     """Everything after the detector."""
     n = rect.rows
     cols_rect, flags_rect, doubt_rect, peak_rect = {}, {}, {}, {}
@@ -299,7 +304,10 @@ def _route(left: np.ndarray, det_l: LineDetection, det_r: LineDetection, rect: R
     both = np.isfinite(stereo[:, 0]) & ((fl | fr) & UNTRUSTED == 0)
     centres_mm = np.array([[0.0, 0.0, 0.0], [rect.baseline_mm, 0.0, 0.0]])
     plane = fit_plane(stereo[both], min_points=params.min_plane_points, cameras=centres_mm,
-                      view_share=params.view_share)
+                      view_share=params.view_share,
+                      prior=None if prior is None else (np.asarray(prior[:3]), float(prior[3])),
+                      prior_tolerance_mm=params.prior_tolerance_mm,
+                      prior_margin=params.prior_margin)
     xyz = np.where(both[:, None], stereo, np.nan)
     out_flags = (fl | fr).astype(np.uint16) & ~np.uint16(F.HELD | F.SATURATED)
     if plane is not None:
