@@ -131,21 +131,32 @@ def fit_plane(points: np.ndarray, iterations: int = 3, clip_sigma: float = 3.0,
 
 
 def prior_offset(pts: np.ndarray, normal: np.ndarray, dist: float, tolerance_mm: float,
-                 iterations: int = 3, clip_sigma: float = 3.0) -> float:
+                 iterations: int = 3, clip_sigma: float = 3.0,
+                 consensus_mm: float = CONSENSUS_TOLERANCE_MM) -> float:
     """The offset (mm) of the plane of ``normal`` through the finite (n, 3)
-    points within ``tolerance_mm`` of ``normal . X = dist``: their mean
-    offset, then ``iterations`` times the mean of those within
-    ``clip_sigma`` robust sigmas of it. The normal stays: it cannot turn."""
+    points, near ``normal . X = dist``: as ``fit_plane``'s own plane, but
+    in one dimension (the normal stays: it cannot turn). The start is the
+    offset most points agree on within ``consensus_mm`` among the points'
+    own offsets within ``tolerance_mm`` of ``dist`` (a stretch one camera
+    follows off the line puts a second mode beside the line's); then
+    ``iterations`` times the mean of the points within ``clip_sigma``
+    robust sigmas. ``dist`` where no point is that near."""
     off = pts @ normal
-    keep = np.abs(off - dist) <= tolerance_mm
+    s = np.sort(off)
+    count = (np.searchsorted(s, s + consensus_mm, "right")
+             - np.searchsorted(s, s - consensus_mm, "left"))
+    count[~(np.abs(s - dist) <= tolerance_mm)] = -1
+    if not s.size or count.max() < 0:
+        return dist
+    keep = np.abs(off - s[int(np.argmax(count))]) <= consensus_mm
     d = dist
     for _ in range(iterations + 1):
-        if not keep.any():
-            return d
         d = float(np.mean(off[keep]))
         resid = np.abs(off - d)
         mad = np.median(resid[keep]) * 1.4826 + 1e-6
-        keep = resid <= min(clip_sigma * mad, tolerance_mm)
+        keep = resid <= clip_sigma * mad
+        if not keep.any():
+            break
     return d
 
 

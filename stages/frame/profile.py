@@ -1104,12 +1104,32 @@ def _fit_plane(pts, m, iterations, clip_sigma, min_points, plane, baseline, view
     if ok and (_held(pts, m, plane[0], plane[1], plane[2], plane[3], prior_tol) - held
                > prior_margin * m):
         return ok
+    plane[0], plane[1], plane[2], plane[3] = px, py, pz, _prior_offset(
+        pts, m, px, py, pz, pd, prior_tol, iterations, clip_sigma)
+    return True
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _prior_offset(pts, m, px, py, pz, pd, tol, iterations, clip_sigma):
+    """``laserplane.prior_offset`` of the first ``m`` points."""
     off = np.empty(m)
+    for i in range(m):
+        off[i] = pts[i, 0] * px + pts[i, 1] * py + pts[i, 2] * pz
+    s = np.sort(off)
+    best, centre = -1, pd
+    for i in range(m):
+        if not abs(s[i] - pd) <= tol:
+            continue
+        c = (np.searchsorted(s, s[i] + CONSENSUS_TOLERANCE_MM, "right")
+             - np.searchsorted(s, s[i] - CONSENSUS_TOLERANCE_MM, "left"))
+        if c > best:
+            best, centre = c, s[i]
+    if best < 0:
+        return pd
     keep = np.empty(m, np.bool_)
     buf = np.empty(m)
     for i in range(m):
-        off[i] = pts[i, 0] * px + pts[i, 1] * py + pts[i, 2] * pz
-        keep[i] = abs(off[i] - pd) <= prior_tol
+        keep[i] = abs(off[i] - centre) <= CONSENSUS_TOLERANCE_MM
     d = pd
     for _ in range(iterations + 1):
         k = 0
@@ -1118,8 +1138,6 @@ def _fit_plane(pts, m, iterations, clip_sigma, min_points, plane, baseline, view
             if keep[i]:
                 total += off[i]
                 k += 1
-        if k == 0:
-            break
         d = total / k
         k = 0
         for i in range(m):
@@ -1127,11 +1145,13 @@ def _fit_plane(pts, m, iterations, clip_sigma, min_points, plane, baseline, view
                 buf[k] = abs(off[i] - d)
                 k += 1
         mad = np.median(buf[:k]) * 1.4826 + 1e-6
-        lim = min(clip_sigma * mad, prior_tol)
+        k = 0
         for i in range(m):
-            keep[i] = abs(off[i] - d) <= lim
-    plane[0], plane[1], plane[2], plane[3] = px, py, pz, d
-    return True
+            keep[i] = abs(off[i] - d) <= clip_sigma * mad
+            k += keep[i]
+        if k == 0:
+            break
+    return d
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
