@@ -28,6 +28,12 @@ PRIOR_TOLERANCE_MM = 0.1
 #: the frame's points more than the prior does (dimensionless): the sheet
 #: is fixed to the rig, so the prior is wrong only where the rig moved.
 PRIOR_MARGIN = 0.05
+#: A frame's own plane within this angle of the prior is kept as it is
+#: (deg): each frame's fit follows its own points more closely than a plane
+#: fitted to other frames can (its offset and tilt over the frame's few
+#: millimetres of depth), and a turn this small moves a point 8 mm off the
+#: line (the flange's step) by 0.035 mm, inside the plane's tolerance.
+PRIOR_ANGLE_DEG = 0.25
 
 
 def _triples(m: int) -> np.ndarray:
@@ -94,7 +100,8 @@ def fit_plane(points: np.ndarray, iterations: int = 3, clip_sigma: float = 3.0,
               tolerance_mm: float = CONSENSUS_TOLERANCE_MM,
               prior: tuple[np.ndarray, float] | None = None,
               prior_tolerance_mm: float = PRIOR_TOLERANCE_MM,
-              prior_margin: float = PRIOR_MARGIN) -> tuple[np.ndarray, float] | None:
+              prior_margin: float = PRIOR_MARGIN,
+              prior_angle_deg: float = PRIOR_ANGLE_DEG) -> tuple[np.ndarray, float] | None:
     """Robust least-squares plane ``n . X = d`` through (n, 3) points (mm).
 
     The start is the plane most points agree on within ``tolerance_mm``
@@ -106,12 +113,13 @@ def fit_plane(points: np.ndarray, iterations: int = 3, clip_sigma: float = 3.0,
     refits. Returns None when fewer than ``min_points`` finite points remain.
 
     With a ``prior`` (the scan's plane, ``scan_plane``; None or NaN: none)
-    the plane is the prior's normal with its offset refitted through the
-    points within ``prior_tolerance_mm`` of it (``prior_offset``), unless
-    the frame's own plane holds ``prior_margin`` of the points more within
-    that tolerance (or the prior holds fewer than ``min_points``): a drum's
-    profile is nearly one straight line, and the frame's own fit is free to
-    turn about it.
+    an own plane more than ``prior_angle_deg`` from it is replaced by the
+    prior's normal with its offset refitted through the points within
+    ``prior_tolerance_mm`` of it (``prior_offset``), unless the own plane
+    holds ``prior_margin`` of the points more within that tolerance (or
+    the prior holds fewer than ``min_points``): a drum's profile is nearly
+    one straight line, and the frame's own fit is free to turn about it.
+    Where the frame has no plane of its own, the prior is taken as well.
     """
     pts = points[np.all(np.isfinite(points), axis=1)]
     own = _own_plane(pts, iterations, clip_sigma, min_points, cameras, view_share, anchors,
@@ -123,6 +131,8 @@ def fit_plane(points: np.ndarray, iterations: int = 3, clip_sigma: float = 3.0,
     if held.sum() < min_points:
         return own
     if own is not None:
+        if plane_angle_deg(own[0], normal) <= prior_angle_deg:
+            return own
         held_own = int(np.sum(np.abs(pts @ own[0] - own[1]) <= prior_tolerance_mm))
         if held_own - int(held.sum()) > prior_margin * pts.shape[0]:
             return own
@@ -237,7 +247,8 @@ def plane_angle_deg(p: np.ndarray, q: np.ndarray) -> float:
 def scan_plane(planes: np.ndarray, points: list[np.ndarray],
                tolerance_mm: float = PRIOR_TOLERANCE_MM, slack: float = SCAN_PLANE_SLACK,
                min_frames: int = SCAN_PLANE_MIN_FRAMES, min_points: int = 50,
-               max_points: int = SCAN_PLANE_POINTS) -> ScanPlane | None:
+               max_points: int = SCAN_PLANE_POINTS, cluster_deg: float = PRIOR_ANGLE_DEG
+               ) -> ScanPlane | None:
     """The plane every frame of a scan shares, from a sample of its frames:
     ``planes`` (k, 4) their own planes (n, d; NaN where none), ``points``
     their stereo points (rectified left frame, mm; any plane's, not only
@@ -249,11 +260,14 @@ def scan_plane(planes: np.ndarray, points: list[np.ndarray],
     own plane is scored by the mean over the frames of the share of each
     frame's points within ``tolerance_mm``: the sheet holds every frame's
     whole line, flange and dimples included; a plane turned by degrees
-    loses them. Planes turned by tenths of a degree hold as much, so the
-    scan's plane is the medoid of those within ``slack`` of the best score:
-    the one whose distances (RMS over the pooled points, mm) to the others
-    sum least -- the frames' typical plane, not a refit (a least-squares
-    refit through the pooled noisy points turns as a frame's does). None
+    loses them (where the flange is seen). Planes turned by tenths of a
+    degree hold as much, so the scan's plane is, among those within
+    ``slack`` of the best score, the one with the most others within
+    ``cluster_deg`` of it (frames turned each by its own amount spread out,
+    the sheet's do not), of those the one whose angles to the others sum
+    least: the frames' typical plane, not a refit (a least-squares refit
+    through the pooled noisy points turns as a frame's does; distances at
+    the points would not see a turn about the line they lie on). None
     where fewer than ``min_frames`` frames have a plane and ``min_points``
     finite points. ``max_points``: points per frame used (evenly spread).
     """
@@ -274,12 +288,11 @@ def scan_plane(planes: np.ndarray, points: list[np.ndarray],
                      for c in cands])                       # (candidates, frames)
     score = held.mean(axis=1)
     near = np.flatnonzero(score >= score.max() - slack)
-    pooled = np.concatenate(pts)
-    resid = pooled @ cands[near, :3].T - cands[near, 3]     # (points, near)
-    resid -= resid.mean(axis=1, keepdims=True)   # (only differences count)
-    gram = resid.T @ resid / resid.shape[0]
-    dev = np.sqrt(np.maximum(np.diag(gram)[:, None] + np.diag(gram)[None, :] - 2 * gram, 0.0))
-    best = cands[near[int(np.argmin(dev.sum(axis=1)))]]
+    unit = cands[near, :3] / np.linalg.norm(cands[near, :3], axis=1, keepdims=True)
+    angle = np.arccos(np.clip(np.abs(unit @ unit.T), 0.0, 1.0))
+    count = (np.degrees(angle) <= cluster_deg).sum(axis=1)
+    total = np.where(count == count.max(), angle.sum(axis=1), np.inf)
+    best = cands[near[int(np.argmin(total))]]
     if best[np.argmax(np.abs(best[:3]))] < 0:
         best = -best
     agree = sum(plane_angle_deg(c, best) <= SCAN_AGREE_DEG

@@ -29,8 +29,9 @@ from stages.frame.detect.classical import LineDetection
 from stages.frame.rectify import (Rectification, RectificationMap, rectification_map,
                                   rectify_mapped)
 from stages.filters import _running_nanmedian
-from stages.frame.laserplane import (CONSENSUS_ANCHORS, CONSENSUS_TOLERANCE_MM, PRIOR_MARGIN,
-                                     PRIOR_TOLERANCE_MM, SCAN_PLANE_FRAMES)
+from stages.frame.laserplane import (CONSENSUS_ANCHORS, CONSENSUS_TOLERANCE_MM,
+                                     PRIOR_ANGLE_DEG, PRIOR_MARGIN, PRIOR_TOLERANCE_MM,
+                                     SCAN_PLANE_FRAMES)
 from stages.frame.triangulate import stereo_points
 from stages.frame.vibration import edge_row
 
@@ -130,14 +131,16 @@ class ProfileParams:
     #: (mm, twice the plane tolerance) of where it was.
     track_plane_deg: float = 0.1
     track_plane_mm: float = 0.3
-    #: The scan's laser plane (``laserplane.scan_plane``), a prior every
-    #: frame keeps (its normal; the offset refitted) unless the frame's own
-    #: plane holds ``prior_margin`` of its points more within
+    #: The scan's laser plane (``laserplane.scan_plane``), a prior: a
+    #: frame's own plane more than ``prior_angle_deg`` (deg) from it gives
+    #: way to it (its normal; the offset refitted) unless the own plane
+    #: holds ``prior_margin`` of the frame's points more within
     #: ``prior_tolerance_mm`` (mm; see ``laserplane.fit_plane``). The flow
     #: chooses it among the own planes of ``scan_plane_frames`` frames
     #: spread over the scan (0: no prior, each frame on its own).
     prior_tolerance_mm: float = PRIOR_TOLERANCE_MM
     prior_margin: float = PRIOR_MARGIN
+    prior_angle_deg: float = PRIOR_ANGLE_DEG
     scan_plane_frames: int = SCAN_PLANE_FRAMES
 
     def to_dict(self) -> dict:
@@ -394,6 +397,7 @@ def _route(det_l: LineDetection, det_r: LineDetection, geo: "FrameGeometry",
                   float(p.plane_error_px), int(p.lone_run_rows), float(p.repair_noise_px),
                   float(p.repair_bright_ratio), int(p.repair_bright_half_rows),
                   _prior_array(prior), float(p.prior_tolerance_mm), float(p.prior_margin),
+                  float(p.prior_angle_deg),
                   pts, out_flags,
                   u_rect, plane, ref,
                   edges)
@@ -1087,12 +1091,13 @@ def _held(pts, m, nx, ny, nz, dist, tol):
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _fit_plane(pts, m, iterations, clip_sigma, min_points, plane, baseline, view_share,
-               prior, prior_tol, prior_margin):
+               prior, prior_tol, prior_margin, prior_deg):
     """``fit_plane`` of the first ``m`` rows of ``pts``: the frame's own
-    plane (``_own_plane``), or with a finite ``prior`` (nx, ny, nz, d) the
-    prior's normal with its offset refitted (``laserplane.prior_offset``)
-    unless the own plane holds ``prior_margin`` of the points more within
-    ``prior_tol``; the plane into ``plane``; False where there is none."""
+    plane (``_own_plane``), or with a finite ``prior`` (nx, ny, nz, d) more
+    than ``prior_deg`` from it the prior's normal with its offset refitted
+    (``laserplane.prior_offset``) unless the own plane holds
+    ``prior_margin`` of the points more within ``prior_tol``; the plane into
+    ``plane``; False where there is none."""
     ok = _own_plane(pts, m, iterations, clip_sigma, min_points, plane, baseline, view_share)
     if not (np.isfinite(prior[0]) and np.isfinite(prior[1]) and np.isfinite(prior[2])
             and np.isfinite(prior[3])):
@@ -1101,9 +1106,15 @@ def _fit_plane(pts, m, iterations, clip_sigma, min_points, plane, baseline, view
     held = _held(pts, m, px, py, pz, pd, prior_tol)
     if held < min_points:
         return ok
-    if ok and (_held(pts, m, plane[0], plane[1], plane[2], plane[3], prior_tol) - held
-               > prior_margin * m):
-        return ok
+    if ok:
+        norm = np.sqrt((px * px + py * py + pz * pz)
+                       * (plane[0] * plane[0] + plane[1] * plane[1] + plane[2] * plane[2]))
+        cos = abs(px * plane[0] + py * plane[1] + pz * plane[2]) / norm
+        if np.degrees(np.arccos(min(cos, 1.0))) <= prior_deg:
+            return ok
+        if _held(pts, m, plane[0], plane[1], plane[2], plane[3], prior_tol) - held \
+                > prior_margin * m:
+            return ok
     plane[0], plane[1], plane[2], plane[3] = px, py, pz, _prior_offset(
         pts, m, px, py, pz, pd, prior_tol, iterations, clip_sigma)
     return True
@@ -1256,7 +1267,7 @@ def _frame_kernel(centres, peaks, det_flags, det_doubt, sizes, n, step, K, dist,
                   spike_half, spike_tol, repair_half, repair_tol, band_mm, edge_floor, view_share,
                   max_step_px, plane_tol_px, repair_tol_px, doubt_margin, judge_reach, judge_ratio,
                   plane_err_px, run_rows, noise_px, bright_ratio, bright_half, prior, prior_tol,
-                  prior_margin, pts, out_flags, u_rect, plane, ref, edges):
+                  prior_margin, prior_deg, pts, out_flags, u_rect, plane, ref, edges):
     size = centres.shape[1]   # the longer camera's stored rows (the other NaN-padded)
     # -- each camera's gap edges, rectified points, resampled rows
     e_rb = np.zeros((2, size), np.int64)
@@ -1303,7 +1314,7 @@ def _frame_kernel(centres, peaks, det_flags, det_doubt, sizes, n, step, K, dist,
             good_pts[m] = stereo[r]
             m += 1
     has_plane = _fit_plane(good_pts, m, 3, 3.0, min_plane_points, plane, pp[4], view_share,
-                           prior, prior_tol, prior_margin)
+                           prior, prior_tol, prior_margin, prior_deg)
     xyz = np.empty((n, 3))
     for r in range(n):
         out_flags[r] = (fl[r] | fr[r]) & ~np.uint16(_HELD_SAT)

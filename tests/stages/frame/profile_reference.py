@@ -120,6 +120,7 @@ class ProfileParams:
     #: A scan's plane as a prior (``fit_plane``'s ``prior``).
     prior_tolerance_mm: float = 0.1
     prior_margin: float = 0.05
+    prior_angle_deg: float = 0.25
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -307,7 +308,8 @@ def _route(left: np.ndarray, det_l: LineDetection, det_r: LineDetection, rect: R
                       view_share=params.view_share,
                       prior=None if prior is None else (np.asarray(prior[:3]), float(prior[3])),
                       prior_tolerance_mm=params.prior_tolerance_mm,
-                      prior_margin=params.prior_margin)
+                      prior_margin=params.prior_margin,
+                      prior_angle_deg=params.prior_angle_deg)
     xyz = np.where(both[:, None], stereo, np.nan)
     out_flags = (fl | fr).astype(np.uint16) & ~np.uint16(F.HELD | F.SATURATED)
     if plane is not None:
