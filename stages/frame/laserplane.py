@@ -29,11 +29,14 @@ PRIOR_TOLERANCE_MM = 0.1
 #: is fixed to the rig, so the prior is wrong only where the rig moved.
 PRIOR_MARGIN = 0.05
 #: A frame's own plane within this angle of the prior is kept as it is
-#: (deg): each frame's fit follows its own points more closely than a plane
-#: fitted to other frames can (its offset and tilt over the frame's few
-#: millimetres of depth), and a turn this small moves a point 8 mm off the
-#: line (the flange's step) by 0.035 mm, inside the plane's tolerance.
-PRIOR_ANGLE_DEG = 0.25
+#: (deg): a turn this small moves a point 8 mm off the line (the flange's
+#: step) by less than ``PRIOR_TOLERANCE_MM``, so the weighing of the two
+#: planes cannot tell them apart, and each frame's fit follows its own
+#: points more closely than one chosen from other frames.
+PRIOR_ANGLE_DEG = 0.75
+#: ``scan_plane`` takes the frames' plane with the most others within this
+#: angle (deg) of it.
+SCAN_CLUSTER_DEG = 0.25
 
 
 def _triples(m: int) -> np.ndarray:
@@ -247,7 +250,7 @@ def plane_angle_deg(p: np.ndarray, q: np.ndarray) -> float:
 def scan_plane(planes: np.ndarray, points: list[np.ndarray],
                tolerance_mm: float = PRIOR_TOLERANCE_MM, slack: float = SCAN_PLANE_SLACK,
                min_frames: int = SCAN_PLANE_MIN_FRAMES, min_points: int = 50,
-               max_points: int = SCAN_PLANE_POINTS, cluster_deg: float = PRIOR_ANGLE_DEG
+               max_points: int = SCAN_PLANE_POINTS, cluster_deg: float = SCAN_CLUSTER_DEG
                ) -> ScanPlane | None:
     """The plane every frame of a scan shares, from a sample of its frames:
     ``planes`` (k, 4) their own planes (n, d; NaN where none), ``points``

@@ -120,7 +120,7 @@ class ProfileParams:
     #: A scan's plane as a prior (``fit_plane``'s ``prior``).
     prior_tolerance_mm: float = 0.1
     prior_margin: float = 0.05
-    prior_angle_deg: float = 0.25
+    prior_angle_deg: float = 0.75
 
     def to_dict(self) -> dict:
         return asdict(self)
