@@ -102,3 +102,51 @@ def test_edge_row_equals_the_numpy_route(name, seed):
         new, old = edge_row(images["left"], line), ref.edge_row(images["left"], line)
         assert np.isfinite(old)
         assert new == pytest.approx(old, abs=1e-9), (name, seed, k)
+
+
+def _sheet(rect, world) -> np.ndarray:
+    """The simulator's laser sheet (the turntable frame's y = 0) in the
+    rectified left frame: (n, d)."""
+    r_cw, t_cw = world
+    e_y = np.array([0.0, 1.0, 0.0])
+    n = rect.R1 @ r_cw @ e_y
+    return np.array([*n, float((r_cw @ e_y) @ np.asarray(t_cw, float).reshape(3))])
+
+
+def _turned(plane: np.ndarray, deg: float, shift_mm: float = 0.0) -> np.ndarray:
+    """``plane`` turned by ``deg`` about the rectified y axis (the drum's
+    profile runs along it) about the point of the sheet 450 mm ahead."""
+    a = np.radians(deg)
+    rot = np.array([[np.cos(a), 0.0, np.sin(a)], [0.0, 1.0, 0.0], [-np.sin(a), 0.0, np.cos(a)]])
+    n = rot @ plane[:3]
+    at = plane[3] * plane[:3] + np.array([0.0, 0.0, 450.0])
+    at -= (plane[:3] @ at - plane[3]) * plane[:3]
+    return np.array([*n, float(n @ at) + shift_mm])
+
+
+@pytest.mark.parametrize("name,seed", CASES[:3])
+def test_kernel_equals_the_numpy_route_with_a_prior(name, seed):
+    """With the scan's plane as a prior, near the frame's own plane (kept),
+    turned by a degree or two (weighed at the loose tolerance: the flange
+    tells, and the own plane is kept; with no margin asked of the prior, its
+    normal with a refitted offset) and far off (not held)."""
+    from stages.frame.profile import ProfileParams
+    ren, rect, world, geo, pulses = rig(name, seed)
+    sheet = _sheet(rect, world)
+    frames = np.random.default_rng(200 + seed).choice(pulses, 2, replace=False)
+    took = 0
+    for k in frames:
+        images, _ = ren.render(int(k))
+        priors = (sheet, _turned(sheet, 1.0, 0.03), _turned(sheet, -2.0), _turned(sheet, 6.0, 3.0))
+        for prior, margin in [(p, m) for p in priors for m in (0.05, 1.0)]:
+            new = frame_profile(images["left"], images["right"], rect, world, detector,
+                                ProfileParams(prior_margin=margin), geometry=geo, prior=prior)
+            old = ref.frame_profile(images["left"], images["right"], rect, world, detector,
+                                    ref.ProfileParams(prior_margin=margin), prior=prior)
+            where = f"{name} seed {seed} frame {k} prior {prior} margin {margin}"
+            np.testing.assert_array_equal(np.isnan(new.xyz), np.isnan(old.xyz), err_msg=where)
+            np.testing.assert_allclose(new.xyz, old.xyz, atol=1e-6, rtol=0, err_msg=where)
+            np.testing.assert_array_equal(new.flags, old.flags, err_msg=where)
+            np.testing.assert_allclose(new.plane, old.plane, atol=1e-9, rtol=0, err_msg=where)
+            took += bool(np.all(new.plane[:3] == prior[:3]))
+    assert took > 0   # the prior's normal was taken somewhere
