@@ -104,7 +104,9 @@ def test_each_frame_is_checksummed_once(scan, tmp_path, monkeypatch):
     monkeypatch.setattr(frames_flow, "frame_checksum", counted, raising=False)
     store = process_part(reader, tmp_path / "res", get_detector("classical"),
                          scheduler="synchronous")
-    assert len(calls) == 2 * FRAMES
+    # Each frame once for its profile, and each sample frame of the scan's
+    # laser plane (here all of them) once more for it.
+    assert len(calls) == 2 * FRAMES + 2 * FRAMES
     info = open_profiles(store)["frame_info"][:]
     sums = reader.attrs["checksums"]
     np.testing.assert_array_equal(info[:, 7], sums["left"])
@@ -171,3 +173,36 @@ def test_profiles_handed_on_are_those_stored(scan, tmp_path):
     np.testing.assert_array_equal(xyz, made.xyz)
     np.testing.assert_array_equal(edges, made.edge_rows)
     np.testing.assert_array_equal(angles, made.attrs["angles_rad"])
+
+
+def test_a_scans_frames_share_its_laser_plane(scan, tmp_path):
+    """The flow chooses the scan's laser plane from its frames and hands it
+    to every frame task as the prior; the store records it."""
+    from dataclasses import replace as dc_replace
+
+    from flows.frames import frame_setup
+    from schemas.formats import FRAME_INFO_PLANE, SCAN_PLANE_ATTR
+    from stages.frame.laserplane import plane_angle_deg
+    from stages.frame.profile import ProfileParams
+    reader = open_scans(scan)[0]
+    det = get_detector("classical")
+    store = process_part(reader, tmp_path / "default", det, scheduler="threads")
+    info = open_profiles(store).attrs[SCAN_PLANE_ATTR]
+    assert info["frames"] == FRAMES and 0 <= info["agree"] <= FRAMES and info["held"] > 0.5
+    plane = np.asarray(info["plane"])
+    planes = open_profiles(store)["frame_info"][:, FRAME_INFO_PLANE]
+    assert all(plane_angle_deg(p, plane) <= ProfileParams().prior_angle_deg for p in planes)
+    # Asked to give way to the prior at any angle, every frame takes its normal.
+    params = ProfileParams(prior_angle_deg=0.0, prior_margin=1.0)
+    store = process_part(reader, tmp_path / "shared", det, scheduler="threads", params=params)
+    planes = open_profiles(store)["frame_info"][:, FRAME_INFO_PLANE]
+    got = np.asarray(open_profiles(store).attrs[SCAN_PLANE_ATTR]["plane"])
+    np.testing.assert_array_equal(planes[:, :3], np.repeat(got[None, :3], FRAMES, axis=0))
+    # Without a prior, each frame has its own plane, and none is recorded.
+    store = process_part(reader, tmp_path / "own", det, scheduler="threads",
+                         params=ProfileParams(scan_plane_frames=0))
+    assert open_profiles(store).attrs[SCAN_PLANE_ATTR] is None
+    planes = open_profiles(store)["frame_info"][:, FRAME_INFO_PLANE]
+    assert len({tuple(p) for p in planes[:, :3]}) == FRAMES
+    setup = frame_setup(reader.manifest, det)
+    assert setup.prior is None and dc_replace(setup, prior=got).prior is got
