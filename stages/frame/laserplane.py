@@ -1,6 +1,8 @@
 """The laser sheet as a plane, fitted from a frame's own stereo points,
-and the one plane a whole scan shares (``scan_plane``), which each frame
-keeps as a prior unless its own points clearly say otherwise."""
+and the one plane a whole scan shares (``scan_plane``): the sheet is fixed
+to the rig, so a frame whose own plane turns by degrees about its nearly
+straight profile takes the scan's instead, unless its own points clearly
+say otherwise (``fit_plane``'s ``prior``)."""
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -24,9 +26,10 @@ CONSENSUS_TOLERANCE_MM = 0.02
 #: line than the sheet does; within this the sheet holds the whole line
 #: and the flange's step, the turned plane loses the flange.
 PRIOR_TOLERANCE_MM = 0.1
-#: A frame's own plane replaces the prior only where it holds this share of
-#: the frame's points more than the prior does (dimensionless): the sheet
-#: is fixed to the rig, so the prior is wrong only where the rig moved.
+#: A frame's own plane far from the prior is kept only where it holds this
+#: share of the frame's points more than the prior does (dimensionless):
+#: the sheet is fixed to the rig, so the prior is wrong only where the rig
+#: moved (or the scan's frames mostly turned alike).
 PRIOR_MARGIN = 0.05
 #: A frame's own plane within this angle of the prior is kept as it is
 #: (deg): a turn this small moves a point 8 mm off the line (the flange's
