@@ -15,6 +15,7 @@ from __future__ import annotations
 import warnings
 
 import numpy as np
+from stages.filters import nanmedian_axis
 from stages.jit import njit  # numba's, compiled on first call
 
 
@@ -299,9 +300,9 @@ def confirm_shifts(shifts: np.ndarray, blocks: list[np.ndarray], circular: bool,
         idx = np.arange(1, shifts.shape[0] - 1)
     second = x - 0.5 * (before + after)
     rows = np.isfinite(second).sum(axis=1)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        seen = np.nanmedian(second, axis=1)
+    # np.nanmedian's values by selection in numba: numpy's loops in Python
+    # over every frame (each holds NaN), about a second a 2500-frame part.
+    seen = nanmedian_axis(second, axis=1)
     claimed = shifts[idx, 0] - 0.5 * (s_before + s_after)
     checked = rows >= CONFIRM_MIN_ROWS
     bad = checked & (np.abs(seen - claimed) > tol_mm)

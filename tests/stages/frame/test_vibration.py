@@ -101,3 +101,64 @@ def test_real_shakes_are_kept_and_a_few_bad_references_left_out():
         assert np.all(got[near_bad & (np.abs(shifts[:, 0]) > 0.3)] == 0.0)
         kept = ~near_bad
         assert np.sqrt(np.mean((got[kept, 0] - shake[kept]) ** 2)) < 0.015, seed
+
+
+def _confirm_with_numpy(shifts, blocks, circular, tol_mm=0.05, max_contradicted=0.1):
+    """``confirm_shifts`` as written with ``np.nanmedian`` (0.11.0), the
+    reference its numba median must give bit for bit."""
+    import warnings
+    shifts = np.array(shifts, dtype=np.float64)
+    if not np.any(shifts[:, 0]):
+        return shifts
+    x = np.concatenate([np.asarray(b)[..., 0] for b in blocks]).astype(np.float64)
+    if circular:
+        before, after = np.roll(x, 1, axis=0), np.roll(x, -1, axis=0)
+        s_before, s_after = np.roll(shifts[:, 0], 1), np.roll(shifts[:, 0], -1)
+        idx = np.arange(x.shape[0])
+    else:
+        before, after = x[:-2], x[2:]
+        s_before, s_after = shifts[:-2, 0], shifts[2:, 0]
+        x = x[1:-1]
+        idx = np.arange(1, shifts.shape[0] - 1)
+    second = x - 0.5 * (before + after)
+    rows = np.isfinite(second).sum(axis=1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        seen = np.nanmedian(second, axis=1)
+    claimed = shifts[idx, 0] - 0.5 * (s_before + s_after)
+    checked = rows >= 50
+    bad = checked & (np.abs(seen - claimed) > tol_mm)
+    if not checked.any():
+        return shifts
+    if bad.sum() > max_contradicted * checked.sum():
+        return np.zeros_like(shifts)
+    shifts[idx[bad]] = 0.0
+    return shifts
+
+
+def test_confirmed_shifts_are_those_of_numpys_median():
+    """The same shifts kept and dropped as with numpy's nanmedian, on random
+    scenes (ranges fixed before looking: 30 to 400 frames, 60 to 700 rows,
+    0 to 60 % of the points lost, frames with no point, a tolerance met
+    exactly, 0 to 5 % of the references off)."""
+    from stages.frame.vibration import confirm_shifts
+    for seed in range(12):
+        rng = np.random.default_rng([seed, 17])
+        frames, rows = int(rng.integers(30, 401)), int(rng.integers(60, 701))
+        shake = rng.uniform(0.0, 0.1) * rng.standard_normal(frames)
+        pts = _profiles(rng, frames, rows, shake)
+        lost = rng.random(pts.shape[:2]) < rng.uniform(0.0, 0.6)
+        pts[lost] = np.nan
+        pts[rng.random(frames) < 0.05] = np.nan  # whole frames without a point
+        ref, _ = _reference(shake, rng, rng.uniform(0.0, 0.05))
+        circular = bool(seed % 2)
+        shifts = estimate_shifts(ref, 4638.0, 1504.0, circular=circular,
+                                 half_window=steady_window_frames(frames))
+        cut = int(rng.integers(1, frames))
+        blocks = [pts[:cut], pts[cut:]]
+        np.testing.assert_array_equal(confirm_shifts(shifts, blocks, circular),
+                                      _confirm_with_numpy(shifts, blocks, circular))
+        tol = float(rng.uniform(0.0, 0.05))
+        np.testing.assert_array_equal(
+            confirm_shifts(shifts, blocks, circular, tol_mm=tol, max_contradicted=1.0),
+            _confirm_with_numpy(shifts, blocks, circular, tol_mm=tol, max_contradicted=1.0))
