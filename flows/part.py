@@ -52,12 +52,22 @@ _importing: list[threading.Thread] = []
 
 
 def _import_part_stages() -> None:
-    for name in PART_STAGES:
-        try:
-            importlib.import_module(name)
-        except Exception:  # imported again where used, and raised there
-            return
-    _freeze_once()
+    # The imports make some 50 000 objects: the collector's full collection
+    # they would set off walks every object of the process holding the GIL
+    # (a fifth of a second, with the frame tasks waiting), and the next
+    # step freezes them anyway. So none runs meanwhile.
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        for name in PART_STAGES:
+            try:
+                importlib.import_module(name)
+            except Exception:  # imported again where used, and raised there
+                return
+        _freeze_once()
+    finally:
+        if enabled:
+            gc.enable()
 
 
 def _freeze_once() -> None:

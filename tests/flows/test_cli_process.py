@@ -126,6 +126,21 @@ def test_the_run_route_imports_no_part_stage_before_its_frames():
 
 
 
+def test_no_collection_runs_during_the_part_stages_import_beside_the_frames():
+    """The beside import's objects are frozen after it: a collection during
+    it (a full one walks every object holding the GIL, with the frame tasks
+    waiting) is not run, and the collector is on again after it."""
+    code = ("import gc, threading\n"
+            "from flows.part import import_part_stages_beside, part_stages_imported\n"
+            "seen = []\n"
+            "gc.callbacks.append(lambda phase, info: seen.append("
+            "threading.current_thread().name) if phase == 'start' else None)\n"
+            "import_part_stages_beside(); part_stages_imported()\n"
+            "print('import-part-stages' in seen, gc.isenabled())")
+    res = fresh_python(code)
+    assert res.stdout.strip() == "False True"
+
+
 def test_the_part_stages_import_freezes_the_collectors_objects_once():
     """Once the part stages are imported (beside the frames), what the
     collector tracks is frozen, once a process: later full collections do
