@@ -1,7 +1,9 @@
 """Single-channel frame images on disk: PNG (8/16-bit) and TIFF.
 
 Pixels are decoded by OpenCV (TIFF headers are read with tifffile, which needs
-no codec for that). A PNG's chunk structure (every CRC, ``IEND`` present) is verified before it is
+no codec for that), except the plain PNG frames a rig or ``simulate`` writes
+(``_plain_png``): libdeflate and numpy decode those in about a third of
+OpenCV's time, to the same samples. A PNG's chunk structure (every CRC, ``IEND`` present) is verified before it is
 decoded, because a decoder may silently return a truncated file's pixels.
 """
 from __future__ import annotations
@@ -11,9 +13,11 @@ import struct
 import zlib
 
 import cv2
+import deflate
 import numpy as np
 import tifffile
 
+from stages.jit import njit  # numba's, compiled on first call
 from storage.atomic import write_bytes_atomic
 from storage.errors import ImageError
 
@@ -66,6 +70,74 @@ def _verify_png(data: bytes, path: str) -> None:
         if ctype == b"IEND":
             return
         pos = end
+
+
+#: Chunks a PNG decoded by ``_plain_png`` may hold: none of them changes the
+#: samples a decoder returns (transparency, gamma, significant bits, a
+#: palette or colour profile send it to OpenCV).
+_PLAIN_CHUNKS = frozenset({b"IHDR", b"IDAT", b"IEND", b"tEXt", b"zTXt", b"iTXt", b"tIME",
+                           b"pHYs"})
+
+
+def _plain_png(data: bytes) -> np.ndarray | None:
+    """The samples of a verified (``_verify_png``) grayscale, 8- or 16-bit,
+    non-interlaced PNG whose rows are all filtered ``None`` or ``Sub`` (what
+    OpenCV and the rig write), as (rows, cols) uint8 or native uint16; None
+    for any other PNG (OpenCV decodes it), including one whose data does not
+    inflate to exactly its rows.
+
+    ``Sub`` stores each byte less the byte one pixel before it, modulo 256:
+    undone row by row in numba (numpy's running sum along rows takes as
+    long as the inflate).
+    """
+    width, height, depth, colour, method, filtering, interlace = struct.unpack(
+        ">IIBBBBB", data[16:29])
+    if colour != 0 or depth not in (8, 16) or method or filtering or interlace:
+        return None
+    idat = []
+    view = memoryview(data)
+    pos = len(PNG_SIGNATURE)
+    while True:
+        length, ctype = struct.unpack(">I4s", view[pos:pos + 8])
+        if ctype not in _PLAIN_CHUNKS:
+            return None
+        if ctype == b"IDAT":
+            idat.append(view[pos + 8:pos + 8 + length])
+        elif ctype == b"IEND":
+            break
+        pos += 12 + length
+    bpp = depth // 8
+    stride = 1 + width * bpp
+    size = height * stride
+    try:  # one byte more: a stream that inflates to more than the rows is seen
+        raw = deflate.zlib_decompress(b"".join(idat), size + 1)
+    except deflate.DeflateError:
+        return None
+    if len(raw) != size:
+        return None
+    rows = np.frombuffer(raw, np.uint8).reshape(height, stride)
+    if np.any(rows[:, 0] > 1):
+        return None
+    pix = np.empty((height, width * bpp), np.uint8)
+    _unfilter_sub(rows, bpp, pix)
+    if depth == 8:
+        return pix
+    return pix.view(">u2").astype(np.uint16)
+
+
+@njit(cache=True, nogil=True)
+def _unfilter_sub(rows, bpp, out):
+    # Each row: its filter byte (0 None, 1 Sub), then its bytes; a Sub byte
+    # is the difference to the byte ``bpp`` before it, modulo 256.
+    for r in range(rows.shape[0]):
+        if rows[r, 0] == 0:
+            for c in range(out.shape[1]):
+                out[r, c] = rows[r, c + 1]
+            continue
+        for c in range(min(bpp, out.shape[1])):
+            out[r, c] = rows[r, c + 1]
+        for c in range(bpp, out.shape[1]):
+            out[r, c] = (rows[r, c + 1] + out[r, c - bpp]) & 0xFF
 
 
 def _check_header(width: int, height: int, depth: int, channels: int, path: str) -> None:
@@ -174,7 +246,9 @@ def read_image(path: str | os.PathLike) -> np.ndarray:
         width, height, depth, channels = _png_ihdr(data, path)
         _check_header(width, height, depth, channels, path)
         _verify_png(data, path)
-    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    image = _plain_png(data) if kind == "png" else None
+    if image is None:
+        image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     if image is None:
         raise ImageError(path, f"corrupt or truncated {kind.upper()}: pixel data cannot be decoded")
     image = _check_array(image, path)
