@@ -177,6 +177,20 @@ class ClassicalParams:
     #: unclipped: then from all of them (a saturated line, whose few
     #: unclipped rows are its dim ends or pieces of clutter).
     unclipped_share: float = 0.25
+    #: A line on a highlight's flank makes no local maximum of the row, only
+    #: a shoulder: a concave stretch of the smoothed row beyond the flank's
+    #: inflection. Each candidate's flanks are followed down (as long as
+    #: the row falls, by ``shoulder_rise_grey`` of noise at most) for up to
+    #: ``shoulder_reach_px``, and every shoulder on them that stands
+    #: ``min_peak_grey`` above the flank under it (its curvature times the
+    #: square of its half-width) is a candidate as well, centred on its
+    #: curvature's peak and HELD (the flank under it pulls the fit; the
+    #: other camera repairs the row). 0 (the default) finds none: on the
+    #: random layouts the rows they win are HELD, and a camera HELD there
+    #: lets the route repair from the other's ray, which where that one is
+    #: DOUBLE is off by a tenth of a mm (layout 1026 of benchmarks/robust.py).
+    shoulder_reach_px: int = 0
+    shoulder_rise_grey: float = 1.0
     #: Also find the second-best track (the cheapest path that keeps off
     #: the best one), which ``stages.frame.profile`` chooses on the laser
     #: plane where the other camera says the best one is wrong.
@@ -338,11 +352,83 @@ def _smooth_row(img, r, scale, kern, pad, inner, s):
 
 
 @njit(**_ROW)
+def _d2(s, i):
+    """The smoothed row's concavity at i: ``2 s[i] - s[i-1] - s[i+1]``."""
+    return 2.0 * np.float64(s[i]) - s[i - 1] - s[i + 1]
+
+
+@njit(**_ROW)
+def _flank_shoulders(s, row, p, step, reach, rise, min_peak, sat, off, count, kmax, pos, con,
+                     wid, clip, sh):
+    """Appends the shoulders on one flank of the candidate at p (``step``
+    -1: its left flank) to the candidates of the row (``pos[off + count:]``
+    and the same of the others, up to ``kmax`` in all); returns the count.
+
+    The flank runs from p as long as the smoothed row falls (rising by
+    ``rise`` grey at most, the noise), up to ``reach`` px. Past the flank's
+    first inflection (the candidate's own top ends there), a concave stretch
+    (``_d2`` > 0) is a peak riding on the flank: a Gaussian of amplitude A
+    and sigma w there is concave over 2 w with a curvature of A / w^2 at its
+    centre, whatever linear slope it sits on. A shoulder clipped near its
+    top is left to the plateau's candidate."""
+    n = s.shape[0]
+    passed = False
+    j = p
+    lo = s[p]
+    while count < kmax:
+        k = j + step
+        if k < 1 or k >= n - 1 or abs(k - p) > reach or s[k] > lo + rise:
+            break
+        lo = min(lo, s[k])
+        j = k
+        d = _d2(s, j)
+        if d <= 0.0:
+            # (A clipped plateau is flat, neither: its edge is its own top.)
+            passed = passed or d < -1e-3
+            continue
+        if not passed:
+            continue
+        # A concave stretch: its extent and its most concave pixel.
+        best = j
+        dbest = d
+        a = j
+        while True:
+            k = j + step
+            if k < 1 or k >= n - 1 or abs(k - p) > reach or s[k] > lo + rise:
+                break
+            dk = _d2(s, k)
+            if dk <= 0.0:
+                break
+            lo = min(lo, s[k])
+            j = k
+            if dk > dbest:
+                best, dbest = j, dk
+        # The stretch's ends at the zero crossings (linear between pixels).
+        d_in = _d2(s, a - step)
+        d_out = _d2(s, j + step) if 1 <= j + step < n - 1 else 0.0
+        extent = abs(j - a) + _d2(s, a) / (_d2(s, a) - d_in + 1e-9) \
+            + _d2(s, j) / (_d2(s, j) - d_out + 1e-9)
+        w = 0.5 * extent
+        amp = dbest * w * w
+        if amp >= min_peak and max(row[best - 1], max(row[best], row[best + 1])) < sat:
+            q = off + count
+            pos[q] = best
+            con[q] = amp
+            wid[q] = 2.3548 * w
+            clip[q] = False
+            sh[q] = True
+            count += 1
+        passed = False
+    return count
+
+
+@njit(**_ROW)
 def _row_candidates(s, row, views, pre, min_peak, bg_inner, bg_outer, sat, sat32, mark, words,
-                    off, kmax, pos, con, wid, clip):
+                    off, kmax, pos, con, wid, clip, reach, rise, sh):
     """The smoothed row's local maxima standing ``min_peak`` above their
     surroundings, strongest first, into ``pos[off:off + kmax]`` (and the
-    same of ``con``, ``wid``, ``clip``). Returns how many.
+    same of ``con``, ``wid``, ``clip``), then the shoulders on their flanks
+    (``_flank_shoulders``, ``sh`` True). Returns how many.
 
     A branch-free pass marks (``mark``, one byte a pixel, nil beyond the
     row's ``probe`` px at either end) each local maximum that stands
@@ -380,13 +466,21 @@ def _row_candidates(s, row, views, pre, min_peak, bg_inner, bg_outer, sat, sat32
                 con[j] = con[j - 1]
                 wid[j] = wid[j - 1]
                 clip[j] = clip[j - 1]
+                sh[j] = False
                 j -= 1
             pos[j] = i
             con[j] = c
             wid[j] = _fwhm(s, i, bg_outer)
             clip[j] = max(row[i - 1], row[i], row[i + 1]) >= sat
+            sh[j] = False
             if count < kmax:
                 count += 1
+    if reach > 0:
+        peaks = count
+        for b in range(peaks):
+            for step in (-1, 1):
+                count = _flank_shoulders(s, row, pos[off + b], step, reach, rise, min_peak, sat,
+                                         off, count, kmax, pos, con, wid, clip, sh)
     return count
 
 
@@ -413,7 +507,8 @@ def _float32_at_least(x):
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
-def _candidates(img, scale, kern, min_peak, probe, bg_inner, bg_outer, sat, kmax):
+def _candidates(img, scale, kern, min_peak, probe, bg_inner, bg_outer, sat, kmax, reach=0,
+                rise=1.0):
     """Step 1 over the whole image: every row's candidates (see above), at
     most ``kmax`` a row, as (rows, k) arrays (pos, con, wid, clip) and each
     row's count, k the most any row has.
@@ -437,6 +532,7 @@ def _candidates(img, scale, kern, min_peak, probe, bg_inner, bg_outer, sat, kmax
     fcon = np.empty(rows * kmax, np.float32)
     fwid = np.empty(rows * kmax, np.float32)
     fclip = np.empty(rows * kmax, np.bool_)
+    fsh = np.empty(rows * kmax, np.bool_)
     start = np.empty(rows, np.int64)
     count = np.zeros(rows, np.int64)
     off = 0
@@ -444,13 +540,15 @@ def _candidates(img, scale, kern, min_peak, probe, bg_inner, bg_outer, sat, kmax
         _smooth_row(img, r, scale, kern, pad, inner, s)
         start[r] = off
         count[r] = _row_candidates(s, inner, views, pre, min_peak, bg_inner, bg_outer, sat,
-                                   sat32, mark, words, off, kmax, fpos, fcon, fwid, fclip)
+                                   sat32, mark, words, off, kmax, fpos, fcon, fwid, fclip,
+                                   reach, rise, fsh)
         off += count[r]
     k = max(count.max(), 1) if rows else 1
     pos = np.zeros((rows, k), np.int64)
     con = np.zeros((rows, k), np.float32)
     wid = np.zeros((rows, k), np.float32)
     clip = np.zeros((rows, k), np.bool_)
+    sh = np.zeros((rows, k), np.bool_)
     for r in range(rows):
         o = start[r]
         for j in range(count[r]):
@@ -458,7 +556,8 @@ def _candidates(img, scale, kern, min_peak, probe, bg_inner, bg_outer, sat, kmax
             con[r, j] = fcon[o + j]
             wid[r, j] = fwid[o + j]
             clip[r, j] = fclip[o + j]
-    return pos, con, wid, clip, count
+            sh[r, j] = fsh[o + j]
+    return pos, con, wid, clip, count, sh
 
 
 # -- 2. the path -------------------------------------------------------------------------------
@@ -754,13 +853,26 @@ def _may_hold(row, col, a, b, hk, low_con):
 
 
 @njit(**_ROW)
-def _centre(row, s, r, pos, con, wid, count, k, line_w, half, fit_extra, bg_inner, bg_outer,
-            merge, tol, diffuse, sat, iters, balance, faint, kern, a_s, b_s, acc):
+def _centre(row, s, r, pos, con, wid, sh, count, k, line_w, half, fit_extra, bg_inner,
+            bg_outer, merge, tol, diffuse, sat, iters, balance, faint, kern, a_s, b_s, acc):
     """The subpixel centre of candidate k of a row (the thesis's cases 2
     and 6 on it): (centre, amplitude, sigma, flags); centre NaN if none.
     Only a clipped top and a failed fit read the smoothed row, which is
     then made over [a_s, b_s) (``_smooth_span``): most rows need none."""
     cols = row.shape[0]
+    if sh[k]:
+        # A shoulder on a flank (``_flank_shoulders``): its centre is the
+        # peak of its concavity (a parabola through the three pixels around
+        # it), which a linear slope under it does not move. The flank's own
+        # curvature does, by tenths of a px: HELD.
+        _smooth_span(row, kern, a_s, b_s, s, acc)
+        p0 = int(pos[k])
+        dm = _d2(s, p0 - 1)
+        d0 = _d2(s, p0)
+        dp = _d2(s, p0 + 1)
+        den = dm - 2.0 * d0 + dp
+        c = p0 + (0.5 * (dm - dp) / den if den < 0.0 else 0.0)
+        return c, con[k], max(wid[k] / 2.3548, 0.5), HELD
     f = 0
     c0 = float(pos[k])
     fit_half = half
@@ -773,7 +885,8 @@ def _centre(row, s, r, pos, con, wid, count, k, line_w, half, fit_extra, bg_inne
     # faint -> a highlight merged with the line, which pulls the centre:
     # HELD (the other camera repairs the row).
     for q in range(count):
-        if q != k and abs(pos[q] - pos[k]) <= merge and wid[q] <= tol * line_w * 1.5:
+        if q != k and not sh[q] and abs(pos[q] - pos[k]) <= merge \
+                and wid[q] <= tol * line_w * 1.5:
             ratio = con[q] / con[k]
             if 1.0 / balance <= ratio <= balance:
                 c0 = 0.5 * (pos[q] + pos[k])
@@ -796,7 +909,7 @@ def _centre(row, s, r, pos, con, wid, count, k, line_w, half, fit_extra, bg_inne
     reach = (max(fit_half, half + 2) if f & DOUBLE else fit_half) + fit_extra
     for q in range(count):
         dq = abs(pos[q] - pos[k])
-        if q != k and merge < dq <= reach and con[q] * balance >= con[k]:
+        if q != k and not sh[q] and merge < dq <= reach and con[q] * balance >= con[k]:
             if near < 0 or dq < abs(pos[near] - pos[k]):
                 near = q
     s0 = max(line_w / 2.3548, 0.5)
@@ -852,13 +965,13 @@ def _doubt(row, c, amp, line_w):
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
-def _refine(img, scale, kern, choice, pos, con, wid, count, line_w, half, fit_extra,
+def _refine(img, scale, kern, choice, pos, con, wid, count, sh, line_w, half, fit_extra,
             bg_inner, bg_outer, merge, tol, diffuse, sat, iters, low_con, window, reach,
             balance, faint, centre, peak, width, flg, doubt, off_path=True):
     """Step 3: centres and flags of every row from the path (without
     ``off_path``, rows off it are HOLE without the HELD test)."""
     cols = img.shape[1]
-    _refine_rows(img, scale, kern, choice, pos, con, wid, count, line_w, half, fit_extra,
+    _refine_rows(img, scale, kern, choice, pos, con, wid, count, sh, line_w, half, fit_extra,
                  bg_inner, bg_outer, merge, tol, diffuse, sat, iters, low_con, window, reach,
                  balance, faint, centre, peak, width, flg, doubt, off_path,
                  _expected_columns(choice, pos), np.zeros(cols, np.float32),
@@ -866,7 +979,7 @@ def _refine(img, scale, kern, choice, pos, con, wid, count, line_w, half, fit_ex
 
 
 @njit(**_ROW)
-def _refine_rows(img, scale, kern, choice, pos, con, wid, count, line_w, half, fit_extra,
+def _refine_rows(img, scale, kern, choice, pos, con, wid, count, sh, line_w, half, fit_extra,
                  bg_inner, bg_outer, merge, tol, diffuse, sat, iters, low_con, window, reach,
                  balance, faint, centre, peak, width, flg, doubt, off_path, expect, row, s,
                  acc):
@@ -898,7 +1011,8 @@ def _refine_rows(img, scale, kern, choice, pos, con, wid, count, line_w, half, f
                 if _held(s, col, a, b, low_con):
                     flg[r] = HELD
             continue
-        c, amp, sg, f = _centre(row, s, r, pos[r], con[r], wid[r], count[r], k, line_w, half,
+        c, amp, sg, f = _centre(row, s, r, pos[r], con[r], wid[r], sh[r], count[r], k, line_w,
+                                half,
                                 fit_extra, bg_inner, bg_outer, merge, tol, diffuse, sat, iters,
                                 balance, faint, kern, a, b, acc)
         if not np.isfinite(c):
@@ -952,13 +1066,13 @@ def _middle(x, n):
 def _extract(img, scale, kern, min_peak, probe, half, bgw, sat, kmax, costs, merge, tol, diffuse,
              iters, low_con, window, reach, span_ratio, balance, faint, unclipped_share, centre,
              peak, width, flg, info, second, alt_centre, alt_peak, alt_width, alt_flg, doubt,
-             alt_doubt):
+             alt_doubt, sh_reach, sh_rise):
     """The three steps on one image; ``info`` gets the line's smoothed FWHM
     (px) and the path's first row. With ``second``, the ``alt_`` arrays get
     the second track (``_off_track``)."""
     rows, cols = img.shape
-    pos, con, wid, clip, count = _candidates(img, scale, kern, min_peak, probe, half, half + bgw,
-                                             sat, kmax)
+    pos, con, wid, clip, count, sh = _candidates(img, scale, kern, min_peak, probe, half,
+                                                 half + bgw, sat, kmax, sh_reach, sh_rise)
     _plateau_widths(wid, clip, count, 2.0 * (half + bgw))
     lcon = _log_of(con, count, 1e-3)
     lwid = _log_of(wid, count, 0.3)
@@ -972,7 +1086,7 @@ def _extract(img, scale, kern, min_peak, probe, half, bgw, sat, kmax, costs, mer
     for r in range(rows):
         if choice[r] >= 0:
             on += 1
-            if not clip[r, choice[r]]:
+            if not clip[r, choice[r]] and not sh[r, choice[r]]:
                 ws[n] = wid[r, choice[r]]
                 cs[n] = con[r, choice[r]]
                 n += 1
@@ -1015,23 +1129,23 @@ def _extract(img, scale, kern, min_peak, probe, half, bgw, sat, kmax, costs, mer
     half = max(half, int(np.ceil(0.85 * fit_w)))
     # The Gaussian fit reaches this much farther than the search's half.
     fit_extra = max(half, int(np.ceil(span_ratio * fit_w))) - half
-    _refine(img, scale, kern, choice, pos, con, wid, count, fit_w, half, fit_extra, half,
+    _refine(img, scale, kern, choice, pos, con, wid, count, sh, fit_w, half, fit_extra, half,
             half + bgw, merge, tol, diffuse, sat, iters, low_con, window, reach,
             balance, faint, centre, peak, width, flg, doubt)
     if second:
         # The second track: the cheapest path over the candidates the first
         # one leaves (none within a line width of it), on the same costs.
-        pos2, con2, wid2, clip2, count2 = _off_track(pos, con, wid, clip, count, choice,
-                                                     line_w)
+        pos2, con2, wid2, clip2, count2, sh2 = _off_track(pos, con, wid, clip, count, sh,
+                                                          choice, line_w)
         _path(pos2, _log_of(con2, count2, 1e-3), _log_of(wid2, count2, 0.3), clip2,
               count2, cols, np.log(line_w), np.log(line_c), True, costs, choice)
-        _refine(img, scale, kern, choice, pos2, con2, wid2, count2, fit_w, half, fit_extra,
+        _refine(img, scale, kern, choice, pos2, con2, wid2, count2, sh2, fit_w, half, fit_extra,
                 half, half + bgw, merge, tol, diffuse, sat, iters, low_con, window, reach,
                 balance, faint, alt_centre, alt_peak, alt_width, alt_flg, alt_doubt, False)
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
-def _off_track(pos, con, wid, clip, count, choice, apart):
+def _off_track(pos, con, wid, clip, count, sh, choice, apart):
     """The candidates of every row but those within ``apart`` px of the
     path's (all of a row's where the path is in a gap)."""
     rows, kmax = pos.shape
@@ -1039,6 +1153,7 @@ def _off_track(pos, con, wid, clip, count, choice, apart):
     con2 = np.zeros_like(con)
     wid2 = np.zeros_like(wid)
     clip2 = np.zeros_like(clip)
+    sh2 = np.zeros_like(sh)
     count2 = np.zeros_like(count)
     for r in range(rows):
         m = 0
@@ -1049,9 +1164,10 @@ def _off_track(pos, con, wid, clip, count, choice, apart):
             con2[r, m] = con[r, k]
             wid2[r, m] = wid[r, k]
             clip2[r, m] = clip[r, k]
+            sh2[r, m] = sh[r, k]
             m += 1
         count2[r] = m
-    return pos2, con2, wid2, clip2, count2
+    return pos2, con2, wid2, clip2, count2, sh2
 
 
 def _costs(p: ClassicalParams) -> np.ndarray:
@@ -1112,7 +1228,7 @@ def detect_line(image: np.ndarray, params: ClassicalParams = ClassicalParams()) 
                  params.held_reach_px, params.fit_span, params.double_balance,
                  params.merged_ratio, params.unclipped_share, centre, peak, width, flg, info,
                  second, *alt, doubt,
-                 alt_doubt)
+                 alt_doubt, params.shoulder_reach_px, params.shoulder_rise_grey)
     else:
         flg[:] = HOLE
     det = LineDetection(centre, peak, width, flg, float(info[0]), int(info[1]), doubt=doubt)
