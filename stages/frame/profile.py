@@ -27,7 +27,7 @@ from stages.jit import njit  # numba's, compiled on first call
 from stages.frame.detect import flags as F
 from stages.frame.detect.classical import LineDetection
 from stages.frame.rectify import (Rectification, RectificationMap, rectification_map,
-                                  rectify_mapped)
+                                  rectify_mapped, rectify_points_mapped)
 from stages.filters import _running_nanmedian
 from stages.frame.laserplane import CONSENSUS_ANCHORS, CONSENSUS_TOLERANCE_MM
 from stages.frame.vibration import edge_row
@@ -214,7 +214,10 @@ def frame_tracks(left: np.ndarray, right: np.ndarray, rect: Rectification,
         prof = first if a is best_l and b is best_r else _route(a, b, geo, params, edge)
         return profile_points(prof)
 
-    det_l, det_r = choose_tracks(best_l, best_r, points, params)
+    def rows_of(cam: int, cols: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        return rectify_points_mapped(geo.rmap, ("left", "right")[cam], cols, rows)[1]
+
+    det_l, det_r = choose_tracks(best_l, best_r, points, params, rows_of)
     if det_l is best_l and det_r is best_r:
         return first, det_l, det_r
     if det_l is not best_l:
@@ -223,13 +226,14 @@ def frame_tracks(left: np.ndarray, right: np.ndarray, rect: Rectification,
 
 
 def profile_points(prof: FrameProfile, step_mm: float = 0.5) -> tuple:
-    """(stereo points, all points, steps, plane, lost) of a frame's
+    """(stereo points, all points, steps, plane, lost, stereo rows) of a frame's
     profile: repairs are the points that are not stereo; steps count
     consecutive points (gaps between them skipped) whose radial x differs
     by more than ``step_mm``; lost counts the rows without a point where
     the cameras disagree (OUTLIER, BLINDED) or only one sees a line, and
     the rows repaired where they disagreed (OUTLIER): the most another
-    track could win as stereo points."""
+    track could win as stereo points; stereo rows is the mask of the
+    rectified rows with a stereo point."""
     ok = np.isfinite(prof.xyz[:, 0])
     x = prof.xyz[ok, 0].astype(np.float64)
     steps = int(np.sum(np.abs(np.diff(x)) > step_mm))
@@ -238,8 +242,9 @@ def profile_points(prof: FrameProfile, step_mm: float = 0.5) -> tuple:
     # repaired from one) is lost to stereo as well.
     lost = (~ok & ((prof.flags & (F.OUTLIER | F.BLINDED) > 0) | one)) \
         | (prof.flags & F.OUTLIER > 0)
-    return (int((ok & (prof.flags & F.REPAIRED == 0)).sum()), int(ok.sum()), steps,
-            np.asarray(prof.plane, np.float64).copy(), int(lost.sum()))
+    stereo = ok & (prof.flags & F.REPAIRED == 0)
+    return (int(stereo.sum()), int(ok.sum()), steps,
+            np.asarray(prof.plane, np.float64).copy(), int(lost.sum()), stereo)
 
 
 def same_plane(p: np.ndarray, q: np.ndarray, params: ProfileParams) -> bool:
@@ -268,9 +273,39 @@ def stretches(det: LineDetection, alt: LineDetection, min_rows: int) -> list[tup
 def splice(det: LineDetection, alt: LineDetection, a: int, b: int) -> LineDetection:
     """``det`` with rows ``[a, b)`` taken from ``alt``."""
     out = LineDetection(det.centre.copy(), det.peak.copy(), det.width.copy(), det.flags.copy(),
-                        det.line_width_px, det.seed_row, det.alternative, _doubt(det).copy())
+                        det.line_width_px, det.seed_row, det.alternative, _doubt(det).copy(),
+                        None if det.split is None else det.split.copy())
     for name in ("centre", "peak", "width", "flags", "doubt"):
         getattr(out, name)[a:b] = (_doubt(alt) if name == "doubt" else getattr(alt, name))[a:b]
+    if out.split is not None:
+        out.split[:, a:b] = np.nan  # the components were of the best track's rows
+    return out
+
+
+def split_stretches(det: LineDetection, min_rows: int) -> list[tuple[int, int]]:
+    """The stretches ``[a, b)`` of rows with two components
+    (``LineDetection.split``), bridging runs of fewer than ``min_rows`` rows
+    without (a row between where the peak read as one), with at least
+    ``min_rows`` rows that have them; most such rows first."""
+    if det.split is None:
+        return []
+    has = np.flatnonzero(np.isfinite(det.split[0]) & np.isfinite(det.split[1]))
+    if has.size == 0:
+        return []
+    cut = np.flatnonzero(np.diff(has) > min_rows)
+    starts = np.concatenate(([0], cut + 1))
+    ends = np.concatenate((cut, [has.size - 1]))
+    runs = [(int(has[i]), int(has[j]) + 1, int(j - i + 1)) for i, j in zip(starts, ends)
+            if j - i + 1 >= min_rows]
+    return [(a, b) for a, b, _ in sorted(runs, key=lambda t: -t[2])]
+
+
+def take_split(det: LineDetection, a: int, b: int, side: int) -> LineDetection:
+    """``det`` with the rows of ``[a, b)`` that have two components centred
+    on component ``side`` (0: the lower column, 1: the higher)."""
+    out = splice(det, det, 0, 0)
+    rows = np.flatnonzero(np.isfinite(det.split[side, a:b])) + a
+    out.centre[rows] = det.split[side, rows]
     return out
 
 
@@ -283,7 +318,9 @@ def _doubt(det: LineDetection) -> np.ndarray:
 
 def choose_tracks(det_l: LineDetection, det_r: LineDetection,
                   points: Callable[[LineDetection, LineDetection], tuple],
-                  params: ProfileParams = ProfileParams()) -> tuple[LineDetection, LineDetection]:
+                  params: ProfileParams = ProfileParams(),
+                  rectified_rows: "Callable[[int, np.ndarray, np.ndarray], np.ndarray] | None"
+                  = None) -> tuple[LineDetection, LineDetection]:
     """Each camera's track, chosen on the laser plane between its detector's
     best and second-best (``LineDetection.alternative``).
 
@@ -302,11 +339,14 @@ def choose_tracks(det_l: LineDetection, det_r: LineDetection,
     The plane is the judge, not the subject: a stretch that moves it (and
     with it which points agree) is not taken.
     The longest stretches are tried first, at most ``track_tries`` per
-    camera.
+    camera. Then the rows whose peak may be two (``LineDetection.split``)
+    are chosen on the same plane, row by row, where ``rectified_rows``
+    (camera 0 or 1, stored columns, stored rows -> rectified rows) tells
+    which rows of the profile a stored row makes.
     """
     dets = [det_l, det_r]
     alts = [d.alternative for d in dets]
-    if all(a is None for a in alts):
+    if all(a is None for a in alts) and all(d.split is None for d in dets):
         return det_l, det_r
     base = points(*dets)
     for cam in (0, 1):
@@ -323,6 +363,45 @@ def choose_tracks(det_l: LineDetection, det_r: LineDetection,
             # Repairs the stretch turns into stereo points are no loss.
             gain = stereo + max(min(n[1] - n[0] - (base[1] - base[0]), untrusted), 0)
             if (gain >= params.track_gain * (b - a) and n[2] <= base[2]
+                    and same_plane(n[3], base[3], params)):
+                dets, base = trial, n
+    # A peak read as two (``LineDetection.split``): a diffused line is the
+    # average of its halves (the detector's centre), a line beside a narrow
+    # highlight one of them. A highlight is where its camera sees it, the
+    # line is on the surface: on each row of a stretch of such rows, the
+    # component the other camera agrees with on the laser plane (a stereo
+    # point where the average made none) is the line; where neither does
+    # (the other camera agrees with the average, or cannot tell), the
+    # average stays. The stretch so made is taken by the same rule as one
+    # of the second track.
+    if rectified_rows is None:
+        return dets[0], dets[1]
+    for cam in (0, 1):
+        for a, b in split_stretches(dets[cam], params.track_min_rows)[:params.track_tries]:
+            det = dets[cam]
+            rows = np.flatnonzero(np.isfinite(det.split[0, a:b])) + a
+            if base[4] < params.track_gain * rows.size:
+                continue
+            good = []
+            for side in (0, 1):
+                trial = list(dets)
+                trial[cam] = take_split(det, a, b, side)
+                n = points(*trial)
+                v = np.rint(rectified_rows(cam, det.split[side, rows], rows)).astype(np.int64)
+                inside = (v >= 0) & (v < n[5].size)
+                g = np.zeros(rows.size, bool)
+                g[inside] = n[5][v[inside]] & ~base[5][v[inside]]
+                good.append(g)
+            pick = good[0] != good[1]   # one component agrees, the other not
+            if not pick.any():
+                continue
+            mixed = splice(det, det, 0, 0)
+            side = np.where(good[0], 0, 1)[pick]
+            mixed.centre[rows[pick]] = det.split[side, rows[pick]]
+            trial = list(dets)
+            trial[cam] = mixed
+            n = points(*trial)
+            if (n[0] - base[0] >= params.track_gain * int(pick.sum()) and n[2] <= base[2]
                     and same_plane(n[3], base[3], params)):
                 dets, base = trial, n
     return dets[0], dets[1]
@@ -1324,8 +1403,20 @@ def _frame_kernel(centres, peaks, det_flags, det_doubt, sizes, n, step, K, dist,
                     only_l = True
                 elif dev_r <= judge_reach and doubt2[0, r] - doubt2[1, r] >= doubt_margin:
                     only_r = True
-            take_l[r] = only_l and sure_l[r] and not bright_l[r]
-            take_r[r] = only_r and sure_r[r] and not bright_r[r]
+            # A DOUBLE ray (a diffused line's average, or the line and a
+            # narrow highlight beside it averaged) is not taken where the
+            # other camera found a line but HELD it (a shoulder on a
+            # highlight's flank, a line with a highlight beside it): stray
+            # light is about the line there, and nothing tells which DOUBLE
+            # reading is the line (``choose_tracks``' split needs the other
+            # camera's line trusted). Where the other's line is covered
+            # (HELD without a centre), the DOUBLE ray is all there is.
+            take_l[r] = (only_l and sure_l[r] and not bright_l[r]
+                         and not ((fl[r] & F.DOUBLE) > 0 and (fr[r] & F.HELD) > 0
+                                  and np.isfinite(ur[r])))
+            take_r[r] = (only_r and sure_r[r] and not bright_r[r]
+                         and not ((fr[r] & F.DOUBLE) > 0 and (fl[r] & F.HELD) > 0
+                                  and np.isfinite(ul[r])))
         # Deep in a long blinded stretch the surface around is far and its
         # interpolation says little: there a ray that continues the profile
         # row by row from the points kept so far is taken.

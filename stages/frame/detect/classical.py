@@ -53,7 +53,8 @@ import numpy as np
 from stages.jit import njit  # numba's, compiled on first call
 
 from stages.frame.detect import flags as F
-from stages.frame.detect.subpixel import centroid, clipped_centre_guided, fit_gaussian
+from stages.frame.detect.subpixel import (centroid, clipped_centre_guided, fit_gaussian,
+                                          fit_two_gaussians)
 
 # Reassociation and contraction only: NaN and infinity checks stay valid.
 _FAST = {"reassoc", "contract", "arcp"}
@@ -216,6 +217,13 @@ class LineDetection:
     #: How far stray light may pull the centre (px): the Gaussian fit's
     #: centre against the centroid of the peak's top half (NaN off the line).
     doubt: "np.ndarray | None" = None
+    #: (2, rows): where a row's peak may be two (DOUBLE, or wider than the
+    #: line), the centres of its two components, lower column first (NaN
+    #: elsewhere): a diffused line is their average (``centre``), a line
+    #: beside a narrow highlight one of them. The frame route chooses on
+    #: the laser plane (``stages.frame.profile.choose_tracks``); None if
+    #: the detector gives none.
+    split: "np.ndarray | None" = None
 
 
 def to_grey8(image: np.ndarray) -> np.ndarray:
@@ -1066,10 +1074,11 @@ def _middle(x, n):
 def _extract(img, scale, kern, min_peak, probe, half, bgw, sat, kmax, costs, merge, tol, diffuse,
              iters, low_con, window, reach, span_ratio, balance, faint, unclipped_share, centre,
              peak, width, flg, info, second, alt_centre, alt_peak, alt_width, alt_flg, doubt,
-             alt_doubt, sh_reach, sh_rise):
+             alt_doubt, sh_reach, sh_rise, split):
     """The three steps on one image; ``info`` gets the line's smoothed FWHM
     (px) and the path's first row. With ``second``, the ``alt_`` arrays get
-    the second track (``_off_track``)."""
+    the second track (``_off_track``). ``split`` (2, rows) gets the two
+    components of rows that may be two peaks (``_splits``)."""
     rows, cols = img.shape
     pos, con, wid, clip, count, sh = _candidates(img, scale, kern, min_peak, probe, half,
                                                  half + bgw, sat, kmax, sh_reach, sh_rise)
@@ -1132,6 +1141,7 @@ def _extract(img, scale, kern, min_peak, probe, half, bgw, sat, kmax, costs, mer
     _refine(img, scale, kern, choice, pos, con, wid, count, sh, fit_w, half, fit_extra, half,
             half + bgw, merge, tol, diffuse, sat, iters, low_con, window, reach,
             balance, faint, centre, peak, width, flg, doubt)
+    _splits(img, scale, centre, width, flg, diffuse, half + 2 + fit_extra, sat, iters, split)
     if second:
         # The second track: the cheapest path over the candidates the first
         # one leaves (none within a line width of it), on the same costs.
@@ -1142,6 +1152,46 @@ def _extract(img, scale, kern, min_peak, probe, half, bgw, sat, kmax, costs, mer
         _refine(img, scale, kern, choice, pos2, con2, wid2, count2, sh2, fit_w, half, fit_extra,
                 half, half + bgw, merge, tol, diffuse, sat, iters, low_con, window, reach,
                 balance, faint, alt_centre, alt_peak, alt_width, alt_flg, alt_doubt, False)
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def _splits(img, scale, centre, width, flg, diffuse, half, sat, iters, split):
+    """The thesis's case 6 left open: a row fitted over two close peaks as
+    one (DOUBLE), or whose fitted Gaussian is more than ``diffuse`` times
+    as wide as the line's (the median over the rows without a flag), is a
+    diffused line (its centre the average of the two, as fitted) or the
+    line beside a narrow highlight (its centre one of the two). The row
+    alone cannot tell; the other camera can, on the laser plane
+    (``stages.frame.profile.choose_tracks``). ``split[:, r]`` gets the two
+    components of two Gaussians of the line's width fitted over ``half``
+    px (``fit_two_gaussians``), NaN on other rows, clipped ones and HELD
+    ones (which the route does not trust anyway)."""
+    rows, cols = img.shape
+    split[:, :] = np.nan
+    ws = np.empty(rows)
+    n = 0
+    for r in range(rows):
+        if flg[r] == 0 and np.isfinite(centre[r]):
+            ws[n] = width[r]
+            n += 1
+    if n < 3:
+        return
+    s0 = np.median(ws[:n])
+    buf = np.empty(cols)
+    for r in range(rows):
+        c = centre[r]
+        if not np.isfinite(c) or flg[r] & (SATURATED | HELD | HOLE):
+            continue
+        if not (flg[r] & DOUBLE or width[r] > diffuse * s0):
+            continue
+        a = max(int(c) - half - 1, 0)
+        b = min(int(c) + half + 2, cols)
+        for i in range(a, b):
+            buf[i] = img[r, i] * scale
+        c1, c2 = fit_two_gaussians(buf, c, half, s0, sat, iters)
+        if np.isfinite(c1) and np.isfinite(c2):
+            split[0, r] = c1
+            split[1, r] = c2
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
@@ -1218,6 +1268,7 @@ def detect_line(image: np.ndarray, params: ClassicalParams = ClassicalParams()) 
     alt = (np.full(rows, np.nan), np.zeros(rows), np.zeros(rows), np.full(rows, HOLE, np.uint16))
     doubt = np.full(rows, np.nan)
     alt_doubt = np.full(rows, np.nan)
+    split = np.full((2, rows), np.nan)
     if image.shape[1] >= 8:
         kern = tuple(np.float32(w) for w in gaussian_kernel(params.smooth_sigma_px))
         _extract(image, np.float32(scale), kern,
@@ -1228,10 +1279,11 @@ def detect_line(image: np.ndarray, params: ClassicalParams = ClassicalParams()) 
                  params.held_reach_px, params.fit_span, params.double_balance,
                  params.merged_ratio, params.unclipped_share, centre, peak, width, flg, info,
                  second, *alt, doubt,
-                 alt_doubt, params.shoulder_reach_px, params.shoulder_rise_grey)
+                 alt_doubt, params.shoulder_reach_px, params.shoulder_rise_grey, split)
     else:
         flg[:] = HOLE
-    det = LineDetection(centre, peak, width, flg, float(info[0]), int(info[1]), doubt=doubt)
+    det = LineDetection(centre, peak, width, flg, float(info[0]), int(info[1]), doubt=doubt,
+                        split=split)
     if second:
         det.alternative = LineDetection(*alt, float(info[0]), int(info[1]), doubt=alt_doubt)
     return det

@@ -325,3 +325,96 @@ def plateau_middle(row, i, top):
         return np.nan, np.nan, np.nan
     x_hi = (hi + 1) - min(max((top - row[hi + 1]) / d, 0.0), 1.0)
     return 0.5 * (x_lo + x_hi), x_lo, x_hi
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def fit_two_gaussians(row, c0, half, s0, saturation, iterations):
+    """Two Gaussians of one known width ``s0`` (px) on a flat background,
+    fitted to ``row`` over ``c0 +- half``: ``b + a1 g(x - c1) + a2 g(x - c2)``.
+
+    A peak wider than the line or with two tops (DOUBLE) is either a
+    diffused line, whose centre is the average of the two, or the line
+    beside a narrow highlight, whose centre is one of them; the row alone
+    cannot tell, the other camera can (``stages.frame.profile``). Both
+    components are given, the lower column first.
+
+    Returns ``(c1, c2)``, NaN where the fit fails (singular, a component
+    gone negative or out of the window).
+    """
+    n = row.shape[0]
+    lo = max(int(np.rint(c0)) - half, 0)
+    hi = min(int(np.rint(c0)) + half, n - 1)
+    if hi - lo < 5 or not s0 > 0.3:
+        return np.nan, np.nan
+    b = min(row[lo], row[hi])
+    c1 = c0 - s0
+    c2 = c0 + s0
+    i1 = min(max(int(np.rint(c1)), lo), hi)
+    i2 = min(max(int(np.rint(c2)), lo), hi)
+    a1 = max(row[i1] - b, 1.0)
+    a2 = max(row[i2] - b, 1.0)
+    inv_s2 = 1.0 / (s0 * s0)
+    for _ in range(iterations):
+        # Normal equations of (a1, c1, a2, c2, b), as scalars.
+        m00 = m01 = m02 = m03 = m04 = 0.0
+        m11 = m12 = m13 = m14 = 0.0
+        m22 = m23 = m24 = 0.0
+        m33 = m34 = m44 = 0.0
+        v0 = v1 = v2 = v3 = v4 = 0.0
+        used = 0
+        for i in range(lo, hi + 1):
+            y = row[i]
+            if y >= saturation:
+                continue
+            d1 = i - c1
+            d2 = i - c2
+            e1 = np.exp(-0.5 * d1 * d1 * inv_s2)
+            e2 = np.exp(-0.5 * d2 * d2 * inv_s2)
+            p1 = a1 * e1 * d1 * inv_s2
+            p3 = a2 * e2 * d2 * inv_s2
+            r = y - (b + a1 * e1 + a2 * e2)
+            m00 += e1 * e1
+            m01 += e1 * p1
+            m02 += e1 * e2
+            m03 += e1 * p3
+            m04 += e1
+            m11 += p1 * p1
+            m12 += p1 * e2
+            m13 += p1 * p3
+            m14 += p1
+            m22 += e2 * e2
+            m23 += e2 * p3
+            m24 += e2
+            m33 += p3 * p3
+            m34 += p3
+            m44 += 1.0
+            v0 += e1 * r
+            v1 += p1 * r
+            v2 += e2 * r
+            v3 += p3 * r
+            v4 += r
+            used += 1
+        if used < 7:
+            return np.nan, np.nan
+        d = 1.0 + 1e-3
+        ok, t0, t1, t2, t3, t4 = _solve_sym5(m00 * d, m01, m02, m03, m04, m11 * d, m12, m13, m14,
+                                             m22 * d, m23, m24, m33 * d, m34, m44 * d,
+                                             v0, v1, v2, v3, v4)
+        if not ok or not (np.isfinite(t1) and np.isfinite(t3)):
+            return np.nan, np.nan
+        # Steps of the centres are capped at a sigma: two overlapping
+        # components trade places wildly on the first steps otherwise.
+        t1 = min(max(t1, -s0), s0)
+        t3 = min(max(t3, -s0), s0)
+        a1 += t0
+        c1 += t1
+        a2 += t2
+        c2 += t3
+        b += t4
+        if a1 <= 0 or a2 <= 0 or c1 < lo or c1 > hi or c2 < lo or c2 > hi:
+            return np.nan, np.nan
+        if abs(t1) < 1e-4 and abs(t3) < 1e-4:
+            break
+    if c1 > c2:
+        return c2, c1
+    return c1, c2

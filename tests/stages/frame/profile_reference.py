@@ -270,8 +270,11 @@ def frame_profile(left: np.ndarray, right: np.ndarray, rect: Rectification,
     def points(a: LineDetection, b: LineDetection) -> tuple:
         return profile_points(_route(left, a, b, rect, world, params))
 
+    def rows_of(cam: int, cols: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        return rectify_points(rect, ("left", "right")[cam], cols, rows)[1]
+
     # The product's choice between each camera's two tracks, on this route.
-    det_l, det_r = choose_tracks(det_l, det_r, points)
+    det_l, det_r = choose_tracks(det_l, det_r, points, rectified_rows=rows_of)
     return _route(left, det_l, det_r, rect, world, params)
 
 
@@ -393,6 +396,10 @@ def _route(left: np.ndarray, det_l: LineDetection, det_r: LineDetection, rect: R
         # ... and where its line is not brightened by a merged highlight.
         only_l &= sure_l & ~bright_l
         only_r &= sure_r & ~bright_r
+        # ... and not from a DOUBLE ray where the other camera found a line
+        # but HELD it.
+        only_l &= ~(((fl & F.DOUBLE) > 0) & ((fr & F.HELD) > 0) & np.isfinite(ur))
+        only_r &= ~(((fr & F.DOUBLE) > 0) & ((fl & F.HELD) > 0) & np.isfinite(ul))
         # Blinded rows whose ray continues the profile from the points kept.
         per = [np.abs(ray_plane_points(rect, cam, u_c + 1.0, plane)[:, 2] - pts_c[:, 2])
                for cam, u_c, pts_c in (("left", ul, from_left), ("right", ur, from_right))]

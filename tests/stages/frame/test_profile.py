@@ -517,3 +517,78 @@ def test_blinded_chain_follows_a_slanted_face_and_stops_at_a_jump(seed):
     assert not take_r.any()
     wrong = np.flatnonzero(take_l != expect)
     assert wrong.size == 0, (wrong.tolist(), slope, face, jump_at, jump)
+
+
+def _pixel_gauss(x: np.ndarray, c: float, s: float) -> np.ndarray:
+    """A unit-height Gaussian of sigma ``s`` integrated over each pixel."""
+    from scipy.special import erf
+    k = np.sqrt(2) * s
+    return 0.5 * (erf((x + 0.5 - c) / k) - erf((x - 0.5 - c) / k)) * np.sqrt(2 * np.pi) * s
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_a_line_beside_a_narrow_highlight_is_told_from_a_diffused_line(seed):
+    """One camera sees a narrow highlight as bright as its line and as wide,
+    2.6 to 4 px beside it, over a stretch of rows: the row reads as the two
+    halves of a diffused line (DOUBLE), whose centre is their average, half
+    the distance off the line. The detector gives both components
+    (``LineDetection.split``) and the route takes the one the other camera
+    agrees with on the laser plane: the chosen track is on the line (within
+    1 px) on most of the stretch, and its points are stereo points, none
+    0.1 mm off. (Before, the track kept the average, 1.3 px and more off,
+    and the rows were repaired from the other camera or lost.) Stretch,
+    side, distance, brightness and frame are drawn at random."""
+    from stages.frame.profile import frame_tracks
+    rng, ren, rect, world, k, images, dets, cam, start, length = random_stretch(
+        [seed, 21], 80, 300)
+    det = dets[cam]
+    img = images[cam].astype(np.float64)
+    scale = 257.0 if images[cam].dtype == np.uint16 else 1.0
+    x = np.arange(img.shape[1], dtype=np.float64)
+    side = 1 if rng.random() < 0.5 else -1
+    dist = float(rng.uniform(2.6, 4.0))
+    ratio = float(rng.uniform(0.8, 1.2))
+    rows = [r for r in range(start, start + length)
+            if np.isfinite(det.centre[r]) and det.flags[r] == 0]
+    for r in rows:
+        img[r] += scale * ratio * det.peak[r] * _pixel_gauss(x, det.centre[r] + side * dist,
+                                                             det.width[r])
+    top = np.iinfo(images[cam].dtype).max
+    images = dict(images)
+    images[cam] = np.clip(np.rint(img), 0, top).astype(images[cam].dtype)
+    truth = det.centre.copy()
+    prof, *tracks = frame_tracks(images["left"], images["right"], rect, world, detector)
+    track = tracks[0 if cam == "left" else 1]
+    where = f"{cam} rows {start}..{start + length}, highlight {side * dist:+.2f} px " \
+            f"x{ratio:.2f}, frame {k}"
+    on = np.abs(track.centre[rows] - truth[rows]) <= 1.0
+    assert on.mean() >= 0.8, where
+    err = radial(ren, prof, k)
+    assert np.nanmax(np.abs(err)) < 0.1, where
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_a_double_ray_is_not_taken_where_the_other_camera_is_held(seed):
+    """One camera fits two close peaks as one (DOUBLE) over a stretch where
+    the other is HELD (a highlight covers its line there): a DOUBLE centre is
+    a diffused line's average or a line and a highlight beside it averaged,
+    and with stray light about in the other camera nothing tells which; no
+    row there is taken from the DOUBLE camera's ray (before, they were, a
+    tenth of a mm off where the average was not the line). Stretch, camera
+    and frame are drawn at random."""
+    rng, ren, rect, world, k, images, dets, cam, start, length = random_stretch(
+        [seed, 22], 40, 300)
+    other = "right" if cam == "left" else "left"
+    rows = slice(start, start + length)
+    dets[other] = held_over(dets[other], rows)
+    dbl = held_over(dets[cam], slice(0, 0))
+    dbl.flags[rows] |= F.DOUBLE
+    dets[cam] = dbl
+    prof = profile_with(images, rect, world, dets)
+    _, v = rectify_points(rect, cam, dets[cam].centre[rows],
+                          np.arange(start, start + length, dtype=np.float64))
+    v = v[np.isfinite(v)]
+    inner = np.arange(int(np.ceil(v.min())) + 2, int(np.floor(v.max())) - 2)
+    assert inner.size > 0
+    where = f"{cam} DOUBLE, {other} HELD over rows {start}..{start + length}, frame {k}"
+    assert not np.any(prof.flags[inner] & F.REPAIRED), where
