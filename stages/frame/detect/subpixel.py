@@ -362,14 +362,27 @@ def fit_two_gaussians(row, c0, half, s0, saturation, iterations):
         m33 = m34 = m44 = 0.0
         v0 = v1 = v2 = v3 = v4 = 0.0
         used = 0
+        # Each exp(-dx^2 / 2s^2) from pixel to pixel by two running factors
+        # (as in ``fit_gaussian``): three exponentials a component a pass.
+        x1 = lo - c1
+        x2 = lo - c2
+        n1 = np.exp(-0.5 * x1 * x1 * inv_s2)
+        n2 = np.exp(-0.5 * x2 * x2 * inv_s2)
+        q1 = np.exp(-(x1 + 0.5) * inv_s2)
+        q2 = np.exp(-(x2 + 0.5) * inv_s2)
+        qq = np.exp(-inv_s2)
         for i in range(lo, hi + 1):
+            e1 = n1
+            e2 = n2
+            n1 = e1 * q1
+            n2 = e2 * q2
+            q1 *= qq
+            q2 *= qq
             y = row[i]
             if y >= saturation:
                 continue
             d1 = i - c1
             d2 = i - c2
-            e1 = np.exp(-0.5 * d1 * d1 * inv_s2)
-            e2 = np.exp(-0.5 * d2 * d2 * inv_s2)
             p1 = a1 * e1 * d1 * inv_s2
             p3 = a2 * e2 * d2 * inv_s2
             r = y - (b + a1 * e1 + a2 * e2)
