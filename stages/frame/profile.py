@@ -300,12 +300,21 @@ def split_stretches(det: LineDetection, min_rows: int) -> list[tuple[int, int]]:
     return [(a, b) for a, b, _ in sorted(runs, key=lambda t: -t[2])]
 
 
-def take_split(det: LineDetection, a: int, b: int, side: int) -> LineDetection:
-    """``det`` with the rows of ``[a, b)`` that have two components centred
-    on component ``side`` (0: the lower column, 1: the higher)."""
+def take_split(det: LineDetection, rows: np.ndarray, side: int) -> LineDetection:
+    """``det`` with ``rows`` centred on their component ``side``
+    (``LineDetection.split``; 0: the lower column, 1: the higher)."""
     out = splice(det, det, 0, 0)
-    rows = np.flatnonzero(np.isfinite(det.split[side, a:b])) + a
     out.centre[rows] = det.split[side, rows]
+    return out
+
+
+def _on_rows(mask: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``mask`` (by rectified row) at the rectified rows ``v`` (rounded;
+    False outside it)."""
+    i = np.rint(np.nan_to_num(v, nan=-1.0)).astype(np.int64)
+    inside = (i >= 0) & (i < mask.size)
+    out = np.zeros(i.size, bool)
+    out[inside] = mask[i[inside]]
     return out
 
 
@@ -368,36 +377,34 @@ def choose_tracks(det_l: LineDetection, det_r: LineDetection,
     # A peak read as two (``LineDetection.split``): a diffused line is the
     # average of its halves (the detector's centre), a line beside a narrow
     # highlight one of them. A highlight is where its camera sees it, the
-    # line is on the surface: on each row of a stretch of such rows, the
+    # line is on the surface: on each row of a stretch of such rows
+    # where the average makes no stereo point, the
     # component the other camera agrees with on the laser plane (a stereo
-    # point where the average made none) is the line; where neither does
-    # (the other camera agrees with the average, or cannot tell), the
-    # average stays. The stretch so made is taken by the same rule as one
-    # of the second track.
+    # point) is the line; where neither or both do (the other camera cannot
+    # tell), the average stays. The rows so changed in a stretch are taken
+    # together by the rule for a stretch of the second track (stereo points
+    # gained per row changed, no more steps, the same plane).
     if rectified_rows is None:
         return dets[0], dets[1]
     for cam in (0, 1):
         for a, b in split_stretches(dets[cam], params.track_min_rows)[:params.track_tries]:
             det = dets[cam]
             rows = np.flatnonzero(np.isfinite(det.split[0, a:b])) + a
-            if base[4] < params.track_gain * rows.size:
+            # Only rows where the average makes no stereo point can gain.
+            rows = rows[~_on_rows(base[5], rectified_rows(cam, det.centre[rows], rows))]
+            if rows.size < params.track_min_rows or base[4] < params.track_gain * rows.size:
                 continue
             good = []
             for side in (0, 1):
                 trial = list(dets)
-                trial[cam] = take_split(det, a, b, side)
-                n = points(*trial)
-                v = np.rint(rectified_rows(cam, det.split[side, rows], rows)).astype(np.int64)
-                inside = (v >= 0) & (v < n[5].size)
-                g = np.zeros(rows.size, bool)
-                g[inside] = n[5][v[inside]] & ~base[5][v[inside]]
-                good.append(g)
+                trial[cam] = take_split(det, rows, side)
+                v = rectified_rows(cam, det.split[side, rows], rows)
+                good.append(_on_rows(points(*trial)[5], v) & ~_on_rows(base[5], v))
             pick = good[0] != good[1]   # one component agrees, the other not
             if not pick.any():
                 continue
-            mixed = splice(det, det, 0, 0)
-            side = np.where(good[0], 0, 1)[pick]
-            mixed.centre[rows[pick]] = det.split[side, rows[pick]]
+            mixed = take_split(det, rows[pick & good[0]], 0)
+            mixed.centre[rows[pick & good[1]]] = det.split[1, rows[pick & good[1]]]
             trial = list(dets)
             trial[cam] = mixed
             n = points(*trial)
