@@ -27,7 +27,7 @@ from stages.jit import njit  # numba's, compiled on first call
 from stages.frame.detect import flags as F
 from stages.frame.detect.classical import LineDetection
 from stages.frame.rectify import (Rectification, RectificationMap, rectification_map,
-                                  rectify_mapped)
+                                  rectify_mapped, rectify_points_mapped)
 from stages.filters import _running_nanmedian
 from stages.frame.laserplane import (CONSENSUS_ANCHORS, CONSENSUS_TOLERANCE_MM,
                                      PRIOR_ANGLE_DEG, PRIOR_MARGIN, PRIOR_TOLERANCE_MM,
@@ -234,7 +234,10 @@ def frame_tracks(left: np.ndarray, right: np.ndarray, rect: Rectification,
         prof = first if a is best_l and b is best_r else _route(a, b, geo, params, edge, prior)
         return profile_points(prof)
 
-    det_l, det_r = choose_tracks(best_l, best_r, points, params)
+    def rows_of(cam: int, cols: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        return rectify_points_mapped(geo.rmap, ("left", "right")[cam], cols, rows)[1]
+
+    det_l, det_r = choose_tracks(best_l, best_r, points, params, rows_of)
     if det_l is best_l and det_r is best_r:
         return first, det_l, det_r
     if det_l is not best_l:
@@ -243,13 +246,14 @@ def frame_tracks(left: np.ndarray, right: np.ndarray, rect: Rectification,
 
 
 def profile_points(prof: FrameProfile, step_mm: float = 0.5) -> tuple:
-    """(stereo points, all points, steps, plane, lost) of a frame's
+    """(stereo points, all points, steps, plane, lost, stereo rows) of a frame's
     profile: repairs are the points that are not stereo; steps count
     consecutive points (gaps between them skipped) whose radial x differs
     by more than ``step_mm``; lost counts the rows without a point where
     the cameras disagree (OUTLIER, BLINDED) or only one sees a line, and
     the rows repaired where they disagreed (OUTLIER): the most another
-    track could win as stereo points."""
+    track could win as stereo points; stereo rows is the mask of the
+    rectified rows with a stereo point."""
     ok = np.isfinite(prof.xyz[:, 0])
     x = prof.xyz[ok, 0].astype(np.float64)
     steps = int(np.sum(np.abs(np.diff(x)) > step_mm))
@@ -258,8 +262,9 @@ def profile_points(prof: FrameProfile, step_mm: float = 0.5) -> tuple:
     # repaired from one) is lost to stereo as well.
     lost = (~ok & ((prof.flags & (F.OUTLIER | F.BLINDED) > 0) | one)) \
         | (prof.flags & F.OUTLIER > 0)
-    return (int((ok & (prof.flags & F.REPAIRED == 0)).sum()), int(ok.sum()), steps,
-            np.asarray(prof.plane, np.float64).copy(), int(lost.sum()))
+    stereo = ok & (prof.flags & F.REPAIRED == 0)
+    return (int(stereo.sum()), int(ok.sum()), steps,
+            np.asarray(prof.plane, np.float64).copy(), int(lost.sum()), stereo)
 
 
 def same_plane(p: np.ndarray, q: np.ndarray, params: ProfileParams) -> bool:
@@ -288,9 +293,48 @@ def stretches(det: LineDetection, alt: LineDetection, min_rows: int) -> list[tup
 def splice(det: LineDetection, alt: LineDetection, a: int, b: int) -> LineDetection:
     """``det`` with rows ``[a, b)`` taken from ``alt``."""
     out = LineDetection(det.centre.copy(), det.peak.copy(), det.width.copy(), det.flags.copy(),
-                        det.line_width_px, det.seed_row, det.alternative, _doubt(det).copy())
+                        det.line_width_px, det.seed_row, det.alternative, _doubt(det).copy(),
+                        None if det.split is None else det.split.copy())
     for name in ("centre", "peak", "width", "flags", "doubt"):
         getattr(out, name)[a:b] = (_doubt(alt) if name == "doubt" else getattr(alt, name))[a:b]
+    if out.split is not None:
+        out.split[:, a:b] = np.nan  # the components were of the best track's rows
+    return out
+
+
+def split_stretches(det: LineDetection, min_rows: int) -> list[tuple[int, int]]:
+    """The stretches ``[a, b)`` of rows with two components
+    (``LineDetection.split``), bridging runs of fewer than ``min_rows`` rows
+    without (a row between where the peak read as one), with at least
+    ``min_rows`` rows that have them; most such rows first."""
+    if det.split is None:
+        return []
+    has = np.flatnonzero(np.isfinite(det.split[0]) & np.isfinite(det.split[1]))
+    if has.size == 0:
+        return []
+    cut = np.flatnonzero(np.diff(has) > min_rows)
+    starts = np.concatenate(([0], cut + 1))
+    ends = np.concatenate((cut, [has.size - 1]))
+    runs = [(int(has[i]), int(has[j]) + 1, int(j - i + 1)) for i, j in zip(starts, ends)
+            if j - i + 1 >= min_rows]
+    return [(a, b) for a, b, _ in sorted(runs, key=lambda t: -t[2])]
+
+
+def take_split(det: LineDetection, rows: np.ndarray, side: int) -> LineDetection:
+    """``det`` with ``rows`` centred on their component ``side``
+    (``LineDetection.split``; 0: the lower column, 1: the higher)."""
+    out = splice(det, det, 0, 0)
+    out.centre[rows] = det.split[side, rows]
+    return out
+
+
+def _on_rows(mask: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``mask`` (by rectified row) at the rectified rows ``v`` (rounded;
+    False outside it)."""
+    i = np.rint(np.nan_to_num(v, nan=-1.0)).astype(np.int64)
+    inside = (i >= 0) & (i < mask.size)
+    out = np.zeros(i.size, bool)
+    out[inside] = mask[i[inside]]
     return out
 
 
@@ -303,7 +347,9 @@ def _doubt(det: LineDetection) -> np.ndarray:
 
 def choose_tracks(det_l: LineDetection, det_r: LineDetection,
                   points: Callable[[LineDetection, LineDetection], tuple],
-                  params: ProfileParams = ProfileParams()) -> tuple[LineDetection, LineDetection]:
+                  params: ProfileParams = ProfileParams(),
+                  rectified_rows: "Callable[[int, np.ndarray, np.ndarray], np.ndarray] | None"
+                  = None) -> tuple[LineDetection, LineDetection]:
     """Each camera's track, chosen on the laser plane between its detector's
     best and second-best (``LineDetection.alternative``).
 
@@ -322,11 +368,14 @@ def choose_tracks(det_l: LineDetection, det_r: LineDetection,
     The plane is the judge, not the subject: a stretch that moves it (and
     with it which points agree) is not taken.
     The longest stretches are tried first, at most ``track_tries`` per
-    camera.
+    camera. Then the rows whose peak may be two (``LineDetection.split``)
+    are chosen on the same plane, row by row, where ``rectified_rows``
+    (camera 0 or 1, stored columns, stored rows -> rectified rows) tells
+    which rows of the profile a stored row makes.
     """
     dets = [det_l, det_r]
     alts = [d.alternative for d in dets]
-    if all(a is None for a in alts):
+    if all(a is None for a in alts) and all(d.split is None for d in dets):
         return det_l, det_r
     base = points(*dets)
     for cam in (0, 1):
@@ -343,6 +392,43 @@ def choose_tracks(det_l: LineDetection, det_r: LineDetection,
             # Repairs the stretch turns into stereo points are no loss.
             gain = stereo + max(min(n[1] - n[0] - (base[1] - base[0]), untrusted), 0)
             if (gain >= params.track_gain * (b - a) and n[2] <= base[2]
+                    and same_plane(n[3], base[3], params)):
+                dets, base = trial, n
+    # A peak read as two (``LineDetection.split``): a diffused line is the
+    # average of its halves (the detector's centre), a line beside a narrow
+    # highlight one of them. A highlight is where its camera sees it, the
+    # line is on the surface: on each row of a stretch of such rows
+    # where the average makes no stereo point, the
+    # component the other camera agrees with on the laser plane (a stereo
+    # point) is the line; where neither or both do (the other camera cannot
+    # tell), the average stays. The rows so changed in a stretch are taken
+    # together by the rule for a stretch of the second track (stereo points
+    # gained per row changed, no more steps, the same plane).
+    if rectified_rows is None:
+        return dets[0], dets[1]
+    for cam in (0, 1):
+        for a, b in split_stretches(dets[cam], params.track_min_rows)[:params.track_tries]:
+            det = dets[cam]
+            rows = np.flatnonzero(np.isfinite(det.split[0, a:b])) + a
+            # Only rows where the average makes no stereo point can gain.
+            rows = rows[~_on_rows(base[5], rectified_rows(cam, det.centre[rows], rows))]
+            if rows.size < params.track_min_rows or base[4] < params.track_gain * rows.size:
+                continue
+            good = []
+            for side in (0, 1):
+                trial = list(dets)
+                trial[cam] = take_split(det, rows, side)
+                v = rectified_rows(cam, det.split[side, rows], rows)
+                good.append(_on_rows(points(*trial)[5], v) & ~_on_rows(base[5], v))
+            pick = good[0] != good[1]   # one component agrees, the other not
+            if not pick.any():
+                continue
+            mixed = take_split(det, rows[pick & good[0]], 0)
+            mixed.centre[rows[pick & good[1]]] = det.split[1, rows[pick & good[1]]]
+            trial = list(dets)
+            trial[cam] = mixed
+            n = points(*trial)
+            if (n[0] - base[0] >= params.track_gain * int(pick.sum()) and n[2] <= base[2]
                     and same_plane(n[3], base[3], params)):
                 dets, base = trial, n
     return dets[0], dets[1]
@@ -1448,8 +1534,20 @@ def _frame_kernel(centres, peaks, det_flags, det_doubt, sizes, n, step, K, dist,
                     only_l = True
                 elif dev_r <= judge_reach and doubt2[0, r] - doubt2[1, r] >= doubt_margin:
                     only_r = True
-            take_l[r] = only_l and sure_l[r] and not bright_l[r]
-            take_r[r] = only_r and sure_r[r] and not bright_r[r]
+            # A DOUBLE ray (a diffused line's average, or the line and a
+            # narrow highlight beside it averaged) is not taken where the
+            # other camera found a line but HELD it (a shoulder on a
+            # highlight's flank, a line with a highlight beside it): stray
+            # light is about the line there, and nothing tells which DOUBLE
+            # reading is the line (``choose_tracks``' split needs the other
+            # camera's line trusted). Where the other's line is covered
+            # (HELD without a centre), the DOUBLE ray is all there is.
+            take_l[r] = (only_l and sure_l[r] and not bright_l[r]
+                         and not ((fl[r] & F.DOUBLE) > 0 and (fr[r] & F.HELD) > 0
+                                  and np.isfinite(ur[r])))
+            take_r[r] = (only_r and sure_r[r] and not bright_r[r]
+                         and not ((fr[r] & F.DOUBLE) > 0 and (fl[r] & F.HELD) > 0
+                                  and np.isfinite(ul[r])))
         # Deep in a long blinded stretch the surface around is far and its
         # interpolation says little: there a ray that continues the profile
         # row by row from the points kept so far is taken.
