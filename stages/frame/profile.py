@@ -381,9 +381,9 @@ def choose_tracks(det_l: LineDetection, det_r: LineDetection,
     # where the average makes no stereo point, the
     # component the other camera agrees with on the laser plane (a stereo
     # point) is the line; where neither or both do (the other camera cannot
-    # tell), the average stays. The rows so changed in a stretch are taken
-    # together by the rule for a stretch of the second track (stereo points
-    # gained per row changed, no more steps, the same plane).
+    # tell), the average stays. The rows so changed in a stretch are HELD
+    # (see below) and taken together where the profile loses no point,
+    # gains no step and keeps its plane.
     if rectified_rows is None:
         return dets[0], dets[1]
     for cam in (0, 1):
@@ -405,11 +405,15 @@ def choose_tracks(det_l: LineDetection, det_r: LineDetection,
                 continue
             mixed = take_split(det, rows[pick & good[0]], 0)
             mixed.centre[rows[pick & good[1]]] = det.split[1, rows[pick & good[1]]]
+            # The component is the line's place, but its centre is still
+            # pulled by the other's overlap (tenths of a px, which the plane's
+            # tolerance lets through as 0.1 mm): the row is HELD, and the other
+            # camera's ray, which agreed, gives its point (a repair).
+            mixed.flags[rows[pick]] |= F.HELD
             trial = list(dets)
             trial[cam] = mixed
             n = points(*trial)
-            if (n[0] - base[0] >= params.track_gain * int(pick.sum()) and n[2] <= base[2]
-                    and same_plane(n[3], base[3], params)):
+            if n[1] >= base[1] and n[2] <= base[2] and same_plane(n[3], base[3], params):
                 dets, base = trial, n
     return dets[0], dets[1]
 

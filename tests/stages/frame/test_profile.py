@@ -534,9 +534,8 @@ def test_a_line_beside_a_narrow_highlight_is_told_from_a_diffused_line(seed):
     the distance off the line. The detector gives both components
     (``LineDetection.split``) and the route takes the one the other camera
     agrees with on the laser plane: the chosen track is on the line (within
-    1 px) on most of the stretch, and its points are stereo points, none
-    0.1 mm off. (Before, the track kept the average, 1.3 px and more off,
-    and the rows were repaired from the other camera or lost.) Stretch,
+    1 px) on most of the stretch, and no point of the frame is 0.1 mm off.
+    (Before, the track kept the average, 1.3 px and more off.) Stretch,
     side, distance, brightness and frame are drawn at random."""
     from stages.frame.profile import frame_tracks
     rng, ren, rect, world, k, images, dets, cam, start, length = random_stretch(
