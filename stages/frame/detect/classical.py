@@ -186,11 +186,10 @@ class ClassicalParams:
     #: ``min_peak_grey`` above the flank under it (its curvature times the
     #: square of its half-width) is a candidate as well, centred on its
     #: curvature's peak and HELD (the flank under it pulls the fit; the
-    #: other camera repairs the row). 0 (the default) finds none: on the
-    #: random layouts the rows they win are HELD, and a camera HELD there
-    #: lets the route repair from the other's ray, which where that one is
-    #: DOUBLE is off by a tenth of a mm (layout 1026 of benchmarks/robust.py).
-    shoulder_reach_px: int = 0
+    #: other camera repairs the row, but not from a DOUBLE ray: see
+    #: ``stages.frame.profile``). 0 finds none (and saves the flank walks,
+    #: about a sixth of the detector's time).
+    shoulder_reach_px: int = 48
     shoulder_rise_grey: float = 1.0
     #: Also find the second-best track (the cheapest path that keeps off
     #: the best one), which ``stages.frame.profile`` chooses on the laser

@@ -20,7 +20,7 @@ from stages.frame.detect.classical import ClassicalParams, detect_line
 ROWS, COLS = 220, 200
 FIRST, LAST = 60, 160
 SEEDS = range(30)
-#: Shoulders on (``ClassicalParams.shoulder_reach_px``; off by default).
+#: Shoulders on (``ClassicalParams.shoulder_reach_px``, as by default).
 ON = ClassicalParams(shoulder_reach_px=48)
 
 
