@@ -72,7 +72,9 @@ def main() -> None:
         make_golden(open_scans(scan), res, get_detector("classical"))
         print(f"golden (frames + golden build) in {time.perf_counter() - t0:.0f} s")
     run = ["run", str(scan), "--no-progress", "--results"]
-    wall, peak, tail = child(run + [str(res)])
+    # --force: the part's rows of an earlier run in --work are current, and
+    # the part would be skipped; its profiles still are, so no frame is read.
+    wall, peak, tail = child(run + [str(res), "--force"])
     print(f"part stages only (profiles current): {wall:.1f} s wall incl. ~1 s start-up, "
           f"peak RSS {peak:.2f} GiB; {tail}")
     fresh = work / "res-fresh"
