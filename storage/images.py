@@ -2,8 +2,8 @@
 
 Pixels are decoded by OpenCV (TIFF headers are read with tifffile, which needs
 no codec for that), except the plain PNG frames a rig or ``simulate`` writes
-(``_plain_png``): libdeflate and numpy decode those in about a third of
-OpenCV's time, to the same samples. A PNG's chunk structure (every CRC, ``IEND`` present) is verified before it is
+(``_plain_png``): libdeflate and a numba kernel decode those to the same
+samples in about 60 % of OpenCV's time. A PNG's chunk structure (every CRC, ``IEND`` present) is verified before it is
 decoded, because a decoder may silently return a truncated file's pixels.
 """
 from __future__ import annotations
