@@ -377,11 +377,10 @@ def choose_tracks(det_l: LineDetection, det_r: LineDetection,
     # A peak read as two (``LineDetection.split``): a diffused line is the
     # average of its halves (the detector's centre), a line beside a narrow
     # highlight one of them. A highlight is where its camera sees it, the
-    # line is on the surface: on each row of a stretch of such rows
-    # where the average makes no stereo point, the
-    # component the other camera agrees with on the laser plane (a stereo
-    # point) is the line; where neither or both do (the other camera cannot
-    # tell), the average stays. The rows so changed in a stretch are HELD
+    # line is on the surface: on each row of a stretch of such rows where
+    # the average makes no stereo point, the component the other camera
+    # agrees with on the laser plane (a stereo point) is the line; where
+    # neither or both do (the other camera cannot tell), the average stays. The rows so changed in a stretch are HELD
     # (see below) and taken together where the profile loses no point,
     # gains no step and keeps its plane.
     if rectified_rows is None:
