@@ -42,7 +42,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from stages.evaluate import radial_errors
+from stages.evaluate import laser_sheet, radial_errors
 from stages.frame.laserplane import plane_angle_deg, sample_frames, scan_plane
 from stages.frame.profile import ProfileParams, frame_tracks, plane_sample
 from stages.frame.rectify import stereo_rectification
@@ -102,7 +102,7 @@ def evaluate_layout(layout_seed: int, detector, frames: int = 2,
     second = [frame_tracks(im["left"], im["right"], rect, world, detector, prior=prior)
               for im, _ in renders]
     out = _judge(layout_seed, ren, rect, world, detector, ks, renders, second)
-    true = true_plane(rect, world)
+    true = laser_sheet(rect.R1, world)
     out["own"] = own
     out["prior_deg"] = plane_angle_deg(prior, true) if prior is not None else float("nan")
     out["own_deg_max"] = max((plane_angle_deg(p[0].plane, true) for p in first
@@ -110,15 +110,6 @@ def evaluate_layout(layout_seed: int, detector, frames: int = 2,
     out["deg_max"] = max((plane_angle_deg(p[0].plane, true) for p in second
                           if np.all(np.isfinite(p[0].plane))), default=float("nan"))
     return out
-
-
-def true_plane(rect, world) -> np.ndarray:
-    """The simulator's laser sheet (the turntable frame's y = 0) in the
-    rectified left frame: (n, d)."""
-    r_cw, t_cw = world
-    e_y = np.array([0.0, 1.0, 0.0])
-    n = rect.R1 @ r_cw @ e_y
-    return np.array([*n, float((r_cw @ e_y) @ np.asarray(t_cw, float).reshape(3))])
 
 
 def _judge(layout_seed: int, ren, rect, world, detector, ks, renders, routes) -> dict:

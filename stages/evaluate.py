@@ -38,3 +38,22 @@ def radial_errors(xyz: np.ndarray, theta: np.ndarray, shake: np.ndarray, drum: D
         flat = np.abs(hi - lo) < 0.5 * max(drum.flange_step_mm, 1e-9)
         out[k] = np.where(flat, np.hypot(q[:, 0], q[:, 1]) - r, np.nan)
     return out
+
+
+def laser_sheet(r_rect: np.ndarray, world: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    """The simulator's laser sheet (the turntable frame's y = 0 plane) in the
+    rectified left frame, as the profile's plane is: (nx, ny, nz, d) with
+    ``n . x = d`` (mm).
+
+    Parameters
+    ----------
+    r_rect:
+        The left camera's rectifying rotation (``Rectification.R1``).
+    world:
+        ``(R_cw, t_cw)`` of the turntable frame in the left camera frame.
+    """
+    r_cw, t_cw = world
+    e_y = np.array([0.0, 1.0, 0.0])
+    n = r_rect @ r_cw @ e_y
+    return np.array([*n, float((r_cw @ e_y) @ np.asarray(t_cw, float).reshape(3))])
+

@@ -15,6 +15,7 @@ from stages.frame.detect.classical import ClassicalParams, detect_line
 from stages.frame.profile import camera_gap_edges, frame_geometry, frame_profile
 from stages.frame.rectify import (rectification_map, rectify_points, rectify_points_mapped,
                                   stereo_rectification)
+from stages.evaluate import laser_sheet
 from stages.geometry import turntable_frame
 from stages.render.presets import default_ambient, default_drum, preset
 from stages.render.rig import make_renderer
@@ -104,15 +105,6 @@ def test_edge_row_equals_the_numpy_route(name, seed):
         assert new == pytest.approx(old, abs=1e-9), (name, seed, k)
 
 
-def _sheet(rect, world) -> np.ndarray:
-    """The simulator's laser sheet (the turntable frame's y = 0) in the
-    rectified left frame: (n, d)."""
-    r_cw, t_cw = world
-    e_y = np.array([0.0, 1.0, 0.0])
-    n = rect.R1 @ r_cw @ e_y
-    return np.array([*n, float((r_cw @ e_y) @ np.asarray(t_cw, float).reshape(3))])
-
-
 def _turned(plane: np.ndarray, deg: float, shift_mm: float = 0.0) -> np.ndarray:
     """``plane`` turned by ``deg`` about the rectified y axis (the drum's
     profile runs along it) about the point of the sheet 450 mm ahead."""
@@ -132,7 +124,7 @@ def test_kernel_equals_the_numpy_route_with_a_prior(name, seed):
     normal with a refitted offset) and far off (not held)."""
     from stages.frame.profile import ProfileParams
     ren, rect, world, geo, pulses = rig(name, seed)
-    sheet = _sheet(rect, world)
+    sheet = laser_sheet(rect.R1, world)
     frames = np.random.default_rng(200 + seed).choice(pulses, 2, replace=False)
     took = 0
     for k in frames:
