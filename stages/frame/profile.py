@@ -229,9 +229,15 @@ def frame_tracks(left: np.ndarray, right: np.ndarray, rect: Rectification,
     best_l, best_r = detector(left), detector(right)
     edge = float(edge_row(left, best_l.centre) + rect.windows["left"][1])
     first = _route(best_l, best_r, geo, params, edge, prior)
+    # Every pair of tracks routed here, with its profile: the pair that
+    # ``choose_tracks`` keeps is one it routed, so its profile is at hand
+    # where the edge stays the same (the route is a pure function of the
+    # tracks, the geometry, the edge and the prior).
+    routed = [(best_l, best_r, first)]
 
     def points(a: LineDetection, b: LineDetection) -> tuple:
         prof = first if a is best_l and b is best_r else _route(a, b, geo, params, edge, prior)
+        routed.append((a, b, prof))
         return profile_points(prof)
 
     def rows_of(cam: int, cols: np.ndarray, rows: np.ndarray) -> np.ndarray:
@@ -240,9 +246,14 @@ def frame_tracks(left: np.ndarray, right: np.ndarray, rect: Rectification,
     det_l, det_r = choose_tracks(best_l, best_r, points, params, rows_of)
     if det_l is best_l and det_r is best_r:
         return first, det_l, det_r
+    new_edge = edge
     if det_l is not best_l:
-        edge = float(edge_row(left, det_l.centre) + rect.windows["left"][1])
-    return _route(det_l, det_r, geo, params, edge, prior), det_l, det_r
+        new_edge = float(edge_row(left, det_l.centre) + rect.windows["left"][1])
+    if new_edge == edge or (new_edge != new_edge and edge != edge):
+        for a, b, prof in routed:
+            if a is det_l and b is det_r:
+                return prof, det_l, det_r
+    return _route(det_l, det_r, geo, params, new_edge, prior), det_l, det_r
 
 
 def profile_points(prof: FrameProfile, step_mm: float = 0.5) -> tuple:
