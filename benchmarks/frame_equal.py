@@ -5,8 +5,8 @@
 
 Runs the classical detector and the frame route (``stages.frame.profile
 .frame_tracks``) as they are in the working tree ("new") and at git revision
-``REV`` ("old": its ``classical.py``, ``subpixel.py`` and ``profile.py``
-loaded from git into a scratch package) on the same frames:
+``REV`` ("old": its ``classical.py``, ``subpixel.py``, ``filters.py`` and
+``profile.py`` loaded from git into a scratch package) on the same frames:
 
 - thesis-preset frames (``--thesis-frames``, spread over the turn),
 - frames of random scene layouts (``Ambient.random``, the first
@@ -46,8 +46,8 @@ PROFILE_FIELDS = ("xyz", "flags", "u_left", "u_right", "plane", "reference", "ed
 
 def old_modules(rev: str):
     """``classical`` and ``profile`` at git revision ``rev``, the first with
-    its own ``subpixel``, the second calling the first's ``LineDetection``
-    as the working tree's does (the rest of ``stages`` is the working tree's)."""
+    its own ``subpixel``, the second with its own ``filters`` (the rest of
+    ``stages`` is the working tree's)."""
     sha = subprocess.run(["git", "rev-parse", "--short=12", rev], cwd=ROOT, check=True,
                          capture_output=True, text=True).stdout.strip()
     pkg = f"frame_ref_{sha}"
@@ -56,10 +56,12 @@ def old_modules(rev: str):
     (where / "__init__.py").write_text("")
     for name, path in (("classical", "stages/frame/detect/classical.py"),
                        ("subpixel", "stages/frame/detect/subpixel.py"),
+                       ("filters", "stages/filters.py"),
                        ("profile", "stages/frame/profile.py")):
         src = subprocess.run(["git", "show", f"{sha}:{path}"], cwd=ROOT, check=True,
                              capture_output=True, text=True).stdout
         src = src.replace("from stages.frame.detect.subpixel import", f"from {pkg}.subpixel import")
+        src = src.replace("from stages.filters import", f"from {pkg}.filters import")
         out = where / f"{name}.py"
         if not out.exists() or out.read_text() != src:
             out.write_text(src)

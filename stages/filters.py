@@ -9,8 +9,11 @@ from stages.jit import njit  # numba's, compiled on first call
 @njit(cache=True, nogil=True)
 def _running_nanmedian(values, half, out):
     # A sorted buffer of the window's finite values, slid one sample at a
-    # time: the outgoing value is found by bisection and taken out, the
-    # incoming one put in, O(window) per sample instead of a fresh sort.
+    # time. Where one value comes in as another goes out, the buffer is the
+    # one an insertion (after its equals) and then a removal (of the first
+    # equal) would leave, made by shifting only the values between the two
+    # places: about a third of the window on a random signal, where the
+    # two steps apart shift about all of it.
     n = values.shape[0]
     buf = np.empty(2 * half + 2)
     m = 0
@@ -18,17 +21,56 @@ def _running_nanmedian(values, half, out):
         m = _insert(buf, m, values[j])
     for i in range(n):
         j_in = i + half
-        if j_in < n:
-            m = _insert(buf, m, values[j_in])
         j_out = i - half - 1
-        if j_out >= 0:
-            m = _remove(buf, m, values[j_out])
+        v_in = values[j_in] if j_in < n else np.nan
+        v_out = values[j_out] if j_out >= 0 else np.nan
+        if v_in == v_in and v_out == v_out:
+            _replace(buf, m, v_out, v_in)
+        else:
+            m = _insert(buf, m, v_in)
+            m = _remove(buf, m, v_out)
         if m == 0:
             out[i] = np.nan
         elif m % 2 == 1:
             out[i] = buf[m // 2]
         else:
             out[i] = 0.5 * (buf[m // 2 - 1] + buf[m // 2])
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _lower_bound(buf, m, v):
+    """The first index of ``buf[:m]`` (sorted) with ``buf[idx] >= v``: how
+    many are less, counted without a branch (a bisection's branches are
+    mispredicted half the time, which costs more than the count, which the
+    compiler vectorises)."""
+    c = 0
+    for k in range(m):
+        c += buf[k] < v
+    return c
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _replace(buf, m, v_out, v_in):
+    """``_remove(buf, _insert(buf, m, v_in), v_out)`` (both finite, ``v_out``
+    in the buffer), the count unchanged: the first value equal to
+    ``v_out`` goes, ``v_in`` comes in after its equals among the rest."""
+    # ``_lower_bound`` of v_out and ``_upper_bound`` of v_in in one pass.
+    ko = 0
+    ki = 0
+    for k in range(m):
+        x = buf[k]
+        ko += x < v_out
+        ki += x <= v_in
+    if ki > ko:
+        # In after the removed place: the values between move down one.
+        for k in range(ko, ki - 1):
+            buf[k] = buf[k + 1]
+        buf[ki - 1] = v_in
+    else:
+        # In before it: the values between move up one.
+        for t in range(ko - ki):
+            buf[ko - t] = buf[ko - t - 1]
+        buf[ki] = v_in
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -47,13 +89,7 @@ def _insert(buf, m, v):
 def _remove(buf, m, v):
     if v != v:
         return m
-    lo, hi = 0, m
-    while lo < hi:  # first index with buf[idx] >= v
-        mid = (lo + hi) // 2
-        if buf[mid] < v:
-            lo = mid + 1
-        else:
-            hi = mid
+    lo = _lower_bound(buf, m, v)
     for k in range(lo, m - 1):
         buf[k] = buf[k + 1]
     return m - 1

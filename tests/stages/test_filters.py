@@ -19,6 +19,28 @@ def test_running_nanmedian_matches_numpy():
         np.testing.assert_array_equal(running_nanmedian(x, half), want)
 
 
+def test_running_nanmedian_matches_numpy_on_ties_infinities_and_long_windows():
+    # The window slid by one replacement (one value in, one out) where both
+    # are finite: ties (the first equal goes), infinities, long windows.
+    rng = np.random.default_rng(3)
+    for trial in range(40):
+        n = int(rng.integers(1, 300))
+        if trial % 3 == 0:
+            x = rng.integers(-3, 4, n).astype(np.float64)
+        elif trial % 3 == 1:
+            x = np.cumsum(rng.normal(size=n))
+        else:
+            x = rng.choice([0.0, 1.0, -1.0, 2.5, np.inf, -np.inf], n)
+        x[rng.random(n) < rng.random() * 0.5] = np.nan
+        half = int(rng.integers(0, 110))
+        pad = np.pad(x, half, constant_values=np.nan)
+        win = np.lib.stride_tricks.sliding_window_view(pad, 2 * half + 1)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            want = np.nanmedian(win, axis=1)
+        np.testing.assert_array_equal(running_nanmedian(x, half), want)
+
+
 def test_running_nanmedian_rows_equals_numpy_on_padded_windows():
     import warnings
 
