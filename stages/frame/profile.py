@@ -228,7 +228,8 @@ def frame_tracks(left: np.ndarray, right: np.ndarray, rect: Rectification,
     geo = geometry if geometry is not None else frame_geometry(rect, world)
     best_l, best_r = detector(left), detector(right)
     edge = float(edge_row(left, best_l.centre) + rect.windows["left"][1])
-    first = _route(best_l, best_r, geo, params, edge, prior)
+    known: dict = {}
+    first = _route(best_l, best_r, geo, params, edge, prior, known)
     # Every pair of tracks routed here, with its profile: the pair that
     # ``choose_tracks`` keeps is one it routed, so its profile is at hand
     # where the edge stays the same (the route is a pure function of the
@@ -236,7 +237,8 @@ def frame_tracks(left: np.ndarray, right: np.ndarray, rect: Rectification,
     routed = [(best_l, best_r, first)]
 
     def points(a: LineDetection, b: LineDetection) -> tuple:
-        prof = first if a is best_l and b is best_r else _route(a, b, geo, params, edge, prior)
+        prof = first if a is best_l and b is best_r else _route(a, b, geo, params, edge, prior,
+                                                                known)
         routed.append((a, b, prof))
         return profile_points(prof)
 
@@ -253,7 +255,7 @@ def frame_tracks(left: np.ndarray, right: np.ndarray, rect: Rectification,
         for a, b, prof in routed:
             if a is det_l and b is det_r:
                 return prof, det_l, det_r
-    return _route(det_l, det_r, geo, params, new_edge, prior), det_l, det_r
+    return _route(det_l, det_r, geo, params, new_edge, prior, known), det_l, det_r
 
 
 def profile_points(prof: FrameProfile, step_mm: float = 0.5) -> tuple:
@@ -464,12 +466,46 @@ def _prior_array(prior: np.ndarray | None) -> np.ndarray:
     return np.ascontiguousarray(prior, np.float64).reshape(4)
 
 
+def _rectified(det: LineDetection, cam: int, geo: "FrameGeometry",
+               known: dict | None) -> np.ndarray:
+    """(2, rows): the rectified (u, v) of a track's centres (``rectify_mapped``
+    of each stored row), kept in ``known`` by the identity of its centre
+    array. The tracks ``choose_tracks`` tries are the frame's first pair
+    with a stretch of rows changed: a camera's track is rectified in full
+    once, and a try only on the rows whose centre differs from it to the
+    bit (each row's point depends on its own centre alone)."""
+    key = (cam, id(det.centre))
+    hit = None if known is None else known.get(key)
+    if hit is not None and hit[0] is det.centre:
+        return hit[1]
+    centre = np.asarray(det.centre, np.float64)
+    rows = centre.size
+    base = None if known is None else known.get((cam, "first"))
+    if base is not None and base[0].size == rows:
+        uv = base[1].copy()
+        todo = np.flatnonzero(centre.view(np.int64) != base[0].view(np.int64))
+    else:
+        uv = np.empty((2, rows))
+        todo = np.arange(rows)
+    if todo.size:
+        uv[0, todo], uv[1, todo] = rectify_points_mapped(geo.rmap, ("left", "right")[cam],
+                                                         centre[todo], todo.astype(np.float64))
+    if known is not None:
+        # The arrays kept with their uv: an id stays theirs while they live.
+        known[key] = (det.centre, uv)
+        known.setdefault((cam, "first"), (centre, uv))
+    return uv
+
+
 def _route(det_l: LineDetection, det_r: LineDetection, geo: "FrameGeometry",
-           params: ProfileParams, edge: float, prior: np.ndarray | None = None) -> FrameProfile:
-    """The compiled route after the detector, on two cameras' tracks."""
+           params: ProfileParams, edge: float, prior: np.ndarray | None = None,
+           known: dict | None = None) -> FrameProfile:
+    """The compiled route after the detector, on two cameras' tracks
+    (``known``: rectified centres already made, see ``_rectified``)."""
     sizes = np.array([det_l.centre.size, det_r.centre.size], np.int64)
     size = int(sizes.max())
     centres = np.full((2, size), np.nan)
+    uv = np.full((2, 2, size), np.nan)
     peaks = np.zeros((2, size))
     flags = np.zeros((2, size), np.uint16)
     doubts = np.zeros((2, size))
@@ -478,6 +514,7 @@ def _route(det_l: LineDetection, det_r: LineDetection, geo: "FrameGeometry",
         doubts[cam, :det.centre.size] = _doubt(det)
         peaks[cam, :det.centre.size] = det.peak
         flags[cam, :det.centre.size] = det.flags
+        uv[cam, :, :det.centre.size] = _rectified(det, cam, geo, known)
     n = geo.rows
     pts = np.empty((n, 3), np.float32)
     out_flags = np.empty(n, np.uint16)
@@ -486,8 +523,8 @@ def _route(det_l: LineDetection, det_r: LineDetection, geo: "FrameGeometry",
     ref = np.empty(3)
     edges = np.empty(n, np.float32)
     m, p = geo.rmap, params
-    _frame_kernel(centres, peaks, flags, doubts, sizes, n, m.step_px, m.K, m.dist, m.rot, m.proj,
-                  m.window, m.grid, geo.Q, geo.proj, geo.R1, geo.R_cw, geo.t_cw, edge,
+    _frame_kernel(centres, uv, peaks, flags, doubts, sizes, n, m.step_px, m.K, m.dist, m.rot,
+                  m.proj, m.window, m.grid, geo.Q, geo.proj, geo.R1, geo.R_cw, geo.t_cw, edge,
                   float(p.plane_tolerance_mm), int(p.min_plane_points), int(p.spike_half_rows),
                   float(p.spike_tolerance_mm), int(p.repair_half_rows),
                   float(p.repair_tolerance_mm), float(p.reference_band_mm),
@@ -1362,7 +1399,7 @@ def _gap_edges(valid, n_cams, e_rb, e_dir, e_edge, e_count, centres, step, K, di
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _frame_kernel(centres, peaks, det_flags, det_doubt, sizes, n, step, K, dist, rot, proj,
+def _frame_kernel(centres, uv, peaks, det_flags, det_doubt, sizes, n, step, K, dist, rot, proj,
                   window, grid, Q, pp, R1, R_cw, t_cw, edge, plane_tol, min_plane_points,
                   spike_half, spike_tol, repair_half, repair_tol, band_mm, edge_floor, view_share,
                   max_step_px, plane_tol_px, repair_tol_px, doubt_margin, judge_reach, judge_ratio,
@@ -1385,8 +1422,8 @@ def _frame_kernel(centres, peaks, det_flags, det_doubt, sizes, n, step, K, dist,
         e_count[cam] = _camera_gap_edges(centres[cam, :rows], peaks[cam, :rows], edge_floor,
                                          0.9, 3, 3, 12, e_rb[cam], e_dir[cam], e_edge[cam])
         for r in range(rows):
-            u[r], v[r] = rectify_mapped(cam, centres[cam, r], float(r), step, K, dist, rot,
-                                        proj, window, grid)
+            # ``rectify_mapped`` of (centres[cam, r], r), made by ``_rectified``.
+            u[r], v[r] = uv[cam, 0, r], uv[cam, 1, r]
         idx, vv, pos = _rows_by_v(u[:rows], v[:rows], n)
         _rectified_rows(u[:rows], det_flags[cam, :rows], n, max_step_px, idx, vv, pos,
                         cols[cam], fl2[cam])
