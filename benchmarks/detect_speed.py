@@ -25,7 +25,8 @@ old and new alternating
 call by call (the machine is shared: both see the same load), one thread.
 Printed per group of images: ms per image old and new, and new / old.
 ``--breakdown`` also times the new code's steps one by one (the candidate
-scan, the two paths, the refinement, the second track) on the rig images.
+scan with and without shoulders, the two paths, the refinement and its fits,
+the splits, the second track) on the thesis and the layout images apart.
 """
 from __future__ import annotations
 
@@ -184,13 +185,19 @@ def compare(groups: dict, old, new, repeats: int) -> tuple[int, int, dict]:
 
 
 def breakdown(images: list[np.ndarray], repeats: int) -> None:
-    """The new code's steps one by one on the given (uint8) images, ms per image."""
+    """The new code's steps one by one on the given (uint8) images, ms per
+    image: the candidate scan with and without the shoulder walks, the two
+    paths, the refinement (and its Gaussian fits: the same refinement with
+    no fit iteration, the difference), the two-Gaussian splits and the
+    second track, each on the inputs ``_extract`` gives it."""
     from stages.frame.detect import classical as C
     p = C.ClassicalParams()
     kern = tuple(np.float32(w) for w in C.gaussian_kernel(p.smooth_sigma_px))
     costs = C._costs(p)
-    steps = {k: 0.0 for k in ("candidates", "plateau+logs", "path 1", "path 2", "refine",
-                              "off-track", "path alt", "refine alt", "whole detect_line")}
+    keys = ("candidates, no shoulders", "candidates", "plateau+logs", "path 1", "path 2",
+            "refine", "refine, no fit iteration", "splits", "off-track", "path alt",
+            "refine alt", "whole detect_line")
+    steps = {k: 0.0 for k in keys}
 
     def timed(key, fn, *args):
         best = np.inf
@@ -202,12 +209,14 @@ def breakdown(images: list[np.ndarray], repeats: int) -> None:
         return out
 
     half, bgw = p.fit_half_px, p.background_px
+    scale = np.float32(1.0)
     for img in images:
         rows, cols = img.shape
-        scale = np.float32(1.0)
-        pos, con, wid, clip, count = timed("candidates", C._candidates, img, scale, kern,
-                                           p.min_peak_grey, p.probe_px, half, half + bgw,
-                                           p.saturation_grey, p.max_candidates)
+        scan = (img, scale, kern, p.min_peak_grey, p.probe_px, half, half + bgw,
+                p.saturation_grey, p.max_candidates)
+        timed("candidates, no shoulders", C._candidates, *scan, 0, p.shoulder_rise_grey)
+        pos, con, wid, clip, count, sh = timed("candidates", C._candidates, *scan,
+                                               p.shoulder_reach_px, p.shoulder_rise_grey)
 
         def logs():
             C._plateau_widths(wid, clip, count, 2.0 * (half + bgw))
@@ -218,38 +227,48 @@ def breakdown(images: list[np.ndarray], repeats: int) -> None:
         timed("path 1", C._path, pos, lcon, lwid, clip, count, cols, 0.0, 0.0, False, costs,
               choice)
         det = C.detect_line(img, p)
-        line_w = det.line_width_px
-        on = choice >= 0
+        fit_w = det.line_width_px
+        on = np.flatnonzero(choice >= 0)
+        if on.size < 3 or not np.isfinite(fit_w):
+            continue
         sel = choice[on]
-        ws = wid[np.flatnonzero(on), sel]
-        cs = con[np.flatnonzero(on), sel]
-        lw, lc = float(np.median(ws)), float(np.median(cs))
+        # The path's width and contrast: the median over its rows (near the
+        # detector's, which leaves out clipped rows where it can).
+        lw = float(np.median(wid[on, sel]))
+        lc = float(np.median(con[on, sel]))
         timed("path 2", C._path, pos, lcon, lwid, clip, count, cols, np.log(lw), np.log(lc),
               True, costs, choice)
-        hh = max(half, int(np.ceil(0.85 * line_w)))
-        fit_extra = max(hh, int(np.ceil(p.fit_span * line_w))) - hh
+        hh = max(half, int(np.ceil(0.85 * fit_w)))
+        fit_extra = max(hh, int(np.ceil(p.fit_span * fit_w))) - hh
         out = [np.full(rows, np.nan), np.zeros(rows), np.zeros(rows), np.zeros(rows, np.uint16),
                np.full(rows, np.nan)]
-        args = (p.double_merge_px, p.width_tolerance, p.diffuse_ratio, p.saturation_grey,
-                p.fit_iterations, p.low_contrast_grey, p.window_px, p.held_reach_px,
-                p.double_balance, p.merged_ratio)
-        timed("refine", C._refine, img, scale, kern, choice, pos, con, wid, count, line_w, hh,
-              fit_extra, hh, hh + bgw, *args, *out)
-        pos2, con2, wid2, clip2, count2 = timed("off-track", C._off_track, pos, con, wid, clip,
-                                                count, choice, lw)
+
+        def args(iters):
+            return (p.double_merge_px, p.width_tolerance, p.diffuse_ratio, p.saturation_grey,
+                    iters, p.low_contrast_grey, p.window_px, p.held_reach_px,
+                    p.double_balance, p.merged_ratio)
+        common = (img, scale, kern, choice, pos, con, wid, count, sh, fit_w, hh, fit_extra, hh,
+                  hh + bgw)
+        timed("refine, no fit iteration", C._refine, *common, *args(0), *out)
+        timed("refine", C._refine, *common, *args(p.fit_iterations), *out)
+        split = np.empty((2, rows))
+        timed("splits", C._splits, img, scale, out[0], out[2], out[3], p.diffuse_ratio,
+              hh + 2 + fit_extra, p.saturation_grey, p.fit_iterations, split)
+        pos2, con2, wid2, clip2, count2, sh2 = timed("off-track", C._off_track, pos, con, wid,
+                                                     clip, count, sh, choice, lw)
         l2c, l2w = C._log_of(con2, count2, 1e-3), C._log_of(wid2, count2, 0.3)
         timed("path alt", C._path, pos2, l2c, l2w, clip2, count2, cols, np.log(lw), np.log(lc),
               True, costs, choice)
-        timed("refine alt", C._refine, img, scale, kern, choice, pos2, con2, wid2, count2,
-              line_w, hh, fit_extra, hh, hh + bgw, *args, *out, False)
+        timed("refine alt", C._refine, img, scale, kern, choice, pos2, con2, wid2, count2, sh2,
+              fit_w, hh, fit_extra, hh, hh + bgw, *args(p.fit_iterations), *out, False)
         timed("whole detect_line", C.detect_line, img, p)
     n = len(images)
-    parts = sum(v for k, v in steps.items() if k != "whole detect_line")
-    print(f"breakdown of the new code, best of {repeats}, ms per image over {n} rig images "
-          f"(the path's width and contrast from a median, near the detector's):")
+    print(f"breakdown of the new code, best of {repeats}, ms per image over {n} rig images:")
     for k, v in steps.items():
-        print(f"  {k:18s} {v * 1e3 / n:6.3f}")
-    print(f"  {'sum of steps':18s} {parts * 1e3 / n:6.3f}")
+        print(f"  {k:26s} {v * 1e3 / n:6.3f}")
+    parts = sum(steps[k] for k in ("candidates", "plateau+logs", "path 1", "path 2", "refine",
+                                   "splits", "off-track", "path alt", "refine alt"))
+    print(f"  {'sum of the steps':26s} {parts * 1e3 / n:6.3f}")
 
 
 def main() -> None:
@@ -294,7 +313,9 @@ def main() -> None:
         if total:
             raise SystemExit(f"{total} detections differ")
     if args.breakdown:
-        breakdown(groups["thesis"] + groups["layouts"], args.repeats)
+        for name in ("thesis", "layouts"):
+            print(f"{name}:")
+            breakdown(groups[name], args.repeats)
 
 
 if __name__ == "__main__":
