@@ -142,3 +142,49 @@ def test_kernel_equals_the_numpy_route_with_a_prior(name, seed):
             np.testing.assert_allclose(new.plane, old.plane, atol=1e-9, rtol=0, err_msg=where)
             took += bool(np.all(new.plane[:3] == prior[:3]))
     assert took > 0   # the prior's normal was taken somewhere
+
+
+def _same_profiles(p, q, where):
+    for f in ("xyz", "flags", "u_left", "u_right", "plane", "reference", "edge"):
+        np.testing.assert_array_equal(getattr(p, f), getattr(q, f), err_msg=f"{where}: {f}")
+
+
+@pytest.mark.parametrize("name,seed", [("thesis", 1), ("demo", 3)])
+def test_routes_of_tries_with_the_rectified_points_kept_equal_fresh_routes(name, seed):
+    # ``choose_tracks`` tries pairs that differ from the first pair on a
+    # stretch of rows; the route keeps each camera's rectified points and
+    # rectifies only the rows that changed. Every try must route as if
+    # rectified afresh, to the bit, as must the pair ``frame_tracks`` keeps.
+    from stages.frame.profile import (ProfileParams, _route, frame_tracks, splice,
+                                      take_split)
+    from stages.frame.vibration import edge_row
+
+    ren, rect, world, geo, pulses = rig(name, seed)
+    params = ProfileParams()
+    rng = np.random.default_rng(seed)
+    for k in rng.choice(pulses, 2, replace=False):
+        images, _ = ren.render(int(k))
+        best = [detector(images["left"]), detector(images["right"])]
+        edge = float(edge_row(images["left"], best[0].centre) + rect.windows["left"][1])
+        known: dict = {}
+        _same_profiles(_route(*best, geo, params, edge, None, known),
+                       _route(*best, geo, params, edge), f"{name} {k} first")
+        rows = best[0].centre.size
+        for trial in range(4):
+            cam = trial % 2
+            a = int(rng.integers(0, rows - 50))
+            b = a + int(rng.integers(8, 400))
+            tried = list(best)
+            if trial < 2 and best[cam].alternative is not None:
+                tried[cam] = splice(best[cam], best[cam].alternative, a, b)
+            else:
+                # Centres moved by a px on a stretch (as a split component would).
+                tried[cam] = take_split(best[cam], np.arange(0), 0)
+                tried[cam].centre[a:b] += 1.0
+            where = f"{name} frame {k} try {trial}"
+            _same_profiles(_route(*tried, geo, params, edge, None, known),
+                           _route(*tried, geo, params, edge), where)
+        kept, det_l, det_r = frame_tracks(images["left"], images["right"], rect, world,
+                                          detector, params, geo)
+        edge = float(edge_row(images["left"], det_l.centre) + rect.windows["left"][1])
+        _same_profiles(kept, _route(det_l, det_r, geo, params, edge), f"{name} {k} kept")
