@@ -825,9 +825,46 @@ def _plane_sure(normals, offsets, known, cand, plane, ray_pts, px_pts, origin_x,
         out[r] = np.sqrt(var) / max(cos, 1e-9) <= max_px * per_px
 
 
+#: A gap's edge is a hole's only where the line before it stands clear of
+#: the detection floor by this many times its own row-to-row scatter of
+#: peak (``_clear_of_floor``).
+HOLE_EDGE_SIGMAS = 3.0
+#: ... the peaks read on the rows this far before the edge (as
+#: ``camera_gap_edges``' reference rows).
+HOLE_EDGE_REF_ROWS = (3, 12)
+
+
 @njit(cache=True, nogil=True, error_model="numpy")
-def _hole_gap(cam, centre, det_flags, u, e_rb, e_dir, count, step, K, dist, rot, proj, window,
-              grid, out):
+def _clear_of_floor(centre, peak, rb, direction, floor):
+    """Whether the line before the gap edge at stored row ``rb`` (the gap
+    in ``direction``) is bright enough for a cut there to be a hole's edge:
+    the median of its peak on the reference rows (``HOLE_EDGE_REF_ROWS``)
+    at least ``HOLE_EDGE_SIGMAS`` robust standard deviations of those
+    peaks above the detection floor ``floor``. A line that faint flickers
+    across the floor from row to row: it drops out of detection where it
+    merely dims, and its last rows read as fully lit by chance, so its stop
+    tells nothing of a hole."""
+    n = centre.shape[0]
+    ref0, ref1 = HOLE_EDGE_REF_ROWS
+    vals = np.empty(ref1 - ref0 + 1)
+    m = 0
+    for k in range(ref0, ref1 + 1):
+        r = rb - direction * k
+        if 0 <= r < n and np.isfinite(centre[r]):
+            vals[m] = peak[r]
+            m += 1
+    if m < 3:
+        return False
+    med = np.median(vals[:m])
+    dev = np.empty(m)
+    for i in range(m):
+        dev[i] = abs(vals[i] - med)
+    return med - floor >= HOLE_EDGE_SIGMAS * 1.4826 * np.median(dev)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _hole_gap(cam, centre, peak, det_flags, u, e_rb, e_dir, count, floor, step, K, dist, rot,
+              proj, window, grid, out):
     """``out[r]``: whether rectified row r lies inside a hole as camera
     ``cam`` sees it: a gap of its line with a hole's edge at both ends
     (``_camera_gap_edges``: the line lit in full up to the gap, then cut
@@ -838,8 +875,9 @@ def _hole_gap(cam, centre, det_flags, u, e_rb, e_dir, count, step, K, dist, rot,
     see the line on the surface there: whatever the other camera finds in
     those rows is stray light (a highlight the line had merged with, seen
     on its own), not a point to take from its ray. A line that fades below
-    the detection floor (too faint for this camera) ends with no such edge
-    and is not blanked. The blank reaches over the whole run of rectified
+    the detection floor ``floor`` (too faint for this camera) ends with no
+    such edge and is not blanked; nor one too faint for its stop to tell
+    (``_clear_of_floor``, at either end). The blank reaches over the whole run of rectified
     rows without a column (``u``) around such a gap: the partly lit rows
     at its edges often straddle a jump of their centre and give none."""
     out[:] = False
@@ -860,6 +898,9 @@ def _hole_gap(cam, centre, det_flags, u, e_rb, e_dir, count, step, K, dist, rot,
             if e_dir[j] == -1 and e_rb[j] == nb:
                 closed = True
         if not closed or 2 * bright >= nb - rb - 1:
+            continue
+        if not (_clear_of_floor(centre, peak, rb, 1, floor)
+                and _clear_of_floor(centre, peak, nb, -1, floor)):
             continue
         _, va = rectify_mapped(cam, centre[rb], float(rb), step, K, dist, rot, proj, window,
                                grid)
@@ -1487,10 +1528,12 @@ def _frame_kernel(centres, peaks, det_flags, det_doubt, sizes, n, step, K, dist,
         blind_r = np.empty(n, np.bool_)
         hole_l = np.empty(n, np.bool_)
         hole_r = np.empty(n, np.bool_)
-        _hole_gap(0, centres[0, :sizes[0]], det_flags[0, :sizes[0]], ul, e_rb[0], e_dir[0],
-                  e_count[0], step, K, dist, rot, proj, window, grid, hole_l)
-        _hole_gap(1, centres[1, :sizes[1]], det_flags[1, :sizes[1]], ur, e_rb[1], e_dir[1],
-                  e_count[1], step, K, dist, rot, proj, window, grid, hole_r)
+        _hole_gap(0, centres[0, :sizes[0]], peaks[0, :sizes[0]], det_flags[0, :sizes[0]], ul,
+                  e_rb[0], e_dir[0], e_count[0], edge_floor, step, K, dist, rot, proj, window,
+                  grid, hole_l)
+        _hole_gap(1, centres[1, :sizes[1]], peaks[1, :sizes[1]], det_flags[1, :sizes[1]], ur,
+                  e_rb[1], e_dir[1], e_count[1], edge_floor, step, K, dist, rot, proj, window,
+                  grid, hole_r)
         _blind(ul, fl, ur, run_rows, hole_l, blind_l)
         _blind(ur, fr, ul, run_rows, hole_r, blind_r)
         take_l = np.zeros(n, np.bool_)

@@ -344,8 +344,9 @@ def _route(left: np.ndarray, det_l: LineDetection, det_r: LineDetection, rect: R
         # ... but not inside a gap this camera sees a hole's edges around:
         # the sheet passes through a hole, so the other camera's light
         # there is stray.
-        hole_l = _hole_gap(rect, "left", det_l, ul, camera_edges["left"])
-        hole_r = _hole_gap(rect, "right", det_r, ur, camera_edges["right"])
+        hole_l = _hole_gap(rect, "left", det_l, ul, camera_edges["left"], params.edge_floor_grey)
+        hole_r = _hole_gap(rect, "right", det_r, ur, camera_edges["right"],
+                           params.edge_floor_grey)
         blind_l = ~hole_l & ((fl & UNTRUSTED > 0)
                              | (~np.isfinite(ul) & _runs_on(ur, params.lone_run_rows)))
         blind_r = ~hole_r & ((fr & UNTRUSTED > 0)
@@ -485,10 +486,25 @@ def _steady(u: np.ndarray, half: int, max_px: float) -> np.ndarray:
     return out
 
 
+def _clear_of_floor(det: LineDetection, r_b: int, direction: int, floor: float,
+                    sigmas: float = 3.0, ref_rows: tuple[int, int] = (3, 12)) -> bool:
+    """Whether the median peak of the line's rows ``ref_rows`` before the
+    gap edge at ``r_b`` lies ``sigmas`` robust standard deviations (of
+    those peaks) above ``floor``."""
+    r = r_b - direction * np.arange(ref_rows[0], ref_rows[1] + 1)
+    r = r[(r >= 0) & (r < det.centre.size)]
+    p = det.peak[r[np.isfinite(det.centre[r])]]
+    if p.size < 3:
+        return False
+    med = np.median(p)
+    return bool(med - floor >= sigmas * 1.4826 * np.median(np.abs(p - med)))
+
+
 def _hole_gap(rect: Rectification, camera: str, det: LineDetection, u: np.ndarray,
-              edges: list[tuple[int, int, float]]) -> np.ndarray:
+              edges: list[tuple[int, int, float]], floor: float) -> np.ndarray:
     """Rectified rows strictly inside a gap of the camera's line with a
-    hole's edge (``camera_gap_edges``) at both of its ends and rows mostly
+    hole's edge (``camera_gap_edges``) at both of its ends, the line before
+    each clear of the detection floor (``_clear_of_floor``), and rows mostly
     dark (not HELD or SATURATED), and the rows without a rectified column
     (``u``) that run on from them."""
     centre = det.centre
@@ -505,6 +521,8 @@ def _hole_gap(rect: Rectification, camera: str, det: LineDetection, u: np.ndarra
         nb = r_b + 1 + int(after[0])
         inside = det.flags[r_b + 1:nb]
         if (nb, -1) not in ends or 2 * int(np.sum(inside & UNTRUSTED > 0)) >= inside.size:
+            continue
+        if not (_clear_of_floor(det, r_b, 1, floor) and _clear_of_floor(det, nb, -1, floor)):
             continue
         _, v = rectify_points(rect, camera, centre[[r_b, nb]], np.array([r_b, nb], np.float64))
         if not np.all(np.isfinite(v)):

@@ -12,7 +12,7 @@ from stages.frame.detect import flags as F
 from stages.frame.detect.classical import ClassicalParams, detect_line
 from stages.evaluate import radial_errors
 from stages.geometry import rot_z, turntable_frame
-from stages.frame.profile import frame_profile
+from stages.frame.profile import ProfileParams, camera_gap_edges, frame_profile
 from stages.frame.rectify import rectify_points, stereo_rectification
 from stages.render.presets import default_ambient, default_drum, preset
 from stages.render.rig import CASE_MERGED, Ambient, make_renderer
@@ -591,3 +591,60 @@ def test_a_double_ray_is_not_taken_where_the_other_camera_is_held(seed):
     assert inner.size > 0
     where = f"{cam} DOUBLE, {other} HELD over rows {start}..{start + length}, frame {k}"
     assert not np.any(prof.flags[inner] & F.REPAIRED), where
+
+
+def faint_cut(det, rows: slice, rng, floor: float):
+    """A detection whose line is faint about ``rows`` and lost over them
+    (HOLE): over the 40 rows either side its peak flickers about 1.2 to 1.6
+    times the detection floor ``floor``, row to row by 20 to 30 % of it (a
+    dim line in noise), and the rows just outside the gap read as fully lit
+    (as a faint line's last rows do by chance), so that the gap has a hole's
+    edges at both ends (``camera_gap_edges``)."""
+    out = type(det)(det.centre.copy(), det.peak.copy(), det.width.copy(), det.flags.copy(),
+                    det.line_width_px, det.seed_row)
+    out.doubt = None if det.doubt is None else det.doubt.copy()
+    a, b = rows.start, rows.stop
+    amp = floor * float(rng.uniform(1.2, 1.6))
+    sigma = amp * float(rng.uniform(0.2, 0.3))
+    for lo, hi in ((max(a - 40, 0), a), (b, min(b + 40, out.peak.size))):
+        out.peak[lo:hi] = np.maximum(amp + rng.normal(0.0, sigma, hi - lo), floor)
+    out.peak[a - 1] = out.peak[b] = 1.2 * amp
+    out.centre[rows] = np.nan
+    out.peak[rows] = 0.0
+    out.flags[rows] = F.HOLE
+    if out.doubt is not None:
+        out.doubt[rows] = np.nan
+    return out
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_a_faint_line_that_drops_out_is_not_taken_for_a_hole(seed):
+    """One camera's line is faint (a peak 1.2 to 1.6 times the detection
+    floor, flickering by a fifth or more) and drops out of detection over a
+    stretch while the other's runs on: a line that close to the floor stops
+    where it merely dims, and its last rows read as fully lit by chance, so
+    the stop has a hole's edges without being a hole's. Those rows come from
+    the other camera's ray on the laser plane, none 0.1 mm off (before, the
+    gap was taken for a hole and the other camera's line there for stray
+    light, and the rows were holes). Stretch, camera, brightness, flicker
+    and frame are drawn at random."""
+    rng, ren, rect, world, k, images, dets, cam, start, length = random_stretch(
+        [seed, 23], 40, 300)
+    _, v = rectify_points(rect, cam, dets[cam].centre[start:start + length],
+                          np.arange(start, start + length, dtype=np.float64))
+    faint = faint_cut(dets[cam], slice(start, start + length), rng, ProfileParams().edge_floor_grey)
+    assert len(camera_gap_edges(faint, ProfileParams().edge_floor_grey)) >= 2
+    dets[cam] = faint
+    prof = profile_with(images, rect, world, dets)
+    clean = frame_profile(images["left"], images["right"], rect, world, detector)
+    err = radial(ren, prof, k)
+    ok = np.isfinite(err)
+    where = f"{cam} rows {start}..{start + length} faint and lost, frame {k}"
+    assert np.max(np.abs(err[ok])) < 0.1, where
+    v = v[np.isfinite(v)]
+    other = clean.u_right if cam == "left" else clean.u_left
+    runs = np.convolve(np.isfinite(other), np.ones(25), mode="same") == 25
+    inner = np.arange(int(np.ceil(v.min())) + 12, int(np.floor(v.max())) - 12)
+    inner = inner[np.isfinite(clean.xyz[inner, 0]) & runs[inner]]
+    assert inner.size > 0, where
+    assert np.isfinite(prof.xyz[inner, 0]).mean() >= 0.9, where
