@@ -1011,7 +1011,7 @@ def _continues(z, z_px, last_z, pred, tol_px, bend):
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _blinded_chain(good, depth, left_ok, right_ok, keep_l, keep_r, blind_l, blind_r, from_left,
-                   from_right, px_l, px_r, tol_px, gap_rows, bend_px, take_l, take_r):
+                   from_right, px_l, px_r, ul, ur, tol_px, gap_rows, bend_px, take_l, take_r):
     """Adds to ``take_l``/``take_r`` the rows where one camera is blinded
     (HELD, SATURATED) and the other's ray on the plane continues the
     profile from the last point kept (good, taken, or continued; at most
@@ -1021,13 +1021,22 @@ def _blinded_chain(good, depth, left_ok, right_ok, keep_l, keep_r, blind_l, blin
     apart); grown downwards, then upwards, so that a ray that steps away
     from the surface (onto a highlight) is not followed. A row that
     continues the profile but not ``keep_l``/``keep_r`` is not taken; the
-    chain goes on from it."""
+    chain goes on from it.
+
+    Across a longer gap the chain goes on only where the camera whose ray
+    continues it had no column (``ul``, ``ur``) on any row of the gap (its
+    line covered or out of its view there, not seen and refused) and only
+    at the last point's depth (within ``tol_px``): the surface beyond a
+    stretch both cameras lost is where it was before it, unless it bends,
+    and then nothing tells how (no slope is carried across)."""
     n = good.shape[0]
     for direction in (1, -1):
         last_r = -(10 ** 9)
         last_z = 0.0
         prev_r = -(10 ** 9)
         prev_z = 0.0
+        seen_l = False   # a left (right) column on a row since the last point kept
+        seen_r = False
         for i in range(n):
             r = i if direction == 1 else n - 1 - i
             z = np.nan
@@ -1037,18 +1046,19 @@ def _blinded_chain(good, depth, left_ok, right_ok, keep_l, keep_r, blind_l, blin
                 z = from_left[r, 2]
             elif take_r[r]:
                 z = from_right[r, 2]
-            elif abs(r - last_r) <= gap_rows:
+            elif last_r > -(10 ** 9):
+                near = abs(r - last_r) <= gap_rows
                 slope = 0.0
-                if abs(last_r - prev_r) <= gap_rows:
+                if near and abs(last_r - prev_r) <= gap_rows:
                     slope = (last_z - prev_z) / (last_r - prev_r)
                 pred = last_z + slope * (r - last_r)
-                bend = bend_px * abs(r - last_r)
-                if left_ok[r] and not right_ok[r] and blind_r[r]:
+                bend = bend_px * abs(r - last_r) if near else 0.0
+                if left_ok[r] and not right_ok[r] and blind_r[r] and (near or not seen_l):
                     zr = from_left[r, 2]
                     if _continues(zr, px_l[r, 2], last_z, pred, tol_px, bend):
                         take_l[r] = keep_l[r]
                         z = zr
-                elif right_ok[r] and not left_ok[r] and blind_l[r]:
+                elif right_ok[r] and not left_ok[r] and blind_l[r] and (near or not seen_r):
                     zr = from_right[r, 2]
                     if _continues(zr, px_r[r, 2], last_z, pred, tol_px, bend):
                         take_r[r] = keep_r[r]
@@ -1056,6 +1066,11 @@ def _blinded_chain(good, depth, left_ok, right_ok, keep_l, keep_r, blind_l, blin
             if np.isfinite(z):
                 prev_r, prev_z = last_r, last_z
                 last_r, last_z = r, z
+                seen_l = False
+                seen_r = False
+            else:
+                seen_l = seen_l or np.isfinite(ul[r])
+                seen_r = seen_r or np.isfinite(ur[r])
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -1608,7 +1623,7 @@ def _frame_kernel(centres, peaks, det_flags, det_doubt, sizes, n, step, K, dist,
             single_l[r] = (fl[r] & F.DOUBLE) == 0 and not bright_l[r]
             single_r[r] = (fr[r] & F.DOUBLE) == 0 and not bright_r[r]
         _blinded_chain(good, depth, left_ok & sure_l, right_ok & sure_r, single_l, single_r,
-                       blind_l, blind_r, from_left, from_right, px_l, px_r, repair_tol_px,
+                       blind_l, blind_r, from_left, from_right, px_l, px_r, ul, ur, repair_tol_px,
                        CHAIN_GAP_ROWS, CHAIN_BEND_PX, take_l, take_r)
         for r in range(n):
             only_l = take_l[r]

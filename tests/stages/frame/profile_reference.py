@@ -425,6 +425,7 @@ def _route(left: np.ndarray, det_l: LineDetection, det_r: LineDetection, rect: R
         for order in (range(n), range(n - 1, -1, -1)):
             last_r, last_z = -10 ** 9, 0.0
             prev_r, prev_z = -10 ** 9, 0.0
+            seen = [False, False]   # a column of each camera since the last point kept
             for r in order:
                 z = np.nan
                 if good[r]:
@@ -433,15 +434,18 @@ def _route(left: np.ndarray, det_l: LineDetection, det_r: LineDetection, rect: R
                     z = from_left[r, 2]
                 elif only_r[r]:
                     z = from_right[r, 2]
-                elif abs(r - last_r) <= gap:
+                elif last_r > -10 ** 9:
+                    # Across a longer gap: only the camera with no column in
+                    # it, at the last point's depth.
+                    near = abs(r - last_r) <= gap
                     slope = (last_z - prev_z) / (last_r - prev_r) \
-                        if abs(last_r - prev_r) <= gap else 0.0
+                        if near and abs(last_r - prev_r) <= gap else 0.0
                     pred = last_z + slope * (r - last_r)
-                    bend = params.chain_bend_px * abs(r - last_r)
-                    for cand, take, keep, pts_c, p_c in (
+                    bend = params.chain_bend_px * abs(r - last_r) if near else 0.0
+                    for c, (cand, take, keep, pts_c, p_c) in enumerate((
                             (cand_l, only_l, keep_l, from_left, per[0]),
-                            (cand_r, only_r, keep_r, from_right, per[1])):
-                        if cand[r] and (
+                            (cand_r, only_r, keep_r, from_right, per[1]))):
+                        if cand[r] and (near or not seen[c]) and (
                                 abs(pts_c[r, 2] - last_z) <= params.repair_tolerance_px * p_c[r]
                                 or abs(pts_c[r, 2] - pred) <= bend * p_c[r]):
                             take[r] = keep[r]
@@ -450,6 +454,10 @@ def _route(left: np.ndarray, det_l: LineDetection, det_r: LineDetection, rect: R
                 if np.isfinite(z):
                     prev_r, prev_z = last_r, last_z
                     last_r, last_z = r, z
+                    seen = [False, False]
+                else:
+                    seen = [seen[0] or bool(np.isfinite(ul[r])),
+                            seen[1] or bool(np.isfinite(ur[r]))]
         xyz[only_l] = from_left[only_l]
         xyz[only_r] = from_right[only_r]
         out_flags[only_l | only_r] |= F.REPAIRED

@@ -510,13 +510,75 @@ def test_blinded_chain_follows_a_slanted_face_and_stops_at_a_jump(seed):
     take_l = np.zeros(n, bool)
     take_r = np.zeros(n, bool)
     _blinded_chain(good, depth, ok & ~good, none, keep, keep, none, blind, pts, pts, px, px,
-                   0.2, CHAIN_GAP_ROWS, CHAIN_BEND_PX, take_l, take_r)
+                   z, np.full(n, np.nan), 0.2, CHAIN_GAP_ROWS, CHAIN_BEND_PX, take_l, take_r)
     expect = np.zeros(n, bool)
     expect[50:jump_at] = True
     expect[120:124] = False
     assert not take_r.any()
     wrong = np.flatnonzero(take_l != expect)
     assert wrong.size == 0, (wrong.tolist(), slope, face, jump_at, jump)
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_blinded_chain_crosses_a_stretch_both_cameras_lost_at_the_same_depth(seed):
+    """One camera blinded over a long stretch, the other's line lost too
+    over part of it (a highlight covers both there, or the line leaves its
+    view): beyond that gap the chain goes on where the ray lies at the
+    depth the profile had before it (within 0.2 px), and from there row by
+    row (before, a gap of more than ``CHAIN_GAP_ROWS`` rows ended the chain,
+    and the rest of the stretch, whose surface around is far, was lost). It
+    does not go on where the ray beyond the gap steps off that depth (a
+    highlight, a step of the surface it cannot tell), nor where the camera
+    had a column in the gap that was not kept (seen and refused, not lost).
+    Gap, step, noise and direction are drawn at random; depths in px of
+    column (1 px a px)."""
+    from stages.frame.profile import CHAIN_BEND_PX, CHAIN_GAP_ROWS, _blinded_chain
+    rng = np.random.default_rng([seed, 24])
+    n = 300
+    z = 300.0 + rng.normal(0.0, float(rng.uniform(0.005, 0.03)), n)
+    gap_a = int(rng.integers(60, 120))
+    gap_b = gap_a + int(rng.integers(CHAIN_GAP_ROWS + 2, 80))
+    step = float(rng.uniform(0.3, 3.0)) * rng.choice([-1, 1])
+    good = np.zeros(n, bool)
+    good[:40] = True
+    if rng.random() < 0.5:        # the good points after the stretch instead
+        good = good[::-1].copy()
+        z = z[::-1].copy()
+        gap_a, gap_b = n - gap_b, n - gap_a
+    col = z.copy()
+    col[gap_a:gap_b] = np.nan     # the ray's camera lost its line there
+    pts = np.stack([np.zeros(n), np.zeros(n), col], axis=1)
+    px = pts.copy()
+    px[:, 2] += 1.0
+    ok = np.isfinite(col) & ~good
+    none = np.zeros(n, bool)
+    blind = ~good
+    keep = np.ones(n, bool)
+    depth = np.where(good, z, np.nan)
+
+    def chain(pts, u, ok):
+        take_l = np.zeros(n, bool)
+        take_r = np.zeros(n, bool)
+        _blinded_chain(good, depth, ok, none, keep, keep, none, blind, pts, pts, px, px,
+                       u, np.full(n, np.nan), 0.2, CHAIN_GAP_ROWS, CHAIN_BEND_PX, take_l,
+                       take_r)
+        assert not take_r.any()
+        return take_l
+
+    take = chain(pts, col, ok)
+    where = (gap_a, gap_b, step)
+    assert np.array_equal(take, ok), where
+    # A step beyond the gap: nothing after it.
+    stepped = pts.copy()
+    far = np.arange(n) >= gap_b if good[0] else np.arange(n) < gap_a
+    stepped[far, 2] += step
+    take = chain(stepped, col, ok)
+    assert not take[far].any() and np.array_equal(take[~far], ok[~far]), where
+    # A column in the gap that was refused: nothing after it either.
+    seen = col.copy()
+    seen[(gap_a + gap_b) // 2] = 300.0
+    take = chain(pts, seen, ok)
+    assert not take[far].any() and np.array_equal(take[~far], ok[~far]), where
 
 
 def _pixel_gauss(x: np.ndarray, c: float, s: float) -> np.ndarray:
