@@ -710,3 +710,42 @@ def test_a_faint_line_that_drops_out_is_not_taken_for_a_hole(seed):
     inner = inner[np.isfinite(clean.xyz[inner, 0]) & runs[inner]]
     assert inner.size > 0, where
     assert np.isfinite(prof.xyz[inner, 0]).mean() >= 0.9, where
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_rows_beside_the_other_cameras_gap_are_taken_where_this_one_sees_no_line_far_and_wide(seed):
+    """One camera has no line over a long stretch (too faint for it), and
+    inside it the other camera's line has a gap (a hole, a covered patch):
+    the rows beside that gap come from the other camera's ray. A lone point
+    is not trusted where the cameras lose the line a few rows apart at a
+    hole's edge (``lone_run_rows``), but this camera's line is lost far and
+    wide here, not at that edge (before, all the rows within
+    ``lone_run_rows`` of the gap were holes). Stretch, camera, gap and frame
+    are drawn at random."""
+    rng, ren, rect, world, k, images, dets, cam, start, length = random_stretch(
+        [seed, 25], 200, 450)
+    other = "right" if cam == "left" else "left"
+    run = ProfileParams().lone_run_rows
+    _, v = rectify_points(rect, cam, dets[cam].centre[start:start + length],
+                          np.arange(start, start + length, dtype=np.float64))
+    v = v[np.isfinite(v)]
+    lo, hi = int(np.ceil(v.min())), int(np.floor(v.max()))
+    gap = int(rng.integers(5, 40))
+    v0 = int(rng.integers(lo + 3 * run, hi - 3 * run - gap))
+    dets[cam] = lost(dets[cam], slice(start, start + length))
+    rows = np.arange(dets[other].centre.size, dtype=np.float64)
+    _, vo = rectify_points(rect, other, dets[other].centre, rows)
+    cut = np.flatnonzero((vo >= v0) & (vo <= v0 + gap))
+    dets[other] = lost(dets[other], slice(int(cut.min()), int(cut.max()) + 1))
+    prof = profile_with(images, rect, world, dets)
+    clean = frame_profile(images["left"], images["right"], rect, world, detector)
+    err = radial(ren, prof, k)
+    ok = np.isfinite(err)
+    where = f"{cam} rows {start}..{start + length} lost, {other} lost about rectified {v0}+{gap}"
+    assert np.max(np.abs(err[ok])) < 0.1, where
+    beside = np.concatenate((np.arange(v0 - run, v0 - 2), np.arange(v0 + gap + 3, v0 + gap + run)))
+    beside = beside[np.isfinite(clean.xyz[beside, 0]) & np.isfinite(prof.u_left[beside] if
+                                                                   other == "left" else
+                                                                   prof.u_right[beside])]
+    assert beside.size > 0, where
+    assert np.isfinite(prof.xyz[beside, 0]).mean() >= 0.9, where
