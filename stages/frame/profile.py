@@ -81,12 +81,13 @@ class ProfileParams:
     plane_error_px: float = 0.1
     #: A camera that sees no line on a row lets the other's ray be taken
     #: there (as where it is blinded) only if the other's line runs on for
-    #: this many rows either side: at a hole's edge the two lose the line a
-    #: few rows apart (``camera_gap_edges``' partly lit rows), and a lone
-    #: point there is not to be trusted. Nor is any ray of the other camera
-    #: inside a hole as this one sees it (``_hole_gap``: its line cut by a
-    #: hole's edges on both sides, dark between): the sheet passes through
-    #: a hole, and what the other finds there is stray light.
+    #: this many rows either side, or this one sees no line on any of those
+    #: rows: at a hole's edge the two lose the line a few rows apart
+    #: (``camera_gap_edges``' partly lit rows), and a lone point there is not
+    #: to be trusted. Nor is any ray of the other camera inside a hole as
+    #: this one sees it (``_hole_gap``: its line, clear of the detection
+    #: floor, cut by a hole's edges on both sides, dark between): the sheet
+    #: passes through a hole, and what the other finds there is stray light.
     lone_run_rows: int = 10
     #: A ray is taken (a repair) only where its camera's line is steady:
     #: the robust row-to-row scatter of its column over twice
@@ -994,7 +995,8 @@ def _blind(u, flags, u_other, run_rows, hole, out):
 
 
 #: A blinded row continues the profile (``_blinded_chain``) from a point at
-#: most this many rows before it (after it, going backwards).
+#: most this many rows before it (after it, going backwards); farther only
+#: across rows where its camera has no line, and at that point's depth.
 CHAIN_GAP_ROWS = 3
 #: ... along the slope of the last two points kept, bending by at most
 #: this much per row (px of its column), or with no slope (within the
