@@ -694,8 +694,9 @@ def test_a_faint_line_that_drops_out_is_not_taken_for_a_hole(seed):
         [seed, 23], 40, 300)
     _, v = rectify_points(rect, cam, dets[cam].centre[start:start + length],
                           np.arange(start, start + length, dtype=np.float64))
-    faint = faint_cut(dets[cam], slice(start, start + length), rng, ProfileParams().edge_floor_grey)
-    assert len(camera_gap_edges(faint, ProfileParams().edge_floor_grey)) >= 2
+    floor = ProfileParams().edge_floor_grey
+    faint = faint_cut(dets[cam], slice(start, start + length), rng, floor)
+    assert len(camera_gap_edges(faint, floor)) >= 2
     dets[cam] = faint
     prof = profile_with(images, rect, world, dets)
     clean = frame_profile(images["left"], images["right"], rect, world, detector)
@@ -713,7 +714,8 @@ def test_a_faint_line_that_drops_out_is_not_taken_for_a_hole(seed):
 
 
 @pytest.mark.parametrize("seed", range(4))
-def test_rows_beside_the_other_cameras_gap_are_taken_where_this_one_sees_no_line_far_and_wide(seed):
+def test_rows_beside_the_other_cameras_gap_are_taken_where_this_ones_line_is_lost_far_and_wide(
+        seed):
     """One camera has no line over a long stretch (too faint for it), and
     inside it the other camera's line has a gap (a hole, a covered patch):
     the rows beside that gap come from the other camera's ray. A lone point
@@ -744,8 +746,7 @@ def test_rows_beside_the_other_cameras_gap_are_taken_where_this_one_sees_no_line
     where = f"{cam} rows {start}..{start + length} lost, {other} lost about rectified {v0}+{gap}"
     assert np.max(np.abs(err[ok])) < 0.1, where
     beside = np.concatenate((np.arange(v0 - run, v0 - 2), np.arange(v0 + gap + 3, v0 + gap + run)))
-    beside = beside[np.isfinite(clean.xyz[beside, 0]) & np.isfinite(prof.u_left[beside] if
-                                                                   other == "left" else
-                                                                   prof.u_right[beside])]
+    seen = prof.u_left if other == "left" else prof.u_right
+    beside = beside[np.isfinite(clean.xyz[beside, 0]) & np.isfinite(seen[beside])]
     assert beside.size > 0, where
     assert np.isfinite(prof.xyz[beside, 0]).mean() >= 0.9, where
