@@ -81,12 +81,13 @@ class ProfileParams:
     plane_error_px: float = 0.1
     #: A camera that sees no line on a row lets the other's ray be taken
     #: there (as where it is blinded) only if the other's line runs on for
-    #: this many rows either side: at a hole's edge the two lose the line a
-    #: few rows apart (``camera_gap_edges``' partly lit rows), and a lone
-    #: point there is not to be trusted. Nor is any ray of the other camera
-    #: inside a hole as this one sees it (``_hole_gap``: its line cut by a
-    #: hole's edges on both sides, dark between): the sheet passes through
-    #: a hole, and what the other finds there is stray light.
+    #: this many rows either side, or this one sees no line on any of those
+    #: rows: at a hole's edge the two lose the line a few rows apart
+    #: (``camera_gap_edges``' partly lit rows), and a lone point there is not
+    #: to be trusted. Nor is any ray of the other camera inside a hole as
+    #: this one sees it (``_hole_gap``: its line, clear of the detection
+    #: floor, cut by a hole's edges on both sides, dark between): the sheet
+    #: passes through a hole, and what the other finds there is stray light.
     lone_run_rows: int = 10
     #: A ray is taken (a repair) only where its camera's line is steady:
     #: the robust row-to-row scatter of its column over twice
@@ -873,9 +874,46 @@ def _plane_sure(normals, offsets, known, cand, plane, ray_pts, px_pts, origin_x,
         out[r] = np.sqrt(var) / max(cos, 1e-9) <= max_px * per_px
 
 
+#: A gap's edge is a hole's only where the line before it stands clear of
+#: the detection floor by this many times its own row-to-row scatter of
+#: peak (``_clear_of_floor``).
+HOLE_EDGE_SIGMAS = 3.0
+#: ... the peaks read on the rows this far before the edge (as
+#: ``camera_gap_edges``' reference rows).
+HOLE_EDGE_REF_ROWS = (3, 12)
+
+
 @njit(cache=True, nogil=True, error_model="numpy")
-def _hole_gap(cam, centre, det_flags, u, e_rb, e_dir, count, step, K, dist, rot, proj, window,
-              grid, out):
+def _clear_of_floor(centre, peak, rb, direction, floor):
+    """Whether the line before the gap edge at stored row ``rb`` (the gap
+    in ``direction``) is bright enough for a cut there to be a hole's edge:
+    the median of its peak on the reference rows (``HOLE_EDGE_REF_ROWS``)
+    at least ``HOLE_EDGE_SIGMAS`` robust standard deviations of those
+    peaks above the detection floor ``floor``. A line that faint flickers
+    across the floor from row to row: it drops out of detection where it
+    merely dims, and its last rows read as fully lit by chance, so its stop
+    tells nothing of a hole."""
+    n = centre.shape[0]
+    ref0, ref1 = HOLE_EDGE_REF_ROWS
+    vals = np.empty(ref1 - ref0 + 1)
+    m = 0
+    for k in range(ref0, ref1 + 1):
+        r = rb - direction * k
+        if 0 <= r < n and np.isfinite(centre[r]):
+            vals[m] = peak[r]
+            m += 1
+    if m < 3:
+        return False
+    med = np.median(vals[:m])
+    dev = np.empty(m)
+    for i in range(m):
+        dev[i] = abs(vals[i] - med)
+    return med - floor >= HOLE_EDGE_SIGMAS * 1.4826 * np.median(dev)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _hole_gap(cam, centre, peak, det_flags, u, e_rb, e_dir, count, floor, step, K, dist, rot,
+              proj, window, grid, out):
     """``out[r]``: whether rectified row r lies inside a hole as camera
     ``cam`` sees it: a gap of its line with a hole's edge at both ends
     (``_camera_gap_edges``: the line lit in full up to the gap, then cut
@@ -886,8 +924,9 @@ def _hole_gap(cam, centre, det_flags, u, e_rb, e_dir, count, step, K, dist, rot,
     see the line on the surface there: whatever the other camera finds in
     those rows is stray light (a highlight the line had merged with, seen
     on its own), not a point to take from its ray. A line that fades below
-    the detection floor (too faint for this camera) ends with no such edge
-    and is not blanked. The blank reaches over the whole run of rectified
+    the detection floor ``floor`` (too faint for this camera) ends with no
+    such edge and is not blanked; nor one too faint for its stop to tell
+    (``_clear_of_floor``, at either end). The blank reaches over the whole run of rectified
     rows without a column (``u``) around such a gap: the partly lit rows
     at its edges often straddle a jump of their centre and give none."""
     out[:] = False
@@ -908,6 +947,9 @@ def _hole_gap(cam, centre, det_flags, u, e_rb, e_dir, count, step, K, dist, rot,
             if e_dir[j] == -1 and e_rb[j] == nb:
                 closed = True
         if not closed or 2 * bright >= nb - rb - 1:
+            continue
+        if not (_clear_of_floor(centre, peak, rb, 1, floor)
+                and _clear_of_floor(centre, peak, nb, -1, floor)):
             continue
         _, va = rectify_mapped(cam, centre[rb], float(rb), step, K, dist, rot, proj, window,
                                grid)
@@ -979,22 +1021,30 @@ def _blind(u, flags, u_other, run_rows, hole, out):
     it has none while the other camera's line runs on for ``run_rows`` rows
     either side (too faint for this camera). Where neither camera's line
     runs on, the row is at a hole's edge: the cameras lose the line there a
-    few rows apart, and a lone point is not trusted. Inside a hole as this
-    camera sees it (``hole``, ``_hole_gap``) it is never blind: the other
-    camera's light there is stray."""
+    few rows apart, and a lone point is not trusted; unless this camera has
+    no line on any of those rows either (its line is lost far and wide, not
+    at the edge the other's stops at). Inside a hole as this camera sees it
+    (``hole``, ``_hole_gap``) it is never blind: the other camera's light
+    there is stray."""
     n = u.shape[0]
     lit = np.zeros(n + 1, np.int64)   # rows of the other camera with a line, cumulated
+    own = np.zeros(n + 1, np.int64)   # ... and of this one
     for r in range(n):
         lit[r + 1] = lit[r] + (1 if np.isfinite(u_other[r]) else 0)
+        own[r + 1] = own[r] + (1 if np.isfinite(u[r]) else 0)
     for r in range(n):
         a = r - run_rows
         b = r + run_rows + 1
-        runs = a >= 0 and b <= n and lit[b] - lit[a] == b - a
-        out[r] = not hole[r] and ((flags[r] & _HELD_SAT) > 0 or (not np.isfinite(u[r]) and runs))
+        inside = a >= 0 and b <= n
+        runs = inside and lit[b] - lit[a] == b - a
+        dark = inside and own[b] - own[a] == 0
+        out[r] = not hole[r] and ((flags[r] & _HELD_SAT) > 0
+                                  or (not np.isfinite(u[r]) and (runs or dark)))
 
 
 #: A blinded row continues the profile (``_blinded_chain``) from a point at
-#: most this many rows before it (after it, going backwards).
+#: most this many rows before it (after it, going backwards); farther only
+#: across rows where its camera has no line, and at that point's depth.
 CHAIN_GAP_ROWS = 3
 #: ... along the slope of the last two points kept, bending by at most
 #: this much per row (px of its column), or with no slope (within the
@@ -1018,7 +1068,7 @@ def _continues(z, z_px, last_z, pred, tol_px, bend):
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _blinded_chain(good, depth, left_ok, right_ok, keep_l, keep_r, blind_l, blind_r, from_left,
-                   from_right, px_l, px_r, tol_px, gap_rows, bend_px, take_l, take_r):
+                   from_right, px_l, px_r, ul, ur, tol_px, gap_rows, bend_px, take_l, take_r):
     """Adds to ``take_l``/``take_r`` the rows where one camera is blinded
     (HELD, SATURATED) and the other's ray on the plane continues the
     profile from the last point kept (good, taken, or continued; at most
@@ -1028,13 +1078,22 @@ def _blinded_chain(good, depth, left_ok, right_ok, keep_l, keep_r, blind_l, blin
     apart); grown downwards, then upwards, so that a ray that steps away
     from the surface (onto a highlight) is not followed. A row that
     continues the profile but not ``keep_l``/``keep_r`` is not taken; the
-    chain goes on from it."""
+    chain goes on from it.
+
+    Across a longer gap the chain goes on only where the camera whose ray
+    continues it had no column (``ul``, ``ur``) on any row of the gap (its
+    line covered or out of its view there, not seen and refused) and only
+    at the last point's depth (within ``tol_px``): the surface beyond a
+    stretch both cameras lost is where it was before it, unless it bends,
+    and then nothing tells how (no slope is carried across)."""
     n = good.shape[0]
     for direction in (1, -1):
         last_r = -(10 ** 9)
         last_z = 0.0
         prev_r = -(10 ** 9)
         prev_z = 0.0
+        seen_l = False   # a left (right) column on a row since the last point kept
+        seen_r = False
         for i in range(n):
             r = i if direction == 1 else n - 1 - i
             z = np.nan
@@ -1044,18 +1103,19 @@ def _blinded_chain(good, depth, left_ok, right_ok, keep_l, keep_r, blind_l, blin
                 z = from_left[r, 2]
             elif take_r[r]:
                 z = from_right[r, 2]
-            elif abs(r - last_r) <= gap_rows:
+            elif last_r > -(10 ** 9):
+                near = abs(r - last_r) <= gap_rows
                 slope = 0.0
-                if abs(last_r - prev_r) <= gap_rows:
+                if near and abs(last_r - prev_r) <= gap_rows:
                     slope = (last_z - prev_z) / (last_r - prev_r)
                 pred = last_z + slope * (r - last_r)
-                bend = bend_px * abs(r - last_r)
-                if left_ok[r] and not right_ok[r] and blind_r[r]:
+                bend = bend_px * abs(r - last_r) if near else 0.0
+                if left_ok[r] and not right_ok[r] and blind_r[r] and (near or not seen_l):
                     zr = from_left[r, 2]
                     if _continues(zr, px_l[r, 2], last_z, pred, tol_px, bend):
                         take_l[r] = keep_l[r]
                         z = zr
-                elif right_ok[r] and not left_ok[r] and blind_l[r]:
+                elif right_ok[r] and not left_ok[r] and blind_l[r] and (near or not seen_r):
                     zr = from_right[r, 2]
                     if _continues(zr, px_r[r, 2], last_z, pred, tol_px, bend):
                         take_r[r] = keep_r[r]
@@ -1063,6 +1123,11 @@ def _blinded_chain(good, depth, left_ok, right_ok, keep_l, keep_r, blind_l, blin
             if np.isfinite(z):
                 prev_r, prev_z = last_r, last_z
                 last_r, last_z = r, z
+                seen_l = False
+                seen_r = False
+            else:
+                seen_l = seen_l or np.isfinite(ul[r])
+                seen_r = seen_r or np.isfinite(ur[r])
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -1535,10 +1600,12 @@ def _frame_kernel(centres, uv, peaks, det_flags, det_doubt, sizes, n, step, K, d
         blind_r = np.empty(n, np.bool_)
         hole_l = np.empty(n, np.bool_)
         hole_r = np.empty(n, np.bool_)
-        _hole_gap(0, centres[0, :sizes[0]], det_flags[0, :sizes[0]], ul, e_rb[0], e_dir[0],
-                  e_count[0], step, K, dist, rot, proj, window, grid, hole_l)
-        _hole_gap(1, centres[1, :sizes[1]], det_flags[1, :sizes[1]], ur, e_rb[1], e_dir[1],
-                  e_count[1], step, K, dist, rot, proj, window, grid, hole_r)
+        _hole_gap(0, centres[0, :sizes[0]], peaks[0, :sizes[0]], det_flags[0, :sizes[0]], ul,
+                  e_rb[0], e_dir[0], e_count[0], edge_floor, step, K, dist, rot, proj, window,
+                  grid, hole_l)
+        _hole_gap(1, centres[1, :sizes[1]], peaks[1, :sizes[1]], det_flags[1, :sizes[1]], ur,
+                  e_rb[1], e_dir[1], e_count[1], edge_floor, step, K, dist, rot, proj, window,
+                  grid, hole_r)
         _blind(ul, fl, ur, run_rows, hole_l, blind_l)
         _blind(ur, fr, ul, run_rows, hole_r, blind_r)
         take_l = np.zeros(n, np.bool_)
@@ -1613,7 +1680,7 @@ def _frame_kernel(centres, uv, peaks, det_flags, det_doubt, sizes, n, step, K, d
             single_l[r] = (fl[r] & F.DOUBLE) == 0 and not bright_l[r]
             single_r[r] = (fr[r] & F.DOUBLE) == 0 and not bright_r[r]
         _blinded_chain(good, depth, left_ok & sure_l, right_ok & sure_r, single_l, single_r,
-                       blind_l, blind_r, from_left, from_right, px_l, px_r, repair_tol_px,
+                       blind_l, blind_r, from_left, from_right, px_l, px_r, ul, ur, repair_tol_px,
                        CHAIN_GAP_ROWS, CHAIN_BEND_PX, take_l, take_r)
         for r in range(n):
             only_l = take_l[r]

@@ -344,12 +344,15 @@ def _route(left: np.ndarray, det_l: LineDetection, det_r: LineDetection, rect: R
         # ... but not inside a gap this camera sees a hole's edges around:
         # the sheet passes through a hole, so the other camera's light
         # there is stray.
-        hole_l = _hole_gap(rect, "left", det_l, ul, camera_edges["left"])
-        hole_r = _hole_gap(rect, "right", det_r, ur, camera_edges["right"])
+        hole_l = _hole_gap(rect, "left", det_l, ul, camera_edges["left"], params.edge_floor_grey)
+        hole_r = _hole_gap(rect, "right", det_r, ur, camera_edges["right"],
+                           params.edge_floor_grey)
+        # ... or none while its line is lost over all the rows around.
+        run = params.lone_run_rows
         blind_l = ~hole_l & ((fl & UNTRUSTED > 0)
-                             | (~np.isfinite(ul) & _runs_on(ur, params.lone_run_rows)))
+                             | (~np.isfinite(ul) & (_runs_on(ur, run) | _dark(ul, run))))
         blind_r = ~hole_r & ((fr & UNTRUSTED > 0)
-                             | (~np.isfinite(ur) & _runs_on(ul, params.lone_run_rows)))
+                             | (~np.isfinite(ur) & (_runs_on(ul, run) | _dark(ur, run))))
         only_l = left_ok & ~good & ~right_ok & blind_r
         only_r = right_ok & ~good & ~left_ok & blind_l
         # The plane is poorly held about the line itself (the points are
@@ -424,6 +427,7 @@ def _route(left: np.ndarray, det_l: LineDetection, det_r: LineDetection, rect: R
         for order in (range(n), range(n - 1, -1, -1)):
             last_r, last_z = -10 ** 9, 0.0
             prev_r, prev_z = -10 ** 9, 0.0
+            seen = [False, False]   # a column of each camera since the last point kept
             for r in order:
                 z = np.nan
                 if good[r]:
@@ -432,15 +436,18 @@ def _route(left: np.ndarray, det_l: LineDetection, det_r: LineDetection, rect: R
                     z = from_left[r, 2]
                 elif only_r[r]:
                     z = from_right[r, 2]
-                elif abs(r - last_r) <= gap:
+                elif last_r > -10 ** 9:
+                    # Across a longer gap: only the camera with no column in
+                    # it, at the last point's depth.
+                    near = abs(r - last_r) <= gap
                     slope = (last_z - prev_z) / (last_r - prev_r) \
-                        if abs(last_r - prev_r) <= gap else 0.0
+                        if near and abs(last_r - prev_r) <= gap else 0.0
                     pred = last_z + slope * (r - last_r)
-                    bend = params.chain_bend_px * abs(r - last_r)
-                    for cand, take, keep, pts_c, p_c in (
+                    bend = params.chain_bend_px * abs(r - last_r) if near else 0.0
+                    for c, (cand, take, keep, pts_c, p_c) in enumerate((
                             (cand_l, only_l, keep_l, from_left, per[0]),
-                            (cand_r, only_r, keep_r, from_right, per[1])):
-                        if cand[r] and (
+                            (cand_r, only_r, keep_r, from_right, per[1]))):
+                        if cand[r] and (near or not seen[c]) and (
                                 abs(pts_c[r, 2] - last_z) <= params.repair_tolerance_px * p_c[r]
                                 or abs(pts_c[r, 2] - pred) <= bend * p_c[r]):
                             take[r] = keep[r]
@@ -449,6 +456,10 @@ def _route(left: np.ndarray, det_l: LineDetection, det_r: LineDetection, rect: R
                 if np.isfinite(z):
                     prev_r, prev_z = last_r, last_z
                     last_r, last_z = r, z
+                    seen = [False, False]
+                else:
+                    seen = [seen[0] or bool(np.isfinite(ul[r])),
+                            seen[1] or bool(np.isfinite(ur[r]))]
         xyz[only_l] = from_left[only_l]
         xyz[only_r] = from_right[only_r]
         out_flags[only_l | only_r] |= F.REPAIRED
@@ -485,10 +496,25 @@ def _steady(u: np.ndarray, half: int, max_px: float) -> np.ndarray:
     return out
 
 
+def _clear_of_floor(det: LineDetection, r_b: int, direction: int, floor: float,
+                    sigmas: float = 3.0, ref_rows: tuple[int, int] = (3, 12)) -> bool:
+    """Whether the median peak of the line's rows ``ref_rows`` before the
+    gap edge at ``r_b`` lies ``sigmas`` robust standard deviations (of
+    those peaks) above ``floor``."""
+    r = r_b - direction * np.arange(ref_rows[0], ref_rows[1] + 1)
+    r = r[(r >= 0) & (r < det.centre.size)]
+    p = det.peak[r[np.isfinite(det.centre[r])]]
+    if p.size < 3:
+        return False
+    med = np.median(p)
+    return bool(med - floor >= sigmas * 1.4826 * np.median(np.abs(p - med)))
+
+
 def _hole_gap(rect: Rectification, camera: str, det: LineDetection, u: np.ndarray,
-              edges: list[tuple[int, int, float]]) -> np.ndarray:
+              edges: list[tuple[int, int, float]], floor: float) -> np.ndarray:
     """Rectified rows strictly inside a gap of the camera's line with a
-    hole's edge (``camera_gap_edges``) at both of its ends and rows mostly
+    hole's edge (``camera_gap_edges``) at both of its ends, the line before
+    each clear of the detection floor (``_clear_of_floor``), and rows mostly
     dark (not HELD or SATURATED), and the rows without a rectified column
     (``u``) that run on from them."""
     centre = det.centre
@@ -505,6 +531,8 @@ def _hole_gap(rect: Rectification, camera: str, det: LineDetection, u: np.ndarra
         nb = r_b + 1 + int(after[0])
         inside = det.flags[r_b + 1:nb]
         if (nb, -1) not in ends or 2 * int(np.sum(inside & UNTRUSTED > 0)) >= inside.size:
+            continue
+        if not (_clear_of_floor(det, r_b, 1, floor) and _clear_of_floor(det, nb, -1, floor)):
             continue
         _, v = rectify_points(rect, camera, centre[[r_b, nb]], np.array([r_b, nb], np.float64))
         if not np.all(np.isfinite(v)):
@@ -528,6 +556,11 @@ def _runs_on(u: np.ndarray, rows: int) -> np.ndarray:
     out = np.zeros(n, bool)
     out[inside] = lit[b[inside]] - lit[a[inside]] == 2 * rows + 1
     return out
+
+
+def _dark(u: np.ndarray, rows: int) -> np.ndarray:
+    """Whether ``u`` is NaN on every row within ``rows`` of each row."""
+    return _runs_on(np.where(np.isfinite(u), np.nan, 0.0), rows)
 
 
 def _plane_sure(rect: Rectification, stereo: np.ndarray, good: np.ndarray, plane,

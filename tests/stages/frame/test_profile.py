@@ -12,7 +12,7 @@ from stages.frame.detect import flags as F
 from stages.frame.detect.classical import ClassicalParams, detect_line
 from stages.evaluate import radial_errors
 from stages.geometry import rot_z, turntable_frame
-from stages.frame.profile import frame_profile
+from stages.frame.profile import ProfileParams, camera_gap_edges, frame_profile
 from stages.frame.rectify import rectify_points, stereo_rectification
 from stages.render.presets import default_ambient, default_drum, preset
 from stages.render.rig import CASE_MERGED, Ambient, make_renderer
@@ -510,13 +510,75 @@ def test_blinded_chain_follows_a_slanted_face_and_stops_at_a_jump(seed):
     take_l = np.zeros(n, bool)
     take_r = np.zeros(n, bool)
     _blinded_chain(good, depth, ok & ~good, none, keep, keep, none, blind, pts, pts, px, px,
-                   0.2, CHAIN_GAP_ROWS, CHAIN_BEND_PX, take_l, take_r)
+                   z, np.full(n, np.nan), 0.2, CHAIN_GAP_ROWS, CHAIN_BEND_PX, take_l, take_r)
     expect = np.zeros(n, bool)
     expect[50:jump_at] = True
     expect[120:124] = False
     assert not take_r.any()
     wrong = np.flatnonzero(take_l != expect)
     assert wrong.size == 0, (wrong.tolist(), slope, face, jump_at, jump)
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_blinded_chain_crosses_a_stretch_both_cameras_lost_at_the_same_depth(seed):
+    """One camera blinded over a long stretch, the other's line lost too
+    over part of it (a highlight covers both there, or the line leaves its
+    view): beyond that gap the chain goes on where the ray lies at the
+    depth the profile had before it (within 0.2 px), and from there row by
+    row (before, a gap of more than ``CHAIN_GAP_ROWS`` rows ended the chain,
+    and the rest of the stretch, whose surface around is far, was lost). It
+    does not go on where the ray beyond the gap steps off that depth (a
+    highlight, a step of the surface it cannot tell), nor where the camera
+    had a column in the gap that was not kept (seen and refused, not lost).
+    Gap, step, noise and direction are drawn at random; depths in px of
+    column (1 px a px)."""
+    from stages.frame.profile import CHAIN_BEND_PX, CHAIN_GAP_ROWS, _blinded_chain
+    rng = np.random.default_rng([seed, 24])
+    n = 300
+    z = 300.0 + rng.normal(0.0, float(rng.uniform(0.005, 0.03)), n)
+    gap_a = int(rng.integers(60, 120))
+    gap_b = gap_a + int(rng.integers(CHAIN_GAP_ROWS + 2, 80))
+    step = float(rng.uniform(0.3, 3.0)) * rng.choice([-1, 1])
+    good = np.zeros(n, bool)
+    good[:40] = True
+    if rng.random() < 0.5:        # the good points after the stretch instead
+        good = good[::-1].copy()
+        z = z[::-1].copy()
+        gap_a, gap_b = n - gap_b, n - gap_a
+    col = z.copy()
+    col[gap_a:gap_b] = np.nan     # the ray's camera lost its line there
+    pts = np.stack([np.zeros(n), np.zeros(n), col], axis=1)
+    px = pts.copy()
+    px[:, 2] += 1.0
+    ok = np.isfinite(col) & ~good
+    none = np.zeros(n, bool)
+    blind = ~good
+    keep = np.ones(n, bool)
+    depth = np.where(good, z, np.nan)
+
+    def chain(pts, u, ok):
+        take_l = np.zeros(n, bool)
+        take_r = np.zeros(n, bool)
+        _blinded_chain(good, depth, ok, none, keep, keep, none, blind, pts, pts, px, px,
+                       u, np.full(n, np.nan), 0.2, CHAIN_GAP_ROWS, CHAIN_BEND_PX, take_l,
+                       take_r)
+        assert not take_r.any()
+        return take_l
+
+    take = chain(pts, col, ok)
+    where = (gap_a, gap_b, step)
+    assert np.array_equal(take, ok), where
+    # A step beyond the gap: nothing after it.
+    stepped = pts.copy()
+    far = np.arange(n) >= gap_b if good[0] else np.arange(n) < gap_a
+    stepped[far, 2] += step
+    take = chain(stepped, col, ok)
+    assert not take[far].any() and np.array_equal(take[~far], ok[~far]), where
+    # A column in the gap that was refused: nothing after it either.
+    seen = col.copy()
+    seen[(gap_a + gap_b) // 2] = 300.0
+    take = chain(pts, seen, ok)
+    assert not take[far].any() and np.array_equal(take[~far], ok[~far]), where
 
 
 def _pixel_gauss(x: np.ndarray, c: float, s: float) -> np.ndarray:
@@ -591,3 +653,100 @@ def test_a_double_ray_is_not_taken_where_the_other_camera_is_held(seed):
     assert inner.size > 0
     where = f"{cam} DOUBLE, {other} HELD over rows {start}..{start + length}, frame {k}"
     assert not np.any(prof.flags[inner] & F.REPAIRED), where
+
+
+def faint_cut(det, rows: slice, rng, floor: float):
+    """A detection whose line is faint about ``rows`` and lost over them
+    (HOLE): over the 40 rows either side its peak flickers about 1.2 to 1.6
+    times the detection floor ``floor``, row to row by 20 to 30 % of it (a
+    dim line in noise), and the rows just outside the gap read as fully lit
+    (as a faint line's last rows do by chance), so that the gap has a hole's
+    edges at both ends (``camera_gap_edges``)."""
+    out = type(det)(det.centre.copy(), det.peak.copy(), det.width.copy(), det.flags.copy(),
+                    det.line_width_px, det.seed_row)
+    out.doubt = None if det.doubt is None else det.doubt.copy()
+    a, b = rows.start, rows.stop
+    amp = floor * float(rng.uniform(1.2, 1.6))
+    sigma = amp * float(rng.uniform(0.2, 0.3))
+    for lo, hi in ((max(a - 40, 0), a), (b, min(b + 40, out.peak.size))):
+        out.peak[lo:hi] = np.maximum(amp + rng.normal(0.0, sigma, hi - lo), floor)
+    out.peak[a - 1] = out.peak[b] = 1.2 * amp
+    out.centre[rows] = np.nan
+    out.peak[rows] = 0.0
+    out.flags[rows] = F.HOLE
+    if out.doubt is not None:
+        out.doubt[rows] = np.nan
+    return out
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_a_faint_line_that_drops_out_is_not_taken_for_a_hole(seed):
+    """One camera's line is faint (a peak 1.2 to 1.6 times the detection
+    floor, flickering by a fifth or more) and drops out of detection over a
+    stretch while the other's runs on: a line that close to the floor stops
+    where it merely dims, and its last rows read as fully lit by chance, so
+    the stop has a hole's edges without being a hole's. Those rows come from
+    the other camera's ray on the laser plane, none 0.1 mm off (before, the
+    gap was taken for a hole and the other camera's line there for stray
+    light, and the rows were holes). Stretch, camera, brightness, flicker
+    and frame are drawn at random."""
+    rng, ren, rect, world, k, images, dets, cam, start, length = random_stretch(
+        [seed, 23], 40, 300)
+    _, v = rectify_points(rect, cam, dets[cam].centre[start:start + length],
+                          np.arange(start, start + length, dtype=np.float64))
+    floor = ProfileParams().edge_floor_grey
+    faint = faint_cut(dets[cam], slice(start, start + length), rng, floor)
+    assert len(camera_gap_edges(faint, floor)) >= 2
+    dets[cam] = faint
+    prof = profile_with(images, rect, world, dets)
+    clean = frame_profile(images["left"], images["right"], rect, world, detector)
+    err = radial(ren, prof, k)
+    ok = np.isfinite(err)
+    where = f"{cam} rows {start}..{start + length} faint and lost, frame {k}"
+    assert np.max(np.abs(err[ok])) < 0.1, where
+    v = v[np.isfinite(v)]
+    other = clean.u_right if cam == "left" else clean.u_left
+    runs = np.convolve(np.isfinite(other), np.ones(25), mode="same") == 25
+    inner = np.arange(int(np.ceil(v.min())) + 12, int(np.floor(v.max())) - 12)
+    inner = inner[np.isfinite(clean.xyz[inner, 0]) & runs[inner]]
+    assert inner.size > 0, where
+    assert np.isfinite(prof.xyz[inner, 0]).mean() >= 0.9, where
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_rows_beside_the_other_cameras_gap_are_taken_where_this_ones_line_is_lost_far_and_wide(
+        seed):
+    """One camera has no line over a long stretch (too faint for it), and
+    inside it the other camera's line has a gap (a hole, a covered patch):
+    the rows beside that gap come from the other camera's ray. A lone point
+    is not trusted where the cameras lose the line a few rows apart at a
+    hole's edge (``lone_run_rows``), but this camera's line is lost far and
+    wide here, not at that edge (before, all the rows within
+    ``lone_run_rows`` of the gap were holes). Stretch, camera, gap and frame
+    are drawn at random."""
+    rng, ren, rect, world, k, images, dets, cam, start, length = random_stretch(
+        [seed, 25], 200, 450)
+    other = "right" if cam == "left" else "left"
+    run = ProfileParams().lone_run_rows
+    _, v = rectify_points(rect, cam, dets[cam].centre[start:start + length],
+                          np.arange(start, start + length, dtype=np.float64))
+    v = v[np.isfinite(v)]
+    lo, hi = int(np.ceil(v.min())), int(np.floor(v.max()))
+    gap = int(rng.integers(5, 40))
+    v0 = int(rng.integers(lo + 3 * run, hi - 3 * run - gap))
+    dets[cam] = lost(dets[cam], slice(start, start + length))
+    rows = np.arange(dets[other].centre.size, dtype=np.float64)
+    _, vo = rectify_points(rect, other, dets[other].centre, rows)
+    cut = np.flatnonzero((vo >= v0) & (vo <= v0 + gap))
+    dets[other] = lost(dets[other], slice(int(cut.min()), int(cut.max()) + 1))
+    prof = profile_with(images, rect, world, dets)
+    clean = frame_profile(images["left"], images["right"], rect, world, detector)
+    err = radial(ren, prof, k)
+    ok = np.isfinite(err)
+    where = f"{cam} rows {start}..{start + length} lost, {other} lost about rectified {v0}+{gap}"
+    assert np.max(np.abs(err[ok])) < 0.1, where
+    beside = np.concatenate((np.arange(v0 - run, v0 - 2), np.arange(v0 + gap + 3, v0 + gap + run)))
+    seen = prof.u_left if other == "left" else prof.u_right
+    beside = beside[np.isfinite(clean.xyz[beside, 0]) & np.isfinite(seen[beside])]
+    assert beside.size > 0, where
+    assert np.isfinite(prof.xyz[beside, 0]).mean() >= 0.9, where
