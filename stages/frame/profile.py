@@ -81,13 +81,13 @@ class ProfileParams:
     plane_error_px: float = 0.1
     #: A camera that sees no line on a row lets the other's ray be taken
     #: there (as where it is blinded) only if the other's line runs on for
-    #: this many rows either side, or this one sees no line on any of those
-    #: rows: at a hole's edge the two lose the line a few rows apart
-    #: (``camera_gap_edges``' partly lit rows), and a lone point there is not
-    #: to be trusted. Nor is any ray of the other camera inside a hole as
-    #: this one sees it (``_hole_gap``: its line, clear of the detection
-    #: floor, cut by a hole's edges on both sides, dark between): the sheet
-    #: passes through a hole, and what the other finds there is stray light.
+    #: this many rows either side: at a hole's edge the two lose the line a
+    #: few rows apart (``camera_gap_edges``' partly lit rows), and a lone
+    #: point there is not to be trusted. Nor is any ray of the other camera
+    #: inside a hole as this one sees it (``_hole_gap``: its line, clear of
+    #: the detection floor, cut by a hole's edges on both sides, dark
+    #: between): the sheet passes through a hole, and what the other finds
+    #: there is stray light.
     lone_run_rows: int = 10
     #: A ray is taken (a repair) only where its camera's line is steady:
     #: the robust row-to-row scatter of its column over twice
@@ -1021,25 +1021,18 @@ def _blind(u, flags, u_other, run_rows, hole, out):
     it has none while the other camera's line runs on for ``run_rows`` rows
     either side (too faint for this camera). Where neither camera's line
     runs on, the row is at a hole's edge: the cameras lose the line there a
-    few rows apart, and a lone point is not trusted; unless this camera has
-    no line on any of those rows either (its line is lost far and wide, not
-    at the edge the other's stops at). Inside a hole as this camera sees it
-    (``hole``, ``_hole_gap``) it is never blind: the other camera's light
-    there is stray."""
+    few rows apart, and a lone point is not trusted. Inside a hole as this
+    camera sees it (``hole``, ``_hole_gap``) it is never blind: the other
+    camera's light there is stray."""
     n = u.shape[0]
     lit = np.zeros(n + 1, np.int64)   # rows of the other camera with a line, cumulated
-    own = np.zeros(n + 1, np.int64)   # ... and of this one
     for r in range(n):
         lit[r + 1] = lit[r] + (1 if np.isfinite(u_other[r]) else 0)
-        own[r + 1] = own[r] + (1 if np.isfinite(u[r]) else 0)
     for r in range(n):
         a = r - run_rows
         b = r + run_rows + 1
-        inside = a >= 0 and b <= n
-        runs = inside and lit[b] - lit[a] == b - a
-        dark = inside and own[b] - own[a] == 0
-        out[r] = not hole[r] and ((flags[r] & _HELD_SAT) > 0
-                                  or (not np.isfinite(u[r]) and (runs or dark)))
+        runs = a >= 0 and b <= n and lit[b] - lit[a] == b - a
+        out[r] = not hole[r] and ((flags[r] & _HELD_SAT) > 0 or (not np.isfinite(u[r]) and runs))
 
 
 #: A blinded row continues the profile (``_blinded_chain``) from a point at

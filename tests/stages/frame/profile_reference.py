@@ -347,12 +347,10 @@ def _route(left: np.ndarray, det_l: LineDetection, det_r: LineDetection, rect: R
         hole_l = _hole_gap(rect, "left", det_l, ul, camera_edges["left"], params.edge_floor_grey)
         hole_r = _hole_gap(rect, "right", det_r, ur, camera_edges["right"],
                            params.edge_floor_grey)
-        # ... or none while its line is lost over all the rows around.
-        run = params.lone_run_rows
         blind_l = ~hole_l & ((fl & UNTRUSTED > 0)
-                             | (~np.isfinite(ul) & (_runs_on(ur, run) | _dark(ul, run))))
+                             | (~np.isfinite(ul) & _runs_on(ur, params.lone_run_rows)))
         blind_r = ~hole_r & ((fr & UNTRUSTED > 0)
-                             | (~np.isfinite(ur) & (_runs_on(ul, run) | _dark(ur, run))))
+                             | (~np.isfinite(ur) & _runs_on(ul, params.lone_run_rows)))
         only_l = left_ok & ~good & ~right_ok & blind_r
         only_r = right_ok & ~good & ~left_ok & blind_l
         # The plane is poorly held about the line itself (the points are
@@ -556,11 +554,6 @@ def _runs_on(u: np.ndarray, rows: int) -> np.ndarray:
     out = np.zeros(n, bool)
     out[inside] = lit[b[inside]] - lit[a[inside]] == 2 * rows + 1
     return out
-
-
-def _dark(u: np.ndarray, rows: int) -> np.ndarray:
-    """Whether ``u`` is NaN on every row within ``rows`` of each row."""
-    return _runs_on(np.where(np.isfinite(u), np.nan, 0.0), rows)
 
 
 def _plane_sure(rect: Rectification, stereo: np.ndarray, good: np.ndarray, plane,
