@@ -591,3 +591,44 @@ def test_a_double_ray_is_not_taken_where_the_other_camera_is_held(seed):
     assert inner.size > 0
     where = f"{cam} DOUBLE, {other} HELD over rows {start}..{start + length}, frame {k}"
     assert not np.any(prof.flags[inner] & F.REPAIRED), where
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_a_double_ray_is_not_taken_where_the_other_camera_is_clipped(seed):
+    """As where the other camera is HELD: over a stretch where one camera
+    fits two close peaks as one (DOUBLE, its average a few tenths of a px
+    off the line) the other's line is clipped on some rows (SATURATED, a
+    glint on it, its centre kept): no row there is repaired from the DOUBLE
+    ray, and no point of the frame is 0.1 mm off. (Before, the clipped rows
+    were taken from the DOUBLE ray, 0.3 mm off on a random layout.)
+    Stretch, camera, the DOUBLE centre's pull, the clipped rows and frame
+    are drawn at random."""
+    rng, ren, rect, world, k, images, dets, cam, start, length = random_stretch(
+        [seed, 23], 40, 300)
+    other = "right" if cam == "left" else "left"
+    rows = np.arange(start, start + length)
+    pull = float(rng.uniform(0.3, 0.8)) * (1 if rng.random() < 0.5 else -1)
+    dbl = biased(dets[cam], slice(start, start + length), pull)
+    dbl.flags = dets[cam].flags.copy()
+    dbl.flags[rows] |= F.DOUBLE
+    dets[cam] = dbl
+    # The other camera's rows on the same rectified rows (inside the stretch).
+    _, v_dbl = rectify_points(rect, cam, dbl.centre[rows], rows.astype(np.float64))
+    v_dbl = v_dbl[np.isfinite(v_dbl)]
+    all_rows = np.arange(dets[other].centre.size, dtype=np.float64)
+    _, v_other = rectify_points(rect, other, dets[other].centre, all_rows)
+    inside = np.flatnonzero((v_other >= v_dbl.min() + 2) & (v_other <= v_dbl.max() - 2))
+    clip = biased(dets[other], slice(0, 0), 0.0)
+    clip.flags = dets[other].flags.copy()
+    share = float(rng.uniform(0.3, 1.0))
+    clipped = inside[rng.random(inside.size) < share]
+    clip.flags[clipped] |= F.SATURATED
+    dets[other] = clip
+    prof = profile_with(images, rect, world, dets)
+    v = np.rint(v_other[clipped]).astype(int)
+    where = (f"{cam} DOUBLE {pull:+.2f} px over rows {start}..{start + length}, {other} "
+             f"SATURATED on {share:.0%} of them, frame {k}")
+    assert v.size > 0, where
+    assert not np.any(prof.flags[v] & F.REPAIRED), where
+    err = radial(ren, prof, k)
+    assert np.nanmax(np.abs(err)) < 0.1, where
