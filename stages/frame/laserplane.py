@@ -214,6 +214,15 @@ SCAN_PLANE_MIN_FRAMES = 3
 #: turned by degrees about the profile loses the flange's share of points
 #: (about 5 % of the rows on a drum), one off by tenths of a degree none.
 SCAN_PLANE_SLACK = 0.01
+#: ... and of those, the ones within the same slack of the best score at
+#: this share of the tolerance (dimensionless): a plane turned by tenths
+#: of a degree about the profile moves the flange's step (8 mm off the
+#: line) by less than the tolerance, but not by less than half of it,
+#: while the sheet holds the whole line at both. When every frame sees
+#: the same highlight merged with its line in one camera (a drum of
+#: revolution before a fixed light), the frames that follow it turn
+#: alike, so that their planes cluster as tightly as the sheet's.
+SCAN_PLANE_FINE = 0.5
 #: Points per sample frame ``scan_plane`` scores with (evenly spread).
 SCAN_PLANE_POINTS = 1000
 #: A frame's own plane agrees with the scan's within this angle (deg) and
@@ -253,8 +262,8 @@ def plane_angle_deg(p: np.ndarray, q: np.ndarray) -> float:
 def scan_plane(planes: np.ndarray, points: list[np.ndarray],
                tolerance_mm: float = PRIOR_TOLERANCE_MM, slack: float = SCAN_PLANE_SLACK,
                min_frames: int = SCAN_PLANE_MIN_FRAMES, min_points: int = 50,
-               max_points: int = SCAN_PLANE_POINTS, cluster_deg: float = SCAN_CLUSTER_DEG
-               ) -> ScanPlane | None:
+               max_points: int = SCAN_PLANE_POINTS, cluster_deg: float = SCAN_CLUSTER_DEG,
+               fine: float = SCAN_PLANE_FINE) -> ScanPlane | None:
     """The plane every frame of a scan shares, from a sample of its frames:
     ``planes`` (k, 4) their own planes (n, d; NaN where none), ``points``
     their stereo points (rectified left frame, mm; any plane's, not only
@@ -268,7 +277,9 @@ def scan_plane(planes: np.ndarray, points: list[np.ndarray],
     whole line, flange and dimples included; a plane turned by degrees
     loses them (where the flange is seen). Planes turned by tenths of a
     degree hold as much, so the scan's plane is, among those within
-    ``slack`` of the best score, the one with the most others within
+    ``slack`` of the best score and of those within ``slack`` of the best
+    score at ``fine`` times the tolerance (where the flange's step tells a
+    turn of tenths of a degree), the one with the most others within
     ``cluster_deg`` of it (frames turned each by its own amount spread out,
     the sheet's do not), of those the one whose angles to the others sum
     least: the frames' typical plane, not a refit (a least-squares refit
@@ -294,6 +305,9 @@ def scan_plane(planes: np.ndarray, points: list[np.ndarray],
                      for c in cands])                       # (candidates, frames)
     score = held.mean(axis=1)
     near = np.flatnonzero(score >= score.max() - slack)
+    finer = np.array([np.mean([np.mean(np.abs(p @ c[:3] - c[3]) <= fine * tolerance_mm)
+                               for p in pts]) for c in cands[near]])
+    near = near[finer >= finer.max() - slack]
     unit = cands[near, :3] / np.linalg.norm(cands[near, :3], axis=1, keepdims=True)
     angle = np.arccos(np.clip(np.abs(unit @ unit.T), 0.0, 1.0))
     count = (np.degrees(angle) <= cluster_deg).sum(axis=1)

@@ -18,12 +18,14 @@ SEEDS = range(24)
 FRAMES = 12
 
 
-def _profile(rng: np.random.Generator, flange: bool, sigma: float, rows: int = 2400) -> np.ndarray:
+def _profile(rng: np.random.Generator, flange: bool, sigma: float, rows: int = 2400,
+             depth: float | None = None) -> np.ndarray:
     """One frame's stereo points: a straight line on the sheet at a random
-    depth, the flange's step at its top (seen or not: its rows untrusted),
-    each point moved along the left camera's ray by N(0, sigma) (mm)."""
+    depth (or ``depth``), the flange's step at its top (seen or not: its
+    rows untrusted), each point moved along the left camera's ray by
+    N(0, sigma) (mm)."""
     y = np.linspace(-115.0, 135.0, rows)
-    z = np.full(rows, rng.uniform(430.0, 470.0))
+    z = np.full(rows, rng.uniform(430.0, 470.0) if depth is None else depth)
     top = int(rng.uniform(0.03, 0.08) * rows)
     z[:top] -= 8.0
     p = np.stack([np.full(rows, SHEET[3]), y, z], axis=-1)
@@ -119,3 +121,41 @@ def test_sample_frames_spread_over_the_scan():
     assert np.ptp(np.diff(picks)) <= 1
     assert sample_frames(6, 24) == list(range(6))
     assert sample_frames(100, 0) == [] and sample_frames(0, 24) == []
+
+
+def _turned(rng: np.random.Generator, z0: float, deg: float) -> np.ndarray:
+    """The sheet turned by ``deg`` about the profile's line (along y, at
+    depth ``z0``, without the flange's step), as (n, d)."""
+    a = np.radians(deg)
+    n = np.array([np.cos(a), 0.0, np.sin(a)])
+    return np.array([*n, n @ np.array([SHEET[3], 0.0, z0])])
+
+
+def test_frames_that_turn_alike_do_not_outvote_the_sheet():
+    """Every frame sees the same highlight merged with its line in one
+    camera (a drum of revolution before a fixed light), so the frames whose
+    own fit follows it turn alike, by tenths of a degree about the profile,
+    and cluster as tightly as the frames that keep the sheet, and
+    outnumber them. Within the tolerance the turned planes hold the
+    flange's step as well as the sheet (8 mm off the line, it moves by
+    less than 0.1 mm); at half of it they lose it. The scan's plane is the
+    sheet's (before, the turned cluster won by its count). Turn, counts,
+    depth, flange and noise are drawn at random."""
+    for seed in SEEDS:
+        rng = np.random.default_rng([seed, 31])
+        sigma = rng.uniform(0.02, 0.1)
+        kept = int(rng.integers(3, 6))
+        turned = kept + int(rng.integers(1, 4))
+        deg = rng.uniform(0.4, 0.6) * rng.choice([-1.0, 1.0])
+        depth = rng.uniform(430.0, 470.0)    # one drum: every frame's line at one depth
+        frames, planes = [], []
+        for i in range(kept + turned):
+            p = _profile(rng, True, sigma, depth=depth)
+            z0 = float(np.median(p[:, 2]))
+            jitter = rng.normal(0.0, 0.01)
+            planes.append(_turned(rng, z0, jitter if i < kept else deg + jitter))
+            frames.append(p)
+        scan = scan_plane(np.array(planes), frames)
+        assert scan is not None
+        where = f"seed {seed}: {kept} frames on the sheet, {turned} turned {deg:+.2f} deg"
+        assert plane_angle_deg(scan.plane, SHEET) <= 0.1, where
