@@ -1540,19 +1540,16 @@ def _frame_kernel(centres, peaks, det_flags, det_doubt, sizes, n, step, K, dist,
             # A DOUBLE ray (a diffused line's average, or the line and a
             # narrow highlight beside it averaged) is not taken where the
             # other camera found a line but HELD it (a shoulder on a
-            # highlight's flank, a line with a highlight beside it) or
-            # clipped it (SATURATED: a glint on it): stray light is about
-            # the line there, and nothing tells which DOUBLE reading is the
-            # line (``choose_tracks``' split needs the other camera's line
-            # trusted; the DOUBLE average moves by tenths of a px with its
-            # halves, smoothly, so the rows around cannot tell either).
-            # Where the other's line is covered (HELD or SATURATED without
-            # a centre), the DOUBLE ray is all there is.
+            # highlight's flank, a line with a highlight beside it): stray
+            # light is about the line there, and nothing tells which DOUBLE
+            # reading is the line (``choose_tracks``' split needs the other
+            # camera's line trusted). Where the other's line is covered
+            # (HELD without a centre), the DOUBLE ray is all there is.
             take_l[r] = (only_l and sure_l[r] and not bright_l[r]
-                         and not ((fl[r] & F.DOUBLE) > 0 and (fr[r] & _HELD_SAT) > 0
+                         and not ((fl[r] & F.DOUBLE) > 0 and (fr[r] & F.HELD) > 0
                                   and np.isfinite(ur[r])))
             take_r[r] = (only_r and sure_r[r] and not bright_r[r]
-                         and not ((fr[r] & F.DOUBLE) > 0 and (fl[r] & _HELD_SAT) > 0
+                         and not ((fr[r] & F.DOUBLE) > 0 and (fl[r] & F.HELD) > 0
                                   and np.isfinite(ul[r])))
         # Deep in a long blinded stretch the surface around is far and its
         # interpolation says little: there a ray that continues the profile

@@ -407,9 +407,9 @@ def _route(left: np.ndarray, det_l: LineDetection, det_r: LineDetection, rect: R
         only_l &= sure_l & ~bright_l
         only_r &= sure_r & ~bright_r
         # ... and not from a DOUBLE ray where the other camera found a line
-        # but HELD or clipped (SATURATED) it.
-        only_l &= ~(((fl & F.DOUBLE) > 0) & ((fr & UNTRUSTED) > 0) & np.isfinite(ur))
-        only_r &= ~(((fr & F.DOUBLE) > 0) & ((fl & UNTRUSTED) > 0) & np.isfinite(ul))
+        # but HELD it.
+        only_l &= ~(((fl & F.DOUBLE) > 0) & ((fr & F.HELD) > 0) & np.isfinite(ur))
+        only_r &= ~(((fr & F.DOUBLE) > 0) & ((fl & F.HELD) > 0) & np.isfinite(ul))
         # Blinded rows whose ray continues the profile from the points kept.
         per = [np.abs(ray_plane_points(rect, cam, u_c + 1.0, plane)[:, 2] - pts_c[:, 2])
                for cam, u_c, pts_c in (("left", ul, from_left), ("right", ur, from_right))]
