@@ -31,9 +31,7 @@ the splits, the second track) on the thesis and the layout images apart.
 from __future__ import annotations
 
 import argparse
-import importlib
 import os
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -42,6 +40,10 @@ import cv2
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from benchmarks.gitrev import cached_images, modules_at  # noqa: E402
+
 DATA = ROOT.parent / "shared" / "data"
 SCRATCH = Path(os.environ.get("DETECT_SPEED_SCRATCH", "/tmp/detect_speed"))
 THESIS_FRAMES = (0, 625, 1250, 1875)
@@ -51,33 +53,15 @@ FIELDS = ("centre", "peak", "width", "flags", "doubt")
 
 def old_module(rev: str):
     """``classical`` at git revision ``rev``, with its own ``subpixel``."""
-    sha = subprocess.run(["git", "rev-parse", "--short=12", rev], cwd=ROOT, check=True,
-                         capture_output=True, text=True).stdout.strip()
-    pkg = f"detect_ref_{sha}"
-    where = SCRATCH / pkg
-    where.mkdir(parents=True, exist_ok=True)
-    (where / "__init__.py").write_text("")
-    for name in ("classical", "subpixel"):
-        src = subprocess.run(["git", "show", f"{sha}:stages/frame/detect/{name}.py"], cwd=ROOT,
-                             check=True, capture_output=True, text=True).stdout
-        src = src.replace("from stages.frame.detect.subpixel import",
-                          f"from {pkg}.subpixel import")
-        path = where / f"{name}.py"
-        if not path.exists() or path.read_text() != src:
-            path.write_text(src)
-    sys.path.insert(0, str(SCRATCH))
-    return importlib.import_module(f"{pkg}.classical"), sha
+    mods, sha = modules_at(
+        rev, {"classical": "stages/frame/detect/classical.py",
+              "subpixel": "stages/frame/detect/subpixel.py"},
+        {"stages.frame.detect.subpixel": "subpixel"}, "detect_ref", SCRATCH)
+    return mods["classical"], sha
 
 
 def _cached(name: str, make):
-    path = SCRATCH / f"images-{name}.npz"
-    if path.exists():
-        with np.load(path) as z:
-            return [z[k] for k in sorted(z.files, key=lambda s: int(s[1:]))]
-    images = make()
-    SCRATCH.mkdir(parents=True, exist_ok=True)
-    np.savez(path, **{f"i{i}": im for i, im in enumerate(images)})
-    return images
+    return cached_images(SCRATCH / f"images-{name}.npz", make)
 
 
 def rig_images(layouts: int) -> dict[str, list[np.ndarray]]:

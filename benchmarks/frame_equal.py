@@ -28,9 +28,7 @@ new / old. Rendered frames are cached under ``$FRAME_EQUAL_SCRATCH``
 from __future__ import annotations
 
 import argparse
-import importlib
 import os
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -38,6 +36,10 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from benchmarks.gitrev import cached_images, modules_at  # noqa: E402
+
 SCRATCH = Path(os.environ.get("FRAME_EQUAL_SCRATCH", "/tmp/frame_equal"))
 LAYOUT_SEEDS = tuple(range(1001, 1101))
 DET_FIELDS = ("centre", "peak", "width", "flags", "doubt", "split")
@@ -48,37 +50,18 @@ def old_modules(rev: str):
     """``classical`` and ``profile`` at git revision ``rev``, the first with
     its own ``subpixel``, the second with its own ``filters`` (the rest of
     ``stages`` is the working tree's)."""
-    sha = subprocess.run(["git", "rev-parse", "--short=12", rev], cwd=ROOT, check=True,
-                         capture_output=True, text=True).stdout.strip()
-    pkg = f"frame_ref_{sha}"
-    where = SCRATCH / pkg
-    where.mkdir(parents=True, exist_ok=True)
-    (where / "__init__.py").write_text("")
-    for name, path in (("classical", "stages/frame/detect/classical.py"),
-                       ("subpixel", "stages/frame/detect/subpixel.py"),
-                       ("filters", "stages/filters.py"),
-                       ("profile", "stages/frame/profile.py")):
-        src = subprocess.run(["git", "show", f"{sha}:{path}"], cwd=ROOT, check=True,
-                             capture_output=True, text=True).stdout
-        src = src.replace("from stages.frame.detect.subpixel import", f"from {pkg}.subpixel import")
-        src = src.replace("from stages.filters import", f"from {pkg}.filters import")
-        out = where / f"{name}.py"
-        if not out.exists() or out.read_text() != src:
-            out.write_text(src)
-    sys.path.insert(0, str(SCRATCH))
-    return (importlib.import_module(f"{pkg}.classical"),
-            importlib.import_module(f"{pkg}.profile"), sha)
+    mods, sha = modules_at(
+        rev, {"classical": "stages/frame/detect/classical.py",
+              "subpixel": "stages/frame/detect/subpixel.py",
+              "filters": "stages/filters.py",
+              "profile": "stages/frame/profile.py"},
+        {"stages.frame.detect.subpixel": "subpixel", "stages.filters": "filters"},
+        "frame_ref", SCRATCH)
+    return mods["classical"], mods["profile"], sha
 
 
 def _cached(name: str, make):
-    path = SCRATCH / f"{name}.npz"
-    if path.exists():
-        with np.load(path) as z:
-            return [z[k] for k in sorted(z.files, key=lambda s: int(s[1:]))]
-    images = make()
-    SCRATCH.mkdir(parents=True, exist_ok=True)
-    np.savez(path, **{f"i{i}": im for i, im in enumerate(images)})
-    return images
+    return cached_images(SCRATCH / f"{name}.npz", make)
 
 
 def scenes(thesis_frames: int, layouts: int, frames: int) -> list[tuple]:
