@@ -5,18 +5,22 @@ import numpy as np
 from stages.filters import running_nanmedian
 
 
+def _numpy_running(x: np.ndarray, half: int) -> np.ndarray:
+    """``np.nanmedian`` over the window of ``half`` either side, NaN-padded."""
+    pad = np.pad(x, half, constant_values=np.nan)
+    win = np.lib.stride_tricks.sliding_window_view(pad, 2 * half + 1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return np.nanmedian(win, axis=1)
+
+
 def test_running_nanmedian_matches_numpy():
     rng = np.random.default_rng(0)
     x = rng.normal(size=200)
     x[rng.random(200) < 0.3] = np.nan
     x[50:70] = np.nan
     for half in (0, 1, 5, 12):
-        pad = np.pad(x, half, constant_values=np.nan)
-        win = np.lib.stride_tricks.sliding_window_view(pad, 2 * half + 1)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            want = np.nanmedian(win, axis=1)
-        np.testing.assert_array_equal(running_nanmedian(x, half), want)
+        np.testing.assert_array_equal(running_nanmedian(x, half), _numpy_running(x, half))
 
 
 def test_running_nanmedian_matches_numpy_on_ties_infinities_and_long_windows():
@@ -33,12 +37,7 @@ def test_running_nanmedian_matches_numpy_on_ties_infinities_and_long_windows():
             x = rng.choice([0.0, 1.0, -1.0, 2.5, np.inf, -np.inf], n)
         x[rng.random(n) < rng.random() * 0.5] = np.nan
         half = int(rng.integers(0, 110))
-        pad = np.pad(x, half, constant_values=np.nan)
-        win = np.lib.stride_tricks.sliding_window_view(pad, 2 * half + 1)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            want = np.nanmedian(win, axis=1)
-        np.testing.assert_array_equal(running_nanmedian(x, half), want)
+        np.testing.assert_array_equal(running_nanmedian(x, half), _numpy_running(x, half))
 
 
 def test_running_nanmedian_rows_equals_numpy_on_padded_windows():

@@ -76,6 +76,17 @@ def summary(err: np.ndarray) -> tuple[int, float, float]:
     return int(ok.sum()), float(np.sqrt(np.mean(err[ok] ** 2))), float(np.abs(err[ok]).max())
 
 
+def _inner_rows(v: np.ndarray, clean, cam: str) -> np.ndarray:
+    """The rectified rows ``v`` of a stretch where the clean frame has points,
+    but for those near its ends and near a hole (the other camera's line must
+    run on either side, ``lone_run_rows``)."""
+    v = v[np.isfinite(v)]
+    other = clean.u_right if cam == "left" else clean.u_left
+    runs = np.convolve(np.isfinite(other), np.ones(25), mode="same") == 25
+    inner = np.arange(int(np.ceil(v.min())) + 12, int(np.floor(v.max())) - 12)
+    return inner[np.isfinite(clean.xyz[inner, 0]) & runs[inner]]
+
+
 # -- a clean render -------------------------------------------------------------------------------
 @pytest.mark.parametrize("k", range(FRAMES))
 def test_clean_profile_is_accurate(k):
@@ -293,14 +304,7 @@ def test_rows_one_camera_does_not_see_are_taken_from_the_other(seed):
     ok = np.isfinite(err)
     where = f"{cam} rows {start}..{start + length} without a line, frame {k}"
     assert np.max(np.abs(err[ok])) < 0.1, where
-    # The stretch's rectified rows where the clean frame has points, but
-    # for those near its ends and near a hole (the other camera's line must
-    # run on either side, ``lone_run_rows``).
-    v = v[np.isfinite(v)]
-    other = clean.u_right if cam == "left" else clean.u_left
-    runs = np.convolve(np.isfinite(other), np.ones(25), mode="same") == 25
-    inner = np.arange(int(np.ceil(v.min())) + 12, int(np.floor(v.max())) - 12)
-    inner = inner[np.isfinite(clean.xyz[inner, 0]) & runs[inner]]
+    inner = _inner_rows(v, clean, cam)
     assert inner.size > 0, where
     assert np.isfinite(prof.xyz[inner, 0]).mean() >= 0.9, where
     assert np.all(prof.flags[inner][np.isfinite(prof.xyz[inner, 0])] & F.REPAIRED), where
@@ -704,10 +708,6 @@ def test_a_faint_line_that_drops_out_is_not_taken_for_a_hole(seed):
     ok = np.isfinite(err)
     where = f"{cam} rows {start}..{start + length} faint and lost, frame {k}"
     assert np.max(np.abs(err[ok])) < 0.1, where
-    v = v[np.isfinite(v)]
-    other = clean.u_right if cam == "left" else clean.u_left
-    runs = np.convolve(np.isfinite(other), np.ones(25), mode="same") == 25
-    inner = np.arange(int(np.ceil(v.min())) + 12, int(np.floor(v.max())) - 12)
-    inner = inner[np.isfinite(clean.xyz[inner, 0]) & runs[inner]]
+    inner = _inner_rows(v, clean, cam)
     assert inner.size > 0, where
     assert np.isfinite(prof.xyz[inner, 0]).mean() >= 0.9, where
