@@ -7,6 +7,7 @@ point, the distance to the golden surface along the golden's outward normal
 """
 from __future__ import annotations
 
+from concurrent.futures import Executor
 from dataclasses import dataclass
 
 import numpy as np
@@ -266,12 +267,21 @@ def grid_points(points: np.ndarray, golden: GoldenReference,
     return GridPoints(z, ids, rho, dev, int(golden.radius.shape[1]), carried)
 
 
-def maps_from_points(gp: GridPoints, golden: GoldenReference) -> tuple["DeviationMap", np.ndarray]:
-    """The deviation map and the radius map (bin medians) of ``grid_points``."""
+def maps_from_points(gp: GridPoints, golden: GoldenReference, pool: Executor | None = None
+                     ) -> tuple["DeviationMap", np.ndarray]:
+    """The deviation map and the radius map (bin medians) of ``grid_points``;
+    with ``pool`` the radius map is made on one of its threads beside the
+    deviation map (the same maps)."""
     n_a, n_z = golden.radius.shape
-    radius = binned_median(gp.ids, gp.rho_mm, n_a * n_z).reshape(n_a, n_z).astype(np.float32)
+
+    def radius_map() -> np.ndarray:
+        return binned_median(gp.ids, gp.rho_mm, n_a * n_z).reshape(n_a, n_z).astype(np.float32)
+
+    radius = pool.submit(radius_map) if pool is not None else radius_map()
     ok = np.isfinite(gp.dev_mm)
     dev = binned_median(gp.ids[ok], gp.dev_mm[ok], n_a * n_z).reshape(n_a, n_z)
+    if pool is not None:
+        radius = radius.result()
     return DeviationMap(dev.astype(np.float32), golden.angle_rad, golden.z_mm), radius
 
 

@@ -14,12 +14,11 @@ from dataclasses import dataclass, field, replace
 import warnings
 
 import numpy as np
-from scipy.ndimage import binary_dilation
 
 from schemas.product import ProductSpec
 from stages.part.defects import DefectParams, find_defects
 from stages.part.scratches import ScratchParams, refine_scratch
-from stages.part.segmentation import Defect, label_periodic, noise_sigma
+from stages.part.segmentation import Defect, dilate_line, label_periodic, noise_sigma
 from stages.part.deviation import GridPoints, finite_rows, grid_points, maps_from_points
 from stages.filters import nanmedian_axis
 from stages.part.form import FormParams, FormResult, measure_form, profile_height_mm
@@ -96,7 +95,8 @@ class PartInspection:
 
 
 def inspectable(dev: np.ndarray, golden: GoldenReference, params: InspectParams,
-                min_rim_diameter_mm: float | None = None) -> np.ndarray:
+                min_rim_diameter_mm: float | None = None,
+                golden_judged: np.ndarray | None = None) -> np.ndarray:
     """Where the map can be judged for defects: not at a step of the golden
     surface, not in a height band much noisier than the rest, not on the rim
     of a hole or of the part's ends (bool, like ``dev``).
@@ -108,20 +108,36 @@ def inspectable(dev: np.ndarray, golden: GoldenReference, params: InspectParams,
     patch is a dropout (rows where the golden's line was lost in a few
     frames), with surface all round it: guarded, a strip of such patches
     became a band twice the guard wide where nothing was judged, and cut a
-    dent or bump across it in two."""
-    with np.errstate(invalid="ignore"):
-        slope = np.abs(np.gradient(golden.radius.astype(np.float64), golden.z_step_mm, axis=1))
-    steep = np.nan_to_num(slope, nan=0.0) > params.max_surface_slope
-    guard = max(int(round(params.steep_guard_mm / golden.z_step_mm)), 0)
-    if guard:
-        steep = binary_dilation(steep, structure=np.ones((1, 2 * guard + 1), bool))
+    dent or bump across it in two.
+
+    ``golden_judged`` is ``golden_inspectable(golden, params,
+    min_rim_diameter_mm)`` when made beforehand (it depends on the golden
+    alone: ``inspect_part`` makes it beside the registration)."""
+    if golden_judged is None:
+        golden_judged = golden_inspectable(golden, params, min_rim_diameter_mm)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         resid = dev - nanmedian_axis(dev, 0, keepdims=True)
         sigma_z = 1.4826 * nanmedian_axis(np.abs(resid), 0)
         typical = np.nanmedian(sigma_z)
     noisy = np.nan_to_num(sigma_z, nan=np.inf) > params.noisy_band_factor * typical
-    rim = np.zeros(dev.shape, bool)
+    with np.errstate(invalid="ignore"):
+        gross = np.abs(dev) > params.gross_mm
+    return golden_judged & ~noisy[None, :] & ~gross
+
+
+def golden_inspectable(golden: GoldenReference, params: InspectParams,
+                       min_rim_diameter_mm: float | None = None) -> np.ndarray:
+    """The part of ``inspectable`` that depends on the golden alone: not at
+    a step of its surface, not on the rim of a hole or of the part's ends
+    (bool, the golden's grid)."""
+    with np.errstate(invalid="ignore"):
+        slope = np.abs(np.gradient(golden.radius.astype(np.float64), golden.z_step_mm, axis=1))
+    steep = np.nan_to_num(slope, nan=0.0) > params.max_surface_slope
+    guard = max(int(round(params.steep_guard_mm / golden.z_step_mm)), 0)
+    if guard:
+        steep = dilate_line(steep, guard, axis=1)
+    rim = np.zeros(golden.radius.shape, bool)
     if params.hole_guard_mm > 0:
         ga = max(int(round(params.hole_guard_mm / golden.arc_mm)), 0)
         gz = max(int(round(params.hole_guard_mm / golden.z_step_mm)), 0)
@@ -130,14 +146,12 @@ def inspectable(dev: np.ndarray, golden: GoldenReference, params: InspectParams,
                       else min_rim_diameter_mm)
         # Dilate along each axis (a cross-shaped, axis-aligned guard), the
         # angle axis wrapping around the turn.
-        rim = binary_dilation(empty, structure=np.ones((1, 2 * gz + 1), bool)) if gz else empty
+        rim = dilate_line(empty, gz, axis=1) if gz else empty
         if ga:
             padded = np.concatenate([rim[-ga:], rim, rim[:ga]])
-            rim = binary_dilation(padded, structure=np.ones((2 * ga + 1, 1), bool))[ga:-ga]
+            rim = dilate_line(padded, ga, axis=0)[ga:-ga]
         rim &= np.isfinite(golden.radius)
-    with np.errstate(invalid="ignore"):
-        gross = np.abs(dev) > params.gross_mm
-    return ~steep & ~noisy[None, :] & ~rim & ~gross
+    return ~steep & ~rim
 
 
 def _rims(empty: np.ndarray, golden: GoldenReference, min_diameter_mm: float) -> np.ndarray:
@@ -347,6 +361,20 @@ def _holes_and_form(radius: np.ndarray, gp: GridPoints, order: np.ndarray, start
     return holes, expected, sizes, form
 
 
+def _golden_side(golden: GoldenReference, nominal_holes: list[NominalHole] | None,
+                 params: InspectParams
+                 ) -> tuple[list[NominalHole], HoleParams, np.ndarray]:
+    """``inspect_part``'s work on the golden alone: its expected holes (the
+    ones given, else ``golden_holes``), the hole search sized to them
+    (``_pattern_hole_params``) and ``golden_inspectable`` with that search's
+    least diameter."""
+    if nominal_holes is None:
+        nominal_holes = golden_holes(golden, params.holes, params.hole_size_band)
+    hole_params = _pattern_hole_params(nominal_holes, params)
+    return (nominal_holes, hole_params,
+            golden_inspectable(golden, params, hole_params.min_diameter_mm))
+
+
 def inspect_part(xyz: np.ndarray, angles_rad: np.ndarray, golden: GoldenReference,
                  spec: ProductSpec, nominal_holes: list[NominalHole] | None = None,
                  params: InspectParams = InspectParams(),
@@ -377,33 +405,37 @@ def inspect_part(xyz: np.ndarray, angles_rad: np.ndarray, golden: GoldenReferenc
     RegistrationError
         When the part cannot be registered reliably (the reason is given).
     """
-    pts, frame_ids = part_points(xyz, angles_rad)
-    reg = register(pts, golden, params.register)
-    gp = grid_points(pts, golden, reg.transform, frame_ids, _per_point(edge_rows, xyz))
-    # the height from the points themselves (only z of the registered part)
-    row_mm = row_spacing_mm(xyz)
-    height_mm = profile_height_mm(pts @ reg.transform[2, :3] + reg.transform[2, 3], frame_ids,
-                                  row_mm)
-    del pts, frame_ids
-    dev_map, radius = maps_from_points(gp, golden)
-    dev = dev_map.dev_mm
-    angle_deg = np.degrees(golden.angle_rad)
-    arc = golden.arc_mm
-    sector_deg = scan_sector_deg(angles_rad)
-    partial = sector_deg < 360.0 - 0.5 * np.degrees(golden.angle_step_rad)
-    full = not partial and np.isfinite(radius).any(axis=1).mean() > 0.98
-    order, starts = gp.by_angle(radius.shape[0])
-    if nominal_holes is None:
-        nominal_holes = golden_holes(golden, params.holes, params.hole_size_band)
-    hole_params = _pattern_hole_params(nominal_holes, params)
-    # Holes and form need the radius map and the points only: on a pool
-    # they run beside the defects.
+    # What depends on the golden alone (its expected holes, the hole search
+    # sized to them, where its surface can be judged) is made on a pool
+    # thread beside the registration; holes and form need the radius map
+    # and the points only, and run beside the defects. The results are the
+    # same on any number of threads.
     pool = ThreadPoolExecutor(params.threads) if params.threads > 1 else None
     try:
+        side = (pool.submit(_golden_side, golden, nominal_holes, params)
+                if pool is not None else None)
+        pts, frame_ids = part_points(xyz, angles_rad)
+        reg = register(pts, golden, params.register)
+        gp = grid_points(pts, golden, reg.transform, frame_ids, _per_point(edge_rows, xyz))
+        # the height from the points themselves (only z of the registered part)
+        row_mm = row_spacing_mm(xyz)
+        height_mm = profile_height_mm(pts @ reg.transform[2, :3] + reg.transform[2, 3],
+                                      frame_ids, row_mm)
+        del pts, frame_ids
+        dev_map, radius = maps_from_points(gp, golden, pool=pool)
+        dev = dev_map.dev_mm
+        angle_deg = np.degrees(golden.angle_rad)
+        arc = golden.arc_mm
+        sector_deg = scan_sector_deg(angles_rad)
+        partial = sector_deg < 360.0 - 0.5 * np.degrees(golden.angle_step_rad)
+        full = not partial and np.isfinite(radius).any(axis=1).mean() > 0.98
+        order, starts = gp.by_angle(radius.shape[0])
+        nominal_holes, hole_params, golden_judged = (
+            side.result() if side is not None else _golden_side(golden, nominal_holes, params))
         holes_args = (radius, gp, order, starts, golden, spec, nominal_holes, hole_params,
                       params, row_mm, height_mm, partial)
         holes_form = pool.submit(_holes_and_form, *holes_args) if pool is not None else None
-        judged = inspectable(dev, golden, params, hole_params.min_diameter_mm)
+        judged = inspectable(dev, golden, params, hole_params.min_diameter_mm, golden_judged)
         dev_judged = np.where(judged, dev, np.nan)
         defects, labels = find_defects(dev_judged, golden.z_mm, angle_deg, arc, golden.z_step_mm,
                                        params.defects, params.scratches, wrap=full, pool=pool)

@@ -16,6 +16,7 @@ beyond ``max_rz_deg``. A fit that fails acceptance raises
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Sequence
 
 import numpy as np
@@ -187,9 +188,13 @@ class GoldenReference:
     def z_mm(self) -> np.ndarray:
         return self.z0_mm + (np.arange(self.radius.shape[1]) + 0.5) * self.z_step_mm
 
-    @property
+    @cached_property
     def arc_mm(self) -> float:
-        """An angle bin's length along the circumference at the median radius (mm)."""
+        """An angle bin's length along the circumference at the median radius (mm).
+
+        Computed once per reference (a nanmedian of the whole radius map, a
+        few tens of ms: an inspection asks for it a handful of times); the
+        arrays of a reference are not changed after it is made."""
         return float(np.nanmedian(self.radius)) * self.angle_step_rad
 
     def grid_ids(self, points: np.ndarray, frame_ids: np.ndarray | None = None
@@ -297,8 +302,12 @@ def _pcd(points: np.ndarray) -> "open3d.geometry.PointCloud":
 
 def _finite(points: np.ndarray) -> np.ndarray:
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    ok = np.isfinite(p).all(axis=1)
-    return p if ok.all() else p[ok]
+    # A part's points come finite (``part_points``): one reduction over the
+    # whole array says so (numpy's reduction over the short axis of each
+    # row costs some 50 ms on a part).
+    if np.isfinite(p).all():
+        return p
+    return p[np.isfinite(p).all(axis=1)]
 
 
 def _outward_normals(pcd: "open3d.geometry.PointCloud", params: GoldenParams) -> np.ndarray:

@@ -22,7 +22,7 @@ from stages.part.unwrap import binned_median
 
 from stages.part.segmentation import (Defect, MAD_TO_SIGMA, angle_at, as_defect, band_noise_scale,
                                       check_grid, check_map, components, describe_component,
-                                      detrend_map, hysteresis)
+                                      detrend_map, finite_mad, hysteresis)
 
 
 @dataclass(frozen=True)
@@ -322,10 +322,10 @@ def _length_candidates(local: np.ndarray, length: float, z_mm: np.ndarray,
         # estimated from every (nf / 4)-th frame, which holds the same.
         stride = max(1, int(round(length / arc_mm_per_frame)) // 4)
         sample = resp[::stride]
-        finite = sample[np.isfinite(sample)]
-        if finite.size == 0:
+        mad = finite_mad(np.ascontiguousarray(sample))  # NaN: no finite value
+        if mad != mad:
             continue
-        sigma = MAD_TO_SIGMA * float(np.median(np.abs(finite - np.median(finite))))
+        sigma = MAD_TO_SIGMA * float(mad)
         if not sigma > 0:
             continue
         scale = (band_noise_scale(resp, stride=stride)[0] if params.per_height_noise

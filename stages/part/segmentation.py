@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
-from stages.filters import nanmedian_axis
+from stages.filters import _select, nanmedian_axis
 from stages.jit import njit
 
 KINDS = ("dent", "bump", "scratch")
@@ -113,12 +113,78 @@ def noise_sigma(dev: np.ndarray) -> float:
         Sigma (mm); 0 when fewer than 3 valid bins lie side by side.
     """
     dev = check_map(dev)
-    h = dev[:, :-2] - 2.0 * dev[:, 1:-1] + dev[:, 2:]
-    h = h[np.isfinite(h)]
-    if h.size == 0:
+    # The finite second differences and the median of their distance to
+    # their median, by selection in one compiled pass (np.median's values:
+    # a median is the same number whichever way it is found).
+    mad = _second_diff_mad(np.ascontiguousarray(dev))
+    if mad != mad:
         return 0.0
-    mad = np.median(np.abs(h - np.median(h)))
     return float(MAD_TO_SIGMA * mad / np.sqrt(_SECOND_DIFF_VAR))
+
+
+@njit(cache=True, nogil=True)
+def _median_of(buf, n):
+    """np.median of ``buf[:n]`` (finite values, n >= 1), reordering it: the
+    middle one, or the mean of the two middle ones."""
+    lo, hi = (n - 1) // 2, n // 2
+    _select(buf, n, lo)
+    low = buf[lo]
+    if hi == lo:
+        return low
+    high = buf[hi]  # the smallest of those after the lower middle
+    for j in range(hi + 1, n):
+        if buf[j] < high:
+            high = buf[j]
+    return (low + high) / 2.0
+
+
+def finite_mad(values: np.ndarray) -> float:
+    """``np.median(np.abs(f - np.median(f)))`` of the finite values ``f`` of
+    a 2D array (unscaled), by selection in one compiled pass; NaN when none
+    is finite."""
+    v = np.ascontiguousarray(values, dtype=np.float64)
+    if v.ndim != 2:
+        raise ValueError(f"expected a 2D array, got shape {v.shape}")
+    return float(_finite_mad(v))
+
+
+@njit(cache=True, nogil=True)
+def _finite_mad(v):
+    buf = np.empty(v.size)
+    n = 0
+    for i in range(v.shape[0]):
+        for j in range(v.shape[1]):
+            x = v[i, j]
+            if np.isfinite(x):
+                buf[n] = x
+                n += 1
+    if n == 0:
+        return np.nan
+    med = _median_of(buf, n)
+    for k in range(n):
+        buf[k] = np.abs(buf[k] - med)
+    return _median_of(buf, n)
+
+
+@njit(cache=True, nogil=True)
+def _second_diff_mad(dev):
+    """``np.median(np.abs(h - np.median(h)))`` of the finite second
+    differences ``h`` along z of a map; NaN when there is none."""
+    n_f, n_z = dev.shape
+    buf = np.empty(n_f * max(n_z - 2, 0))
+    n = 0
+    for i in range(n_f):
+        for j in range(n_z - 2):
+            h = dev[i, j] - 2.0 * dev[i, j + 1] + dev[i, j + 2]
+            if np.isfinite(h):
+                buf[n] = h
+                n += 1
+    if n == 0:
+        return np.nan
+    med = _median_of(buf, n)
+    for k in range(n):
+        buf[k] = np.abs(buf[k] - med)
+    return _median_of(buf, n)
 
 
 def detrend_map(dev: np.ndarray) -> np.ndarray:
@@ -286,6 +352,62 @@ def _grow_from_seeds(score, high, low, wrap, labels):
             if labels[f, z] == -1:
                 n += 1
                 _flood(grow, labels, stack, f, z, n, wrap)
+
+
+def dilate_line(mask: np.ndarray, half: int, axis: int) -> np.ndarray:
+    """``scipy.ndimage.binary_dilation(mask, structure)`` of a 2D bool mask
+    with a line of ``2 * half + 1`` ones along ``axis`` (0 or 1) as its
+    structure, outside the mask counting as False: whether any pixel within
+    ``half`` along that axis is set. The same booleans, in one compiled
+    pass with a running count (scipy's dilation walks the structure per
+    pixel: some 50 ms on a part's map)."""
+    m = np.ascontiguousarray(mask, dtype=np.bool_)
+    if m.ndim != 2 or axis not in (0, 1):
+        raise ValueError(f"expected a 2D mask and axis 0 or 1, got shape {m.shape}, axis {axis}")
+    half = int(half)
+    if half < 0:
+        raise ValueError(f"half must be >= 0, got {half}")
+    out = np.empty(m.shape, np.bool_)
+    if m.size:
+        (_dilate_rows if axis == 1 else _dilate_cols)(m, half, out)
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _dilate_rows(m, half, out):
+    n_r, n_c = m.shape
+    for i in range(n_r):
+        count = 0
+        for j in range(min(half, n_c)):
+            count += m[i, j]
+        for j in range(n_c):
+            k = j + half
+            if k < n_c:
+                count += m[i, k]
+            k = j - half - 1
+            if k >= 0:
+                count -= m[i, k]
+            out[i, j] = count > 0
+
+
+@njit(cache=True, nogil=True)
+def _dilate_cols(m, half, out):
+    n_r, n_c = m.shape
+    count = np.zeros(n_c, np.int64)
+    for i in range(min(half, n_r)):
+        for j in range(n_c):
+            count[j] += m[i, j]
+    for i in range(n_r):
+        k = i + half
+        if k < n_r:
+            for j in range(n_c):
+                count[j] += m[k, j]
+        k = i - half - 1
+        if k >= 0:
+            for j in range(n_c):
+                count[j] -= m[k, j]
+        for j in range(n_c):
+            out[i, j] = count[j] > 0
 
 
 def label_periodic(mask: np.ndarray, wrap: bool) -> np.ndarray:

@@ -294,3 +294,29 @@ def test_grid_points_keeps_the_finite_points_on_the_grid_in_order(seed):
         np.testing.assert_allclose(gp.z_mm, z_ref, rtol=0, atol=1e-9)
         np.testing.assert_allclose(gp.rho_mm, rho_ref, rtol=0, atol=1e-9)
         np.testing.assert_array_equal(gp.carried, carried_ref)
+
+
+def test_maps_from_points_on_a_pool_are_the_same_maps():
+    """The radius map made on a pool thread beside the deviation map: the
+    same arrays as one after the other, and the bins' medians."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from stages.part.deviation import GridPoints, maps_from_points
+    from stages.part.register import GoldenReference
+
+    rng = np.random.default_rng(5)
+    n_a, n_z, n = 40, 30, 20_000
+    g = GoldenReference(np.zeros((1, 3), np.float32), np.zeros((1, 3), np.float32),
+                        np.full((n_a, n_z), 100.0, np.float32), 2 * np.pi / n_a, 0.0, 0.5)
+    ids = rng.integers(0, n_a * n_z - 50, n)  # the last bins empty
+    dev = rng.normal(0, 0.01, n)
+    dev[rng.random(n) < 0.1] = np.nan
+    gp = GridPoints(rng.uniform(0, 15, n), ids, 100.0 + rng.normal(0, 0.01, n), dev, n_z)
+    want_dev, want_radius = maps_from_points(gp, g)
+    with ThreadPoolExecutor(2) as pool:
+        got_dev, got_radius = maps_from_points(gp, g, pool=pool)
+    np.testing.assert_array_equal(got_dev.dev_mm, want_dev.dev_mm)
+    np.testing.assert_array_equal(got_radius, want_radius)
+    assert np.isnan(got_radius.ravel()[-50:]).all()
+    b = int(ids[0])
+    assert got_radius.ravel()[b] == np.float32(np.median(gp.rho_mm[ids == b]))

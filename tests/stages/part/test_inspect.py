@@ -204,3 +204,72 @@ def test_a_band_the_line_was_lost_in_every_frame_is_noted_not_passed_silently():
         assert len(note) == 1, got.verdict.notes
         z0, z1 = (float(v) for v in note[0].split("most at z ")[1].split(" mm")[0].split("-"))
         assert abs(z0 - lo) < 2.0 and abs(z1 - hi) < 2.0, (note, lo, hi)
+
+
+def _inspectable_scipy(dev, golden, params, min_rim_diameter_mm=None):
+    """``inspectable`` as it was written with scipy's dilations (0.13.0),
+    the reference of the compiled one."""
+    import warnings
+
+    from scipy.ndimage import binary_dilation
+
+    from stages.part.inspect import _rims
+
+    with np.errstate(invalid="ignore"):
+        slope = np.abs(np.gradient(golden.radius.astype(np.float64), golden.z_step_mm, axis=1))
+    steep = np.nan_to_num(slope, nan=0.0) > params.max_surface_slope
+    guard = max(int(round(params.steep_guard_mm / golden.z_step_mm)), 0)
+    if guard:
+        steep = binary_dilation(steep, structure=np.ones((1, 2 * guard + 1), bool))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        resid = dev - np.nanmedian(dev, axis=0, keepdims=True)
+        sigma_z = 1.4826 * np.nanmedian(np.abs(resid), axis=0)
+        typical = np.nanmedian(sigma_z)
+    noisy = np.nan_to_num(sigma_z, nan=np.inf) > params.noisy_band_factor * typical
+    rim = np.zeros(dev.shape, bool)
+    if params.hole_guard_mm > 0:
+        ga = max(int(round(params.hole_guard_mm / golden.arc_mm)), 0)
+        gz = max(int(round(params.hole_guard_mm / golden.z_step_mm)), 0)
+        empty = _rims(~np.isfinite(golden.radius), golden,
+                      params.holes.min_diameter_mm if min_rim_diameter_mm is None
+                      else min_rim_diameter_mm)
+        rim = binary_dilation(empty, structure=np.ones((1, 2 * gz + 1), bool)) if gz else empty
+        if ga:
+            padded = np.concatenate([rim[-ga:], rim, rim[:ga]])
+            rim = binary_dilation(padded, structure=np.ones((2 * ga + 1, 1), bool))[ga:-ga]
+        rim &= np.isfinite(golden.radius)
+    with np.errstate(invalid="ignore"):
+        gross = np.abs(dev) > params.gross_mm
+    return ~steep & ~noisy[None, :] & ~rim & ~gross
+
+
+def test_inspectable_is_the_scipy_formula_and_its_golden_part_may_be_made_first():
+    """Random goldens (holes, dropouts, a step, the part's ends) and maps
+    (noisy bands, stray points): the compiled dilations judge the same bins
+    as scipy's, and ``golden_inspectable`` made beforehand (as
+    ``inspect_part`` does beside the registration) changes nothing."""
+    from stages.part.inspect import golden_inspectable
+
+    for seed in range(4):
+        rng = np.random.default_rng([seed, 17])
+        n_a, n_z = int(rng.integers(200, 600)), int(rng.integers(80, 200))
+        radius = np.full((n_a, n_z), 247.5, np.float32)
+        radius[:, int(n_z * rng.uniform(0.3, 0.7)):] += 2.0  # a step face
+        radius[:, :int(rng.integers(1, 6))] = np.nan  # off the part
+        for _ in range(int(rng.integers(2, 8))):  # holes and dropouts
+            f, j = rng.integers(0, n_a), rng.integers(0, n_z)
+            radius[f:f + rng.integers(1, 30), j:j + rng.integers(1, 30)] = np.nan
+        g = GoldenReference(np.zeros((1, 3), np.float32), np.zeros((1, 3), np.float32), radius,
+                            2 * np.pi / n_a * rng.uniform(0.5, 4), 0.0, rng.uniform(0.1, 0.5))
+        dev = rng.normal(0, 0.004, radius.shape)
+        dev[:, rng.integers(0, n_z, 3)] *= 5  # noisy bands
+        dev[rng.integers(0, n_a, 5), rng.integers(0, n_z, 5)] = 10.0  # stray points
+        dev[~np.isfinite(radius)] = np.nan
+        for rim_mm in (None, 3.0):
+            for params in (InspectParams(), replace(InspectParams(), hole_guard_mm=0.0),
+                           replace(InspectParams(), steep_guard_mm=0.0, hole_guard_mm=2.5)):
+                want = _inspectable_scipy(dev, g, params, rim_mm)
+                np.testing.assert_array_equal(inspectable(dev, g, params, rim_mm), want)
+                first = golden_inspectable(g, params, rim_mm)
+                np.testing.assert_array_equal(inspectable(dev, g, params, rim_mm, first), want)

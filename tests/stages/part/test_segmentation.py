@@ -51,3 +51,56 @@ def test_hysteresis_equals_labelling_every_component(seed):
         got = hysteresis(score, high, low, wrap)
         assert got.dtype == np.int32
         np.testing.assert_array_equal(got, _hysteresis_by_labels(score, high, low, wrap))
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_dilate_line_is_scipys_binary_dilation_by_a_line(seed):
+    """The compiled running-count dilation gives scipy's booleans, on either
+    axis, for guards shorter and longer than the map, sparse and dense."""
+    from scipy.ndimage import binary_dilation
+
+    from stages.part.segmentation import dilate_line
+
+    rng = np.random.default_rng([seed, 22])
+    for _ in range(12):
+        shape = (int(rng.integers(1, 60)), int(rng.integers(1, 60)))
+        mask = rng.random(shape) < rng.choice([0.005, 0.05, 0.3, 0.8])
+        half = int(rng.integers(0, 15))
+        for axis in (0, 1):
+            line = np.ones((2 * half + 1, 1) if axis == 0 else (1, 2 * half + 1), bool)
+            got = dilate_line(mask, half, axis)
+            assert got.dtype == bool and got.shape == mask.shape
+            np.testing.assert_array_equal(got, binary_dilation(mask, structure=line))
+
+
+def test_noise_sigma_and_finite_mad_are_numpys_medians():
+    """The compiled selections give np.median's numbers to the bit: maps
+    with NaN, infinities, ties (rounded values), one bin or none finite."""
+    from stages.part.segmentation import MAD_TO_SIGMA, finite_mad
+
+    def numpy_noise_sigma(dev):
+        h = dev[:, :-2] - 2.0 * dev[:, 1:-1] + dev[:, 2:]
+        h = h[np.isfinite(h)]
+        if h.size == 0:
+            return 0.0
+        return float(MAD_TO_SIGMA * np.median(np.abs(h - np.median(h))) / np.sqrt(6.0))
+
+    rng = np.random.default_rng(23)
+    for k in range(200):
+        shape = (int(rng.integers(2, 40)), int(rng.integers(3, 40)))
+        dev = rng.normal(0, 0.01, shape)
+        if k % 3 == 0:
+            dev = np.round(dev, 2)
+        dev[rng.random(shape) < rng.uniform(0, 1)] = np.nan
+        if k % 7 == 0:
+            dev[0, 0] = np.inf
+        assert np.float64(noise_sigma(dev)).tobytes() == \
+            np.float64(numpy_noise_sigma(dev)).tobytes(), k
+        f = dev[np.isfinite(dev)]
+        got = finite_mad(dev)
+        if f.size:
+            assert np.float64(got).tobytes() == \
+                np.float64(np.median(np.abs(f - np.median(f)))).tobytes(), k
+        else:
+            assert np.isnan(got)
+    assert noise_sigma(np.full((4, 5), np.nan)) == 0.0
