@@ -361,6 +361,13 @@ def _holes_and_form(radius: np.ndarray, gp: GridPoints, order: np.ndarray, start
     return holes, expected, sizes, form
 
 
+def _rows_side(xyz: np.ndarray, edge_rows: np.ndarray | None
+               ) -> tuple[float, np.ndarray | None]:
+    """The profiles' row step (``row_spacing_mm``) and the edge rows of the
+    points ``part_points`` keeps (``_per_point``)."""
+    return row_spacing_mm(xyz), _per_point(edge_rows, xyz)
+
+
 def _golden_side(golden: GoldenReference, nominal_holes: list[NominalHole] | None,
                  params: InspectParams
                  ) -> tuple[list[NominalHole], HoleParams, np.ndarray]:
@@ -414,11 +421,16 @@ def inspect_part(xyz: np.ndarray, angles_rad: np.ndarray, golden: GoldenReferenc
     try:
         side = (pool.submit(_golden_side, golden, nominal_holes, params)
                 if pool is not None else None)
+        # The profiles' row step and the edge rows of their points do not
+        # depend on the registration either.
+        rows = (pool.submit(_rows_side, xyz, edge_rows) if pool is not None else None)
         pts, frame_ids = part_points(xyz, angles_rad)
         reg = register(pts, golden, params.register)
-        gp = grid_points(pts, golden, reg.transform, frame_ids, _per_point(edge_rows, xyz))
+        row_mm, point_edge_rows = (rows.result() if rows is not None
+                                   else _rows_side(xyz, edge_rows))
+        gp = grid_points(pts, golden, reg.transform, frame_ids, point_edge_rows)
+        del point_edge_rows
         # the height from the points themselves (only z of the registered part)
-        row_mm = row_spacing_mm(xyz)
         height_mm = profile_height_mm(pts @ reg.transform[2, :3] + reg.transform[2, 3],
                                       frame_ids, row_mm)
         del pts, frame_ids
