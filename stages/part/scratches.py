@@ -408,8 +408,15 @@ def find_scratches(dev: np.ndarray, z_mm: np.ndarray, angle_deg: np.ndarray,
         return _length_candidates(local, length, z_mm, angle_deg, arc_mm_per_frame, z_step_mm,
                                   params, wrap)
 
-    per_length = list(pool.map(one, params.line_mm) if pool is not None
-                      else map(one, params.line_mm))
+    # On a pool the caller's thread runs the bank's first length itself
+    # rather than waiting: with the other stages already on the pool, three
+    # lengths on its two threads left the last one running alone.
+    lengths = tuple(params.line_mm)
+    if pool is not None and len(lengths) > 1:
+        rest = [pool.submit(one, length) for length in lengths[1:]]
+        per_length = [one(lengths[0])] + [f.result() for f in rest]
+    else:
+        per_length = [one(length) for length in lengths]
     candidates = [c for found in per_length for c in found]
     out_labels = np.zeros(dev.shape, dtype=np.int32)
     found: list[Defect] = []
