@@ -53,8 +53,8 @@ import numpy as np
 from stages.jit import njit  # numba's, compiled on first call
 
 from stages.frame.detect import flags as F
-from stages.frame.detect.subpixel import (centroid, clipped_centre_guided, fit_gaussian,
-                                          fit_two_gaussians)
+from stages.frame.detect.subpixel import (centroid, clipped_centre_guided, fit_clipped_line,
+                                          fit_gaussian, fit_two_gaussians)
 
 # Reassociation and contraction only: NaN and infinity checks stay valid.
 _FAST = {"reassoc", "contract", "arcp"}
@@ -72,6 +72,10 @@ LOW_CONTRAST = F.LOW_CONTRAST
 HELD = F.HELD
 DOUBLE = F.DOUBLE
 SATURATED = F.SATURATED
+#: Internal to the detector (never in its output): a clipped top centred by
+#: ``fit_clipped_line``, SATURATED again unless ``_clip_chain`` finds it
+#: continues the line.
+_CLIP_FIT = 1 << 14
 
 
 @dataclass(frozen=True)
@@ -96,6 +100,22 @@ class ClassicalParams:
     #: A peak this many line widths wide is two merged peaks (DOUBLE).
     diffuse_ratio: float = 1.25
     saturation_grey: float = 250.0
+    #: A clipped top is the line's own, centred by a Gaussian of the line's
+    #: width on its unclipped flanks (``subpixel.fit_clipped_line``) and
+    #: trusted (not SATURATED), where its plateau is at most this many of
+    #: the line's sigmas wide and the fit leaves at most ``clip_fit_rms_grey``
+    #: of residual; a wider plateau buries the line in a highlight, a worse
+    #: fit is not one line on a smooth background (0 turns it off). A
+    #: narrow clipped highlight fits as well as the line: such a row is
+    #: trusted only where it continues the line from a trusted row, by a
+    #: chain of fitted rows each within ``clip_chain_px`` of the one before
+    #: and at most ``clip_chain_rows`` rows after it (from either end of the
+    #: clipped stretch): the line enters a highlight where it runs, while
+    #: the path steps onto a highlight beside it by its offset.
+    clip_fit_sigmas: float = 2.0
+    clip_fit_rms_grey: float = 6.0
+    clip_chain_px: float = 1.0
+    clip_chain_rows: int = 8
     fit_half_px: int = 4
     #: The Gaussian fit's half window in the line's smoothed FWHMs (at least
     #: ``fit_half_px``): pixels beyond the line's flanks pin its background
@@ -1071,7 +1091,8 @@ def _middle(x, n):
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
 def _extract(img, scale, kern, min_peak, probe, half, bgw, sat, kmax, costs, merge, tol, diffuse,
-             iters, low_con, window, reach, span_ratio, balance, faint, unclipped_share, centre,
+             iters, low_con, window, reach, span_ratio, balance, faint, clip_fit, unclipped_share,
+             centre,
              peak, width, flg, info, second, alt_centre, alt_peak, alt_width, alt_flg, doubt,
              alt_doubt, sh_reach, sh_rise, split):
     """The three steps on one image; ``info`` gets the line's smoothed FWHM
@@ -1140,6 +1161,8 @@ def _extract(img, scale, kern, min_peak, probe, half, bgw, sat, kmax, costs, mer
     _refine(img, scale, kern, choice, pos, con, wid, count, sh, fit_w, half, fit_extra, half,
             half + bgw, merge, tol, diffuse, sat, iters, low_con, window, reach,
             balance, faint, centre, peak, width, flg, doubt)
+    s_line = _clip_fits(img, scale, centre, peak, width, flg, sat, clip_fit, -1.0)
+    _clip_chain(centre, flg, clip_fit[2], clip_fit[3])
     _splits(img, scale, centre, width, flg, diffuse, half + 2 + fit_extra, sat, iters, split)
     if second:
         # The second track: the cheapest path over the candidates the first
@@ -1151,6 +1174,87 @@ def _extract(img, scale, kern, min_peak, probe, half, bgw, sat, kmax, costs, mer
         _refine(img, scale, kern, choice, pos2, con2, wid2, count2, sh2, fit_w, half, fit_extra,
                 half, half + bgw, merge, tol, diffuse, sat, iters, low_con, window, reach,
                 balance, faint, alt_centre, alt_peak, alt_width, alt_flg, alt_doubt, False)
+        _clip_fits(img, scale, alt_centre, alt_peak, alt_width, alt_flg, sat, clip_fit, s_line)
+        _clip_chain(alt_centre, alt_flg, clip_fit[2], clip_fit[3])
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def _clip_fits(img, scale, centre, peak, width, flg, sat, clip_fit, s_line):
+    """The line's own clipped tops: every SATURATED row (a clipped top on
+    the path, no other flag but LOW_CONTRAST or WIDENED) whose plateau
+    ``fit_clipped_line`` centres as a Gaussian of the line's sigma on its
+    flanks gets that centre, the fit's amplitude and the line's sigma, and
+    is ``_CLIP_FIT`` instead (``_clip_chain`` decides whether it is trusted).
+    The line's sigma is ``s_line`` if positive, else the median fitted
+    sigma of the rows with no flag (returned; 0 where fewer than 3 or
+    ``clip_fit[0]`` is 0, and nothing is done)."""
+    rows, cols = img.shape
+    if clip_fit[0] <= 0.0:
+        return 0.0
+    if s_line <= 0.0:
+        ws = np.empty(rows)
+        n = 0
+        for r in range(rows):
+            if flg[r] == 0 and np.isfinite(centre[r]):
+                ws[n] = width[r]
+                n += 1
+        if n < 3:
+            return 0.0
+        s_line = _middle(ws, n)
+    buf = np.empty(cols, np.float32)
+    for r in range(rows):
+        c = centre[r]
+        if not np.isfinite(c) or flg[r] & ~np.uint16(LOW_CONTRAST | WIDENED) != SATURATED:
+            continue
+        i = int(np.rint(c))
+        span = int(np.ceil(clip_fit[0] * s_line + 3.0 * s_line)) + 3
+        a = max(i - span, 0)
+        b = min(i + span + 1, cols)
+        for j in range(a, b):
+            buf[j] = img[r, j] * scale
+        # The row's span [a, b) only: a wider plateau or window is no fit.
+        cf, af, _ = fit_clipped_line(buf[a:b], c - a, s_line, sat, clip_fit[0] * s_line,
+                                     clip_fit[1])
+        if np.isfinite(cf):
+            centre[r] = cf + a
+            peak[r] = af
+            width[r] = s_line
+            flg[r] = (flg[r] & ~np.uint16(SATURATED)) | _CLIP_FIT
+    return s_line
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def _clip_chain(centre, flg, tol, gap):
+    """Rows whose clipped top ``fit_clipped_line`` centred (``_CLIP_FIT``)
+    are trusted where they continue the line: from a trusted row (a centre,
+    no HELD, SATURATED or HOLE) a chain of such rows, each within ``tol`` px
+    of the chain's last row and at most ``gap`` rows after it, grown
+    downwards and then upwards. The others are SATURATED again (their
+    centre kept: the path's candidate, clipped, is a highlight as likely as
+    the line). ``_CLIP_FIT`` is cleared everywhere."""
+    rows = centre.shape[0]
+    ok = np.zeros(rows, np.bool_)
+    for direction in (1, -1):
+        last_r = -1
+        last_c = 0.0
+        for i in range(rows):
+            r = i if direction == 1 else rows - 1 - i
+            c = centre[r]
+            if not np.isfinite(c):
+                continue
+            if flg[r] & _CLIP_FIT:
+                if last_r >= 0 and abs(r - last_r) <= gap and abs(c - last_c) <= tol:
+                    ok[r] = True
+                    last_r = r
+                    last_c = c
+            elif flg[r] & (HELD | SATURATED | HOLE) == 0:
+                last_r = r
+                last_c = c
+    for r in range(rows):
+        if flg[r] & _CLIP_FIT:
+            flg[r] &= ~np.uint16(_CLIP_FIT)
+            if not ok[r]:
+                flg[r] |= SATURATED
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
@@ -1276,7 +1380,9 @@ def detect_line(image: np.ndarray, params: ClassicalParams = ClassicalParams()) 
                  params.double_merge_px, params.width_tolerance, params.diffuse_ratio,
                  params.fit_iterations, params.low_contrast_grey, params.window_px,
                  params.held_reach_px, params.fit_span, params.double_balance,
-                 params.merged_ratio, params.unclipped_share, centre, peak, width, flg, info,
+                 params.merged_ratio,
+                 (params.clip_fit_sigmas, params.clip_fit_rms_grey, params.clip_chain_px,
+                  float(params.clip_chain_rows)), params.unclipped_share, centre, peak, width, flg, info,
                  second, *alt, doubt,
                  alt_doubt, params.shoulder_reach_px, params.shoulder_rise_grey, split)
     else:

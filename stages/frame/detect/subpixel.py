@@ -431,3 +431,144 @@ def fit_two_gaussians(row, c0, half, s0, saturation, iterations):
     if c1 > c2:
         return c2, c1
     return c1, c2
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def _clipped_sse(row, a, b, saturation, c, s0, m):
+    """``fit_clipped_line``'s linear least squares at one centre ``c``:
+    ``b0 + b1 (x - m) + A g(x - c)`` (g a Gaussian of sigma ``s0``) on the
+    unclipped pixels of [a, b]. Returns (sse, A, b0, b1, points); sse inf
+    where singular."""
+    inv = 0.5 / (s0 * s0)
+    # Normal equations of (A, b0, b1) as scalars.
+    sgg = sg1 = sgx = s11 = s1x = sxx = 0.0
+    ty_g = ty_1 = ty_x = tyy = 0.0
+    k = 0
+    for i in range(a, b + 1):
+        y = row[i]
+        if y >= saturation:
+            continue
+        dx = i - c
+        g = np.exp(-dx * dx * inv)
+        x = i - m
+        sgg += g * g
+        sg1 += g
+        sgx += g * x
+        s11 += 1.0
+        s1x += x
+        sxx += x * x
+        ty_g += g * y
+        ty_1 += y
+        ty_x += x * y
+        tyy += y * y
+        k += 1
+    # Cramer's rule on the symmetric 3x3 system.
+    d0 = s11 * sxx - s1x * s1x
+    d1 = sg1 * sxx - s1x * sgx
+    d2 = sg1 * s1x - s11 * sgx
+    det = sgg * d0 - sg1 * d1 + sgx * d2
+    if not abs(det) > 1e-9 * (sgg * s11 * sxx + 1e-12):
+        return np.inf, 0.0, 0.0, 0.0, k
+    A = (ty_g * d0 - sg1 * (ty_1 * sxx - s1x * ty_x) + sgx * (ty_1 * s1x - s11 * ty_x)) / det
+    b0 = (sgg * (ty_1 * sxx - s1x * ty_x) - ty_g * d1 + sgx * (sg1 * ty_x - sgx * ty_1)) / det
+    b1 = (sgg * (s11 * ty_x - s1x * ty_1) - sg1 * (sg1 * ty_x - sgx * ty_1) + ty_g * d2) / det
+    sse = tyy - A * ty_g - b0 * ty_1 - b1 * ty_x
+    return max(sse, 0.0), A, b0, b1, k
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def fit_clipped_line(row, c0, s0, saturation, max_plateau, max_rms):
+    """The centre of a clipped peak as the line's own (px), where its
+    unclipped flanks say so: a Gaussian of the line's sigma ``s0`` (px) on
+    a linear background, fitted to the pixels around the plateau through
+    ``c0`` that are below ``saturation``, its centre searched over the
+    plateau (and a px beyond) for the least squares, and the model required
+    to reach the clip at its centre.
+
+    A line whose top is clipped because a highlight merged with it adds its
+    light under the line: the centroid of the clipped profile slides toward
+    the highlight, and the plateau's middle with it where the highlight's
+    slope is steep. A line of known width has only its centre to place,
+    and the flanks' shape below the clip places it: a slope under it (the
+    highlight's flank) is the background's. Where the plateau is wider than
+    ``max_plateau`` px, the line is buried in the highlight (its own shape
+    is gone); where the fit leaves more than ``max_rms`` grey of residual,
+    the profile is not one line on a smooth background (two peaks, a
+    highlight's top, a textured wall): both are no centre (NaN), and the
+    caller keeps the row as clipped.
+
+    Returns ``(centre, amplitude, rms)``; the centre NaN where not trusted.
+    """
+    n = row.shape[0]
+    i = int(np.rint(c0))
+    if i < 0 or i >= n or row[i] < saturation:
+        # c0 next to the plateau (a smoothed maximum): the clipped pixel near it.
+        best = -1
+        for j in range(max(i - 2, 0), min(i + 3, n)):
+            if row[j] >= saturation and (best < 0 or abs(j - c0) < abs(best - c0)):
+                best = j
+        if best < 0:
+            return np.nan, 0.0, np.inf
+        i = best
+    # (No farther than a plateau too wide: the row may be loaded only near c0.)
+    lo = i
+    while lo > 0 and row[lo - 1] >= saturation and i - lo <= max_plateau:
+        lo -= 1
+    hi = i
+    while hi < n - 1 and row[hi + 1] >= saturation and hi - i <= max_plateau:
+        hi += 1
+    if hi - lo + 1 > max_plateau or not s0 > 0.3:
+        return np.nan, 0.0, np.inf
+    m = 0.5 * (lo + hi)
+    half = 0.5 * (hi - lo) + 2.5 * s0
+    a = int(np.floor(m - half))
+    b = int(np.ceil(m + half))
+    if a < 0 or b > n - 1:
+        return np.nan, 0.0, np.inf
+    # Pixels below the clip on each side: both flanks must be seen.
+    left = 0
+    for j in range(a, lo):
+        if row[j] < saturation:
+            left += 1
+    right = 0
+    for j in range(hi + 1, b + 1):
+        if row[j] < saturation:
+            right += 1
+    if left < 2 or right < 2:
+        return np.nan, 0.0, np.inf
+    step = 0.1
+    steps = int(np.rint((hi - lo + 2.0) / step))
+    best_e = np.inf
+    best_t = -1
+    e_prev = np.inf
+    e_prev2 = np.inf
+    e_at = np.inf
+    e_next = np.inf
+    A_best = 0.0
+    k_best = 0
+    for t in range(steps + 1):
+        c = lo - 1.0 + t * step
+        e, A, b0, b1, k = _clipped_sse(row, a, b, saturation, c, s0, m)
+        # The model must be a peak that reaches the clip at its centre.
+        if not (A > 0.0 and A + b0 + b1 * (c - m) >= saturation):
+            e = np.inf
+        if e < best_e:
+            best_e, best_t, A_best, k_best = e, t, A, k
+            e_at = e
+            e_prev = e_prev2
+            e_next = np.inf
+        elif t == best_t + 1:
+            e_next = e
+        e_prev2 = e
+    if best_t < 0 or k_best < 6:
+        return np.nan, 0.0, np.inf
+    c = lo - 1.0 + best_t * step
+    # The least squares' parabola through the grid's three best points.
+    if np.isfinite(e_prev) and np.isfinite(e_next):
+        den = e_prev - 2.0 * e_at + e_next
+        if den > 0.0:
+            c += step * min(max(0.5 * (e_prev - e_next) / den, -0.5), 0.5)
+    rms = np.sqrt(best_e / max(k_best - 4, 1))
+    if rms > max_rms or best_t == 0 or best_t == steps:
+        return np.nan, A_best, rms
+    return c, A_best, rms

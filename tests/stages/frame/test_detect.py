@@ -710,3 +710,70 @@ def test_middle_is_the_sorted_middle():
         before = x.copy()
         assert _middle(x, n) == np.sort(x[:n])[n // 2]
         assert np.array_equal(x, before)
+
+
+def _clipped_on_glow_case(rng):
+    """A line whose top a broad glow merged with it just clips (a plateau
+    of a pixel or two) on rows 20 onwards, unclipped above: the glow's
+    offset, width and brightness, the line's overshoot of the clip and the
+    noise drawn over ranges fixed beforehand."""
+    centres = C0 + rng.uniform(-3, 3) + DRIFT * np.arange(ROWS)
+    x = np.arange(COLS)
+    overshoot = rng.uniform(8.0, 30.0)
+    while True:
+        # The glow itself unclipped: the line's top is what clips.
+        off = rng.choice([-1.0, 1.0]) * rng.uniform(3.0, 12.0)
+        g_sigma = rng.uniform(5.0, 15.0)
+        if np.exp(-0.5 * (off / g_sigma) ** 2) * (255.0 - BG - 30.0) > 255.0 + overshoot - BG - PEAK:
+            break
+    img = line_image(centres)
+    for r in range(20, ROWS):
+        glow = np.exp(-0.5 * ((x - centres[r] - off) / g_sigma) ** 2)
+        top = int(np.argmax(img[r]))
+        # Scaled so that the line's top overshoots the clip by ``overshoot``.
+        img[r] += (255.0 + overshoot - img[r, top]) / glow[top] * glow
+    return expose(img, int(rng.integers(1 << 30))), centres
+
+
+def test_clipped_line_on_a_glow_is_centred_by_its_flanks_and_trusted():
+    """The line's own top clipped by a broad glow merged with it (a random
+    layout's saturated highlight with the line inside it, 1038's other
+    camera): its plateau's centroid slid toward the glow by up to a px and
+    a half, and the row was SATURATED, so neither camera gave the profile a
+    point there. A Gaussian of the line's width on the unclipped flanks,
+    on the glow's slope, places it, and the row continues the line above:
+    trusted."""
+    rng = np.random.default_rng(15)
+    errs, trusted = [], []
+    for _ in range(12):
+        img, c = _clipped_on_glow_case(rng)
+        rows = band(20, ROWS)
+        assert np.all(img[rows].max(axis=1) == 255)  # the construction: clipped
+        det = detect_line(img, PARAMS)
+        errs.append(np.abs(det.centre[rows] - c[rows]))
+        trusted.append((det.flags[rows] & UNTRUSTED) == 0)
+    errs, trusted = np.concatenate(errs), np.concatenate(trusted)
+    assert np.mean(errs <= 0.3) >= 0.95 and np.median(errs) < 0.1, np.sort(errs)[-20:]
+    assert np.mean(trusted) >= 0.9, np.mean(trusted)
+
+
+def test_clipped_highlight_off_the_line_stays_untrusted():
+    """A narrow clipped highlight fits the line's clipped shape as well as
+    the line does: where the line is gone for a stretch and the path takes
+    one a few px beside it (by its offset, not as the line runs), its rows
+    stay SATURATED (``_clip_chain``). Offsets, widths and brightness drawn
+    over ranges fixed beforehand."""
+    rng = np.random.default_rng(16)
+    rows = band(20, 40)
+    for _ in range(8):
+        centres = line_centres()
+        img = line_image(centres, present=~rows)
+        off = rng.choice([-1.0, 1.0]) * rng.uniform(3.0, 8.0)
+        sg = rng.uniform(1.0, 1.8)
+        for r in np.flatnonzero(rows):
+            img[r] += rng.uniform(300, 450) * pixel_gauss(centres[r] + off, sg)
+        img = expose(img, int(rng.integers(1 << 30)))
+        assert np.all(img[rows].max(axis=1) == 255)  # the construction: clipped
+        det = detect_line(img, PARAMS)
+        on = rows & np.isfinite(det.centre)
+        assert np.all(det.flags[on] & UNTRUSTED), (det.centre[on], det.flags[on])
