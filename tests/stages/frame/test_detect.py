@@ -777,3 +777,33 @@ def test_clipped_highlight_off_the_line_stays_untrusted():
         det = detect_line(img, PARAMS)
         on = rows & np.isfinite(det.centre)
         assert np.all(det.flags[on] & UNTRUSTED), (det.centre[on], det.flags[on])
+
+
+def test_fit_clipped_line_places_a_clipped_line_on_a_slope():
+    """``fit_clipped_line`` on one row: a line of known sigma clipped at its
+    top, on a linear background of any slope, is centred to a few
+    hundredths of a px at every phase; a plateau wider than allowed (the
+    line buried in a highlight) is no centre. Drawn over ranges fixed
+    beforehand."""
+    from stages.frame.detect.subpixel import fit_clipped_line
+    rng = np.random.default_rng(17)
+    errs = []
+    for _ in range(100):
+        sigma = rng.uniform(1.0, 2.0)
+        c = 40.0 + rng.uniform(-0.5, 0.5)
+        base = BG + rng.uniform(0.0, 80.0) + rng.uniform(-8.0, 8.0) * (np.arange(COLS) - c)
+        row = base + rng.uniform(240.0, 300.0) * pixel_gauss(c, sigma)
+        row = np.clip(np.rint(row + rng.normal(0.0, NOISE, COLS)), 0, 255).astype(np.float32)
+        if not 1 <= (row >= 250).sum() <= 2 * sigma:
+            continue
+        # The sigma a point Gaussian fits to the pixel-integrated line (as
+        # the detector's is: the median of its fits' sigmas).
+        s_fit = np.sqrt(sigma ** 2 + 1.0 / 12.0)
+        got, amp, rms = fit_clipped_line(row, float(np.argmax(row)), s_fit, 250.0, 2 * s_fit, 6.0)
+        errs.append(abs(got - c))
+    errs = np.asarray(errs)
+    assert errs.size >= 30 and np.median(errs) < 0.05 and errs.max() < 0.2, np.sort(errs)[-10:]
+    wide = np.full(COLS, BG, np.float32)
+    wide[30:50] = 255.0
+    wide[25:30] = wide[50:55] = 150.0
+    assert np.isnan(fit_clipped_line(wide, 40.0, 1.5, 250.0, 3.0, 6.0)[0])
