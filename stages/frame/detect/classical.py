@@ -27,7 +27,10 @@ three steps, none of which commits to a row on its own:
 3. Refinement on the path's rows, where the thesis's special cases become
    checks: the centre is a least-squares Gaussian fit on the raw pixels
    (``stages.frame.detect.subpixel``) over +-``fit_span`` line widths; a
-   clipped top is centred from its plateau and flanks (SATURATED); two close
+   clipped top is centred from its plateau and flanks (SATURATED), or,
+   where it is the line's own (a plateau of a line width or so, on a smooth
+   background such as a merged glow), by a Gaussian of the line's width on
+   its unclipped flanks, trusted where it continues the line; two close
    peaks (a diffused line) are fitted as one (DOUBLE); a weak line is
    LOW_CONTRAST; a step farther than ``window_px`` is WIDENED; a peak about
    as bright beyond the diffused line's distance but inside the fit's window
@@ -1092,9 +1095,8 @@ def _middle(x, n):
 @njit(cache=True, nogil=True, fastmath=_FAST)
 def _extract(img, scale, kern, min_peak, probe, half, bgw, sat, kmax, costs, merge, tol, diffuse,
              iters, low_con, window, reach, span_ratio, balance, faint, clip_fit, unclipped_share,
-             centre,
-             peak, width, flg, info, second, alt_centre, alt_peak, alt_width, alt_flg, doubt,
-             alt_doubt, sh_reach, sh_rise, split):
+             centre, peak, width, flg, info, second, alt_centre, alt_peak, alt_width, alt_flg,
+             doubt, alt_doubt, sh_reach, sh_rise, split):
     """The three steps on one image; ``info`` gets the line's smoothed FWHM
     (px) and the path's first row. With ``second``, the ``alt_`` arrays get
     the second track (``_off_track``). ``split`` (2, rows) gets the two
@@ -1382,7 +1384,8 @@ def detect_line(image: np.ndarray, params: ClassicalParams = ClassicalParams()) 
                  params.held_reach_px, params.fit_span, params.double_balance,
                  params.merged_ratio,
                  (params.clip_fit_sigmas, params.clip_fit_rms_grey, params.clip_chain_px,
-                  float(params.clip_chain_rows)), params.unclipped_share, centre, peak, width, flg, info,
+                  float(params.clip_chain_rows)),
+                 params.unclipped_share, centre, peak, width, flg, info,
                  second, *alt, doubt,
                  alt_doubt, params.shoulder_reach_px, params.shoulder_rise_grey, split)
     else:

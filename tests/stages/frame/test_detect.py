@@ -724,7 +724,8 @@ def _clipped_on_glow_case(rng):
         # The glow itself unclipped: the line's top is what clips.
         off = rng.choice([-1.0, 1.0]) * rng.uniform(3.0, 12.0)
         g_sigma = rng.uniform(5.0, 15.0)
-        if np.exp(-0.5 * (off / g_sigma) ** 2) * (255.0 - BG - 30.0) > 255.0 + overshoot - BG - PEAK:
+        glow_at_line = np.exp(-0.5 * (off / g_sigma) ** 2) * (255.0 - BG - 30.0)
+        if glow_at_line > 255.0 + overshoot - BG - PEAK:
             break
     img = line_image(centres)
     for r in range(20, ROWS):
