@@ -594,6 +594,24 @@ def _median_sorted(buf, m):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
+def _edge_ref_peaks(centre, peak, rb, direction, ref0, ref1, out):
+    """The peaks of the detected rows ``ref0`` .. ``ref1`` rows before the
+    gap edge at stored row ``rb`` (the gap in ``direction``), into ``out``
+    (at least ``ref1 - ref0 + 1`` long); returns their count. The reference
+    of a gap edge's full line: ``_camera_gap_edges`` measures the partly
+    lit rows' shares against it, ``_clear_of_floor`` its clearance of the
+    detection floor."""
+    n = centre.shape[0]
+    m = 0
+    for k in range(ref0, ref1 + 1):
+        r = rb - direction * k
+        if 0 <= r < n and np.isfinite(centre[r]):
+            out[m] = peak[r]
+            m += 1
+    return m
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def _camera_gap_edges(centre, peak, min_peak_grey, full, max_partial_rows, ref0, ref1,
                       out_rb, out_dir, out_edge):
     """``camera_gap_edges`` into preallocated arrays; returns the count."""
@@ -626,12 +644,7 @@ def _camera_gap_edges(centre, peak, min_peak_grey, full, max_partial_rows, ref0,
     count = 0
     for b in range(2 * steps):
         r_b, direction = bounds_r[b], bounds_d[b]
-        m = 0
-        for k in range(ref0, ref1 + 1):
-            r = r_b - direction * k
-            if 0 <= r < n and np.isfinite(centre[r]):
-                refs[m] = peak[r]
-                m += 1
+        m = _edge_ref_peaks(centre, peak, r_b, direction, ref0, ref1, refs)
         if m < 3:
             continue
         a_ref = np.median(refs[:m])
@@ -893,15 +906,9 @@ def _clear_of_floor(centre, peak, rb, direction, floor):
     across the floor from row to row: it drops out of detection where it
     merely dims, and its last rows read as fully lit by chance, so its stop
     tells nothing of a hole."""
-    n = centre.shape[0]
     ref0, ref1 = HOLE_EDGE_REF_ROWS
     vals = np.empty(ref1 - ref0 + 1)
-    m = 0
-    for k in range(ref0, ref1 + 1):
-        r = rb - direction * k
-        if 0 <= r < n and np.isfinite(centre[r]):
-            vals[m] = peak[r]
-            m += 1
+    m = _edge_ref_peaks(centre, peak, rb, direction, ref0, ref1, vals)
     if m < 3:
         return False
     med = np.median(vals[:m])
