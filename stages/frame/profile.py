@@ -1021,143 +1021,6 @@ def _brightened(u, flags, peak, good, half, ratio, out):
                 out[r] = True
 
 
-#: ``_stepped``: a camera's line is judged to step in brightness on its
-#: own where the median peak of the ``STEP_ROWS`` known rows after a row
-#: and of those before differ by ``repair_bright_ratio`` times more than
-#: the other camera's across the same rows.
-STEP_ROWS = 8
-#: ... where the other camera's line keeps its slope across them: the
-#: slopes over those rows either side differ by at most this (px per row).
-STEP_BEND_PX = 0.05
-
-
-@njit(cache=True, nogil=True, error_model="numpy")
-def _window_median(lit, r, direction, count, span, buf):
-    """The median of the first ``count`` known (finite) values of ``lit``
-    from row ``r`` on (``direction`` +1) or before it (-1), within ``span``
-    rows; NaN with fewer than ``count // 2 + 1`` of them."""
-    n = lit.shape[0]
-    m = 0
-    q = r if direction == 1 else r - 1
-    end = q + direction * span
-    while m < count and q != end and 0 <= q < n:
-        if np.isfinite(lit[q]):
-            buf[m] = lit[q]
-            m += 1
-        q += direction
-    if m < count // 2 + 1:
-        return np.nan
-    return np.median(buf[:m])
-
-
-@njit(cache=True, nogil=True, error_model="numpy")
-def _stepped(u, flags, peak, peak_other, u_other, ratio, out):
-    """``out[r]``: whether row r lies in a stretch of a camera's line that
-    is brightened as a whole by stray light merged with it: bounded by
-    abrupt steps of its peak, up into the stretch and down out of it (or
-    the line's end), that the other camera's line does not make across the
-    same rows (the step of the median peak over ``STEP_ROWS`` known rows
-    either side at least ``ratio`` times the other's). The line's own
-    amplitude changes smoothly along it in each camera (the surface's
-    reflectance and slant) and a surface's abrupt changes (an edge, a hole)
-    show in both; a highlight or a broad glow that adds its light to one
-    camera's line over hundreds of rows does neither, and its light pulls
-    that camera's centre by tenths of a px to px over the whole stretch,
-    where ``_brightened``'s running median is brightened with it. Rows
-    read as two peaks (DOUBLE) do not say the line's amplitude; a clipped
-    one (SATURATED) says at least as much as its peak. Only the steps are
-    read: a stretch whose light ramps in and out is not found here; nor
-    any where such stretches cover over half of the line's rows (its
-    brightness is the line's own there, as far as the peaks tell)."""
-    n = u.shape[0]
-    out[:] = False
-    lit = np.empty(n)
-    lit_o = np.empty(n)
-    for r in range(n):
-        ok = np.isfinite(u[r]) and (flags[r] & F.DOUBLE) == 0
-        lit[r] = peak[r] if ok and peak[r] > 0 else np.nan
-        lit_o[r] = peak_other[r] if np.isfinite(u_other[r]) and peak_other[r] > 0 else np.nan
-    W = STEP_ROWS
-    buf = np.empty(W)
-    # The steps, in row order: +1 up (brighter after), -1 down.
-    s_row = np.empty(n, np.int64)
-    s_dir = np.empty(n, np.int64)
-    ns = 0
-    prev = np.nan
-    skip_to = -1
-    pre = ratio ** (1.0 / 3.0)
-    for r in range(n):
-        v = lit[r]
-        if not np.isfinite(v):
-            continue
-        cand = np.isfinite(prev) and (v > pre * prev or prev > pre * v)
-        prev = v
-        if not cand or r < skip_to:
-            continue
-        # The step may spread over a few rows: judged at each of them,
-        # the first that passes is its row.
-        best = 0
-        for q in range(r, min(r + 3, n)):
-            a = _window_median(lit, q, 1, W, 2 * W, buf)
-            b = _window_median(lit, q, -1, W, 2 * W, buf)
-            ao = _window_median(lit_o, q, 1, W, 2 * W, buf)
-            bo = _window_median(lit_o, q, -1, W, 2 * W, buf)
-            if not (np.isfinite(a) and np.isfinite(b) and np.isfinite(ao) and np.isfinite(bo)):
-                continue
-            # Where the surface bends (a chamfer's or a flange's edge: the
-            # other camera's line changes its slope there), each camera's
-            # line dims or brightens by its own amount with the slant.
-            if not (q - 1 - W >= 0 and q + W < n and np.isfinite(u_other[q - 1 - W])
-                    and np.isfinite(u_other[q - 1]) and np.isfinite(u_other[q])
-                    and np.isfinite(u_other[q + W])):
-                continue
-            bend = abs((u_other[q + W] - u_other[q]) - (u_other[q - 1] - u_other[q - 1 - W])) / W
-            if bend > STEP_BEND_PX:
-                continue
-            k = (a / b) / (ao / bo)
-            if k >= ratio and a >= ratio * b:
-                best = 1
-            elif k <= 1.0 / ratio and b >= ratio * a:
-                best = -1
-            if best != 0:
-                s_row[ns] = q
-                s_dir[ns] = best
-                ns += 1
-                skip_to = q + W
-                break
-    # The end of the line as each camera sees it, and whether they end
-    # together (the surface's end, not this camera's line lost).
-    last = -1
-    last_o = -1
-    seen = 0
-    for r in range(n):
-        if np.isfinite(u[r]):
-            last = r
-            seen += 1
-        if np.isfinite(u_other[r]):
-            last_o = r
-    for i in range(ns):
-        if s_dir[i] != 1:
-            continue
-        if i + 1 < ns and s_dir[i + 1] == -1:
-            hi = s_row[i + 1]
-        elif i + 1 == ns and abs(last - last_o) <= W:
-            # Up with no way down: the stray light reaches past the end of
-            # the surface, where both cameras' lines end.
-            hi = last + 1
-        else:
-            continue
-        for r in range(s_row[i], hi):
-            out[r] = np.isfinite(u[r])
-    # The line's own brightness is what most of it shows: stretches over
-    # half of it are not told from the line.
-    inside = 0
-    for r in range(n):
-        inside += out[r]
-    if 2 * inside > seen:
-        out[:] = False
-
-
 @njit(cache=True, nogil=True, error_model="numpy")
 def _blind(u, flags, u_other, run_rows, hole, out):
     """``out[r]``: whether a camera gives no ray on row r to judge the
@@ -1633,15 +1496,6 @@ def _frame_kernel(centres, uv, peaks, det_flags, det_doubt, sizes, n, step, K, d
         _rectified_values(peaks[cam, :rows], n, idx, pos, peak2[cam])
     ul, ur = cols[0], cols[1]
     fl, fr = fl2[0], fl2[1]
-    # -- stretches of one camera's line brightened as a whole (``_stepped``)
-    step_l = np.empty(n, np.bool_)
-    step_r = np.empty(n, np.bool_)
-    _stepped(ul, fl, peak2[0], peak2[1], ur, bright_ratio, step_l)
-    _stepped(ur, fr, peak2[1], peak2[0], ul, bright_ratio, step_r)
-    # Both brightened: nothing tells which is pulled.
-    for r in range(n):
-        if step_l[r] and step_r[r]:
-            step_l[r] = step_r[r] = False
     # -- stereo (stereo_points), trusted pairs
     stereo = np.empty((n, 3))
     both = np.empty(n, np.bool_)
@@ -1658,26 +1512,9 @@ def _frame_kernel(centres, uv, peaks, det_flags, det_doubt, sizes, n, step, K, d
         else:
             stereo[r, 0] = stereo[r, 1] = stereo[r, 2] = np.nan
         both[r] = np.isfinite(stereo[r, 0]) and ((fl[r] | fr[r]) & _HELD_SAT) == 0
-        if (both[r] and np.isfinite(stereo[r, 1]) and np.isfinite(stereo[r, 2])
-                and not (step_l[r] or step_r[r])):
+        if (both[r] and np.isfinite(stereo[r, 1]) and np.isfinite(stereo[r, 2])):
             good_pts[m] = stereo[r]
             m += 1
-    # The points of a stretch one camera sees brightened (``_stepped``) do
-    # not choose the plane: that camera's pull there is alike over hundreds
-    # of rows, and its points lie on a plane of their own (a column offset
-    # that changes slowly along the line is one), which can hold more of
-    # the frame than the sheet does. Where fewer than half are left (or
-    # too few for a plane), all choose.
-    m_all = 0
-    for r in range(n):
-        if both[r] and np.isfinite(stereo[r, 1]) and np.isfinite(stereo[r, 2]):
-            m_all += 1
-    if m < min_plane_points or 2 * m < m_all:
-        m = 0
-        for r in range(n):
-            if (both[r] and np.isfinite(stereo[r, 1]) and np.isfinite(stereo[r, 2])):
-                good_pts[m] = stereo[r]
-                m += 1
     has_plane = _fit_plane(good_pts, m, 3, 3.0, min_plane_points, plane, pp[4], view_share,
                            prior, prior_tol, prior_margin, prior_deg)
     xyz = np.empty((n, 3))
@@ -1759,9 +1596,6 @@ def _frame_kernel(centres, uv, peaks, det_flags, det_doubt, sizes, n, step, K, d
         bright_r = np.empty(n, np.bool_)
         _brightened(ul, fl, peak2[0], good, bright_half, bright_ratio, bright_l)
         _brightened(ur, fr, peak2[1], good, bright_half, bright_ratio, bright_r)
-        for r in range(n):
-            bright_l[r] = bright_l[r] or step_l[r]
-            bright_r[r] = bright_r[r] or step_r[r]
         blind_l = np.empty(n, np.bool_)
         blind_r = np.empty(n, np.bool_)
         hole_l = np.empty(n, np.bool_)

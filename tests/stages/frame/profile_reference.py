@@ -306,18 +306,8 @@ def _route(left: np.ndarray, det_l: LineDetection, det_r: LineDetection, rect: R
     fl, fr = flags_rect["left"], flags_rect["right"]
     stereo = stereo_points(rect, ul, ur)
     both = np.isfinite(stereo[:, 0]) & ((fl | fr) & UNTRUSTED == 0)
-    # Stretches one camera sees brightened as a whole do not choose the
-    # plane (unless too few points are left).
-    step_l = _stepped(ul, fl, peak_rect["left"], peak_rect["right"], ur,
-                      params.repair_bright_ratio)
-    step_r = _stepped(ur, fr, peak_rect["right"], peak_rect["left"], ul,
-                      params.repair_bright_ratio)
-    step_l, step_r = step_l & ~step_r, step_r & ~step_l   # both: nothing tells
-    chooses = both & ~step_l & ~step_r
-    if chooses.sum() < params.min_plane_points or 2 * chooses.sum() < both.sum():
-        chooses = both
     centres_mm = np.array([[0.0, 0.0, 0.0], [rect.baseline_mm, 0.0, 0.0]])
-    plane = fit_plane(stereo[chooses], min_points=params.min_plane_points, cameras=centres_mm,
+    plane = fit_plane(stereo[both], min_points=params.min_plane_points, cameras=centres_mm,
                       view_share=params.view_share,
                       prior=None if prior is None else (np.asarray(prior[:3]), float(prior[3])),
                       prior_tolerance_mm=params.prior_tolerance_mm,
@@ -400,8 +390,8 @@ def _route(left: np.ndarray, det_l: LineDetection, det_r: LineDetection, rect: R
                 & (dl - dr >= params.doubt_margin_px)
         # ... but where one camera's line is brightened by a merged
         # highlight, that one is pulled, and the other's is taken.
-        bright_l = _brightened(ul, fl, peak_rect["left"], params) | step_l
-        bright_r = _brightened(ur, fr, peak_rect["right"], params) | step_r
+        bright_l = _brightened(ul, fl, peak_rect["left"], params)
+        bright_r = _brightened(ur, fr, peak_rect["right"], params)
         one_bright = bright_l != bright_r
         with np.errstate(invalid="ignore"):
             by_bright_l = one_bright & bright_r & (dev_l <= params.judge_reach_px)
@@ -616,76 +606,6 @@ def _brightened(u: np.ndarray, flags: np.ndarray, peak: np.ndarray,
         for r in order:
             if out[r - step] and above[r]:
                 out[r] = True
-    return out
-
-
-def _stepped(u: np.ndarray, flags: np.ndarray, peak: np.ndarray, peak_other: np.ndarray,
-             u_other: np.ndarray, ratio: float) -> np.ndarray:
-    """Rows of a stretch one camera's line is brightened over as a whole:
-    between an abrupt step of its peak up and the next one down (or the
-    surface's end, where both lines end), steps the other camera's line
-    does not make (its slope unbent across them), over at most half of the
-    line's rows (``profile._stepped``)."""
-    from stages.frame.profile import STEP_BEND_PX, STEP_ROWS as W
-    n = u.size
-    lit = np.where(np.isfinite(u) & (flags & F.DOUBLE == 0) & (peak > 0), peak, np.nan)
-    lit_o = np.where(np.isfinite(u_other) & (peak_other > 0), peak_other, np.nan)
-
-    def window(vals, r, direction):
-        q = np.arange(r, min(r + 2 * W, n)) if direction == 1 else \
-            np.arange(r - 1, max(r - 1 - 2 * W, -1), -1)
-        known = vals[q][np.isfinite(vals[q])][:W]
-        return float(np.median(known)) if known.size >= W // 2 + 1 else np.nan
-
-    steps = []
-    prev = np.nan
-    skip_to = -1
-    pre = ratio ** (1.0 / 3.0)
-    for r in range(n):
-        v = lit[r]
-        if not np.isfinite(v):
-            continue
-        cand = np.isfinite(prev) and (v > pre * prev or prev > pre * v)
-        prev = v
-        if not cand or r < skip_to:
-            continue
-        for q in range(r, min(r + 3, n)):
-            a, b = window(lit, q, 1), window(lit, q, -1)
-            ao, bo = window(lit_o, q, 1), window(lit_o, q, -1)
-            if not np.all(np.isfinite([a, b, ao, bo])):
-                continue
-            if not (q - 1 - W >= 0 and q + W < n
-                    and np.all(np.isfinite(u_other[[q - 1 - W, q - 1, q, q + W]]))):
-                continue
-            bend = abs((u_other[q + W] - u_other[q]) - (u_other[q - 1] - u_other[q - 1 - W])) / W
-            if bend > STEP_BEND_PX:
-                continue
-            k = (a / b) / (ao / bo)
-            d = 1 if (k >= ratio and a >= ratio * b) else \
-                (-1 if (k <= 1.0 / ratio and b >= ratio * a) else 0)
-            if d:
-                steps.append((q, d))
-                skip_to = q + W
-                break
-    has = np.isfinite(u)
-    out = np.zeros(n, bool)
-    rows_u = np.flatnonzero(has)
-    rows_o = np.flatnonzero(np.isfinite(u_other))
-    if rows_u.size == 0:
-        return out
-    last, last_o = rows_u[-1], (rows_o[-1] if rows_o.size else -1)
-    for i, (q, d) in enumerate(steps):
-        if d != 1:
-            continue
-        if i + 1 < len(steps) and steps[i + 1][1] == -1:
-            hi = steps[i + 1][0]
-        elif i + 1 == len(steps) and abs(last - last_o) <= W:
-            hi = last + 1
-        else:
-            continue
-        out[q:hi] = has[q:hi]
-    if 2 * out.sum() > has.sum():
-        out[:] = False
     return out
 
 

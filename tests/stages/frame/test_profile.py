@@ -406,40 +406,6 @@ def test_where_the_cameras_disagree_the_brightened_line_is_the_one_pulled(seed):
     assert np.isfinite(prof.xyz[inner, 0]).mean() >= 0.9, where
 
 
-@pytest.mark.parametrize("seed", range(4))
-def test_a_long_stretch_one_camera_sees_brightened_does_not_choose_the_plane(seed):
-    """One camera's line brightened over a long stretch (300 to 900 rows)
-    by stray light merged with it: its peak 1.5 to 3 times the line's,
-    with abrupt ends, and its centre pulled by an amount that changes
-    slowly along the stretch (from 0.1 to 0.6 px at one end to as much at
-    the other, one sign). The running median of its peak is brightened
-    with it, so ``_brightened`` sees only the ends; the pulled points lie
-    on a plane of their own and, fitted with the rest, tilt the laser
-    plane; the stereo points pulled by less than the plane's tolerance
-    then make a surface around that the pulled camera's rays agree with,
-    and those were taken (0.1 mm and more off). The stretch, brightness,
-    pull, camera and frame are drawn at random."""
-    rng, ren, rect, world, k, images, dets, cam, start, length = random_stretch(
-        [seed, 25], 300, 900)
-    gain = float(rng.uniform(1.5, 3.0))
-    sign = rng.choice([-1, 1])
-    pull = sign * np.linspace(rng.uniform(0.1, 0.6), rng.uniform(0.1, 0.6), length)
-    rows = slice(start, start + length)
-    bright = biased(dets[cam], slice(0, 0), 0.0)
-    bright.peak = dets[cam].peak.copy()
-    bright.peak[rows] *= gain
-    bright.centre[rows] += pull
-    clean = frame_profile(images["left"], images["right"], rect, world, detector)
-    dets[cam] = bright
-    prof = profile_with(images, rect, world, dets)
-    err = radial(ren, prof, k)
-    ok = np.isfinite(err)
-    where = (f"{cam} rows {start}..{start + length} brightened x{gain:.2f}, pulled "
-             f"{pull[0]:+.2f}..{pull[-1]:+.2f} px, frame {k}")
-    assert np.max(np.abs(err[ok])) < 0.1, where
-    assert ok.sum() >= 0.95 * np.isfinite(clean.xyz[:, 0]).sum(), where
-
-
 @lru_cache(maxsize=None)
 def thesis_scan():
     """The thesis rig (0.3 px of column is about 0.1 mm of depth), clean."""
