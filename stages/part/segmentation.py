@@ -149,6 +149,18 @@ def finite_mad(values: np.ndarray) -> float:
 
 
 @njit(cache=True, nogil=True)
+def _mad_of(buf, n):
+    """``np.median(np.abs(x - np.median(x)))`` of ``x = buf[:n]`` (finite
+    values), reordering and overwriting it; NaN when ``n`` is 0."""
+    if n == 0:
+        return np.nan
+    med = _median_of(buf, n)
+    for k in range(n):
+        buf[k] = np.abs(buf[k] - med)
+    return _median_of(buf, n)
+
+
+@njit(cache=True, nogil=True)
 def _finite_mad(v):
     buf = np.empty(v.size)
     n = 0
@@ -158,12 +170,7 @@ def _finite_mad(v):
             if np.isfinite(x):
                 buf[n] = x
                 n += 1
-    if n == 0:
-        return np.nan
-    med = _median_of(buf, n)
-    for k in range(n):
-        buf[k] = np.abs(buf[k] - med)
-    return _median_of(buf, n)
+    return _mad_of(buf, n)
 
 
 @njit(cache=True, nogil=True)
@@ -179,12 +186,7 @@ def _second_diff_mad(dev):
             if np.isfinite(h):
                 buf[n] = h
                 n += 1
-    if n == 0:
-        return np.nan
-    med = _median_of(buf, n)
-    for k in range(n):
-        buf[k] = np.abs(buf[k] - med)
-    return _median_of(buf, n)
+    return _mad_of(buf, n)
 
 
 def detrend_map(dev: np.ndarray) -> np.ndarray:
