@@ -1086,6 +1086,22 @@ def _log_of(x, count, floor):
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
+def _unflagged_widths(centre, width, flg):
+    """The fitted sigmas of the rows with a centre and no flag, in row
+    order: ``(ws, n)``, the first ``n`` of ``ws`` filled. (``_clip_fits``
+    takes their upper middle, ``_splits`` their median: the two differ on
+    even counts, and unifying them would change detections.)"""
+    rows = centre.shape[0]
+    ws = np.empty(rows)
+    n = 0
+    for r in range(rows):
+        if flg[r] == 0 and np.isfinite(centre[r]):
+            ws[n] = width[r]
+            n += 1
+    return ws, n
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def _middle(x, n):
     """``np.sort(x[:n])[n // 2]`` (x finite) by selection, not a sort: the
     same element, in a tenth of the time."""
@@ -1194,12 +1210,7 @@ def _clip_fits(img, scale, centre, peak, width, flg, sat, clip_fit, s_line):
     if clip_fit[0] <= 0.0:
         return 0.0
     if s_line <= 0.0:
-        ws = np.empty(rows)
-        n = 0
-        for r in range(rows):
-            if flg[r] == 0 and np.isfinite(centre[r]):
-                ws[n] = width[r]
-                n += 1
+        ws, n = _unflagged_widths(centre, width, flg)
         if n < 3:
             return 0.0
         s_line = _middle(ws, n)
@@ -1273,12 +1284,7 @@ def _splits(img, scale, centre, width, flg, diffuse, half, sat, iters, split):
     ones (which the route does not trust anyway)."""
     rows, cols = img.shape
     split[:, :] = np.nan
-    ws = np.empty(rows)
-    n = 0
-    for r in range(rows):
-        if flg[r] == 0 and np.isfinite(centre[r]):
-            ws[n] = width[r]
-            n += 1
+    ws, n = _unflagged_widths(centre, width, flg)
     if n < 3:
         return
     s0 = np.median(ws[:n])
