@@ -44,7 +44,7 @@ import numpy as np
 
 from stages.evaluate import laser_sheet, radial_errors
 from stages.frame.laserplane import plane_angle_deg, sample_frames, scan_plane
-from stages.frame.profile import ProfileParams, frame_tracks, plane_sample
+from stages.frame.profile import ProfileParams, camera_centres, frame_tracks, plane_sample
 from stages.frame.rectify import stereo_rectification
 from stages.geometry import turntable_frame
 from stages.render.presets import default_drum, preset
@@ -97,7 +97,8 @@ def evaluate_layout(layout_seed: int, detector, frames: int = 2,
     own = _judge(layout_seed, ren, rect, world, detector, ks, renders, first)
     picks = sample_frames(len(ks), ProfileParams().scan_plane_frames)
     plane = scan_plane(np.array([first[i][0].plane for i in picks]),
-                       [plane_sample(first[i][0], rect) for i in picks])
+                       [plane_sample(first[i][0], rect) for i in picks],
+                       cameras=camera_centres(rect), view_share=ProfileParams().view_share)
     prior = None if plane is None else plane.plane
     second = [frame_tracks(im["left"], im["right"], rect, world, detector, prior=prior)
               for im, _ in renders]

@@ -34,8 +34,8 @@ from schemas.version import code_version
 from stages.frame.detect.registry import DetectorSpec
 from stages.geometry import turntable_frame
 from stages.frame.laserplane import ScanPlane, sample_frames, scan_plane
-from stages.frame.profile import (FrameGeometry, ProfileParams, frame_geometry, frame_profile,
-                                  plane_sample)
+from stages.frame.profile import (FrameGeometry, ProfileParams, camera_centres, frame_geometry,
+                                  frame_profile, plane_sample)
 from stages.frame.rectify import Rectification, stereo_rectification
 from stages.frame.vibration import confirm_shifts, estimate_shifts, steady_window_frames
 from storage.profiles import ProfileWriter, blank_array, open_profiles, profile_path
@@ -95,8 +95,10 @@ def _sample_task(reader, setup: FrameSetup, k: int) -> tuple[np.ndarray, np.ndar
     return prof.plane, plane_sample(prof, setup.rect)
 
 
-def _scan_plane_task(samples: list[tuple[np.ndarray, np.ndarray]]) -> ScanPlane | None:
-    return scan_plane(np.array([s[0] for s in samples]).reshape(-1, 4), [s[1] for s in samples])
+def _scan_plane_task(setup: FrameSetup,
+                     samples: list[tuple[np.ndarray, np.ndarray]]) -> ScanPlane | None:
+    return scan_plane(np.array([s[0] for s in samples]).reshape(-1, 4), [s[1] for s in samples],
+                      cameras=camera_centres(setup.rect), view_share=setup.params.view_share)
 
 
 def scan_prior(reader, setup: FrameSetup, frames, kw: dict) -> ScanPlane | None:
@@ -113,7 +115,7 @@ def scan_prior(reader, setup: FrameSetup, frames, kw: dict) -> ScanPlane | None:
         key = (f"sample-{token}", int(frames[i]))
         dsk[key] = (_sample_task, f"reader-{token}", f"setup-{token}", int(frames[i]))
         keys.append(key)
-    dsk[f"scan-plane-{token}"] = (_scan_plane_task, keys)
+    dsk[f"scan-plane-{token}"] = (_scan_plane_task, f"setup-{token}", keys)
     return compute([Delayed(f"scan-plane-{token}", dsk)], **kw)[0]
 
 

@@ -76,16 +76,46 @@ def _consensus(pts: np.ndarray, anchors: int, tol: float, cameras: np.ndarray | 
     normal = normal[ok] / norm[ok, None]
     dist = np.einsum("ij,ij->i", normal, a[ok])
     if cameras is not None and cameras.shape[0] >= 2 and normal.shape[0]:
-        rays = np.median(pts, axis=0) - cameras
-        rays /= np.linalg.norm(rays, axis=1, keepdims=True)
-        angle = np.arccos(np.clip(rays[0] @ rays[1], -1.0, 1.0))
-        slant = np.all(np.abs(rays @ normal.T) >= np.sin(view_share * angle), axis=0)
+        slant = _at_slant(normal, pts, cameras, view_share)
         normal, dist = normal[slant], dist[slant]
     if not normal.shape[0]:
         return None
     support = (np.abs(pts @ normal.T - dist) <= tol).sum(axis=0)
     best = int(np.argmax(support))
     return np.abs(pts @ normal[best] - dist[best]) <= tol
+
+
+def _at_slant(normals: np.ndarray, pts: np.ndarray, cameras: np.ndarray,
+              view_share: float) -> np.ndarray:
+    """Which of the (k, 3) unit ``normals``' planes both ``cameras`` see at a
+    slant (``_consensus``): the ray from each camera centre to the (n, 3)
+    points' median meets the plane at least ``view_share`` of the angle the
+    two rays make there."""
+    rays = np.median(pts, axis=0) - cameras
+    rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+    angle = np.arccos(np.clip(rays[0] @ rays[1], -1.0, 1.0))
+    return np.all(np.abs(rays @ normals.T) >= np.sin(view_share * angle), axis=0)
+
+
+def seen_at_slant(normal: np.ndarray, pts: np.ndarray, cameras: np.ndarray | None,
+                  view_share: float) -> bool:
+    """Whether both ``cameras`` (their centres, (m, 3) mm; None: no test)
+    see the plane of ``normal`` at a slant at the finite (n, 3) points
+    (``_consensus``). A frame's own plane can fail it although its
+    consensus start passed: the least-squares refit from that start takes
+    in the points within a few robust sigmas, and where one camera follows
+    a highlight merged with its line over hundreds of rows (its centre
+    pulled by px, slowly along the line) while the other keeps the line,
+    the stereo points of that stretch lie on the plane through the line
+    and the other camera's centre (the points move along the other
+    camera's rays), which holds both stretches and more of the line than
+    the sheet does; the refit turns onto it (the triangulation's half
+    angle, some 8 deg on the thesis rig, layout 1086 of the random
+    layouts)."""
+    if cameras is None or cameras.shape[0] < 2 or not pts.shape[0]:
+        return True
+    n = np.asarray(normal, np.float64)[:3]
+    return bool(_at_slant((n / np.linalg.norm(n))[None], pts, cameras, view_share)[0])
 
 
 def plane_normal(centred: np.ndarray) -> np.ndarray:
@@ -125,7 +155,10 @@ def fit_plane(points: np.ndarray, iterations: int = 3, clip_sigma: float = 3.0,
     holds ``prior_margin`` of the points more within that tolerance (or
     the prior holds fewer than ``min_points``): a drum's profile is nearly
     one straight line, and the frame's own fit is free to turn about it.
-    Where the frame has no plane of its own, the prior is taken as well.
+    Where the frame has no plane of its own, the prior is taken as well,
+    and where its own plane is not seen at a slant by both ``cameras``
+    (``seen_at_slant``: a plane through one camera's centre, which holds a
+    stretch that camera's partner follows off the line, is not the sheet).
     """
     pts = points[np.all(np.isfinite(points), axis=1)]
     own = _own_plane(pts, iterations, clip_sigma, min_points, cameras, view_share, anchors,
@@ -136,7 +169,7 @@ def fit_plane(points: np.ndarray, iterations: int = 3, clip_sigma: float = 3.0,
     held = np.abs(pts @ normal - prior[1]) <= prior_tolerance_mm
     if held.sum() < min_points:
         return own
-    if own is not None:
+    if own is not None and seen_at_slant(own[0], pts, cameras, view_share):
         if plane_angle_deg(own[0], normal) <= prior_angle_deg:
             return own
         held_own = int(np.sum(np.abs(pts @ own[0] - own[1]) <= prior_tolerance_mm))
@@ -263,7 +296,8 @@ def scan_plane(planes: np.ndarray, points: list[np.ndarray],
                tolerance_mm: float = PRIOR_TOLERANCE_MM, slack: float = SCAN_PLANE_SLACK,
                min_frames: int = SCAN_PLANE_MIN_FRAMES, min_points: int = 50,
                max_points: int = SCAN_PLANE_POINTS, cluster_deg: float = SCAN_CLUSTER_DEG,
-               fine: float = SCAN_PLANE_FINE) -> ScanPlane | None:
+               fine: float = SCAN_PLANE_FINE, cameras: np.ndarray | None = None,
+               view_share: float = 0.25) -> ScanPlane | None:
     """The plane every frame of a scan shares, from a sample of its frames:
     ``planes`` (k, 4) their own planes (n, d; NaN where none), ``points``
     their stereo points (rectified left frame, mm; any plane's, not only
@@ -287,6 +321,15 @@ def scan_plane(planes: np.ndarray, points: list[np.ndarray],
     the points would not see a turn about the line they lie on). None
     where fewer than ``min_frames`` frames have a plane and ``min_points``
     finite points. ``max_points``: points per frame used (evenly spread).
+
+    A frame's plane that ``cameras`` (their centres, (m, 3) mm, rectified
+    left frame; None: no test) do not both see at a slant at its frame's
+    points (``seen_at_slant``, ``view_share``) is scored but not chosen,
+    unless no frame's is: where one camera follows a highlight merged with
+    its line in every frame (a drum of revolution before a fixed light),
+    the frames whose own fit turned onto the plane through the line and the
+    other camera's centre hold more of every frame's points than the sheet,
+    at any tolerance, and outnumber the frames that kept it.
     """
     pts = []
     for p in points:
@@ -304,6 +347,9 @@ def scan_plane(planes: np.ndarray, points: list[np.ndarray],
     held = np.array([[np.mean(np.abs(p @ c[:3] - c[3]) <= tolerance_mm) for p in pts]
                      for c in cands])                       # (candidates, frames)
     score = held.mean(axis=1)
+    seen = np.array([seen_at_slant(c[:3], p, cameras, view_share) for c, p in zip(cands, pts)])
+    if seen.any():
+        score = np.where(seen, score, -np.inf)
     near = np.flatnonzero(score >= score.max() - slack)
     finer = np.array([np.mean([np.mean(np.abs(p @ c[:3] - c[3]) <= fine * tolerance_mm)
                                for p in pts]) for c in cands[near]])

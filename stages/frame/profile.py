@@ -460,6 +460,13 @@ def plane_sample(prof: FrameProfile, rect: Rectification) -> np.ndarray:
     return pts[np.all(np.isfinite(pts), axis=1)]
 
 
+def camera_centres(rect: Rectification) -> np.ndarray:
+    """The two camera centres (2, 3) in the rectified left frame (mm): the
+    ``cameras`` that ``laserplane.scan_plane`` and ``fit_plane`` ask to see
+    the laser sheet at a slant."""
+    return np.array([[0.0, 0.0, 0.0], [rect.baseline_mm, 0.0, 0.0]])
+
+
 def _prior_array(prior: np.ndarray | None) -> np.ndarray:
     """A prior plane as the kernel takes it: (4,) float64, NaN for none."""
     if prior is None:
@@ -1292,14 +1299,38 @@ def _held(pts, m, nx, ny, nz, dist, tol):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
+def _seen_at_slant(pts, m, plane, baseline, view_share):
+    """``laserplane.seen_at_slant`` of ``plane`` at the first ``m`` rows of
+    ``pts`` (cameras at the rectified left frame's origin and ``baseline``
+    mm along x, as ``_consensus_keep``'s)."""
+    if m < 1:
+        return True
+    med = np.empty(3)
+    for c in range(3):
+        med[c] = np.median(pts[:m, c])
+    r0 = med.copy()
+    r1 = med.copy()
+    r1[0] -= baseline
+    r0 /= np.sqrt(r0 @ r0)
+    r1 /= np.sqrt(r1 @ r1)
+    angle = np.arccos(min(max(r0 @ r1, -1.0), 1.0))
+    s_min = np.sin(view_share * angle)
+    norm = np.sqrt(plane[0] * plane[0] + plane[1] * plane[1] + plane[2] * plane[2])
+    n0, n1, n2 = plane[0] / norm, plane[1] / norm, plane[2] / norm
+    return (abs(r0[0] * n0 + r0[1] * n1 + r0[2] * n2) >= s_min
+            and abs(r1[0] * n0 + r1[1] * n1 + r1[2] * n2) >= s_min)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def _fit_plane(pts, m, iterations, clip_sigma, min_points, plane, baseline, view_share,
                prior, prior_tol, prior_margin, prior_deg):
     """``fit_plane`` of the first ``m`` rows of ``pts``: the frame's own
     plane (``_own_plane``), or with a finite ``prior`` (nx, ny, nz, d) more
     than ``prior_deg`` from it the prior's normal with its offset refitted
     (``laserplane.prior_offset``) unless the own plane holds
-    ``prior_margin`` of the points more within ``prior_tol``; the plane into
-    ``plane``; False where there is none."""
+    ``prior_margin`` of the points more within ``prior_tol``, or where the
+    own plane is not seen at a slant by both cameras (``_seen_at_slant``);
+    the plane into ``plane``; False where there is none."""
     ok = _own_plane(pts, m, iterations, clip_sigma, min_points, plane, baseline, view_share)
     if not (np.isfinite(prior[0]) and np.isfinite(prior[1]) and np.isfinite(prior[2])
             and np.isfinite(prior[3])):
@@ -1308,7 +1339,7 @@ def _fit_plane(pts, m, iterations, clip_sigma, min_points, plane, baseline, view
     held = _held(pts, m, px, py, pz, pd, prior_tol)
     if held < min_points:
         return ok
-    if ok:
+    if ok and _seen_at_slant(pts, m, plane, baseline, view_share):
         norm = np.sqrt((px * px + py * py + pz * pz)
                        * (plane[0] * plane[0] + plane[1] * plane[1] + plane[2] * plane[2]))
         cos = abs(px * plane[0] + py * plane[1] + pz * plane[2]) / norm

@@ -159,3 +159,55 @@ def test_frames_that_turn_alike_do_not_outvote_the_sheet():
         assert scan is not None
         where = f"seed {seed}: {kept} frames on the sheet, {turned} turned {deg:+.2f} deg"
         assert plane_angle_deg(scan.plane, SHEET) <= 0.1, where
+
+
+def _pulled(rng: np.random.Generator, flange: bool, sigma: float, share: float,
+            depth: float) -> np.ndarray:
+    """``_profile`` where the left camera follows a highlight merged with
+    its line over the last ``share`` of the rows: its centre pulled by a
+    growing amount, so that those stereo points move along the right
+    camera's rays (its column is the line's), 0.3 to 2 mm. They lie on the
+    plane through the line and the right camera's centre."""
+    p = _profile(rng, flange, sigma, depth=depth)
+    start = int((1.0 - share) * p.shape[0])
+    ray = p[start:] - CAMERAS[1]
+    ray /= np.linalg.norm(ray, axis=1, keepdims=True)
+    p[start:] += ray * np.linspace(0.3, 2.0, p.shape[0] - start)[:, None]
+    return p
+
+
+def test_a_plane_through_one_camera_does_not_outvote_the_sheet():
+    """Every frame of a drum of revolution before a fixed light has the
+    left camera's line pulled by a merged highlight over a third of the
+    rows: those stereo points lie on the plane through the line and the
+    right camera's centre (turned from the sheet by the triangulation's
+    half angle), which holds more of every frame's points than the sheet
+    (without the pulled stretch; with the flange's step where seen), and
+    the frames that lost the flange turn onto it on their own. The scan's
+    plane is the sheet's (without the cameras' slant test the turned
+    planes won by their points), and a frame with it as prior takes it in
+    place of its own turned plane (which held more of its points). Noise,
+    depth and the pulled share are drawn at random."""
+    for seed in range(12):
+        rng = np.random.default_rng([seed, 47])
+        sigma = rng.uniform(0.01, 0.03)
+        depth = rng.uniform(430.0, 470.0)
+        share = rng.uniform(0.25, 0.4)
+        seen = np.zeros(FRAMES, bool)
+        seen[:int(rng.integers(3, 5))] = True
+        frames = [_pulled(rng, bool(s), sigma, share, depth) for s in seen]
+        own = _planes([fit_plane(p, cameras=CAMERAS) for p in frames])
+        turned = [plane_angle_deg(p, SHEET) > 5.0 for p in own]
+        where = f"seed {seed}: {sum(turned)} of {FRAMES} own planes turned"
+        assert sum(turned) > FRAMES // 2, where
+        scan = scan_plane(own, frames, cameras=CAMERAS)
+        assert scan is not None and plane_angle_deg(scan.plane, SHEET) <= 0.1, where
+        assert plane_angle_deg(scan_plane(own, frames).plane, SHEET) > 5.0, where
+        prior = (scan.plane[:3], scan.plane[3])
+        for p, t in zip(frames, turned):
+            got = fit_plane(p, cameras=CAMERAS, prior=prior)
+            assert plane_angle_deg(np.array([*got[0], got[1]]), SHEET) <= 0.1, where
+            if t:
+                # ... which without the test the frame kept
+                kept = fit_plane(p, cameras=None, prior=prior)
+                assert plane_angle_deg(np.array([*kept[0], kept[1]]), SHEET) > 5.0, where
