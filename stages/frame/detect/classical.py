@@ -17,8 +17,9 @@ three steps, none of which commits to a row on its own:
    - width and brightness mismatch between consecutive path rows (the line
      changes slowly, a highlight differs from it);
    - highlight-likeness of a candidate: much wider than the line (a clipped
-     plateau wider than the background ring counts as that wide), clipped,
-     or weak.
+     plateau wider than the background ring counts as that wide; a peak
+     whose top is narrower than its half height, a line on a broad
+     highlight, as wide as its top), clipped, or weak.
    The cheapest path over the whole image is found exactly (Viterbi): a
    highlight, a glint or a lost stretch changes the path only where it
    lowers the total, so one bad row cannot lead the path astray for the rows
@@ -35,7 +36,9 @@ three steps, none of which commits to a row on its own:
    LOW_CONTRAST; a step farther than ``window_px`` is WIDENED; a peak about
    as bright beyond the diffused line's distance but inside the fit's window
    (a highlight beside the line) would pull the fit, so the centre comes
-   from the line's own top and the row is HELD. A row off the
+   from the line's own top and the row is HELD; so is a line on a broad
+   highlight (its top narrower than its half height), whose curved flanks
+   pull the fit. A row off the
    path is HELD where the line's place is covered by a bright highlight (the
    other camera repairs it on the laser plane), else a HOLE.
 4. The second track (``second_track``): the cheapest path over the
@@ -79,6 +82,9 @@ SATURATED = F.SATURATED
 #: ``fit_clipped_line``, SATURATED again unless ``_clip_chain`` finds it
 #: continues the line.
 _CLIP_FIT = 1 << 14
+#: A Gaussian's FWHM over the half-width at which it has fallen by a
+#: quarter of its height: sqrt(2 ln 2) / sqrt(2 ln 4/3).
+TOP_TO_FWHM = float(np.sqrt(np.log(2.0) / np.log(4.0 / 3.0)))
 
 
 @dataclass(frozen=True)
@@ -166,7 +172,9 @@ class ClassicalParams:
     reacquire_rows: int = 30
     reacquire_cost: float = 0.2
     #: A candidate up to this factor wider than the line is a line; beyond,
-    #: it costs ``width_cost`` per unit of log ratio (a broad highlight).
+    #: it costs ``width_cost`` per unit of log ratio (a broad highlight),
+    #: its width read from its top where that is narrower (``_top_widths``:
+    #: a line on a broad highlight; the row is then HELD).
     width_free_ratio: float = 2.0
     width_cost: float = 0.05
     #: Width and contrast change between consecutive path rows free up to
@@ -296,6 +304,28 @@ def _half_width(s, i, step, outer):
         return float(outer)
     prev = j - step
     return abs(j - i) - (half - s[j]) / (s[prev] - s[j] + 1e-9)
+
+
+@njit(**_ROW)
+def _top_half_width(s, i, step, outer, level):
+    """As ``_half_width``, but to where the peak has fallen by ``1 - level``
+    of its height on that side (``level`` 0.5: the half height)."""
+    n = s.shape[0]
+    lo = s[i]
+    for k in range(1, outer + 1):
+        j = i + step * k
+        if j < 0 or j >= n:
+            break
+        if s[j] < lo:
+            lo = s[j]
+    cut = lo + level * (s[i] - lo)
+    j = i
+    while 0 < j < n - 1 and s[j] > cut and abs(j - i) < outer:
+        j += step
+    if s[j] > cut:
+        return float(outer)
+    prev = j - step
+    return abs(j - i) - (cut - s[j]) / (s[prev] - s[j] + 1e-9)
 
 
 @njit(**_ROW)
@@ -1075,6 +1105,38 @@ def _plateau_widths(wid, clip, count, wide):
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
+def _top_widths(img, scale, kern, pos, wid, clip, sh, count, wide, outer):
+    """The candidates' widths as the path's width term reads them: a
+    candidate wider than ``wide`` (px) that is not clipped nor a shoulder is
+    measured again by its top, the span over which it falls by a quarter of
+    its height, as the FWHM of a Gaussian of that top (``TOP_TO_FWHM``), if
+    that is narrower. A line on a broad highlight is a narrow peak on a
+    wide pedestal: its half height, against the pedestal's flanks, takes in
+    the pedestal and reads it as wide as a broad highlight, which its top
+    is not; a broad highlight's top is as broad as the rest of it."""
+    rows, cols = img.shape
+    out = wid.copy()
+    hk = len(kern) // 2
+    row = np.zeros(cols, np.float32)
+    s = np.zeros(cols, np.float32)
+    acc = np.zeros(cols)
+    for r in range(rows):
+        for k in range(count[r]):
+            if wid[r, k] <= wide or clip[r, k] or sh[r, k]:
+                continue
+            p = pos[r, k]
+            a = max(p - outer, 0)
+            b = min(p + outer + 1, cols)
+            _load_span(img, r, scale, a - hk, b + hk, row)
+            _smooth_span(row, kern, a, b, s, acc)
+            top = 2.0 * TOP_TO_FWHM * min(_top_half_width(s, p, -1, outer, 0.75),
+                                          _top_half_width(s, p, 1, outer, 0.75))
+            if top < out[r, k]:
+                out[r, k] = top
+    return out
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def _log_of(x, count, floor):
     """``log(max(x, floor))`` of each row's candidates (0 beyond ``count``):
     the path reads no others, and most rows have one of ``max_candidates``."""
@@ -1148,7 +1210,11 @@ def _extract(img, scale, kern, min_peak, probe, half, bgw, sat, kmax, costs, mer
     line_c = _middle(cs, n)
     if fit_w <= 0.0:
         fit_w = line_w
-    # ... then the path is found again with them.
+    # ... then the path is found again with them, the width term reading a
+    # wide candidate's top (a line on a broad highlight is not that wide).
+    tops = _top_widths(img, scale, kern, pos, wid, clip, sh, count, np.exp(costs[5]) * line_w,
+                       half + bgw)
+    lwid = _log_of(tops, count, 0.3)
     _path(pos, lcon, lwid, clip, count, cols, np.log(line_w), np.log(line_c), True, costs,
           choice)
     info[0] = fit_w
@@ -1163,6 +1229,14 @@ def _extract(img, scale, kern, min_peak, probe, half, bgw, sat, kmax, costs, mer
     _refine(img, scale, kern, choice, pos, con, wid, count, sh, fit_w, half, fit_extra, half,
             half + bgw, merge, tol, diffuse, sat, iters, low_con, window, reach,
             balance, faint, centre, peak, width, flg, doubt)
+    # A line on a broad highlight (a path row whose top is narrower than its
+    # half height): the highlight's curved flanks under it pull the fit by
+    # tenths of a px, so the row is HELD (the other camera repairs it), as
+    # a merged highlight's.
+    for r in range(rows):
+        if choice[r] >= 0 and tops[r, choice[r]] < wid[r, choice[r]] \
+                and np.isfinite(centre[r]):
+            flg[r] |= HELD
     s_line = _clip_fits(img, scale, centre, peak, width, flg, sat, clip_fit, -1.0)
     _clip_chain(centre, flg, clip_fit[2], clip_fit[3])
     _splits(img, scale, centre, width, flg, diffuse, half + 2 + fit_extra, sat, iters, split)

@@ -362,6 +362,28 @@ def test_sharp_peak_beside_broad_brighter_highlight_is_chosen():
     assert_on_line(det, c, ~hl, 0.05)
 
 
+def test_line_on_a_broad_unclipped_highlight_stays_on_the_path():
+    """A line centred on a broad highlight (not clipped) is a narrow peak on
+    a wide pedestal: its half height, against the pedestal's flanks, reads
+    it about three line widths wide, a width the path charges more for than
+    a gap. Its top is the line's: the path keeps it, centred on the line,
+    and HELD (the highlight's curved flanks pull the fit by tenths of a px
+    where it is off the line's centre; the other camera repairs the row)."""
+    rows = 120
+    c = C0 + 0.03 * np.arange(rows)
+    img = line_image(c, peak=60.0)
+    x = np.arange(COLS)
+    hl = np.zeros(rows, bool)
+    hl[40:80] = True
+    img[hl] += 130.0 * np.exp(-0.5 * ((x - c[60]) / 11.0) ** 2)[None, :]
+    img = expose(img)
+    assert img[hl].max() < PARAMS.saturation_grey   # not clipped
+    det = detect_line(img, PARAMS)
+    assert_on_line(det, c, hl, 0.2)
+    assert np.all(det.flags[hl] & F.HELD)
+    assert_on_line(det, c, ~hl, 0.1)   # a dimmer line than PEAK: noisier
+
+
 def _double_checks(img, c):
     dbl = band(20, 40)
     det = detect_line(img, PARAMS)
