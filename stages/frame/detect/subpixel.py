@@ -483,7 +483,7 @@ def fit_clipped_line(row, c0, s0, saturation, max_plateau, max_rms):
     a linear background, fitted to the pixels around the plateau through
     ``c0`` that are below ``saturation``, its centre searched over the
     plateau (and a px beyond) for the least squares, and the model required
-    to reach the clip at its centre.
+    to reach the clip at its centre, to within ``max_rms`` grey.
 
     A line whose top is clipped because a highlight merged with it adds its
     light under the line: the centroid of the clipped profile slides toward
@@ -549,8 +549,11 @@ def fit_clipped_line(row, c0, s0, saturation, max_plateau, max_rms):
     for t in range(steps + 1):
         c = lo - 1.0 + t * step
         e, A, b0, b1, k = _clipped_sse(row, a, b, saturation, c, s0, m)
-        # The model must be a peak that reaches the clip at its centre.
-        if not (A > 0.0 and A + b0 + b1 * (c - m) >= saturation):
+        # The model must be a peak that reaches the clip at its centre, to
+        # within the residual a fit may leave: a line whose top is just over
+        # the clip (a plateau of a px) fits its noisy flanks a few grey
+        # short of it as often as over it.
+        if not (A > 0.0 and A + b0 + b1 * (c - m) >= saturation - max_rms):
             e = np.inf
         if e < best_e:
             best_e, best_t, A_best, k_best = e, t, A, k

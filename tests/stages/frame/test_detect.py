@@ -808,3 +808,40 @@ def test_fit_clipped_line_places_a_clipped_line_on_a_slope():
     wide[30:50] = 255.0
     wide[25:30] = wide[50:55] = 150.0
     assert np.isnan(fit_clipped_line(wide, 40.0, 1.5, 250.0, 3.0, 6.0)[0])
+
+
+def test_fit_clipped_line_centres_a_line_just_over_the_clip():
+    """A line whose top is just over the clip (one or two pixels at 255)
+    on a sloped background, as on random layout 1049's right camera: the
+    fit on its noisy flanks tops out a few grey short of the clip about as
+    often as over it where the line is a little narrower than the line's
+    median sigma, and a model required to reach the clip exactly left most
+    such rows SATURATED (on 1049 their fitted centres within a tenth of a
+    px of the truth). To within the residual allowed it is the line,
+    centred to a few hundredths of a px. Drawn over ranges fixed
+    beforehand."""
+    from stages.frame.detect.subpixel import fit_clipped_line
+    rng = np.random.default_rng(23)
+    errs, n = [], 0
+    for _ in range(200):
+        sigma = rng.uniform(1.0, 1.6)
+        c = 40.0 + rng.uniform(-0.5, 0.5)
+        base = BG + rng.uniform(60.0, 140.0) + rng.uniform(-8.0, 8.0) * (np.arange(COLS) - c)
+        line = pixel_gauss(c, sigma)
+        # The top pixel's noiseless value 251-258 grey.
+        amp = (rng.uniform(251.0, 258.0) - base[np.argmax(line)]) / line.max()
+        row = base + amp * line
+        row = np.clip(np.rint(row + rng.normal(0.0, 2.0, COLS)), 0, 255).astype(np.float32)
+        s_fit = np.sqrt(sigma ** 2 + 1.0 / 12.0)
+        if not 1 <= (row >= 250).sum() <= 2 * s_fit:
+            continue
+        n += 1
+        # The line's sigma the median over the line's rows: its width varies
+        # along it (the renderer's width knots), up to a tenth or so off.
+        s_line = s_fit * rng.uniform(0.95, 1.15)
+        got = fit_clipped_line(row, float(np.argmax(row)), s_line, 250.0, 2 * s_line, 6.0)[0]
+        errs.append(abs(got - c))
+    errs = np.asarray(errs)
+    assert n >= 60, n
+    assert np.mean(np.isfinite(errs)) >= 0.9, np.mean(np.isfinite(errs))
+    assert np.nanmedian(errs) < 0.05 and np.nanmax(errs) < 0.3, np.sort(errs)[-10:]
