@@ -228,6 +228,10 @@ def _own_plane(pts, iterations, clip_sigma, min_points, cameras, view_share, anc
         resid = np.abs(pts @ normal - dist)
         mad = np.median(resid[keep]) * 1.4826 + 1e-6
         keep = resid <= clip_sigma * mad
+    if not seen_at_slant(normal, pts, cameras, view_share):
+        # The refit turned onto a plane one camera sees edge-on (``seen_at_slant``):
+        # not the sheet, and the frame's points tell no other plane from it.
+        return None
     return normal, dist
 
 

@@ -1286,7 +1286,8 @@ def _own_plane(pts, m, iterations, clip_sigma, min_points, plane, baseline, view
         for i in range(m):
             keep[i] = resid[i] <= clip_sigma * mad
     plane[0], plane[1], plane[2], plane[3] = nx, ny, nz, dist
-    return True
+    # laserplane._own_plane: a plane one camera sees edge-on is none
+    return _seen_at_slant(pts, m, plane, baseline, view_share)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")

@@ -56,9 +56,12 @@ def test_frames_turn_about_their_line_without_the_prior_and_keep_the_sheet_with_
     for seed in SEEDS:
         frames = _scan(seed)
         own = _planes([fit_plane(p, cameras=CAMERAS) for p in frames])
-        turned_own += int(max(plane_angle_deg(p, SHEET) for p in own) > 2.0)
+        # turned, or turned so far towards the left camera that both do not see
+        # it at a slant (then the frame has no plane of its own)
+        turned_own += int(max(plane_angle_deg(p, SHEET) if np.isfinite(p[0]) else 90.0
+                              for p in own) > 2.0)
         scan = scan_plane(own, frames)
-        assert scan is not None and scan.frames == FRAMES
+        assert scan is not None and scan.frames == int(np.isfinite(own[:, 0]).sum()) >= 3
         assert plane_angle_deg(scan.plane, SHEET) <= 0.2, seed
         with_prior = _planes([fit_plane(p, cameras=CAMERAS, prior=(scan.plane[:3], scan.plane[3]))
                               for p in frames])
@@ -196,7 +199,10 @@ def test_a_plane_through_one_camera_does_not_outvote_the_sheet():
         seen = np.zeros(FRAMES, bool)
         seen[:int(rng.integers(3, 5))] = True
         frames = [_pulled(rng, bool(s), sigma, share, depth) for s in seen]
-        own = _planes([fit_plane(p, cameras=CAMERAS) for p in frames])
+        # the frames' planes, the turned ones as fitted without the cameras'
+        # slant test (with it such a frame has none of its own)
+        own = _planes([fit_plane(p, cameras=CAMERAS) or fit_plane(p, cameras=None)
+                       for p in frames])
         turned = [plane_angle_deg(p, SHEET) > 5.0 for p in own]
         where = f"seed {seed}: {sum(turned)} of {FRAMES} own planes turned"
         assert sum(turned) > FRAMES // 2, where
@@ -211,3 +217,31 @@ def test_a_plane_through_one_camera_does_not_outvote_the_sheet():
                 # ... which without the test the frame kept
                 kept = fit_plane(p, cameras=None, prior=prior)
                 assert plane_angle_deg(np.array([*kept[0], kept[1]]), SHEET) > 5.0, where
+
+
+def test_a_frame_without_a_prior_has_no_plane_rather_than_one_through_a_camera():
+    """``_pulled`` frames on their own (no prior): those that keep the
+    flange's step fit the sheet; those that lost it fit the plane through
+    the line and the right camera's centre (it holds more of their points
+    than any plane both cameras see at a slant), which the cameras' slant
+    test now turns down: such a frame has no plane of its own (before, it
+    kept the turned plane, 7-9 deg off the sheet). Without the cameras the
+    turned planes are still fitted. Noise, depth and the pulled share are
+    drawn at random."""
+    for seed in range(12):
+        rng = np.random.default_rng([seed, 53])
+        sigma = rng.uniform(0.01, 0.03)
+        depth = rng.uniform(430.0, 470.0)
+        share = rng.uniform(0.25, 0.4)
+        for flange in (True, False):
+            p = _pulled(rng, flange, sigma, share, depth)
+            where = f"seed {seed}, flange {flange}"
+            got = fit_plane(p, cameras=CAMERAS)
+            if flange:
+                assert got is not None, where
+            if got is not None:
+                assert plane_angle_deg(np.array([*got[0], got[1]]), SHEET) <= 0.1, where
+            if not flange:
+                assert got is None, where
+                free = fit_plane(p, cameras=None)
+                assert plane_angle_deg(np.array([*free[0], free[1]]), SHEET) > 5.0, where

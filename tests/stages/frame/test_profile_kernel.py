@@ -188,3 +188,28 @@ def test_routes_of_tries_with_the_rectified_points_kept_equal_fresh_routes(name,
                                           detector, params, geo)
         edge = float(edge_row(images["left"], det_l.centre) + rect.windows["left"][1])
         _same_profiles(kept, _route(det_l, det_r, geo, params, edge), f"{name} {k} kept")
+
+
+def test_kernel_plane_fit_equals_fit_plane_where_one_camera_is_pulled():
+    """``_fit_plane`` against ``laserplane.fit_plane`` without a prior on
+    test_laserplane's frames with a stretch pulled along the right camera's
+    rays: the same plane where the refit keeps both cameras' slant, none
+    where it turns onto the plane through the right camera."""
+    from stages.frame.laserplane import fit_plane
+    from stages.frame.profile import _fit_plane
+    import test_laserplane as tl
+    none = 0
+    for seed in range(6):
+        rng = np.random.default_rng([seed, 59])
+        for flange in (True, False):
+            p = tl._pulled(rng, flange, rng.uniform(0.01, 0.03), rng.uniform(0.25, 0.4),
+                           rng.uniform(430.0, 470.0))
+            plane = np.full(4, np.nan)
+            ok = _fit_plane(np.ascontiguousarray(p), p.shape[0], 3, 3.0, 50, plane,
+                            tl.BASELINE, 0.25, np.full(4, np.nan), 0.1, 0.05, 0.75)
+            want = fit_plane(p, cameras=tl.CAMERAS)
+            assert ok == (want is not None), (seed, flange)
+            none += want is None
+            if ok:
+                np.testing.assert_allclose(plane, [*want[0], want[1]], atol=1e-9, rtol=0)
+    assert none > 0
