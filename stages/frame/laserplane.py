@@ -146,7 +146,10 @@ def fit_plane(points: np.ndarray, iterations: int = 3, clip_sigma: float = 3.0,
     (see ``_consensus``): a least-squares start from all points is pulled by
     a consistent wrong track. Each iteration then drops points farther than
     ``clip_sigma`` robust sigmas (from the median absolute deviation) and
-    refits. Returns None when fewer than ``min_points`` finite points remain.
+    refits. Returns None when fewer than ``min_points`` finite points remain,
+    or where the refit ends on a plane both ``cameras`` do not see at a
+    slant (``seen_at_slant``: the plane through one camera's centre, which
+    holds more of the frame's points than any plane they tell from it).
 
     With a ``prior`` (the scan's plane, ``scan_plane``; None or NaN: none)
     an own plane more than ``prior_angle_deg`` from it is replaced by the
