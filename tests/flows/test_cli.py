@@ -60,7 +60,7 @@ def test_detectors_lists_keys():
     res = runner.invoke(app, ["detectors"])
     assert res.exit_code == 0
     keys = [line.split()[0] for line in res.output.splitlines()]
-    assert any(k.startswith("classical-10-") for k in keys)
+    assert any(k.startswith("classical-11-") for k in keys)
     assert any(k.startswith("centroid-1-") for k in keys)
 
 

@@ -47,7 +47,7 @@ def register(spec: DetectorSpec) -> None:
     _REGISTRY[spec.name] = spec
 
 
-register(DetectorSpec("classical", "10", "the thesis's ambient-light detector as a global "
+register(DetectorSpec("classical", "11", "the thesis's ambient-light detector as a global "
                       "line extractor: per-row candidates, the cheapest path over all rows "
                       "(dynamic programming), the six special cases as checks, Gaussian "
                       "subpixel fit", ClassicalParams(), _classical))
