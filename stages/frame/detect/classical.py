@@ -288,22 +288,7 @@ def _half_width(s, i, step, outer):
     """Distance (px) from the peak at i to its half height on one side,
     against that side's own minimum (a peak on a highlight's flank keeps its
     true width on the far side)."""
-    n = s.shape[0]
-    lo = s[i]
-    for k in range(1, outer + 1):
-        j = i + step * k
-        if j < 0 or j >= n:
-            break
-        if s[j] < lo:
-            lo = s[j]
-    half = lo + 0.5 * (s[i] - lo)
-    j = i
-    while 0 < j < n - 1 and s[j] > half and abs(j - i) < outer:
-        j += step
-    if s[j] > half:
-        return float(outer)
-    prev = j - step
-    return abs(j - i) - (half - s[j]) / (s[prev] - s[j] + 1e-9)
+    return _top_half_width(s, i, step, outer, 0.5)
 
 
 @njit(**_ROW)
