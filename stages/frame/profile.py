@@ -1152,15 +1152,12 @@ def _rectified_values(values, n_rows, idx, pos, out):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _consensus_keep(pts, m, baseline, view_share, keep):
-    """``laserplane._consensus`` of the first ``m`` rows of ``pts`` (cameras
-    at the rectified left frame's origin and ``baseline`` mm along x): marks
-    in ``keep`` the points of the best-supported plane both cameras see at a
-    slant; returns False where no such plane is spanned."""
-    na = min(CONSENSUS_ANCHORS, m)
-    idx = np.empty(na, np.int64)
-    for a in range(na):
-        idx[a] = int(np.round(a * (m - 1) / max(na - 1, 1)))
+def _slant_limit(pts, m, baseline, view_share):
+    """The unit rays from both cameras (the rectified left frame's origin
+    and ``baseline`` mm along x) to the median of the first ``m`` rows of
+    ``pts``, and the least sine a plane's normal must make with each for
+    both cameras to see the plane at a slant (``view_share`` of the angle
+    between the rays): ``(r0, r1, s_min)``."""
     med = np.empty(3)
     for c in range(3):
         med[c] = np.median(pts[:m, c])
@@ -1170,7 +1167,20 @@ def _consensus_keep(pts, m, baseline, view_share, keep):
     r0 /= np.sqrt(r0 @ r0)
     r1 /= np.sqrt(r1 @ r1)
     angle = np.arccos(min(max(r0 @ r1, -1.0), 1.0))
-    s_min = np.sin(view_share * angle)
+    return r0, r1, np.sin(view_share * angle)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _consensus_keep(pts, m, baseline, view_share, keep):
+    """``laserplane._consensus`` of the first ``m`` rows of ``pts`` (cameras
+    at the rectified left frame's origin and ``baseline`` mm along x): marks
+    in ``keep`` the points of the best-supported plane both cameras see at a
+    slant; returns False where no such plane is spanned."""
+    na = min(CONSENSUS_ANCHORS, m)
+    idx = np.empty(na, np.int64)
+    for a in range(na):
+        idx[a] = int(np.round(a * (m - 1) / max(na - 1, 1)))
+    r0, r1, s_min = _slant_limit(pts, m, baseline, view_share)
     # The points as three contiguous columns: the support count over them
     # is one vectorised pass per plane. The triples' vectors are scalars
     # (no small arrays made per triple).
@@ -1306,16 +1316,7 @@ def _seen_at_slant(pts, m, plane, baseline, view_share):
     mm along x, as ``_consensus_keep``'s)."""
     if m < 1:
         return True
-    med = np.empty(3)
-    for c in range(3):
-        med[c] = np.median(pts[:m, c])
-    r0 = med.copy()
-    r1 = med.copy()
-    r1[0] -= baseline
-    r0 /= np.sqrt(r0 @ r0)
-    r1 /= np.sqrt(r1 @ r1)
-    angle = np.arccos(min(max(r0 @ r1, -1.0), 1.0))
-    s_min = np.sin(view_share * angle)
+    r0, r1, s_min = _slant_limit(pts, m, baseline, view_share)
     norm = np.sqrt(plane[0] * plane[0] + plane[1] * plane[1] + plane[2] * plane[2])
     n0, n1, n2 = plane[0] / norm, plane[1] / norm, plane[2] / norm
     return (abs(r0[0] * n0 + r0[1] * n1 + r0[2] * n2) >= s_min
